@@ -1,0 +1,1 @@
+"""Benchmarks run by ``cdpr-dq bench``: medians and ratios against in-process baselines."""
