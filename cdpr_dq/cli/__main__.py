@@ -1,0 +1,7 @@
+"""Allow ``python -m cdpr_dq.cli``."""
+
+import sys
+
+from cdpr_dq.cli import main
+
+sys.exit(main())
