@@ -210,7 +210,7 @@ class JointStates:
         return len(self.log_times)
 
     def message(self, i: int) -> Tuple[Tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
-        """Return message ``i`` as (names, position, velocity, effort) at their recorded lengths."""
+        """Return message ``i`` as (names, position, velocity, effort), recorded lengths."""
         return (self.names[self.name_index[i]],
                 self.positions[i, :self.position_counts[i]],
                 self.velocities[i, :self.velocity_counts[i]],
@@ -413,8 +413,8 @@ def check_cable_names(states: JointStates, cable_names: Sequence[str],
             missing = sorted(expected - set(names))
             extra = sorted(set(names) - expected)
             detail = '; '.join(part for part in (
-                f'missing {", ".join(missing)}' if missing else '',
-                f'unknown {", ".join(extra)}' if extra else '',
+                f'the bag lacks {", ".join(missing)}' if missing else '',
+                f'the robot has no {", ".join(extra)}' if extra else '',
                 'duplicated names' if not missing and not extra else '') if part)
             raise BagError(f'{path}: cable names in the bag {list(names)} do not match the '
                            f'robot\'s {list(cable_names)} ({detail})')
@@ -535,8 +535,11 @@ class BagWriter:
         ``path`` exists and ``overwrite`` is false, or it exists and is not a bag or a file.
     """
 
-    def __init__(self, path: os.PathLike | str, overwrite: bool = False) -> None:
+    def __init__(self, path: os.PathLike | str, overwrite: bool = False,
+                 chunk_bytes: int = _CHUNK_BYTES) -> None:
+        """Check ``path`` (see :func:`check_output_path`); nothing is written before ``with``."""
         self.path = Path(path)
+        self.chunk_bytes = int(chunk_bytes)
         check_output_path(self.path, overwrite)
         self.overwrite = overwrite
         self._tmp = self.path.parent / f'.{self.path.name}.partial-{os.getpid()}'
@@ -612,7 +615,7 @@ class BagWriter:
     # messages ------------------------------------------------------------------------------
 
     def write_blocks(self, blocks: Sequence[Block]) -> None:
-        """Write the messages of ``blocks`` merged by row, in chunks of about 2 MB."""
+        """Write the messages of ``blocks`` (one per channel) merged by row, in chunks."""
         blocks = [b for b in blocks if len(b.rows)]
         if not blocks:
             return
@@ -624,7 +627,7 @@ class BagWriter:
         start = 0
         while start < len(order):
             base = ends[start - 1] if start else 0
-            stop = int(np.searchsorted(ends, base + _CHUNK_BYTES, side='right'))
+            stop = int(np.searchsorted(ends, base + self.chunk_bytes, side='right'))
             stop = max(stop, start + 1)
             self._write_chunk(blocks, order[start:stop], sizes, rank)
             start = stop

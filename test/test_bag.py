@@ -1,0 +1,271 @@
+"""Tests of cdpr_dq.bag: bulk JointState decoding, bulk CDR output, MCAP writing, bad bags."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from cdpr_dq import bag
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+JointState = TYPESTORE.types['sensor_msgs/msg/JointState']
+Header = TYPESTORE.types['std_msgs/msg/Header']
+Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+NAMES = tuple(f'cable_{i}' for i in range(8))
+
+
+def joint_state(stamp_ns, names=NAMES, position=None, velocity=(), effort=(), frame_id=''):
+    """Return serialized JointState bytes."""
+    position = np.arange(len(names), dtype=float) if position is None else position
+    msg = JointState(
+        header=Header(stamp=Time(sec=int(stamp_ns // bag.NS), nanosec=int(stamp_ns % bag.NS)),
+                      frame_id=frame_id),
+        name=list(names), position=np.asarray(position, dtype=float),
+        velocity=np.asarray(velocity, dtype=float), effort=np.asarray(effort, dtype=float))
+    return bytes(TYPESTORE.serialize_cdr(msg, bag.JOINT_STATE))
+
+
+def write_rosbags(path, messages, topic='/cable_states', msgtype=bag.JOINT_STATE,
+                  storage=StoragePlugin.MCAP):
+    """Write ``(log_time, raw)`` pairs with the rosbags writer (an independent writer)."""
+    with Writer(path, version=9, storage_plugin=storage) as writer:
+        conn = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+        for log_time, raw in messages:
+            writer.write(conn, log_time, raw)
+
+
+def sample_messages(count=50, velocity=True, effort=False):
+    """Return ``(log_time, raw, position, velocity)`` tuples of a plain uniform stream."""
+    rng = np.random.default_rng(1)
+    out = []
+    for i in range(count):
+        stamp = 1_700_000_000 * bag.NS + i * 1_000_000
+        position = rng.uniform(0.5, 3.0, len(NAMES))
+        vel = rng.normal(size=len(NAMES)) if velocity else np.zeros(0)
+        eff = rng.uniform(10, 50, len(NAMES)) if effort else np.zeros(0)
+        out.append((stamp + 17, joint_state(stamp, position=position, velocity=vel, effort=eff),
+                    position, vel))
+    return out
+
+
+def test_bulk_decode_matches_rosbags_on_uniform_stream(tmp_path):
+    messages = sample_messages()
+    write_rosbags(tmp_path / 'in', [(t, raw) for t, raw, _, _ in messages])
+    states = bag.read_joint_states(tmp_path / 'in', '/cable_states')
+    assert states.names == (NAMES,)
+    assert len(states) == len(messages)
+    for i, (log_time, raw, position, velocity) in enumerate(messages):
+        msg = TYPESTORE.deserialize_cdr(raw, bag.JOINT_STATE)
+        names, pos, vel, eff = states.message(i)
+        assert names == tuple(msg.name)
+        np.testing.assert_array_equal(pos, msg.position)
+        np.testing.assert_array_equal(vel, msg.velocity)
+        assert len(eff) == 0
+        assert states.stamps[i] == msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec
+        assert states.log_times[i] == log_time
+        assert states.raw[i] == raw
+
+
+names_strategy = st.lists(st.sampled_from(NAMES + ('x', 'longer_cable_name')),
+                          min_size=0, max_size=9)
+
+
+@settings(max_examples=40)
+@given(st.lists(st.tuples(names_strategy, st.integers(0, 9), st.integers(0, 9),
+                          st.integers(0, 9), st.text(max_size=5),
+                          st.integers(0, 2 ** 31 * bag.NS - 1)),
+                min_size=1, max_size=12))
+def test_decode_heterogeneous_messages_equals_deserialization(specs):
+    rng = np.random.default_rng(len(specs))
+    raws = [joint_state(stamp, names, rng.normal(size=npos), rng.normal(size=nvel),
+                        rng.normal(size=neff), frame)
+            for names, npos, nvel, neff, frame, stamp in specs]
+    states = bag.decode_joint_states(raws, np.arange(len(raws)))
+    for i, raw in enumerate(raws):
+        msg = TYPESTORE.deserialize_cdr(raw, bag.JOINT_STATE)
+        names, pos, vel, eff = states.message(i)
+        assert names == tuple(msg.name)
+        np.testing.assert_array_equal(pos, msg.position)
+        np.testing.assert_array_equal(vel, msg.velocity)
+        np.testing.assert_array_equal(eff, msg.effort)
+        assert states.frame_ids[i] == msg.header.frame_id
+        assert states.stamps[i] == msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec
+
+
+@settings(max_examples=25)
+@given(st.text(max_size=12), st.text(max_size=12), st.integers(0, 2 ** 31 * bag.NS - 1))
+def test_bulk_serialization_round_trips_through_rosbags(frame, child, stamp):
+    rng = np.random.default_rng(3)
+    cases = {bag.POSE_STAMPED: [frame], bag.TWIST_STAMPED: [frame],
+             bag.WRENCH_STAMPED: [frame], bag.ODOMETRY: [frame, child]}
+    for msgtype, strings in cases.items():
+        layout = bag.fixed_layout(strings, bag.VALUE_COUNTS[msgtype])
+        values = rng.normal(size=(3, layout.value_count))
+        matrix = bag.serialize_fixed(layout, np.full(3, stamp), values)
+        for row, value in zip(matrix, values):
+            msg = TYPESTORE.deserialize_cdr(row.tobytes(), msgtype)
+            assert msg.header.frame_id == frame
+            assert msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec == stamp
+            assert bytes(TYPESTORE.serialize_cdr(msg, msgtype)) == row.tobytes()
+            if msgtype == bag.ODOMETRY:
+                assert msg.child_frame_id == child
+                pose = msg.pose.pose
+                got = [pose.position.x, pose.position.y, pose.position.z, pose.orientation.x,
+                       pose.orientation.y, pose.orientation.z, pose.orientation.w]
+                assert got == list(value[:7])
+                np.testing.assert_array_equal(msg.pose.covariance, value[7:43])
+                np.testing.assert_array_equal(msg.twist.covariance, value[49:85])
+            elif msgtype == bag.POSE_STAMPED:
+                assert msg.pose.orientation.w == value[6]
+            elif msgtype == bag.WRENCH_STAMPED:
+                assert msg.wrench.torque.z == value[5]
+
+
+def written_bag(tmp_path, count=3000):
+    """Write a bag with the BagWriter: a JointState copy, poses on every other message."""
+    messages = sample_messages(count)
+    times = np.array([t for t, *_ in messages])
+    out = tmp_path / 'out'
+    layout = bag.fixed_layout(['world'], 7)
+    values = np.random.default_rng(2).normal(size=(count, 7))
+    with bag.BagWriter(out, chunk_bytes=1 << 16) as writer:
+        states = writer.add_topic('/cable_states', bag.JOINT_STATE)
+        poses = writer.add_topic('/pose', bag.POSE_STAMPED)
+        writer.write_blocks([
+            bag.Block(states, np.arange(count), times,
+                      bag.block_data([raw for _, raw, *_ in messages])),
+            bag.Block(poses, np.arange(0, count, 2), times[::2],
+                      bag.serialize_fixed(layout, times[::2] - 17, values[::2]))])
+    return out, messages, values
+
+
+def test_written_bag_is_read_by_rosbags_and_mcap(tmp_path):
+    out, messages, values = written_bag(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
+    with AnyReader([out], default_typestore=TYPESTORE) as reader:
+        seen = {'/cable_states': [], '/pose': []}
+        last = 0
+        for conn, log_time, raw in reader.messages():
+            assert log_time >= last
+            last = log_time
+            seen[conn.topic].append((log_time, reader.deserialize(raw, conn.msgtype)))
+    assert [t for t, _ in seen['/cable_states']] == [t for t, *_ in messages]
+    assert len(seen['/pose']) == len(messages[::2])
+    for (log_time, msg), value in zip(seen['/pose'], values[::2]):
+        assert msg.pose.position.x == value[0]
+        assert msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec == log_time - 17
+    mcap_files = list(out.glob('*.mcap'))
+    with open(mcap_files[0], 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == len(messages) + len(messages[::2])
+        assert summary.statistics.chunk_count > 1
+        topics = [channel.topic for _, channel, _ in reader.iter_messages(log_time_order=True)]
+    assert topics.count('/pose') == len(messages[::2])
+    assert bag.read_joint_states(out).positions.shape == (len(messages), len(NAMES))
+
+
+def test_reads_sqlite3_bag_and_bare_mcap(tmp_path):
+    messages = sample_messages(20)
+    write_rosbags(tmp_path / 'db', [(t, r) for t, r, *_ in messages],
+                  storage=StoragePlugin.SQLITE3)
+    write_rosbags(tmp_path / 'mc', [(t, r) for t, r, *_ in messages])
+    from_db = bag.read_joint_states(tmp_path / 'db')
+    bare = next((tmp_path / 'mc').glob('*.mcap'))
+    from_mcap = bag.read_joint_states(bare)
+    np.testing.assert_array_equal(from_db.positions, from_mcap.positions)
+    np.testing.assert_array_equal(from_db.log_times, [t for t, *_ in messages])
+
+
+def test_writer_leaves_nothing_behind_on_error_and_refuses_existing(tmp_path):
+    out = tmp_path / 'out'
+    with pytest.raises(RuntimeError):
+        with bag.BagWriter(out) as writer:
+            writer.add_topic('/pose', bag.POSE_STAMPED)
+            raise RuntimeError('interrupted')
+    assert list(tmp_path.iterdir()) == []
+    written_bag(tmp_path, 10)
+    with pytest.raises(bag.BagError, match='exists'):
+        bag.BagWriter(out)
+    before = (out / 'metadata.yaml').read_text()
+    with bag.BagWriter(out, overwrite=True) as writer:
+        writer.add_topic('/pose', bag.POSE_STAMPED)
+    assert (out / 'metadata.yaml').read_text() != before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
+    (tmp_path / 'notabag').mkdir()
+    with pytest.raises(bag.BagError, match='not a bag'):
+        bag.BagWriter(tmp_path / 'notabag', overwrite=True)
+
+
+def test_bad_inputs_give_one_line_errors(tmp_path):
+    messages = [(t, r) for t, r, *_ in sample_messages(400)]
+    write_rosbags(tmp_path / 'good', messages)
+    errors = {}
+
+    def error_of(path, topic='/cable_states'):
+        with pytest.raises(bag.BagError) as info:
+            bag.read_joint_states(path, topic)
+        text = str(info.value)
+        assert '\n' not in text and str(path) in text
+        return text
+
+    errors['missing'] = error_of(tmp_path / 'nope')
+    (tmp_path / 'dir').mkdir()
+    errors['dir'] = error_of(tmp_path / 'dir')
+    (tmp_path / 'text.mcap').write_text('hello')
+    errors['text'] = error_of(tmp_path / 'text.mcap')
+    errors['topic'] = error_of(tmp_path / 'good', '/other')
+    write_rosbags(tmp_path / 'wrong', [(1, bytes(TYPESTORE.serialize_cdr(
+        Header(stamp=Time(sec=1, nanosec=0), frame_id='x'), 'std_msgs/msg/Header')))],
+        msgtype='std_msgs/msg/Header', topic='/cable_states')
+    errors['type'] = error_of(tmp_path / 'wrong')
+    write_rosbags(tmp_path / 'empty', [])
+    errors['empty'] = error_of(tmp_path / 'empty')
+    mcap_file = next((tmp_path / 'good').glob('*.mcap'))
+    data = mcap_file.read_bytes()
+    truncated = tmp_path / 'truncated.mcap'
+    truncated.write_bytes(data[:len(data) // 2])
+    errors['truncated'] = error_of(truncated)
+    assert 'missing' in errors['missing'] or 'no such' in errors['missing']
+    assert 'metadata.yaml' in errors['dir']
+    assert 'not a bag' in errors['text']
+    assert '/other' in errors['topic'] and '/cable_states' in errors['topic']
+    assert 'std_msgs/msg/Header' in errors['type']
+    assert 'empty' in errors['empty']
+    assert 'truncated or corrupt' in errors['truncated']
+
+
+def test_corrupt_chunk_is_detected(tmp_path):
+    out, *_ = written_bag(tmp_path, 200)
+    mcap_file = next(out.glob('*.mcap'))
+    data = bytearray(mcap_file.read_bytes())
+    middle = len(data) // 3
+    data[middle:middle + 64] = bytes(64)
+    mcap_file.write_bytes(bytes(data))
+    with pytest.raises(bag.BagError, match='corrupt'):
+        bag.read_joint_states(out)
+
+
+def test_cable_names_must_match_the_robot(tmp_path):
+    messages = [(t, r) for t, r, *_ in sample_messages(5)]
+    write_rosbags(tmp_path / 'in', messages)
+    states = bag.read_joint_states(tmp_path / 'in')
+    bag.check_cable_names(states, tuple(reversed(NAMES)), tmp_path / 'in')
+    with pytest.raises(bag.BagError, match='the bag lacks c8; the robot has no cable_7'):
+        bag.check_cable_names(states, NAMES[:7] + ('c8',), tmp_path / 'in')
+
+
+def test_paths_are_not_left_open(tmp_path):
+    out, *_ = written_bag(tmp_path, 10)
+    bag.read_joint_states(out)
+    fd_dir = Path('/proc/self/fd')
+    if fd_dir.is_dir():
+        targets = [os.readlink(fd_dir / fd) for fd in os.listdir(fd_dir)
+                   if (fd_dir / fd).is_symlink()]
+        assert not [t for t in targets if t.startswith(str(out))]
