@@ -1,4 +1,5 @@
-"""Dual-quaternion algebra for poses, twists and wrenches (numpy only).
+"""
+Dual-quaternion algebra for poses, twists and wrenches (numpy only).
 
 Conventions
 -----------
@@ -15,6 +16,7 @@ Conventions
 
 Every function broadcasts over the leading axes, so one call handles one pose or a million.
 Equation numbers refer to Montgomery-Smith and Shy, "Using dual quaternions in robotics".
+
 """
 
 from __future__ import annotations
@@ -106,7 +108,8 @@ def _multiply_single(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def multiply(a, b) -> np.ndarray:
-    """Return the dual-quaternion product ``a b`` (composition of poses, right to left).
+    """
+    Return the dual-quaternion product ``a b`` (composition of poses, right to left).
 
     With ``a = A1 + εB1`` and ``b = A2 + εB2``: ``a b = A1 A2 + ε(A1 B2 + B1 A2)`` (ε² = 0).
 
@@ -118,6 +121,7 @@ def multiply(a, b) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (..., 8)
+
     """
     a = _array(a, 8, 'a')
     b = _array(b, 8, 'b')
@@ -142,7 +146,8 @@ def unit_inverse(eta) -> np.ndarray:
 
 
 def inverse(eta) -> np.ndarray:
-    """Return the inverse of any dual quaternion with ``Q ≠ 0`` (eq. 9).
+    """
+    Return the inverse of any dual quaternion with ``Q ≠ 0`` (eq. 9).
 
     ``η⁻¹ = Q⁻¹ − ε Q⁻¹ B Q⁻¹`` with ``Q⁻¹ = Q̄/|Q|²``.
 
@@ -150,6 +155,7 @@ def inverse(eta) -> np.ndarray:
     ------
     ValueError
         If the real part ``Q`` of some entry is zero (no inverse exists).
+
     """
     eta = _array(eta, 8, 'eta')
     q = eta[..., :4]
@@ -164,12 +170,14 @@ def inverse(eta) -> np.ndarray:
 
 
 def norm(eta) -> np.ndarray:
-    """Return the dual-number norm ``|η| = |Q| + ε(B·Q)/|Q|`` (eq. 12-13).
+    """
+    Return the dual-number norm ``|η| = |Q| + ε(B·Q)/|Q|`` (eq. 12-13).
 
     Returns
     -------
     numpy.ndarray, shape (..., 2)
         ``(real, dual)`` parts of the dual number; the dual part has units of length.
+
     """
     eta = _array(eta, 8, 'eta')
     q, b = eta[..., :4], eta[..., 4:]
@@ -180,13 +188,16 @@ def norm(eta) -> np.ndarray:
 
 
 def size(eta, characteristic_length: float = 1.0) -> np.ndarray:
-    """Return the size ``‖A + εB‖ = (|A|² + l⁻²|B|²)^½`` (eq. 11), shape (...).
+    """
+    Return the size ``‖A + εB‖ = (|A|² + l⁻²|B|²)^½`` (eq. 11), shape (...).
 
     Parameters
     ----------
     eta : array_like, shape (..., 8)
+        Dual quaternions; ``B`` in metres.
     characteristic_length : float
         The length scale ``l`` in metres that makes ``B`` (metres) comparable with ``A``.
+
     """
     eta = _array(eta, 8, 'eta')
     if not characteristic_length > 0.0:
@@ -215,7 +226,8 @@ def _normalize_single(eta: np.ndarray) -> np.ndarray:
 
 
 def normalize(eta) -> np.ndarray:
-    """Return the unit dual quaternion ``|η|⁻¹η`` nearest in direction to ``η``.
+    """
+    Return the unit dual quaternion ``|η|⁻¹η`` nearest in direction to ``η``.
 
     ``|η|⁻¹η = Q/|Q| + ε(B/|Q| − (B·Q)Q/|Q|³)`` with the dual-number norm of eq. 13. (The
     printed eq. 15 drops the ``1/|Q|`` factors on the dual part and is not scale-invariant;
@@ -225,6 +237,7 @@ def normalize(eta) -> np.ndarray:
     ------
     ValueError
         If the real part ``Q`` of some entry is zero.
+
     """
     eta = _array(eta, 8, 'eta')
     if eta.ndim == 1:
@@ -235,14 +248,16 @@ def normalize(eta) -> np.ndarray:
 
 
 def dot(a, b) -> np.ndarray:
-    """Return the dot product of the components, ``A·C + B·D`` (eq. 48), shape (...).
+    """
+    Return the dot product of the components, ``A·C + B·D`` (eq. 48), shape (...).
 
     Works for dual quaternions (..., 8) and for pure ones as 6-vectors (..., 6) alike.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     if a.shape[-1:] != b.shape[-1:] or a.shape[-1:] not in ((8,), (6,)):
-        raise ValueError(f'dot needs two (..., 8) or two (..., 6) arrays, got {a.shape}, {b.shape}')
+        raise ValueError(
+            f'dot needs two (..., 8) or two (..., 6) arrays, got shapes {a.shape} and {b.shape}')
     return np.einsum('...i,...i->...', a, b)
 
 
@@ -313,7 +328,8 @@ def quaternion_inverse(q) -> np.ndarray:
 
 
 def rotate(q, v) -> np.ndarray:
-    """Return ``Q v Q̄`` for 3-vectors ``v`` (..., 3): ``v`` rotated by the unit quaternion ``q``.
+    """
+    Return ``Q v Q̄`` for 3-vectors ``v`` (..., 3): ``v`` rotated by the unit quaternion ``q``.
 
     Uses ``Q v Q̄ = (w² − u·u) v + 2(u·v) u + 2w (u × v)`` with ``Q = w + u``.
     """
@@ -329,7 +345,8 @@ def rotate(q, v) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 def from_quaternion_translation(q, t) -> np.ndarray:
-    """Return the pose ``η = Q + ½ ε t Q`` (eq. 21), shape (..., 8).
+    """
+    Return the pose ``η = Q + ½ ε t Q`` (eq. 21), shape (..., 8).
 
     Parameters
     ----------
@@ -337,6 +354,7 @@ def from_quaternion_translation(q, t) -> np.ndarray:
         Unit rotation quaternion (body to world).
     t : array_like, shape (..., 3)
         Translation in metres, world frame.
+
     """
     q = _array(q, 4, 'q')
     t = _array(t, 3, 't')
@@ -385,7 +403,8 @@ def to_quaternion_translation(eta) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rotation_matrix_from_quaternion(q) -> np.ndarray:
-    """Return the 3×3 rotation matrix ``R`` with ``R v = Q v Q̄``, shape (..., 3, 3).
+    """
+    Return the 3×3 rotation matrix ``R`` with ``R v = Q v Q̄``, shape (..., 3, 3).
 
     ``q`` need not be exactly unit: the result is that of ``q/|q|``.
     """
@@ -406,7 +425,8 @@ def rotation_matrix_from_quaternion(q) -> np.ndarray:
 
 
 def quaternion_from_rotation_matrix(r) -> np.ndarray:
-    """Return the unit quaternion (..., 4), ``w ≥ 0``, of rotation matrices (..., 3, 3).
+    """
+    Return the unit quaternion (..., 4), ``w ≥ 0``, of rotation matrices (..., 3, 3).
 
     Each entry is computed from the largest of ``4w², 4x², 4y², 4z²`` (Shepperd's method), so
     no branch divides by a small number.
@@ -441,7 +461,8 @@ def to_matrix(eta) -> np.ndarray:
 
 
 def from_matrix(t) -> np.ndarray:
-    """Return the unit dual quaternion (..., 8) of 4×4 homogeneous matrices (..., 4, 4).
+    """
+    Return the unit dual quaternion (..., 8) of 4×4 homogeneous matrices (..., 4, 4).
 
     The rotation block must be a rotation matrix (orthonormal, det +1); the quaternion is
     chosen with ``w ≥ 0``.
@@ -454,7 +475,8 @@ def from_matrix(t) -> np.ndarray:
 
 
 def transform_points(eta, r) -> np.ndarray:
-    """Return the images ``s = (Q r + 2B) Q̄`` of points ``r`` under the pose (eq. 23).
+    """
+    Return the images ``s = (Q r + 2B) Q̄`` of points ``r`` under the pose (eq. 23).
 
     Parameters
     ----------
@@ -467,6 +489,7 @@ def transform_points(eta, r) -> np.ndarray:
     -------
     numpy.ndarray, shape (..., 3)
         The points in the world frame.
+
     """
     eta = _array(eta, 8, 'eta')
     return rotate(eta[..., :4], r) + translation(eta)
@@ -486,7 +509,8 @@ def _pair(a, b, scale: float, names: tuple[str, str]) -> np.ndarray:
 
 
 def twist_from_velocities(w, v) -> np.ndarray:
-    """Return the twist ``φ = ½w + ½εv`` (eq. 32) as a 6-vector (..., 6).
+    """
+    Return the twist ``φ = ½w + ½εv`` (eq. 32) as a 6-vector (..., 6).
 
     ``w`` (rad/s) and ``v`` (m/s, the body-frame components of ṫ) are the body-frame angular
     and linear velocities, each (..., 3).
@@ -501,7 +525,8 @@ def velocities_from_twist(phi) -> tuple[np.ndarray, np.ndarray]:
 
 
 def wrench_from_torque_force(q, p) -> np.ndarray:
-    """Return the wrench ``τ = 2q + 2εp`` (eq. 33) as a 6-vector (..., 6).
+    """
+    Return the wrench ``τ = 2q + 2εp`` (eq. 33) as a 6-vector (..., 6).
 
     ``q`` torque (N m) and ``p`` force (N) act at the body origin, body frame, each (..., 3).
     """
@@ -515,7 +540,8 @@ def torque_force_from_wrench(tau) -> tuple[np.ndarray, np.ndarray]:
 
 
 def twist_about_com(phi, r0) -> np.ndarray:
-    """Return the twist about the centre of mass, ``φ0 = φ + ½ ε w × r0`` (eq. 34), (..., 6).
+    """
+    Return the twist about the centre of mass, ``φ0 = φ + ½ ε w × r0`` (eq. 34), (..., 6).
 
     ``r0`` (..., 3) is the centre of mass in metres, body frame.
     """
@@ -528,7 +554,8 @@ def twist_about_com(phi, r0) -> np.ndarray:
 
 
 def wrench_about_com(tau, r0) -> np.ndarray:
-    """Return the wrench about the centre of mass, ``τ0 = τ + 2 p × r0`` (eq. 35), (..., 6).
+    """
+    Return the wrench about the centre of mass, ``τ0 = τ + 2 p × r0`` (eq. 35), (..., 6).
 
     ``r0`` (..., 3) is the centre of mass in metres, body frame; the force is unchanged and
     the torque becomes ``q + p × r0``.
@@ -597,8 +624,10 @@ def _exp_into(out: np.ndarray, theta: np.ndarray) -> None:
 
 
 def exp(theta) -> np.ndarray:
-    """Return ``exp(θ) = Σ θᵏ/k!`` of pure dual quaternions in closed form (Theorem 2, eq. 95-96).
+    """
+    Return the exponential ``Σ θᵏ/k!`` (eq. 24) of pure dual quaternions in closed form.
 
+    This is Theorem 2 (eq. 95-96).
     With ``θ = a + εb`` (6-vector), ``α = |a|``, ``sinc α = sin α / α`` and
     ``c(α) = (cos α − sinc α)/α²``::
 
@@ -616,6 +645,7 @@ def exp(theta) -> np.ndarray:
     -------
     numpy.ndarray, shape (..., 8)
         Unit dual quaternion.
+
     """
     theta = _array(theta, 6, 'theta')
     if theta.ndim == 1:
@@ -659,7 +689,8 @@ def _log_into(out: np.ndarray, eta: np.ndarray) -> None:
 
 
 def log(eta) -> np.ndarray:
-    """Return the principal logarithm of unit dual quaternions (Theorem 3, eq. 97-99), (..., 6).
+    """
+    Return the principal logarithm of unit dual quaternions (Theorem 3, eq. 97-99), (..., 6).
 
     ``η`` is first replaced by ``−η`` where its real part ``w`` is negative (same pose), so
     the rotation part ``a`` has ``|a| ≤ π/2`` (rotation angle ``2|a| ≤ π``). With
@@ -678,7 +709,8 @@ def log(eta) -> np.ndarray:
 
 
 def power(eta, t) -> np.ndarray:
-    """Return ``η^t = exp(t log η)`` for unit dual quaternions and real exponents ``t``.
+    """
+    Return ``η^t = exp(t log η)`` for unit dual quaternions and real exponents ``t``.
 
     ``t`` broadcasts against the leading axes of ``eta``; ``η^t`` is the pose reached after
     the fraction ``t`` of the constant-twist screw motion from the identity to ``η``.
@@ -688,7 +720,8 @@ def power(eta, t) -> np.ndarray:
 
 
 def slerp(eta1, eta2, t) -> np.ndarray:
-    """Return ``slerp(η1, η2, t) = η1 exp(t log(η̄1 η2))`` (eq. 93), shape (..., 8).
+    """
+    Return the screw interpolation ``η1 exp(t log(η̄1 η2))`` (eq. 93), shape (..., 8).
 
     The motion has the constant twist ``log(η̄1 η2)`` (body frame, per unit of ``t``). The
     double-cover sign is chosen so that the real part of ``η̄1 η2`` is non-negative, i.e. the
@@ -703,7 +736,8 @@ def slerp(eta1, eta2, t) -> np.ndarray:
 
 
 def lie_difference(eta, eta_r) -> np.ndarray:
-    """Return the Lie difference ``η △ η_r = ½(η̄_r η − η̄ η_r) = Im(η̄_r η)`` (eq. 43), (..., 6).
+    """
+    Return the Lie difference ``η △ η_r = ½(η̄_r η − η̄ η_r) = Im(η̄_r η)`` (eq. 43), (..., 6).
 
     For ``η = η_r (1 + θ)`` with small pure ``θ`` this is ``θ + O(θ²)`` (eq. 44): the
     perturbation of ``η`` from ``η_r`` in the body frame of ``η_r``.
@@ -712,7 +746,8 @@ def lie_difference(eta, eta_r) -> np.ndarray:
 
 
 def cross(alpha, beta) -> np.ndarray:
-    """Return ``α × β = ½(αβ − βα) = a × c + ε(a × d + b × c)`` (eq. 115), (..., 6).
+    """
+    Return ``α × β = ½(αβ − βα) = a × c + ε(a × d + b × c)`` (eq. 115), (..., 6).
 
     ``α = a + εb`` and ``β = c + εd`` are pure dual quaternions as 6-vectors.
     """
@@ -727,7 +762,8 @@ def cross(alpha, beta) -> np.ndarray:
 
 
 def ltimes(alpha, beta) -> np.ndarray:
-    """Return the adjoint product ``α ⋉ β = c × a + d × b + ε(c × b)`` (eq. 116), (..., 6).
+    """
+    Return the adjoint product ``α ⋉ β = c × a + d × b + ε(c × b)`` (eq. 116), (..., 6).
 
     ``α = a + εb``, ``β = c + εd``; it satisfies ``(α × β)·γ = α·(γ ⋉ β)`` (eq. 118).
     """
@@ -742,7 +778,8 @@ def ltimes(alpha, beta) -> np.ndarray:
 
 
 def rtimes(alpha, beta) -> np.ndarray:
-    """Return the adjoint product ``α ⋊ β = −β ⋉ α`` (eq. 117), (..., 6).
+    """
+    Return the adjoint product ``α ⋊ β = −β ⋉ α`` (eq. 117), (..., 6).
 
     It satisfies ``(α × β)·γ = β·(α ⋊ γ)`` (eq. 118).
     """
@@ -754,7 +791,8 @@ def rtimes(alpha, beta) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 def quaternion_from_euler_zyx(yaw, pitch, roll) -> np.ndarray:
-    """Return the unit quaternion (..., 4) of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (radians).
+    """
+    Return the unit quaternion (..., 4) of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (radians).
 
     Intrinsic z-y'-x'' Euler angles, the same rotation as REP 103 fixed-axis roll, pitch,
     yaw; the inputs broadcast.
@@ -776,7 +814,8 @@ from_euler_zyx = quaternion_from_euler_zyx
 
 
 def euler_zyx_from_quaternion(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return ``(yaw, pitch, roll)`` in radians with ``R(q) = Rz(yaw) Ry(pitch) Rx(roll)``.
+    """
+    Return ``(yaw, pitch, roll)`` in radians with ``R(q) = Rz(yaw) Ry(pitch) Rx(roll)``.
 
     ``yaw, roll ∈ (−π, π]`` and ``pitch ∈ [−π/2, π/2]``, all from atan2; at gimbal lock
     (pitch = ±π/2) the split between yaw and roll is arbitrary but the rotation is right.
@@ -792,7 +831,8 @@ def euler_zyx_from_quaternion(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def quaternion_from_rpy(roll, pitch, yaw) -> np.ndarray:
-    """Return the unit quaternion (..., 4) of REP 103 fixed-axis roll (x), pitch (y), yaw (z).
+    """
+    Return the unit quaternion (..., 4) of REP 103 fixed-axis roll (x), pitch (y), yaw (z).
 
     Roll about world x, then pitch about world y, then yaw about world z:
     ``R = Rz(yaw) Ry(pitch) Rx(roll)``, as in URDF ``rpy`` attributes.
@@ -807,7 +847,8 @@ def rpy_from_quaternion(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def quaternion_from_rotation_vector(rotvec) -> np.ndarray:
-    """Return the unit quaternion (..., 4) of rotation vectors (axis × angle in radians, (..., 3)).
+    """
+    Return the unit quaternion (..., 4) of rotation vectors (axis × angle in radians, (..., 3)).
 
     ``Q = cos(|r|/2) + sin(|r|/2) r/|r|``, NaN-free at ``r = 0``.
     """
@@ -820,7 +861,8 @@ def quaternion_from_rotation_vector(rotvec) -> np.ndarray:
 
 
 def rotation_vector_from_quaternion(q) -> np.ndarray:
-    """Return the rotation vector (..., 3), angle in ``[0, π]`` times axis, of unit quaternions.
+    """
+    Return the rotation vector (..., 3), angle in ``[0, π]`` times axis, of unit quaternions.
 
     The sign of ``q`` is made canonical (``w ≥ 0``) first; the angle comes from atan2.
     """

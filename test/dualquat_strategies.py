@@ -1,4 +1,5 @@
-"""Hypothesis strategies for poses, twists and dual quaternions shared by the algebra tests.
+"""
+Hypothesis strategies for poses, twists and dual quaternions shared by the algebra tests.
 
 Poses deliberately include the hard cases: the identity, rotations of 1e-8 rad, π − 1e-6 and
 exactly π (w = 0), pure translations and translations of 100 m, in batch shapes (), (1,) and
@@ -26,7 +27,7 @@ def _axes(raw: np.ndarray) -> np.ndarray:
 
 @st.composite
 def quaternions(draw, shape=None):
-    """Unit quaternions (shape + (4,)) with special angles and both double-cover signs."""
+    """Draw unit quaternions, shape + (4,), with special angles and both double-cover signs."""
     shape = draw(SHAPES) if shape is None else shape
     axis = _axes(draw(hnp.arrays(float, shape + (3,), elements=UNIT)))
     angle = draw(hnp.arrays(float, shape, elements=ANGLES))
@@ -40,7 +41,7 @@ def quaternions(draw, shape=None):
 
 @st.composite
 def translations(draw, shape=None):
-    """Translations in metres (shape + (3,)), from zero up to 100 m."""
+    """Draw translations in metres, shape + (3,), from zero up to 100 m."""
     shape = draw(SHAPES) if shape is None else shape
     scale = draw(TRANSLATION_SCALES)
     return scale * draw(hnp.arrays(float, shape + (3,), elements=UNIT))
@@ -48,7 +49,7 @@ def translations(draw, shape=None):
 
 @st.composite
 def poses(draw, shape=None):
-    """Unit dual quaternions (shape + (8,)) with their quaternion and translation."""
+    """Draw unit dual quaternions (poses), shape + (8,)."""
     from cdpr_dq import dualquat as dq
     shape = draw(SHAPES) if shape is None else shape
     q = draw(quaternions(shape))
@@ -58,7 +59,7 @@ def poses(draw, shape=None):
 
 @st.composite
 def general(draw, shape=None, width=8):
-    """Arbitrary dual quaternions whose real part is well away from zero."""
+    """Draw arbitrary dual quaternions whose real part is well away from zero."""
     shape = draw(SHAPES) if shape is None else shape
     raw = draw(hnp.arrays(float, shape + (width,), elements=st.floats(-2.0, 2.0)))
     if width == 8:
@@ -68,7 +69,7 @@ def general(draw, shape=None, width=8):
 
 @st.composite
 def pure(draw, shape=None, scale=1.0):
-    """Pure dual quaternions as 6-vectors (i, j, k, εi, εj, εk)."""
+    """Draw pure dual quaternions as 6-vectors (i, j, k, εi, εj, εk)."""
     shape = draw(SHAPES) if shape is None else shape
     return scale * draw(hnp.arrays(float, shape + (6,), elements=UNIT))
 

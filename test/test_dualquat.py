@@ -26,7 +26,7 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def _printed_eq15(eta: np.ndarray) -> np.ndarray:
-    """The normalization as printed in the paper (eq. 15), kept to show it is wrong."""
+    """Normalize as printed in the paper (eq. 15), to show that the printed form is wrong."""
     q, b = eta[..., :4], eta[..., 4:]
     qq = np.sum(q * q, -1, keepdims=True)
     return np.concatenate([q / np.sqrt(qq), b - np.sum(b * q, -1, keepdims=True) * q / qq], -1)
