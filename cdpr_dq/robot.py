@@ -1,0 +1,518 @@
+"""
+Cable robot geometry: parameter files, inverse kinematics, Λ (eq. 66), wrenches and Hessians.
+
+A cable robot is a rigid platform held by n >= 6 straight cables. Cable i leaves the frame at
+``a_i`` (world frame, m) and is attached to the platform at ``b_i`` (platform frame, m). For the
+pose η of the platform (a unit dual quaternion, eq. 21, with rotation R and translation t) the
+length of cable i is
+
+    ℓ_i(η) = |t + R b_i − a_i| + offset_i.
+
+Poses are arrays ``(..., 8)`` (w, x, y, z, εw, εx, εy, εz); every function broadcasts over the
+leading axes. Derivatives are Lie derivatives (eq. 51) in the basis (i, j, k, εi, εj, εk) of the
+perturbation θ = ½a + ½εb, where a is a small rotation and b a small translation, both in the
+platform frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import yaml
+
+MIN_CABLES = 6
+COINCIDENT_TOLERANCE = 1e-6  # m: anchors closer than this are treated as one point
+
+
+class RobotConfigError(ValueError):
+    """A robot description is invalid; ``key`` names the offending parameter."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        """Store the key and the problem; the message is ``'<key>: <problem>'``."""
+        self.key = key
+        self.problem = problem
+        super().__init__(f'{key}: {problem}')
+
+
+def rotation_translation(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the rotation matrix R (..., 3, 3) and translation t (..., 3) of unit poses.
+
+    With η = Q + εB (eq. 21): t = 2 B Q̄ and R v = Q v Q̄; Q is assumed to be a unit quaternion.
+    """
+    pose = np.asarray(pose, dtype=float)
+    w, x, y, z = (pose[..., k] for k in range(4))
+    b0, bx, by, bz = (pose[..., k] for k in range(4, 8))
+    rot = np.empty(pose.shape[:-1] + (3, 3))
+    rot[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    rot[..., 0, 1] = 2.0 * (x * y - w * z)
+    rot[..., 0, 2] = 2.0 * (x * z + w * y)
+    rot[..., 1, 0] = 2.0 * (x * y + w * z)
+    rot[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    rot[..., 1, 2] = 2.0 * (y * z - w * x)
+    rot[..., 2, 0] = 2.0 * (x * z - w * y)
+    rot[..., 2, 1] = 2.0 * (y * z + w * x)
+    rot[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    trans = np.empty(pose.shape[:-1] + (3,))
+    # vector part of 2 B Q̄ = 2 (w b − b0 v + v × b)
+    trans[..., 0] = 2.0 * (w * bx - b0 * x + y * bz - z * by)
+    trans[..., 1] = 2.0 * (w * by - b0 * y + z * bx - x * bz)
+    trans[..., 2] = 2.0 * (w * bz - b0 * z + x * by - y * bx)
+    return rot, trans
+
+
+def pose_from_rotation_translation(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """
+    Return the unit pose (..., 8) of rotation matrices (..., 3, 3) and translations (..., 3).
+
+    η = Q + ½ ε t Q (eq. 21); the quaternion is taken with w >= 0.
+    """
+    rot = np.asarray(rot, dtype=float)
+    trans = np.asarray(trans, dtype=float)
+    shape = np.broadcast_shapes(rot.shape[:-2], trans.shape[:-1])
+    rot = np.broadcast_to(rot, shape + (3, 3))
+    trans = np.broadcast_to(trans, shape + (3,))
+    # Shepperd-style: build 4 candidate quaternions and keep the best-conditioned per element.
+    m = rot
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cand = np.stack([
+        np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
+                  m[..., 1, 0] - m[..., 0, 1]], -1),
+        np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr,
+                  m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
+        np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
+                  1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1]], -1),
+        np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
+                  m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr], -1),
+    ], -2)
+    best = np.argmax(np.stack([tr, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1), axis=-1)
+    q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.where(q[..., :1] < 0, -q, q)
+    pose = np.empty(shape + (8,))
+    pose[..., :4] = q
+    # ½ t Q with t pure: (−t·v, w t + t × v) / 2
+    w, v = q[..., 0], q[..., 1:]
+    pose[..., 4] = -0.5 * np.sum(trans * v, axis=-1)
+    pose[..., 5:] = 0.5 * (w[..., None] * trans + np.cross(trans, v))
+    return pose
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Return the cross-product matrices [v]× (..., 3, 3) of vectors (..., 3) (eq. 27)."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Parameter parsing: one table row per key, so that new optional keys are one line each.
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RobotConfigError(key, f'expected a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise RobotConfigError(key, f'non-finite value {value}')
+    return value
+
+
+def _numbers(key: str, value: Any, length: int, what: str) -> np.ndarray:
+    if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+        raise RobotConfigError(key, f'expected a list of {length} numbers ({what}), '
+                                    f'got {value!r}')
+    if len(value) != length:
+        raise RobotConfigError(key, f'expected {length} numbers ({what}), got {len(value)}')
+    out = np.empty(length)
+    for k, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float, np.number)):
+            raise RobotConfigError(key, f'element {k} is not a number: {item!r}')
+        out[k] = float(item)
+        if not math.isfinite(out[k]):
+            raise RobotConfigError(key, f'element {k} is non-finite ({out[k]})')
+    return out
+
+
+def parse_scalar(key: str, value: Any, n: int) -> float:
+    """Parse a finite number."""
+    return _number(key, value)
+
+
+def parse_positive(key: str, value: Any, n: int) -> float:
+    """Parse a finite number > 0."""
+    value = _number(key, value)
+    if value <= 0.0:
+        raise RobotConfigError(key, f'must be > 0, got {value}')
+    return value
+
+
+def parse_vector3(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse 3 finite numbers."""
+    return _numbers(key, value, 3, 'x, y, z')
+
+
+def parse_matrix3(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse 9 finite numbers (row-major) into a 3×3 matrix."""
+    return _numbers(key, value, 9, 'row-major 3x3 matrix').reshape(3, 3)
+
+
+def parse_per_cable(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse n finite numbers, one per cable."""
+    return _numbers(key, value, n, 'one per cable')
+
+
+def parse_points(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse 3n finite numbers into n points (n, 3)."""
+    return _numbers(key, value, 3 * n, 'x, y, z per cable').reshape(n, 3)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Key:
+    """One optional parameter: its dataclass field / file key and its parser."""
+
+    name: str
+    parse: Callable[[str, Any, int], Any]
+
+
+# Optional parameters besides the required anchors, parsed in this order. Dynamics fields are
+# added here and as dataclass fields of CableRobot (default None).
+OPTIONAL_KEYS: tuple[_Key, ...] = (
+    _Key('length_offsets', parse_per_cable),
+    _Key('characteristic_length', parse_positive),
+    _Key('workspace_min', parse_vector3),
+    _Key('workspace_max', parse_vector3),
+)
+# Optional keys holding one value per cable (sliced by CableRobot.subset).
+PER_CABLE_KEYS: tuple[str, ...] = ('length_offsets',)
+
+
+def _cable_names(value: Any) -> tuple[str, ...]:
+    key = 'cable_names'
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+        raise RobotConfigError(key, f'expected a list of names, got {value!r}')
+    names = tuple(value)
+    for k, name in enumerate(names):
+        if not isinstance(name, str) or not name:
+            raise RobotConfigError(key, f'element {k} is not a non-empty string: {name!r}')
+    if len(names) < MIN_CABLES:
+        raise RobotConfigError(key, f'need at least {MIN_CABLES} cables, got {len(names)}')
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            raise RobotConfigError(key, f'duplicate name {name!r}')
+        seen.add(name)
+    return names
+
+
+def _check_coincident(key: str, points: np.ndarray, names: tuple[str, ...]) -> None:
+    dist = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    i, j = np.nonzero(np.triu(dist < COINCIDENT_TOLERANCE, k=1))
+    if i.size:
+        raise RobotConfigError(
+            key, f'cables {names[i[0]]!r} and {names[j[0]]!r} have coincident anchors '
+                 f'(distance {dist[i[0], j[0]]:.3g} m)')
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CableRobot:
+    """
+    Geometry of a cable robot with n >= 6 cables.
+
+    Attributes
+    ----------
+    cable_names : tuple of str
+        Names as in ``sensor_msgs/JointState.name``.
+    frame_anchors : ndarray (n, 3)
+        a_i, where cable i leaves the frame, m, world frame.
+    platform_anchors : ndarray (n, 3)
+        b_i, where cable i is attached, m, platform frame.
+    length_offsets : ndarray (n,)
+        Added to the geometric length |t + R b_i − a_i|, m.
+    characteristic_length : float
+        l of the size ‖A + εB‖ = (|A|² + l⁻²|B|²)^½ (eq. 11), m.
+    workspace_min, workspace_max : ndarray (3,) or None
+        Bounds of the platform position t, m, world frame.
+
+    """
+
+    cable_names: tuple[str, ...]
+    frame_anchors: np.ndarray
+    platform_anchors: np.ndarray
+    length_offsets: np.ndarray | None = None
+    characteristic_length: float = 1.0
+    workspace_min: np.ndarray | None = None
+    workspace_max: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        """Validate every field (raising RobotConfigError) and freeze the arrays."""
+        names = _cable_names(list(self.cable_names))
+        n = len(names)
+        fields = {'cable_names': names}
+        for key in ('frame_anchors', 'platform_anchors'):
+            value = np.asarray(getattr(self, key), dtype=float)
+            fields[key] = parse_points(key, value.ravel().tolist(), n)
+            _check_coincident(key, fields[key], names)
+        for item in OPTIONAL_KEYS:
+            value = getattr(self, item.name)
+            if value is not None:
+                if isinstance(value, np.ndarray):
+                    value = value.tolist() if value.ndim else value.item()
+                fields[item.name] = item.parse(item.name, value, n)
+        if fields.get('length_offsets') is None:
+            fields['length_offsets'] = np.zeros(n)
+        lo, hi = fields.get('workspace_min'), fields.get('workspace_max')
+        if (lo is None) != (hi is None):
+            missing = 'workspace_max' if hi is None else 'workspace_min'
+            raise RobotConfigError(missing, 'workspace_min and workspace_max go together')
+        if lo is not None and not np.all(lo < hi):
+            raise RobotConfigError('workspace_max', f'must exceed workspace_min on every axis '
+                                                    f'(min {lo.tolist()}, max {hi.tolist()})')
+        for key, value in fields.items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, key, value)
+
+    # -- construction ---------------------------------------------------------------------------
+
+    @classmethod
+    def from_parameters(cls, parameters: Mapping[str, Any]) -> 'CableRobot':
+        """
+        Build a robot from a ``ros__parameters`` mapping (unknown keys are ignored).
+
+        Raises
+        ------
+        RobotConfigError
+            Naming the key and the problem: missing key, wrong array length, fewer than 6
+            cables, non-finite value, duplicate names, coincident anchors.
+
+        """
+        if not isinstance(parameters, Mapping):
+            raise RobotConfigError('ros__parameters', f'expected a mapping, got {parameters!r}')
+        for key in ('cable_names', 'frame_anchors', 'platform_anchors'):
+            if key not in parameters:
+                raise RobotConfigError(key, 'missing required parameter')
+        names = _cable_names(parameters['cable_names'])
+        n = len(names)
+        kwargs: dict[str, Any] = {'cable_names': names}
+        for key in ('frame_anchors', 'platform_anchors'):
+            kwargs[key] = parse_points(key, parameters[key], n)
+        for item in OPTIONAL_KEYS:
+            if item.name in parameters and parameters[item.name] is not None:
+                kwargs[item.name] = item.parse(item.name, parameters[item.name], n)
+        return cls(**kwargs)
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike, node_name: str | None = None) -> 'CableRobot':
+        """
+        Load a robot from a ROS 2 parameter file (format in README.md, "Robot geometry files").
+
+        The parameters are taken from the ``/**`` section, or from the section of ``node_name``
+        (with or without its leading ``/``) when given and present; a file with a single section
+        is used whatever its name.
+        """
+        path = os.fspath(path)
+        try:
+            with open(path, encoding='utf-8') as stream:
+                document = yaml.safe_load(stream)
+        except OSError as error:
+            raise RobotConfigError(path, f'cannot read file: {error.strerror}') from None
+        except yaml.YAMLError as error:
+            raise RobotConfigError(path, f'invalid YAML: {error}') from None
+        if not isinstance(document, Mapping) or not document:
+            raise RobotConfigError(path, 'expected a mapping of node names to parameters')
+        section = _select_section(path, document, node_name)
+        params = document[section]
+        if not isinstance(params, Mapping) or 'ros__parameters' not in params:
+            raise RobotConfigError(f'{section}.ros__parameters', 'missing')
+        return cls.from_parameters(params['ros__parameters'])
+
+    def to_parameters(self) -> dict[str, Any]:
+        """Return the ``ros__parameters`` mapping that :meth:`from_parameters` reads back."""
+        out: dict[str, Any] = {
+            'cable_names': list(self.cable_names),
+            'frame_anchors': self.frame_anchors.ravel().tolist(),
+            'platform_anchors': self.platform_anchors.ravel().tolist(),
+        }
+        for item in OPTIONAL_KEYS:
+            value = getattr(self, item.name)
+            if value is not None:
+                out[item.name] = value.ravel().tolist() if isinstance(value, np.ndarray) \
+                    else value
+        return out
+
+    @property
+    def n(self) -> int:
+        """Return the number of cables."""
+        return len(self.cable_names)
+
+    def subset(self, mask: np.ndarray) -> 'CableRobot':
+        """Return the robot made of the cables where ``mask`` (n,) is true (at least 6)."""
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (self.n,):
+            raise RobotConfigError('mask', f'expected {self.n} booleans, got shape {mask.shape}')
+        fields: dict[str, Any] = {
+            'cable_names': tuple(name for name, keep in zip(self.cable_names, mask) if keep)}
+        for key in ('frame_anchors', 'platform_anchors') + PER_CABLE_KEYS:
+            value = getattr(self, key)
+            if isinstance(value, np.ndarray) and value.shape[:1] == (self.n,):
+                fields[key] = value[mask]
+        return dataclasses.replace(self, **fields)
+
+    def in_workspace(self, pose: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Return whether the position of each pose (..., 8) is within the bounds (±margin, m)."""
+        _, trans = rotation_translation(pose)
+        if self.workspace_min is None:
+            return np.ones(trans.shape[:-1], dtype=bool)
+        return np.all((trans >= self.workspace_min - margin)
+                      & (trans <= self.workspace_max + margin), axis=-1)
+
+    # -- kinematics -----------------------------------------------------------------------------
+
+    def _chords(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return R, d_i = t + R b_i − a_i (..., n, 3) and |d_i| (..., n)."""
+        rot, trans = rotation_translation(pose)
+        chord = (np.einsum('...ij,nj->...ni', rot, self.platform_anchors)
+                 + trans[..., None, :] - self.frame_anchors)
+        return rot, chord, np.linalg.norm(chord, axis=-1)
+
+    def lengths(self, pose: np.ndarray) -> np.ndarray:
+        """Return the cable lengths ℓ_i = |t + R b_i − a_i| + offset_i (..., n), m."""
+        _, _, geometric = self._chords(pose)
+        return geometric + self.length_offsets
+
+    def unit_vectors(self, pose: np.ndarray) -> np.ndarray:
+        """
+        Return unit vectors (..., n, 3), world frame, from each attachment point to its anchor.
+
+        This is the direction in which a cable under tension pulls the platform.
+        """
+        _, chord, geometric = self._chords(pose)
+        return -chord / geometric[..., None]
+
+    def _body_directions(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return ũ_i = Rᵀ d_i / |d_i| (..., n, 3), platform frame, and |d_i| (..., n)."""
+        rot, chord, geometric = self._chords(pose)
+        direction = np.einsum('...ni,...ij->...nj', chord / geometric[..., None], rot)
+        return direction, geometric
+
+    def jacobian(self, pose: np.ndarray) -> np.ndarray:
+        """
+        Return Λ (..., n, 6) of eq. 66, Λθ = L_θ ℓ, so that ℓ̇ = Λφ (eq. 67).
+
+        For θ = ½a + ½εb the length changes by ũ_i·(a × b_i + b) with ũ_i = Rᵀ(t + R b_i − a_i)
+        / |t + R b_i − a_i|; in the components (θ_1..θ_6) = (a/2, b/2) (eq. 57-58) row i is
+        Λ_i = 2 (b_i × ũ_i, ũ_i), platform frame.
+        """
+        direction, _ = self._body_directions(pose)
+        out = np.empty(direction.shape[:-1] + (6,))
+        out[..., :3] = 2.0 * np.cross(self.platform_anchors, direction)
+        out[..., 3:] = 2.0 * direction
+        return out
+
+    def length_hessians(self, pose: np.ndarray) -> np.ndarray:
+        """
+        Return ½(L_j L_k ℓ_i + L_k L_j ℓ_i) (..., n, 6, 6), eq. 75 for each cable length.
+
+        Along η exp(sθ) the attachment point moves by R(s c + ½ s² a × c), c = a × b_i + b, so
+        d²ℓ_i/ds² = (|c|² − (ũ_i·c)²)/|d_i| + ũ_i·(a × c). With c = J_i (a, b),
+        J_i = [−[b_i]×, I], and (a, b) = 2θ this is θᵀ 4 M_i θ with
+        M_i = J_iᵀ (I − ũ_i ũ_iᵀ) J_i / |d_i| + S_i(ũ_i), where S_i holds the a·a block
+        ½(ũ b_iᵀ + b_i ũᵀ) − (ũ·b_i) I and the a·b blocks ∓½[ũ]×.
+        """
+        direction, geometric = self._body_directions(pose)
+        n = self.n
+        jac = np.zeros((n, 3, 6))
+        jac[:, :, :3] = -_skew(self.platform_anchors)
+        jac[:, :, 3:] = np.eye(3)
+        proj = np.eye(3) - direction[..., :, None] * direction[..., None, :]
+        curvature = np.einsum('nij,...nik,nkl->...njl', jac, proj, jac) / geometric[..., None,
+                                                                                    None]
+        outer = direction[..., :, None] * self.platform_anchors[:, None, :]
+        along = np.sum(direction * self.platform_anchors, axis=-1)
+        turn = np.zeros(curvature.shape)
+        turn[..., :3, :3] = 0.5 * (outer + np.swapaxes(outer, -1, -2)) \
+            - along[..., None, None] * np.eye(3)
+        turn[..., :3, 3:] = -0.5 * _skew(direction)
+        turn[..., 3:, :3] = 0.5 * _skew(direction)
+        return 4.0 * (curvature + turn)
+
+    def loss(self, pose: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        """Return b(η) = ½|L(η) − ℓ|² (eq. 77), m²."""
+        residual = self.lengths(pose) - np.asarray(measured, dtype=float)
+        return 0.5 * np.sum(residual * residual, axis=-1)
+
+    def loss_gradient(self, pose: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        """Return δ = (L_i b) = Λᵀ(L(η) − ℓ) (..., 6) (eq. 80)."""
+        residual = self.lengths(pose) - np.asarray(measured, dtype=float)
+        return np.einsum('...ni,...n->...i', self.jacobian(pose), residual)
+
+    def loss_hessian(self, pose: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        """
+        Return H = ½(L_i L_j b + L_j L_i b) (..., 6, 6) of eq. 81.
+
+        H = Σ_i Λ_iᵀ Λ_i + r_i ½(L L ℓ_i + (L L ℓ_i)ᵀ), r = L(η) − ℓ.
+        """
+        residual = self.lengths(pose) - np.asarray(measured, dtype=float)
+        lam = self.jacobian(pose)
+        return (np.einsum('...ni,...nj->...ij', lam, lam)
+                + np.einsum('...n,...nij->...ij', residual, self.length_hessians(pose)))
+
+    # -- statics --------------------------------------------------------------------------------
+
+    def wrench(self, pose: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+        """
+        Return the wrench τ = 2q + 2εp (..., 6) (eq. 33) that the cable tensions exert.
+
+        τ = Λᵀ f (eq. 68-69) with the actuator forces f of eq. 64-65 (work rate f·ℓ̇). A cable
+        under tension t_i >= 0 (N) opposes its own lengthening, so f = −t and τ = −Λᵀ t:
+        the force p = Σ t_i Rᵀu_i and torque q = Σ b_i × t_i Rᵀu_i (platform frame, about the
+        platform origin), u_i the unit vectors of :meth:`unit_vectors`.
+        """
+        tensions = np.asarray(tensions, dtype=float)
+        return -np.einsum('...ni,...n->...i', self.jacobian(pose), tensions)
+
+    def force_torque(self, pose: np.ndarray, tensions: np.ndarray,
+                     frame: str = 'platform') -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return force (..., 3) (N) and torque (..., 3) (N·m, about the platform origin).
+
+        ``frame='platform'`` gives them in the platform frame (p, q of eq. 33);
+        ``frame='world'`` rotates them into the world frame (R p, R q).
+        """
+        tau = self.wrench(pose, tensions)
+        torque, force = 0.5 * tau[..., :3], 0.5 * tau[..., 3:]
+        if frame == 'platform':
+            return force, torque
+        if frame != 'world':
+            raise ValueError(f"frame must be 'platform' or 'world', got {frame!r}")
+        rot, _ = rotation_translation(pose)
+        return (np.einsum('...ij,...j->...i', rot, force),
+                np.einsum('...ij,...j->...i', rot, torque))
+
+
+def _select_section(path: str, document: Mapping[str, Any], node_name: str | None) -> str:
+    """Return the top-level key of a parameter file that holds this node's parameters."""
+    if node_name is not None:
+        bare = node_name.lstrip('/')
+        for key in document:
+            if isinstance(key, str) and key.lstrip('/') == bare:
+                return key
+    if '/**' in document:
+        return '/**'
+    if len(document) == 1:
+        return next(iter(document))
+    wanted = f'{node_name!r} or ' if node_name else ''
+    raise RobotConfigError(path, f'no section {wanted}"/**" among {sorted(map(str, document))}')
