@@ -1,4 +1,5 @@
-"""Locate the package's data files (``config/*.yaml``) from a checkout or an installed package.
+"""
+Locate the package's data files (``config/*.yaml``) from a checkout or an installed package.
 
 numpy- and rclpy-free, so the command line and the nodes can both use it.  Two layouts exist:
 
@@ -20,12 +21,14 @@ CONFIG = 'config'
 
 
 def source_config_dir() -> Path:
-    """Return ``config/`` of the checkout this module was imported from.
+    """
+    Return ``config/`` of the checkout this module was imported from.
 
     Raises
     ------
     FileNotFoundError
         When this module does not run from a checkout (no ``package.xml`` beside the package).
+
     """
     root = Path(__file__).resolve().parent.parent
     if not (root / 'package.xml').is_file():
@@ -34,13 +37,15 @@ def source_config_dir() -> Path:
 
 
 def share_config_dir() -> Path:
-    """Return ``share/cdpr_dq/config`` of the installed package that ament_index finds.
+    """
+    Return ``share/cdpr_dq/config`` of the installed package that ament_index finds.
 
     Raises
     ------
     FileNotFoundError
         When ament_index_python is missing, ``AMENT_PREFIX_PATH`` is unset, or it names no
         prefix holding ``cdpr_dq``.
+
     """
     try:
         from ament_index_python.packages import get_package_share_directory
@@ -66,7 +71,8 @@ def config_dirs() -> List[Path]:
 
 
 def config_path(name: str) -> Path:
-    """Return the path of the shipped config file ``name``, e.g. ``'cogiro.yaml'``.
+    """
+    Return the path of the shipped config file ``name``, e.g. ``'cogiro.yaml'``.
 
     Parameters
     ----------
@@ -79,6 +85,7 @@ def config_path(name: str) -> Path:
         When ``name`` is empty, absolute or leaves ``config/`` (``..``).
     FileNotFoundError
         When no config directory holds ``name``; the message lists the directories searched.
+
     """
     relative = PurePosixPath(name)
     if not name or relative.is_absolute() or '..' in relative.parts or os.path.isabs(name):

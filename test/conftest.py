@@ -1,4 +1,5 @@
-"""Shared pytest fixtures and per-session ROS 2 isolation for the cdpr_dq test suite.
+"""
+Shared pytest fixtures and per-session ROS 2 isolation for the cdpr_dq test suite.
 
 Importing this file (pytest does so before any test module) gives this test session its own DDS
 domain, derived from the process id, and keeps discovery on the loopback interface, so that
@@ -52,7 +53,8 @@ def ros_domain_id() -> int:
 
 @pytest.fixture
 def subprocess_env(repo_root: Path) -> dict:
-    """Return an environment for child processes (nodes, ``cdpr-dq``) of this test session.
+    """
+    Return an environment for child processes (nodes, ``cdpr-dq``) of this test session.
 
     It carries this session's ROS domain and puts the checkout first on ``PYTHONPATH`` so that
     children import the code under test even when the package is not installed.

@@ -1,4 +1,5 @@
-"""Print benchmark results: an aligned table for people, JSON for machines.
+"""
+Print benchmark results: an aligned table for people, JSON for machines.
 
 A result is a mapping whose values are scalars or lists of scalars (one ``name  value`` line
 each), mappings (a titled section), lists of mappings (a table whose columns are the union of

@@ -1,4 +1,5 @@
-"""The ``cdpr-dq`` command: one argparse subcommand per module named in :data:`SUBCOMMANDS`.
+"""
+The ``cdpr-dq`` command: one argparse subcommand per module named in :data:`SUBCOMMANDS`.
 
 Each module ``cdpr_dq.cli.<name>`` defines ``register(subparsers)``, which adds its parser and
 sets ``func=<callable(args) -> int>`` with ``set_defaults``.  Subcommand modules import their
@@ -40,7 +41,8 @@ def _fail(reason: object, code: int) -> int:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run ``cdpr-dq`` with ``argv`` (default: the process arguments) and return the exit code.
+    """
+    Run ``cdpr-dq`` with ``argv`` (default: the process arguments) and return the exit code.
 
     Exit codes: 0 success, 1 an unexpected OS or value error (one line; set ``CDPR_DQ_DEBUG=1``
     for the traceback), 2 a usage error or :class:`CliError`, 130 interrupted by Ctrl-C.

@@ -1,4 +1,5 @@
-"""``cdpr-dq bench <topic> [--json]``: run one benchmark topic, or ``all`` of them.
+"""
+``cdpr-dq bench <topic> [--json]``: run one benchmark topic, or ``all`` of them.
 
 Each topic is a module ``cdpr_dq.bench.<topic>`` named in :data:`TOPICS` that defines
 ``add_arguments(parser) -> None`` (options with defaults only, so that ``all`` can run it) and
@@ -37,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``bench`` subcommand and one sub-subcommand per topic plus ``all``."""
     parser = subparsers.add_parser(
         'bench', help='measure performance (medians, ratios against in-process baselines)',
-        description=__doc__.splitlines()[0])
+        description=__doc__.strip().splitlines()[0])
     topics = parser.add_subparsers(dest='topic', metavar='TOPIC', required=True)
     topic_parsers = {}
     for name in TOPICS:
