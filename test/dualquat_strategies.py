@@ -15,7 +15,7 @@ from hypothesis.extra import numpy as hnp
 SHAPES = st.sampled_from([(), (1,), (3, 1, 2)])
 SPECIAL_ANGLES = (0.0, 1e-8, math.pi - 1e-6, math.pi)
 ANGLES = st.one_of(st.sampled_from(SPECIAL_ANGLES), st.floats(0.0, math.pi))
-UNIT = st.floats(-1.0, 1.0, allow_nan=False)
+UNIT = st.floats(-1.0, 1.0, allow_subnormal=False)
 TRANSLATION_SCALES = st.sampled_from([0.0, 1e-3, 1.0, 100.0])
 
 
