@@ -1,4 +1,5 @@
-"""Reading and writing rosbag2 bags without rosbag2: JointState in bulk, outputs as MCAP.
+"""
+Reading and writing rosbag2 bags without rosbag2: JointState in bulk, outputs as MCAP.
 
 Input bags are rosbag2 directories (``metadata.yaml`` plus MCAP or SQLite3 storage) or bare
 ``.mcap`` files, opened with ``rosbags``.  JointState messages are decoded in bulk: messages
@@ -82,7 +83,8 @@ def _describe(error: BaseException) -> str:
 
 @contextmanager
 def open_reader(path: os.PathLike | str) -> Iterator:
-    """Open a rosbag2 directory or bare ``.mcap``/``.db3`` file with ``rosbags``.
+    """
+    Open a rosbag2 directory or bare ``.mcap``/``.db3`` file with ``rosbags``.
 
     Parameters
     ----------
@@ -98,6 +100,7 @@ def open_reader(path: os.PathLike | str) -> Iterator:
     ------
     BagError
         Missing path, not a bag, or storage that cannot be opened (truncated or corrupt).
+
     """
     from rosbags.rosbag2 import Reader
     path = Path(path)
@@ -117,13 +120,15 @@ def open_reader(path: os.PathLike | str) -> Iterator:
 
 
 def topic_connections(reader, path: Path, topic: str, msgtype: str) -> list:
-    """Return the reader's connections on ``topic``, checking it exists, has ``msgtype`` and data.
+    """
+    Return the reader's connections on ``topic``, checking it exists, has ``msgtype`` and data.
 
     Raises
     ------
     BagError
         Topic not in the bag (the message lists the topics it has), wrong message type on it,
         or no messages on it.
+
     """
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
@@ -139,13 +144,15 @@ def topic_connections(reader, path: Path, topic: str, msgtype: str) -> list:
 
 def read_raw(path: os.PathLike | str, topic: str,
              msgtype: str = JOINT_STATE) -> Tuple[List[bytes], np.ndarray, object]:
-    """Return the serialized messages on ``topic``, their log times (ns) and their connection.
+    """
+    Return the serialized messages on ``topic``, their log times (ns) and their connection.
 
     Raises
     ------
     BagError
         For every problem listed in :func:`open_reader` and :func:`topic_connections`, for
         storage that fails while being read, and for a topic without messages.
+
     """
     path = Path(path)
     with open_reader(path) as reader:
@@ -170,7 +177,8 @@ def read_raw(path: os.PathLike | str, topic: str,
 
 @dataclass
 class JointStates:
-    """JointState messages of one topic as arrays, one row per message in log-time order.
+    """
+    JointState messages of one topic as arrays, one row per message in log-time order.
 
     Attributes
     ----------
@@ -190,6 +198,7 @@ class JointStates:
         Header frame id of each message.
     raw : list of bytes
         The serialized messages, for copying them to an output bag.
+
     """
 
     names: Tuple[Tuple[str, ...], ...]
@@ -234,7 +243,8 @@ def _align(offset: int, size: int) -> int:
 
 
 def _parse_layout(raw: bytes) -> _JointStateLayout:
-    """Walk one little-endian CDR JointState and record its layout.
+    """
+    Walk one little-endian CDR JointState and record its layout.
 
     Raises ValueError (or struct.error) for bytes that are not such a message.
     """
@@ -314,7 +324,8 @@ def _deserialize_one(raw: bytes, index: int, path: Path, topic: str):
 def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
                         path: os.PathLike | str = '<bag>',
                         topic: str = '/cable_states') -> JointStates:
-    """Decode serialized ``sensor_msgs/msg/JointState`` messages in bulk.
+    """
+    Decode serialized ``sensor_msgs/msg/JointState`` messages in bulk.
 
     Messages are grouped by serialized length; each group whose bytes outside the stamp, the
     frame id characters and the float arrays are identical to its first message's is read
@@ -324,6 +335,7 @@ def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
     ------
     BagError
         For a message that is not a valid CDR JointState.
+
     """
     path = Path(path)
     count = len(raws)
@@ -386,13 +398,15 @@ def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
 
 
 def read_joint_states(path: os.PathLike | str, topic: str = '/cable_states') -> JointStates:
-    """Read and decode every ``sensor_msgs/msg/JointState`` on ``topic`` of a bag.
+    """
+    Read and decode every ``sensor_msgs/msg/JointState`` on ``topic`` of a bag.
 
     Raises
     ------
     BagError
         Missing path, not a bag, topic missing or of another type, truncated or corrupt
         storage or message, empty topic.
+
     """
     raws, times, _ = read_raw(path, topic, JOINT_STATE)
     return decode_joint_states(raws, times, path, topic)
@@ -400,12 +414,14 @@ def read_joint_states(path: os.PathLike | str, topic: str = '/cable_states') -> 
 
 def check_cable_names(states: JointStates, cable_names: Sequence[str],
                       path: os.PathLike | str = '<bag>') -> None:
-    """Check that every message names exactly the robot's cables (in any order).
+    """
+    Check that every message names exactly the robot's cables (in any order).
 
     Raises
     ------
     BagError
         Naming the cables the bag lacks and the ones the robot does not know.
+
     """
     expected = set(cable_names)
     for names in states.names:
@@ -426,7 +442,8 @@ def check_cable_names(states: JointStates, cable_names: Sequence[str],
 
 @dataclass(frozen=True)
 class FixedLayout:
-    """A message made of a header stamp, constant strings and float64 values.
+    """
+    A message made of a header stamp, constant strings and float64 values.
 
     Stamped poses, twists and wrenches and odometry all have this shape when their frame ids
     are constant, so whole batches of them serialize as one ``uint8`` matrix.
@@ -438,7 +455,7 @@ class FixedLayout:
 
     @property
     def size(self) -> int:
-        """Serialized size, bytes."""
+        """Return the serialized size, bytes."""
         return self.template.size
 
 
@@ -456,14 +473,18 @@ def fixed_layout(strings: Sequence[str], value_count: int) -> FixedLayout:
 
 
 def serialize_fixed(layout: FixedLayout, stamps: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Serialize ``len(stamps)`` messages of ``layout`` into an ``(N, size)`` uint8 matrix.
+    """
+    Serialize ``len(stamps)`` messages of ``layout`` into an ``(N, size)`` uint8 matrix.
 
     Parameters
     ----------
+    layout : FixedLayout
+        From :func:`fixed_layout`.
     stamps : ndarray (N,) int
         Header stamps, ns since the epoch (non-negative).
     values : ndarray (N, value_count) float
         The float64 fields in message order.
+
     """
     stamps = np.asarray(stamps, dtype=np.int64)
     values = np.asarray(values, dtype='<f8').reshape(len(stamps), layout.value_count)
@@ -510,7 +531,8 @@ def _record(opcode: int, body: bytes) -> bytes:
 
 @dataclass
 class Block:
-    """Messages of one channel for :meth:`BagWriter.write_blocks`.
+    """
+    Messages of one channel for :meth:`BagWriter.write_blocks`.
 
     ``rows`` (M,) orders messages across blocks (equal rows keep block order); ``log_times``
     (M,) ns; ``data`` is either an ``(M, size)`` uint8 matrix or a sequence of ``bytes``.
@@ -523,7 +545,8 @@ class Block:
 
 
 class BagWriter:
-    """Write a rosbag2 bag directory with one MCAP file, atomically.
+    """
+    Write a rosbag2 bag directory with one MCAP file, atomically.
 
     Use as a context manager: the bag is built in a hidden temporary directory beside ``path``
     and moved to ``path`` when the ``with`` block ends without an exception; on an exception
@@ -533,6 +556,7 @@ class BagWriter:
     ------
     BagError
         ``path`` exists and ``overwrite`` is false, or it exists and is not a bag or a file.
+
     """
 
     def __init__(self, path: os.PathLike | str, overwrite: bool = False,
@@ -581,7 +605,8 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str, msgdef: Optional[str] = None,
                   encoding: str = 'ros2msg') -> int:
-        """Register a topic; return its channel id.
+        """
+        Register a topic; return its channel id.
 
         The message definition comes from the Jazzy typestore unless ``msgdef`` is given
         (e.g. the one stored in an input bag).
@@ -803,12 +828,14 @@ def _scatter(buffer: np.ndarray, dest: np.ndarray, records) -> None:
 
 
 def check_output_path(path: Path, overwrite: bool) -> None:
-    """Refuse an existing output unless ``overwrite``, and refuse to replace a non-bag directory.
+    """
+    Refuse an existing output unless ``overwrite``, and refuse to replace a non-bag directory.
 
     Raises
     ------
     BagError
         Naming the path and why it cannot be written.
+
     """
     if not path.parent.is_dir():
         raise BagError(f'{path}: parent directory {path.parent} does not exist')
@@ -832,3 +859,43 @@ def _replace(source: Path, target: Path) -> None:
             trash.unlink()
     else:
         os.replace(source, target)
+
+
+def serialize_joint_states(names: Sequence[str], stamps: np.ndarray, positions: np.ndarray,
+                           velocities: Optional[np.ndarray] = None,
+                           efforts: Optional[np.ndarray] = None,
+                           frame_id: str = '') -> np.ndarray:
+    """
+    Serialize JointState messages sharing ``names`` into an ``(N, size)`` uint8 matrix.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The ``name`` field of every message.
+    stamps : ndarray (N,) int
+        Header stamps, ns.
+    positions, velocities, efforts : ndarray (N, n) float or None
+        The arrays; None for an empty ``velocity`` or ``effort``.
+    frame_id : str
+        Header frame id of every message.
+
+    """
+    stamps = np.asarray(stamps, dtype=np.int64)
+    arrays = [np.asarray(a, dtype='<f8').reshape(len(stamps), -1) if a is not None
+              else np.zeros((len(stamps), 0)) for a in (positions, velocities, efforts)]
+    store = _typestore()
+    msgtypes = store.types
+    template = msgtypes[JOINT_STATE](
+        header=msgtypes['std_msgs/msg/Header'](
+            stamp=msgtypes['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=frame_id),
+        name=list(names), position=np.zeros(arrays[0].shape[1]),
+        velocity=np.zeros(arrays[1].shape[1]), effort=np.zeros(arrays[2].shape[1]))
+    raw = bytes(store.serialize_cdr(template, JOINT_STATE))
+    layout = _parse_layout(raw)
+    out = np.tile(np.frombuffer(raw, dtype=np.uint8), (len(stamps), 1))
+    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
+    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
+    for (offset, count), values in zip(layout.arrays, arrays):
+        if count:
+            out[:, offset:offset + 8 * count] = np.ascontiguousarray(values).view(np.uint8)
+    return out

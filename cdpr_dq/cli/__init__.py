@@ -17,6 +17,8 @@ from cdpr_dq.cli.errors import CliError
 
 SUBCOMMANDS = (
     'bench',
+    'simulate',
+    'replay',
 )
 
 PROG = 'cdpr-dq'

@@ -1,0 +1,121 @@
+"""
+``cdpr-dq simulate``: a synthetic bag of cable states along a trajectory, with the truth.
+
+Writes a rosbag2 bag (MCAP) with ``/cable_states`` (sensor_msgs/JointState: the robot's cable
+names, lengths with ``--noise`` m of Gaussian noise, length rates with ``--velocity-noise``
+m/s) and the ground truth ``/true_pose`` (geometry_msgs/PoseStamped, world frame) and
+``/true_twist`` (geometry_msgs/TwistStamped, platform frame), all stamped alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Sequence
+
+CABLE_STATES = '/cable_states'
+TRUE_POSE = '/true_pose'
+TRUE_TWIST = '/true_twist'
+PLATFORM_FRAME = 'platform'
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``simulate`` subcommand."""
+    parser = subparsers.add_parser(
+        'simulate', help='write a synthetic cable-state bag along a trajectory, with the truth',
+        description=__doc__.split('\n\n')[0].split(': ', 1)[1])
+    parser.add_argument('--params', required=True, metavar='ROBOT.yaml',
+                        help='robot parameter file')
+    parser.add_argument('--waypoints', required=True, metavar='FILE',
+                        help='waypoint file (YAML)')
+    parser.add_argument('--output', required=True, metavar='BAG', help='output bag directory')
+    parser.add_argument('--rate', type=float, default=200.0, metavar='HZ',
+                        help='sample rate (default: %(default)s Hz)')
+    parser.add_argument('--noise', type=float, default=0.0005, metavar='M',
+                        help='standard deviation of the length noise (default: %(default)s m)')
+    parser.add_argument('--velocity-noise', type=float, default=0.001, metavar='M/S',
+                        help='standard deviation of the length-rate noise '
+                             '(default: %(default)s m/s)')
+    parser.add_argument('--seed', type=int, default=0, help='noise seed (default: %(default)s)')
+    parser.add_argument('--mode', default='separate',
+                        choices=('separate', 'dual_quaternion', 'screw'),
+                        help='interpolation between waypoints (default: %(default)s)')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
+    parser.set_defaults(func=run)
+
+
+def load_inputs(params: str, waypoints: str, mode: str = 'separate'):
+    """Return (robot, trajectory) from a parameter and a waypoint file, or raise CliError."""
+    from cdpr_dq.cli.errors import CliError
+    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.trajectory import Trajectory
+    from cdpr_dq.waypoints import load
+    if not Path(params).is_file():
+        raise CliError(f'{params}: no such robot parameter file')
+    if not Path(waypoints).is_file():
+        raise CliError(f'{waypoints}: no such waypoint file')
+    try:
+        robot = CableRobot.from_yaml(params)
+    except (ValueError, OSError) as error:
+        raise CliError(f'{params}: {error}') from None
+    try:
+        trajectory = Trajectory(load(waypoints), mode=mode)
+    except (ValueError, OSError) as error:
+        raise CliError(str(error)) from None
+    return robot, trajectory
+
+
+def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: str = 'world',
+              overwrite: bool = False, with_velocities: bool = True) -> int:
+    """Write simulated measurements and their truth to a bag; return the message count."""
+    import numpy as np
+
+    from cdpr_dq import bag, dualquat as dq
+    stamps = measurements.stamps_ns
+    rows = np.arange(len(stamps))
+    quaternion, position = dq.to_quaternion_translation(measurements.poses)
+    pose_values = np.hstack([position, quaternion[:, 1:], quaternion[:, :1]])
+    angular, linear = dq.velocities_from_twist(measurements.twists)
+    with bag.BagWriter(path, overwrite=overwrite) as writer:
+        blocks = []
+        for topic, msgtype, data in (
+                (CABLE_STATES, bag.JOINT_STATE, bag.serialize_joint_states(
+                    cable_names, stamps, measurements.lengths,
+                    measurements.velocities if with_velocities else None)),
+                (TRUE_POSE, bag.POSE_STAMPED, bag.serialize_fixed(
+                    bag.fixed_layout([frame_id], 7), stamps, pose_values)),
+                (TRUE_TWIST, bag.TWIST_STAMPED, bag.serialize_fixed(
+                    bag.fixed_layout([PLATFORM_FRAME], 6), stamps, np.hstack([linear, angular])))):
+            blocks.append(bag.Block(writer.add_topic(topic, msgtype), rows, stamps, data))
+        writer.write_blocks(blocks)
+    return 3 * len(stamps)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate and write the bag; print one summary line."""
+    from cdpr_dq.bag import BagError, check_output_path
+    from cdpr_dq.cli.errors import CliError
+    from cdpr_dq.simulation import simulate_trajectory
+    for key in ('rate', 'noise', 'velocity_noise'):
+        value = getattr(args, key)
+        if not math.isfinite(value) or value < 0 or (key == 'rate' and value == 0):
+            raise CliError(f'--{key.replace("_", "-")}: must be a finite number '
+                           f'{"> 0" if key == "rate" else ">= 0"}, got {value}')
+    output = Path(args.output)
+    try:
+        check_output_path(output, args.overwrite)
+    except BagError as error:
+        raise CliError(str(error)) from None
+    robot, trajectory = load_inputs(args.params, args.waypoints, args.mode)
+    measurements = simulate_trajectory(robot, trajectory, args.rate, args.noise,
+                                       args.velocity_noise, args.seed)
+    try:
+        count = write_bag(output, robot.cable_names, measurements,
+                          trajectory.waypoints.frame_id, args.overwrite)
+    except BagError as error:
+        raise CliError(str(error)) from None
+    print(f'simulate: wrote {output}: {len(measurements.stamps_ns)} samples at {args.rate:g} Hz '
+          f'over {trajectory.duration:g} s ({count} messages on {CABLE_STATES}, {TRUE_POSE}, '
+          f'{TRUE_TWIST})')
+    return 0

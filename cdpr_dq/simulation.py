@@ -1,0 +1,199 @@
+"""
+A simulated cable robot: ground-truth platform motion and the cable measurements it gives.
+
+Two uses share this module: :func:`simulate_trajectory` samples a whole trajectory at once
+(``cdpr-dq simulate`` writes it to a bag), and :class:`SimulatedRobot` steps a platform that
+follows pose setpoints in real time (``sim_node``).  Measurements are what a robot's drives
+report in a sensor_msgs/JointState: cable lengths ℓ = L(η) (the inverse kinematics of
+:meth:`cdpr_dq.robot.CableRobot.lengths`) and length rates ℓ̇ = Λφ (eq. 66-67), each with
+independent Gaussian noise.  numpy only.
+
+The platform's motion comes from a *motion model*: :class:`KinematicFollower` (the default)
+moves the pose towards the setpoint with a first-order lag, ignoring forces.  A model is any
+object with ``step(pose, setpoint, dt) -> (pose, twist)``, so a model that integrates the
+platform dynamics can be passed to :class:`SimulatedRobot` without changing the rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+from cdpr_dq import dualquat as dq
+from cdpr_dq.robot import CableRobot
+from cdpr_dq.trajectory import Trajectory, cable_setpoints
+
+NS = 1_000_000_000
+DEFAULT_START_NS = 1_700_000_000 * NS
+"""Stamp of the first simulated sample unless told otherwise (fixed, so bags reproduce)."""
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """
+    Simulated samples, one row per sample time.
+
+    Attributes
+    ----------
+    stamps_ns : ndarray (N,) int64
+        Sample stamps, ns.
+    poses : ndarray (N, 8)
+        True platform poses (unit dual quaternions, platform to world).
+    twists : ndarray (N, 6)
+        True body twists φ = ½w + ½εv (eq. 32), platform frame.
+    lengths : ndarray (N, n)
+        Measured cable lengths, m (true lengths plus noise).
+    velocities : ndarray (N, n)
+        Measured length rates, m/s (true rates plus noise).
+
+    """
+
+    stamps_ns: np.ndarray
+    poses: np.ndarray
+    twists: np.ndarray
+    lengths: np.ndarray
+    velocities: np.ndarray
+
+
+def sample_times(trajectory: Trajectory, rate_hz: float) -> np.ndarray:
+    """
+    Return the times t_0, t_0 + 1/rate, ... up to t_n of a trajectory, s.
+
+    Raises
+    ------
+    ValueError
+        A rate that is not a finite number > 0.
+
+    """
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f'rate: must be a finite number > 0 Hz, got {rate_hz!r}')
+    count = int(math.floor(trajectory.duration * rate_hz + 1e-9)) + 1
+    return trajectory.start + np.arange(count) / rate_hz
+
+
+def noisy(values: np.ndarray, stddev: float, rng: np.random.Generator) -> np.ndarray:
+    """Return ``values`` plus independent Gaussian noise of standard deviation ``stddev``."""
+    if stddev == 0:
+        return np.array(values, dtype=float)
+    return values + rng.normal(0.0, stddev, np.shape(values))
+
+
+def _check_stddev(key: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f'{key}: must be a finite number >= 0, got {value!r}')
+
+
+def simulate_trajectory(robot: CableRobot, trajectory: Trajectory, rate_hz: float,
+                        length_noise: float = 0.0, velocity_noise: float = 0.0,
+                        seed: Optional[int] = None,
+                        start_ns: int = DEFAULT_START_NS) -> Measurements:
+    """
+    Sample a trajectory at ``rate_hz`` and return the true motion and noisy measurements.
+
+    Parameters
+    ----------
+    robot : CableRobot
+        The robot whose cables are measured.
+    trajectory : Trajectory
+        The platform motion.
+    rate_hz : float
+        Sample rate, Hz.
+    length_noise, velocity_noise : float
+        Standard deviations of the length (m) and length-rate (m/s) noise, >= 0.
+    seed : int, optional
+        Seed of the noise generator (None: fresh entropy).
+    start_ns : int
+        Stamp of the sample at t_0, ns.
+
+    """
+    _check_stddev('noise', length_noise)
+    _check_stddev('velocity_noise', velocity_noise)
+    times = sample_times(trajectory, rate_hz)
+    sample = trajectory.sample(times)
+    lengths, rates = cable_setpoints(robot, sample)
+    rng = np.random.default_rng(seed)
+    stamps = start_ns + np.round((times - trajectory.start) * NS).astype(np.int64)
+    return Measurements(stamps, sample.pose, sample.twist, noisy(lengths, length_noise, rng),
+                        noisy(rates, velocity_noise, rng))
+
+
+class KinematicFollower:
+    """
+    Move the pose towards the setpoint with a first-order lag of ``time_constant`` s.
+
+    Over a step Δt the pose moves the fraction k = 1 − exp(−Δt/τ) of the way along the screw
+    from the pose to the setpoint: η ← η (η̄ η_sp)^k (eq. 93 with u = k); τ = 0 jumps to the
+    setpoint.  The twist is the constant body twist of that step, φ = k log(η̄ η_sp) / Δt.
+    """
+
+    def __init__(self, time_constant: float = 0.0) -> None:
+        """Store τ (s, >= 0)."""
+        _check_stddev('time_constant', time_constant)
+        self.time_constant = float(time_constant)
+
+    def step(self, pose: np.ndarray, setpoint: np.ndarray,
+             dt: float) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (pose after ``dt`` s, body twist over the step)."""
+        fraction = 1.0 if self.time_constant == 0 else -math.expm1(-dt / self.time_constant)
+        screw = dq.log(dq.multiply(dq.conjugate(pose), setpoint))
+        moved = dq.normalize(dq.multiply(pose, dq.exp(fraction * screw)))
+        return moved, fraction * screw / dt
+
+
+class SimulatedRobot:
+    """
+    A platform that follows setpoints and reports noisy cable lengths and rates.
+
+    Parameters
+    ----------
+    robot : CableRobot
+        The cable robot.
+    initial_pose : ndarray (8,)
+        Starting pose (unit dual quaternion).
+    model : object, optional
+        Motion model with ``step(pose, setpoint, dt) -> (pose, twist)``;
+        :class:`KinematicFollower` with no lag by default.
+    length_noise, velocity_noise : float
+        Standard deviations of the measurement noise, m and m/s.
+    seed : int, optional
+        Seed of the noise generator.
+
+    """
+
+    def __init__(self, robot: CableRobot, initial_pose: np.ndarray, model: object = None,
+                 length_noise: float = 0.0, velocity_noise: float = 0.0,
+                 seed: Optional[int] = None) -> None:
+        """Start at rest at ``initial_pose`` with the setpoint there."""
+        _check_stddev('length_noise', length_noise)
+        _check_stddev('velocity_noise', velocity_noise)
+        self.robot = robot
+        self.model = model if model is not None else KinematicFollower()
+        self.pose = dq.normalize(np.asarray(initial_pose, dtype=float))
+        self.twist = np.zeros(6)
+        self.setpoint = self.pose.copy()
+        self.length_noise = float(length_noise)
+        self.velocity_noise = float(velocity_noise)
+        self._rng = np.random.default_rng(seed)
+
+    def set_setpoint(self, pose: np.ndarray) -> None:
+        """Command a new pose (unit dual quaternion (8,))."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (8,) or not np.all(np.isfinite(pose)):
+            raise ValueError('setpoint: must be 8 finite numbers (a dual quaternion)')
+        self.setpoint = dq.normalize(pose)
+
+    def step(self, dt: float) -> None:
+        """Advance the platform by ``dt`` s (> 0) towards the setpoint."""
+        if not dt > 0:
+            raise ValueError(f'dt: must be > 0 s, got {dt!r}')
+        self.pose, self.twist = self.model.step(self.pose, self.setpoint, dt)
+
+    def measure(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return noisy (lengths (n,) m, length rates (n,) m/s) at the current state."""
+        lengths = self.robot.lengths(self.pose)
+        rates = self.robot.jacobian(self.pose) @ self.twist
+        return (noisy(lengths, self.length_noise, self._rng),
+                noisy(rates, self.velocity_noise, self._rng))

@@ -1,0 +1,189 @@
+"""``cdpr-dq simulate`` and ``cdpr-dq replay``: truth recovered, node equality, bad inputs."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from cdpr_dq import bag, dualquat as dq
+from cdpr_dq.cli import main
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+WAYPOINTS = {'frame_id': 'world', 'waypoints': [
+    {'time': 0.0, 'position': [0.0, 0.0, 1.2]},
+    {'time': 1.0, 'position': [0.3, 0.2, 1.3], 'orientation': {'yaw': 15.0}},
+    {'time': 2.0, 'position': [-0.2, 0.1, 1.1], 'orientation': {'roll': 5.0, 'pitch': -5.0}}]}
+
+
+@pytest.fixture(scope='module')
+def files(tmp_path_factory, request):
+    """Write a waypoint file and simulate a bag with noise; return paths."""
+    root = tmp_path_factory.mktemp('cli')
+    params = Path(request.config.rootpath) / 'config' / 'lab_frame.yaml'
+    waypoints = root / 'wp.yaml'
+    waypoints.write_text(yaml.safe_dump(WAYPOINTS))
+    sim = root / 'sim'
+    assert main(['simulate', '--params', str(params), '--waypoints', str(waypoints),
+                 '--output', str(sim), '--rate', '100', '--noise', '0.0002',
+                 '--seed', '4']) == 0
+    return {'root': root, 'params': params, 'waypoints': waypoints, 'sim': sim}
+
+
+def read_topic(path, topic):
+    """Return [(log_time, message)] of a topic, via rosbags."""
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            return []
+        return [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(conns)]
+
+
+def stamp(msg):
+    """Return a header stamp in ns."""
+    return msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec
+
+
+def test_simulate_then_replay_recovers_the_truth(files, capsys):
+    out = files['root'] / 'replayed'
+    assert main(['replay', str(files['sim']), '--output', str(out),
+                 '--params', str(files['params'])]) == 0
+    summary = capsys.readouterr().out
+    assert 'messages in:' in summary and 'throughput' in summary
+    truth = {stamp(m): m for _, m in read_topic(files['sim'], '/true_pose')}
+    poses = read_topic(out, '/pose')
+    assert len(poses) == len(truth) == 201
+    errors = []
+    for log_time, msg in poses:
+        true = truth[stamp(msg)].pose
+        errors.append(np.hypot.reduce([msg.pose.position.x - true.position.x,
+                                       msg.pose.position.y - true.position.y,
+                                       msg.pose.position.z - true.position.z]))
+        q = np.array([msg.pose.orientation.w, msg.pose.orientation.x,
+                      msg.pose.orientation.y, msg.pose.orientation.z])
+        p = np.array([true.orientation.w, true.orientation.x, true.orientation.y,
+                      true.orientation.z])
+        assert abs(abs(q @ p) - 1) < 1e-5
+    # 0.2 mm length noise over 8 cables with cond(Λ) ~ 10: errors of a few mm at most.
+    assert np.sqrt(np.mean(np.square(errors))) < 2e-3
+    copied = read_topic(out, '/cable_states')
+    original = read_topic(files['sim'], '/cable_states')
+    assert [t for t, _ in copied] == [t for t, _ in original]
+    for (log_time, msg), (in_time, _) in zip(poses, copied):
+        assert log_time in {t for t, _ in original}
+    twists = read_topic(out, '/twist')
+    true_twist = {stamp(m): m for _, m in read_topic(files['sim'], '/true_twist')}
+    middle = twists[len(twists) // 2][1]
+    reference = true_twist[stamp(middle)].twist
+    assert abs(middle.twist.linear.x - reference.linear.x) < 0.05
+    assert not read_topic(out, '/wrench')
+
+
+def test_output_bag_opens_in_rosbags_and_mcap(files):
+    out = files['root'] / 'replayed_mcap'
+    assert main(['replay', str(files['sim']), '--output', str(out),
+                 '--params', str(files['params']), '--twist-source', 'poses']) == 0
+    mcap_file = next(out.glob('*.mcap'))
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        topics = {channel.topic for channel in reader.get_summary().channels.values()}
+        decoded = 0
+        for schema, channel, message in reader.iter_messages(topics=['/odom']):
+            msg = TYPESTORE.deserialize_cdr(message.data, schema.name)
+            assert msg.child_frame_id == 'platform'
+            assert message.log_time == message.publish_time
+            decoded += 1
+    assert topics == {'/cable_states', '/pose', '/twist', '/odom'}
+    assert decoded == 201
+    odom = read_topic(out, '/odom')
+    cov = np.array(odom[5][1].pose.covariance).reshape(6, 6)
+    np.testing.assert_allclose(cov, cov.T, atol=1e-15)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_replay_equals_the_node_estimator(files):
+    from cdpr_dq.cli import replay
+    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
+    from cdpr_dq.robot import CableRobot
+    robot = CableRobot.from_yaml(files['params'])
+    states = bag.read_joint_states(files['sim'])
+    settings = EstimatorSettings()
+    arrays = replay.estimate(robot, settings, states)
+    node = CableStateEstimator(robot, settings)
+    expected = [node.process(*states.message(i), int(states.stamps[i]))
+                for i in range(len(states))]
+    kept = [e for e in expected if isinstance(e, Estimate)]
+    assert len(kept) == len(arrays.rows)
+    for row, estimate in enumerate(kept):
+        np.testing.assert_allclose(arrays.position[row], estimate.position, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(arrays.orientation[row], estimate.orientation, atol=1e-9,
+                                   rtol=0)
+        np.testing.assert_allclose(arrays.linear[row], estimate.linear_velocity, atol=1e-9,
+                                   rtol=0)
+        np.testing.assert_allclose(arrays.pose_covariance[row], estimate.pose_covariance,
+                                   atol=1e-9, rtol=1e-9)
+    pose = dq.from_quaternion_translation(arrays.orientation, arrays.position)
+    assert np.all(np.isfinite(pose))
+
+
+def run_cli(args, cwd, env):
+    """Run cdpr-dq in a child process; return (code, stdout, stderr)."""
+    result = subprocess.run([sys.executable, '-m', 'cdpr_dq.cli', *args], cwd=cwd, env=env,
+                            capture_output=True, text=True, timeout=120)
+    return result.returncode, result.stdout, result.stderr
+
+
+def test_bad_inputs_exit_non_zero_with_one_line(files, subprocess_env, capsys):
+    root = files['root']
+    bad = root / 'bad'
+    bad.mkdir()
+    (bad / 'notabag.mcap').write_bytes(b'not an mcap file at all')
+    data = next(files['sim'].glob('*.mcap')).read_bytes()
+    (bad / 'truncated.mcap').write_bytes(data[:len(data) * 2 // 3])
+    other = bad / 'other_robot.yaml'
+    document = yaml.safe_load(Path(files['params']).read_text())
+    section = document['/**']['ros__parameters']
+    section['cable_names'] = [f'w{i}' for i in range(8)]
+    other.write_text(yaml.safe_dump(document))
+    empty = bad / 'empty'
+    with bag.BagWriter(empty) as writer:
+        writer.add_topic('/cable_states', bag.JOINT_STATE)
+    params = str(files['params'])
+    cases = {
+        'missing': ([str(bad / 'nothing')], 'no such file'),
+        'not a bag': ([str(bad / 'notabag.mcap')], 'not a bag'),
+        'topic': ([str(files['sim']), '--input-topic', '/nope'], 'topic /nope not in the bag'),
+        'type': ([str(files['sim']), '--input-topic', '/true_pose'],
+                 'expected sensor_msgs/msg/JointState'),
+        'truncated': ([str(bad / 'truncated.mcap')], 'truncated or corrupt'),
+        'empty': ([str(empty)], 'empty bag'),
+        'names': ([str(files['sim']), '--params', str(other)], 'do not match'),
+    }
+    for name, (args, reason) in cases.items():
+        out = bad / f'out_{name.replace(" ", "_")}'
+        argv = ['replay', *args, '--output', str(out)]
+        if '--params' not in args:
+            argv += ['--params', params]
+        assert main(argv) == 2, name
+        captured = capsys.readouterr()
+        lines = captured.err.strip().splitlines()
+        assert len(lines) == 1 and reason in lines[0], (name, captured.err)
+        assert lines[0].startswith('cdpr-dq: error: ')
+        assert not out.exists()
+    leftovers = [p.name for p in bad.iterdir() if p.name.startswith('.')]
+    assert leftovers == []
+    existing = root / 'replayed_exists'
+    existing.mkdir()
+    (existing / 'metadata.yaml').write_text('x')
+    assert main(['replay', str(files['sim']), '--output', str(existing), '--params',
+                 params]) == 2
+    assert 'exists' in capsys.readouterr().err
+    code, stdout, stderr = run_cli(['replay', str(bad / 'truncated.mcap'), '--output',
+                                    str(bad / 'o'), '--params', params], root, subprocess_env)
+    assert code == 2 and len(stderr.strip().splitlines()) == 1
+    assert 'Traceback' not in stderr
