@@ -1,0 +1,111 @@
+"""
+Conversions between ROS messages and the estimator's numpy values (no math here).
+
+Quaternions: the core is scalar first (w, x, y, z), geometry_msgs is (x, y, z, w).
+Covariances: the estimator already gives them in the nav_msgs order and frames; they are
+flattened row-major into the 36-element message arrays.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
+
+from cdpr_dq.estimator import Estimate
+
+NS_PER_S = 1_000_000_000
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """Return a builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def ns_to_stamp(nanoseconds: int) -> Time:
+    """Return integer nanoseconds (>= 0) as builtin_interfaces/Time."""
+    seconds, remainder = divmod(int(nanoseconds), NS_PER_S)
+    return Time(sec=seconds, nanosec=remainder)
+
+
+def joint_state_fields(message: JointState) -> tuple:
+    """Return (names, positions, velocities, efforts, stamp_ns) of a JointState."""
+    return (message.name, message.position, message.velocity, message.effort,
+            stamp_to_ns(message.header.stamp))
+
+
+def joint_state(names: Sequence[str], positions: Sequence[float],
+                velocities: Sequence[float] = (), efforts: Sequence[float] = (),
+                stamp_ns: int = 0, frame_id: str = "") -> JointState:
+    """Return a JointState of cable lengths (m), rates (m/s) and tensions (N)."""
+    message = JointState()
+    message.header.stamp = ns_to_stamp(stamp_ns)
+    message.header.frame_id = frame_id
+    message.name = list(names)
+    message.position = [float(value) for value in positions]
+    message.velocity = [float(value) for value in velocities]
+    message.effort = [float(value) for value in efforts]
+    return message
+
+
+def _fill_pose(pose, estimate: Estimate) -> None:
+    x, y, z = estimate.position
+    w, qx, qy, qz = estimate.orientation
+    pose.position.x, pose.position.y, pose.position.z = float(x), float(y), float(z)
+    orientation = pose.orientation
+    orientation.x, orientation.y, orientation.z, orientation.w = (
+        float(qx), float(qy), float(qz), float(w))
+
+
+def _fill_twist(twist, estimate: Estimate) -> None:
+    if estimate.linear_velocity is None:
+        return
+    twist.linear.x, twist.linear.y, twist.linear.z = (
+        float(value) for value in estimate.linear_velocity)
+    twist.angular.x, twist.angular.y, twist.angular.z = (
+        float(value) for value in estimate.angular_velocity)
+
+
+def pose_stamped(estimate: Estimate, frame_id: str) -> PoseStamped:
+    """Return the platform pose in ``frame_id`` (the world frame)."""
+    message = PoseStamped()
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.frame_id = frame_id
+    _fill_pose(message.pose, estimate)
+    return message
+
+
+def twist_stamped(estimate: Estimate, frame_id: str) -> TwistStamped:
+    """Return the body twist (w, v) in ``frame_id`` (the platform frame)."""
+    message = TwistStamped()
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.frame_id = frame_id
+    _fill_twist(message.twist, estimate)
+    return message
+
+
+def odometry(estimate: Estimate, world_frame: str, platform_frame: str) -> Odometry:
+    """Return nav_msgs/Odometry: pose in ``world_frame``, twist in ``platform_frame``."""
+    message = Odometry()
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.frame_id = world_frame
+    message.child_frame_id = platform_frame
+    _fill_pose(message.pose.pose, estimate)
+    message.pose.covariance = [float(value) for value in estimate.pose_covariance.ravel()]
+    _fill_twist(message.twist.twist, estimate)
+    message.twist.covariance = [float(value) for value in estimate.twist_covariance.ravel()]
+    return message
+
+
+def wrench_stamped(estimate: Estimate, frame_id: str) -> WrenchStamped:
+    """Return the cable wrench (force, torque at the platform origin) in ``frame_id``."""
+    message = WrenchStamped()
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.frame_id = frame_id
+    wrench = message.wrench
+    wrench.force.x, wrench.force.y, wrench.force.z = (float(v) for v in estimate.force)
+    wrench.torque.x, wrench.torque.y, wrench.torque.z = (float(v) for v in estimate.torque)
+    return message

@@ -1,0 +1,142 @@
+"""
+The ``fk_node`` diagnostics: per-second statistics of the estimator as a DiagnosticStatus.
+
+:class:`SolveStatistics` collects one record per input message between two reports;
+:func:`status_message` turns a window and the estimator's running counts into a
+diagnostic_msgs/DiagnosticStatus with level OK, WARN or ERROR and the reason in its message.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import Counter
+from typing import List
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+from cdpr_dq.estimator import Drop, DropReason, Estimate, Event
+
+STATUS_NAME = "cdpr_fk: forward kinematics"
+"""DiagnosticStatus.name of the node's status."""
+
+KEYS = (
+    "input_rate_hz", "messages", "published", "solve_time_median_us", "solve_time_max_us",
+    "iterations_median", "iterations_max", "residual_rms_median_m", "residual_rms_max_m",
+    "condition_max", "cold_starts", "degraded_solves",
+    *(f"dropped_{reason.value}" for reason in DropReason),
+    *(event.value for event in Event if event not in (Event.COLD_START, Event.DEGRADED)),
+    "dropped_total",
+)
+"""Every key of the status values, in order (counters are totals since start-up)."""
+
+
+class SolveStatistics:
+    """Records of the messages seen since the last report."""
+
+    def __init__(self) -> None:
+        """Start an empty window."""
+        self.messages = 0
+        self.solve_times: List[float] = []
+        self.iterations: List[int] = []
+        self.residuals: List[float] = []
+        self.conditions: List[float] = []
+        self.drops: Counter = Counter()
+        self.degraded = 0
+
+    def add(self, result) -> None:
+        """Record one estimator result (an Estimate or a Drop)."""
+        self.messages += 1
+        if isinstance(result, Estimate):
+            self.solve_times.append(result.solve_time_s)
+            self.iterations.append(result.iterations)
+            self.residuals.append(result.residual_rms)
+            self.conditions.append(result.condition)
+            self.degraded += int(result.degraded)
+        elif isinstance(result, Drop):
+            self.drops[result.reason] += 1
+            if result.solve_time_s > 0.0:
+                self.solve_times.append(result.solve_time_s)
+
+    @property
+    def published(self) -> int:
+        """Return the number of messages that produced an estimate."""
+        return len(self.iterations)
+
+
+def _median(values: list) -> float:
+    return float(statistics.median(values)) if values else 0.0
+
+
+def _maximum(values: list) -> float:
+    return float(max(values)) if values else 0.0
+
+
+def level_and_message(window: SolveStatistics, period_s: float) -> tuple:
+    """
+    Return (level, message) of one window.
+
+    ERROR when messages arrived but none gave a pose (with the commonest drop reason);
+    WARN when no message arrived, or some were dropped or solved with fewer cables;
+    OK otherwise.
+    """
+    if window.messages == 0:
+        return DiagnosticStatus.WARN, f"no input on cable_states for {period_s:.1f} s"
+    if window.published == 0:
+        reason, _ = window.drops.most_common(1)[0]
+        return DiagnosticStatus.ERROR, f"no pose estimated: every message dropped ({reason.value})"
+    if window.drops:
+        summary = ", ".join(f"{count} {reason.value}"
+                            for reason, count in window.drops.most_common())
+        return DiagnosticStatus.WARN, f"dropped {summary}"
+    if window.degraded:
+        return DiagnosticStatus.WARN, f"{window.degraded} degraded solves (cables missing)"
+    return DiagnosticStatus.OK, "estimating"
+
+
+def status_message(window: SolveStatistics, counts: Counter, period_s: float,
+                   hardware_id: str = "") -> DiagnosticStatus:
+    """
+    Build the DiagnosticStatus of one window.
+
+    Parameters
+    ----------
+    window : SolveStatistics
+        The messages since the previous report.
+    counts : collections.Counter
+        The estimator's totals by DropReason and Event since start-up.
+    period_s : float
+        Length of the window, s.
+    hardware_id : str
+        DiagnosticStatus.hardware_id.
+
+    """
+    level, message = level_and_message(window, period_s)
+    values = {
+        "input_rate_hz": window.messages / period_s if period_s > 0 else 0.0,
+        "messages": window.messages,
+        "published": window.published,
+        "solve_time_median_us": _median(window.solve_times) * 1e6,
+        "solve_time_max_us": _maximum(window.solve_times) * 1e6,
+        "iterations_median": _median(window.iterations),
+        "iterations_max": _maximum(window.iterations),
+        "residual_rms_median_m": _median(window.residuals),
+        "residual_rms_max_m": _maximum(window.residuals),
+        "condition_max": _maximum(window.conditions),
+        "cold_starts": counts[Event.COLD_START],
+        "degraded_solves": counts[Event.DEGRADED],
+        "dropped_total": sum(counts[reason] for reason in DropReason),
+    }
+    for reason in DropReason:
+        values[f"dropped_{reason.value}"] = counts[reason]
+    for event in Event:
+        values.setdefault(event.value, counts[event])
+    return DiagnosticStatus(
+        level=level, name=STATUS_NAME, message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=key, value=_format(values[key])) for key in KEYS])
+
+
+def _format(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)

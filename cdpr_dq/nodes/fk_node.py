@@ -1,0 +1,243 @@
+"""
+``fk_node`` (node ``cdpr_fk``): cable lengths in; pose, twist, odometry, wrench out.
+
+Subscribes ``cable_states`` (sensor_msgs/JointState); publishes ``pose``, ``twist``, ``odom``,
+``wrench`` and ``/diagnostics``. A thin layer: parameters, QoS, message conversion and
+diagnostics; the estimation itself is :class:`cdpr_dq.estimator.CableStateEstimator`, shared
+with the offline replay. Run::
+
+    ros2 run cdpr_dq fk_node --ros-args --params-file config/fk_node.yaml
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any, Mapping, Optional
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+
+from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings
+from cdpr_dq.estimator import TWIST_SOURCES
+from cdpr_dq.nodes import conversions
+from cdpr_dq.nodes.diagnostics import SolveStatistics, status_message
+from cdpr_dq.nodes.params import ParameterError, ParameterSpec, declare, on_set_callback
+from cdpr_dq.robot import CableRobot, RobotConfigError
+
+NODE_NAME = "cdpr_fk"
+DIAGNOSTICS_PERIOD_S = 1.0
+WARN_THROTTLE_S = 5.0
+
+ROBOT_PARAMETERS = (
+    ParameterSpec("cable_names", None, "Cable names as in JointState.name, n >= 6.",
+                  read_only=True),
+    ParameterSpec("frame_anchors", None,
+                  "3n doubles: where each cable leaves the frame, m, world frame.",
+                  read_only=True),
+    ParameterSpec("platform_anchors", None,
+                  "3n doubles: where each cable attaches, m, platform frame.", read_only=True),
+    ParameterSpec("length_offsets", None,
+                  "Optional n doubles added to each geometric length, m.", read_only=True),
+    ParameterSpec("characteristic_length", 1.0,
+                  "Length that weighs rotation against translation in the size of eq. 11, m.",
+                  low=1e-6, high=1e3, read_only=True),
+    ParameterSpec("workspace_min", None,
+                  "Optional lower bounds (x, y, z) of the platform position, m, world frame.",
+                  read_only=True),
+    ParameterSpec("workspace_max", None,
+                  "Optional upper bounds (x, y, z) of the platform position, m, world frame.",
+                  read_only=True),
+)
+
+SOLVER_PARAMETERS = (
+    ParameterSpec("tolerance", 1e-10, "Newton-Raphson stop: size (eq. 11) of the step.",
+                  low=1e-15, high=1e-2),
+    ParameterSpec("max_iterations", 30, "Newton-Raphson iteration cap per solve.",
+                  low=1, high=1000),
+    ParameterSpec("residual_threshold", 0.01,
+                  "Largest RMS cable-length residual of a published pose, m.",
+                  low=1e-9, high=10.0),
+    ParameterSpec("cable_length_stddev", 0.001,
+                  "Standard deviation of a measured cable length, m (covariances).",
+                  low=1e-9, high=1.0),
+    ParameterSpec("cable_velocity_stddev", 0.001,
+                  "Standard deviation of a measured cable length rate, m/s (twist covariance "
+                  "from velocities).", low=1e-9, high=10.0),
+    ParameterSpec("twist_source", "auto",
+                  "Twist from JointState.velocity through Λ (velocity), from consecutive poses "
+                  "(poses), or velocities when present, else poses (auto).",
+                  choices=TWIST_SOURCES),
+)
+
+INTERFACE_PARAMETERS = (
+    ParameterSpec("input_reliable", False,
+                  "Subscribe cable_states with reliable QoS instead of sensor data (best "
+                  "effort).", read_only=True),
+    ParameterSpec("world_frame", "world", "frame_id of pose and odom.", read_only=True),
+    ParameterSpec("platform_frame", "platform",
+                  "frame_id of twist and wrench, child_frame_id of odom.", read_only=True),
+    ParameterSpec("initial_pose", None,
+                  "Optional start of the first solve: x, y, z (m, world frame), qx, qy, qz, qw;"
+                  " unset for a cold start.", read_only=True),
+)
+
+ALL_PARAMETERS = ROBOT_PARAMETERS + SOLVER_PARAMETERS + INTERFACE_PARAMETERS
+
+OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+INPUT_RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
+    """
+    Return the CableRobot of the geometry parameters (unset optional ones left out).
+
+    Raises
+    ------
+    ParameterError
+        Naming the geometry parameter that is missing or wrong.
+
+    """
+    mapping = {spec.name: values[spec.name] for spec in ROBOT_PARAMETERS
+               if values.get(spec.name) is not None}
+    try:
+        return CableRobot.from_parameters(mapping)
+    except RobotConfigError as error:
+        raise ParameterError(error.key, error.problem) from None
+
+
+def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
+    """
+    Return the EstimatorSettings of the solver parameters and ``initial_pose``.
+
+    Raises
+    ------
+    ParameterError
+        Naming the bad parameter.
+
+    """
+    try:
+        initial = values.get("initial_pose")
+        pose = None if initial is None else EstimatorSettings.pose_from_xyz_quaternion(initial)
+        return EstimatorSettings(
+            tolerance=values["tolerance"], max_iterations=values["max_iterations"],
+            residual_threshold=values["residual_threshold"],
+            cable_length_stddev=values["cable_length_stddev"],
+            cable_velocity_stddev=values["cable_velocity_stddev"],
+            twist_source=values["twist_source"], initial_pose=pose)
+    except ValueError as error:
+        name, _, problem = str(error).partition(": ")
+        raise ParameterError(name, problem) from None
+
+
+class FkNode(Node):
+    """The forward-kinematics node; see the module docstring and README "fk_node"."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """
+        Declare the parameters, build the estimator, publishers and subscription.
+
+        ``kwargs`` go to rclpy.node.Node (e.g. ``parameter_overrides``); raises
+        ParameterError naming a bad parameter.
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        try:
+            self._values = declare(self, ALL_PARAMETERS)
+            robot = robot_from_values(self._values)
+            self.estimator = CableStateEstimator(robot, settings_from_values(self._values))
+        except ParameterError:
+            self.destroy_node()
+            raise
+        self.world_frame = self._values["world_frame"]
+        self.platform_frame = self._values["platform_frame"]
+        self.messages_received = 0
+        self._window = SolveStatistics()
+        self._window_start = time.monotonic()
+        self.pose_publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
+        self.twist_publisher = self.create_publisher(TwistStamped, "twist", OUTPUT_QOS)
+        self.odom_publisher = self.create_publisher(Odometry, "odom", OUTPUT_QOS)
+        self.wrench_publisher = self.create_publisher(WrenchStamped, "wrench", OUTPUT_QOS)
+        self.diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+        input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else \
+            qos_profile_sensor_data
+        self.subscription = self.create_subscription(
+            JointState, "cable_states", self._on_cable_states, input_qos)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
+        self.add_on_set_parameters_callback(
+            on_set_callback(SOLVER_PARAMETERS, self._apply_settings))
+        self.get_logger().info(
+            f"estimating the pose of {robot.n} cables ({', '.join(robot.cable_names)}) "
+            f"from cable_states")
+
+    def _apply_settings(self, changed: Mapping[str, Any]) -> Optional[str]:
+        """Take new solver settings into use; return a reason to reject them, or None."""
+        values = {**self._values, **changed}
+        try:
+            settings = settings_from_values(values)
+        except ParameterError as error:
+            return str(error)
+        self._values = values
+        self.estimator.update_settings(settings)
+        return None
+
+    def _on_cable_states(self, message: JointState) -> None:
+        self.messages_received += 1
+        names, positions, velocities, efforts, stamp_ns = conversions.joint_state_fields(message)
+        fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
+        result = self.estimator.process(names, positions, velocities, efforts, stamp_ns,
+                                        fallback)
+        self._window.add(result)
+        if isinstance(result, Drop):
+            self.get_logger().warning(f"cable_states dropped ({result.reason.value}): "
+                                      f"{result.detail}", throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self.pose_publisher.publish(conversions.pose_stamped(result, self.world_frame))
+        if result.linear_velocity is not None:
+            self.twist_publisher.publish(conversions.twist_stamped(result, self.platform_frame))
+        self.odom_publisher.publish(
+            conversions.odometry(result, self.world_frame, self.platform_frame))
+        if result.force is not None:
+            self.wrench_publisher.publish(
+                conversions.wrench_stamped(result, self.platform_frame))
+
+    def publish_diagnostics(self) -> None:
+        """Publish the status of the window since the previous call and start a new one."""
+        now = time.monotonic()
+        status = status_message(self._window, self.estimator.counts, now - self._window_start,
+                                hardware_id=self.get_fully_qualified_name())
+        self._window = SolveStatistics()
+        self._window_start = now
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self.diagnostics_publisher.publish(array)
+
+
+def main(args: Optional[list] = None) -> int:
+    """Run the node until Ctrl-C; exit code 0 on a clean stop, 1 on bad parameters."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = FkNode()
+        rclpy.spin(node)
+    except ParameterError as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {error}")
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

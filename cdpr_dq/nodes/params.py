@@ -1,0 +1,166 @@
+"""
+Declaring, reading and validating node parameters from one table of specifications.
+
+A node lists its parameters as :class:`ParameterSpec` rows (name, default, description,
+range, choices, read-only). :func:`declare` declares them all with ParameterDescriptors
+(FloatingPointRange / IntegerRange where a range is given) and returns their values, raising
+:class:`ParameterError` naming the first bad parameter; :func:`on_set_callback` builds the
+callback for ``add_on_set_parameters_callback`` that rejects bad run-time changes with a
+reason. Shared by every cdpr_dq node.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+
+class ParameterError(ValueError):
+    """A parameter value the node cannot start with; the message names the parameter."""
+
+    def __init__(self, name: str, problem: str) -> None:
+        """Keep the parameter ``name`` and the ``problem`` with it."""
+        super().__init__(f"parameter '{name}': {problem}")
+        self.name = name
+        self.problem = problem
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterSpec:
+    """
+    One node parameter.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name.
+    default : Any
+        Default value; its type fixes the parameter type. None declares a dynamically typed
+        parameter that is unset unless the parameter file gives it (values then checked by
+        the node, e.g. robot geometry through ``CableRobot.from_parameters``).
+    description : str
+        What it is, with its unit and frame.
+    low, high : float or int, optional
+        Inclusive range of a number (a FloatingPointRange / IntegerRange in the descriptor).
+    choices : tuple of str
+        Accepted values of a string parameter.
+    read_only : bool
+        True when the value is fixed at start-up.
+
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: Optional[float] = None
+    high: Optional[float] = None
+    choices: tuple = ()
+    read_only: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Return the ParameterDescriptor advertising description, range and read-only."""
+        descriptor = ParameterDescriptor(description=self.description,
+                                         read_only=self.read_only,
+                                         dynamic_typing=self.default is None)
+        constraints = []
+        if self.low is not None and self.high is not None:
+            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
+                raise TypeError(f"{self.name}: a range needs a numeric default")
+            if isinstance(self.default, int):
+                descriptor.integer_range = [IntegerRange(
+                    from_value=int(self.low), to_value=int(self.high), step=0)]
+            else:
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
+            constraints.append(f"range [{self.low}, {self.high}]")
+        if self.choices:
+            constraints.append("one of: " + ", ".join(self.choices))
+        descriptor.additional_constraints = "; ".join(constraints)
+        return descriptor
+
+    def problem(self, value: Any) -> Optional[str]:
+        """Return why ``value`` is not acceptable, or None when it is."""
+        if self.choices and value not in self.choices:
+            return f"must be one of {', '.join(self.choices)}, got {value!r}"
+        if self.low is not None and isinstance(value, (int, float)) \
+                and not isinstance(value, bool):
+            if not (math.isfinite(value) and self.low <= value <= self.high):
+                return f"must be within [{self.low}, {self.high}], got {value!r}"
+        return None
+
+
+def plain(value: Any) -> Any:
+    """Return a parameter value as plain Python (lists instead of array.array)."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return list(value)
+
+
+def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
+    """
+    Declare every parameter of ``specs`` on ``node`` and return their values by name.
+
+    Values come from the parameter overrides (parameter file, ``--ros-args -p``) or the
+    defaults; unset dynamically typed parameters read as None.
+
+    Raises
+    ------
+    ParameterError
+        Naming the first parameter whose value has the wrong type, is out of range or is
+        not one of the choices.
+
+    """
+    values = {}
+    for spec in specs:
+        try:
+            parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        except ParameterException as error:
+            raise ParameterError(spec.name, str(error)) from None
+        value = plain(parameter.value)
+        problem = spec.problem(value)
+        if problem is not None:
+            raise ParameterError(spec.name, problem)
+        values[spec.name] = value
+    return values
+
+
+def on_set_callback(specs: Sequence[ParameterSpec],
+                    apply: Callable[[Mapping[str, Any]], Optional[str]]
+                    ) -> Callable[[list], SetParametersResult]:
+    """
+    Return a callback for ``Node.add_on_set_parameters_callback``.
+
+    Each changed parameter named in ``specs`` is checked against its spec; then ``apply``
+    receives the changed values by name and returns None to accept them (after taking them
+    into use) or a reason to reject them all. Parameters not in ``specs`` are accepted.
+    """
+    by_name = {spec.name: spec for spec in specs}
+
+    def callback(parameters: list) -> SetParametersResult:
+        changed = {}
+        for parameter in parameters:
+            spec = by_name.get(parameter.name)
+            if spec is None:
+                continue
+            if parameter.type_ == Parameter.Type.NOT_SET:
+                return SetParametersResult(successful=False,
+                                           reason=f"{parameter.name}: cannot be unset")
+            value = plain(parameter.value)
+            problem = spec.problem(value)
+            if problem is not None:
+                return SetParametersResult(successful=False,
+                                           reason=f"{parameter.name}: {problem}")
+            changed[parameter.name] = value
+        reason = apply(changed) if changed else None
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    return callback

@@ -1,0 +1,46 @@
+# fk_node (node cdpr_fk) on the shipped lab robot: every parameter with its default.
+#
+#   ros2 run cdpr_dq fk_node --ros-args --params-file config/fk_node.yaml
+#
+# The geometry below is config/lab_frame.yaml's (a test checks that they agree); to run on
+# another robot, pass its geometry file instead (`--params-file config/cogiro.yaml`) and,
+# after it, a file with only the settings you change. Geometry is read-only at run time; the
+# solver settings (tolerance .. twist_source) can be changed with `ros2 param set`.
+cdpr_fk:
+  ros__parameters:
+    # Robot geometry (read-only): lab_frame, 8 crossed cables in a 4 x 3 x 2.5 m frame.
+    cable_names: [c1, c2, c3, c4, c5, c6, c7, c8]
+    frame_anchors: [
+      2.0, 1.5, 2.5,
+      -2.0, 1.5, 2.5,
+      -2.0, -1.5, 2.5,
+      2.0, -1.5, 2.5,
+      2.0, 1.5, 0.0,
+      -2.0, 1.5, 0.0,
+      -2.0, -1.5, 0.0,
+      2.0, -1.5, 0.0]
+    platform_anchors: [
+      -0.15, -0.15, 0.15,
+      0.15, -0.15, 0.15,
+      -0.15, 0.15, 0.15,
+      0.15, 0.15, 0.15,
+      0.15, -0.15, -0.15,
+      -0.15, -0.15, -0.15,
+      0.15, 0.15, -0.15,
+      -0.15, 0.15, -0.15]
+    length_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    characteristic_length: 0.3
+    workspace_min: [-1.2, -0.8, 0.6]
+    workspace_max: [1.2, 0.8, 1.9]
+    # Solver settings (changeable at run time).
+    tolerance: 1.0e-10          # Newton-Raphson stop: size (eq. 11) of the step
+    max_iterations: 30          # iteration cap per solve
+    residual_threshold: 0.01    # m, RMS length residual above which a pose is not published
+    cable_length_stddev: 0.001  # m, sigma of a measured length (pose covariance)
+    cable_velocity_stddev: 0.001  # m/s, sigma of a measured length rate (twist covariance)
+    twist_source: auto          # auto | velocity | poses
+    # Interface (read-only).
+    input_reliable: false       # true: reliable QoS on cable_states instead of sensor data
+    world_frame: world
+    platform_frame: platform
+    # initial_pose: [x, y, z, qx, qy, qz, qw] starts the first solve there (unset: cold start)

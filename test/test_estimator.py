@@ -1,0 +1,343 @@
+"""
+Tests of cdpr_dq.estimator: the JointState-level estimation shared by fk_node and replay.
+
+Truths are built independently of the estimator: lengths from known poses by inverse
+kinematics, length rates by central differences of the lengths along a known motion, twists
+by finite differences of 4×4 matrices (eq. 29), wrenches by a direct force balance, and
+covariances by propagating σ through finite-difference Jacobians of the estimator itself.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from cdpr_dq import dualquat as dq
+from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
+                               EstimatorSettings, Event, estimate_batch, twist_from_poses)
+from cdpr_dq.resources import config_path
+from cdpr_dq.robot import CableRobot
+
+STAMP0 = 1_700_000_000_000_000_000
+ROBOT = CableRobot.from_yaml(config_path("lab_frame.yaml"))
+NAMES = ROBOT.cable_names
+
+
+def _pose(x=0.1, y=-0.2, z=1.3, roll=0.1, pitch=-0.05, yaw=0.3) -> np.ndarray:
+    return dq.from_quaternion_translation(dq.quaternion_from_rpy(roll, pitch, yaw),
+                                          np.array([x, y, z]))
+
+
+def _settings(**changes) -> EstimatorSettings:
+    return EstimatorSettings(**{"tolerance": 1e-12, **changes})
+
+
+def _rotation_vector_world(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotation vector of R Rrefᵀ (world axes), from 3×3 matrices."""
+    delta = dq.rotation_matrix_from_quaternion(q) @ dq.rotation_matrix_from_quaternion(q_ref).T
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(delta) - 1.0) / 2.0)))
+    axis = np.array([delta[2, 1] - delta[1, 2], delta[0, 2] - delta[2, 0],
+                     delta[1, 0] - delta[0, 1]])
+    if angle < 1e-12:
+        return axis / 2.0
+    return axis * angle / (2.0 * math.sin(angle))
+
+
+poses = st.builds(_pose, x=st.floats(-0.8, 0.8), y=st.floats(-0.6, 0.6), z=st.floats(0.8, 1.7),
+                  roll=st.floats(-0.4, 0.4), pitch=st.floats(-0.4, 0.4),
+                  yaw=st.floats(-0.6, 0.6))
+
+
+@settings(max_examples=25)
+@given(pose=poses, seed=st.integers(0, 2**32 - 1))
+def test_pose_from_shuffled_names_with_unknown_cable(pose, seed):
+    """IK lengths in any name order, plus an unknown name, give the pose back."""
+    rng = np.random.default_rng(seed)
+    lengths = ROBOT.lengths(pose)
+    order = rng.permutation(8)
+    names = [NAMES[i] for i in order] + ["spare"]
+    positions = list(lengths[order]) + [float("nan")]
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(names, positions, stamp_ns=STAMP0)
+    assert isinstance(result, Estimate), result
+    q_true, t_true = dq.to_quaternion_translation(pose)
+    np.testing.assert_allclose(result.position, t_true, atol=1e-9)
+    assert np.linalg.norm(_rotation_vector_world(q_true, result.orientation)) < 1e-9
+    assert not result.degraded and result.cables_used.all()
+    assert result.twist is None and result.force is None
+    assert result.stamp_ns == STAMP0
+
+
+def test_twist_from_velocities_matches_matrix_derivative():
+    """φ by least squares through Λ (eq. 67) equals the twist of d/dt T = T [w×, v] (eq. 29)."""
+    w_true, v_true = np.array([0.2, -0.3, 0.5]), np.array([0.4, 0.1, -0.2])
+    phi = dq.twist_from_velocities(w_true, v_true)
+    start = _pose()
+
+    def pose_at(t):
+        return dq.multiply(start, dq.exp(t * phi))
+
+    h = 1e-6
+    matrix_rate = (dq.to_matrix(pose_at(h)) - dq.to_matrix(pose_at(-h))) / (2 * h)
+    body = np.linalg.inv(dq.to_matrix(start)) @ matrix_rate
+    w_matrix = np.array([body[2, 1], body[0, 2], body[1, 0]])
+    np.testing.assert_allclose(w_matrix, w_true, atol=1e-7)
+    np.testing.assert_allclose(body[:3, 3], v_true, atol=1e-7)
+    rates = (ROBOT.lengths(pose_at(h)) - ROBOT.lengths(pose_at(-h))) / (2 * h)
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES[::-1], ROBOT.lengths(start)[::-1], rates[::-1],
+                               stamp_ns=STAMP0)
+    assert isinstance(result, Estimate)
+    assert result.twist_source == "velocity"
+    np.testing.assert_allclose(result.angular_velocity, w_true, atol=1e-6)
+    np.testing.assert_allclose(result.linear_velocity, v_true, atol=1e-6)
+
+
+@pytest.mark.parametrize("source", ["auto", "poses"])
+def test_twist_from_consecutive_poses_for_constant_twist(source):
+    """For η(t) = η0 exp(tφ) the pose-difference twist equals φ (log of Theorem 3)."""
+    w_true, v_true = np.array([-0.4, 0.2, 0.7]), np.array([0.3, -0.5, 0.1])
+    phi = dq.twist_from_velocities(w_true, v_true)
+    start = _pose()
+    estimator = CableStateEstimator(ROBOT, _settings(twist_source=source))
+    dt_ns = 1_000_000
+    results = []
+    for k in range(5):
+        pose = dq.multiply(start, dq.exp(k * dt_ns * 1e-9 * phi))
+        # velocities given only to show that "poses" ignores them (wrong on purpose)
+        velocities = np.zeros(8) if source == "poses" else ()
+        results.append(estimator.process(NAMES, ROBOT.lengths(pose), velocities,
+                                         stamp_ns=STAMP0 + k * dt_ns))
+    assert results[0].twist is None
+    assert results[0].twist_covariance[0, 0] > 1e3
+    for result in results[1:]:
+        assert result.twist_source == "poses"
+        np.testing.assert_allclose(result.angular_velocity, w_true, atol=1e-5)
+        np.testing.assert_allclose(result.linear_velocity, v_true, atol=1e-5)
+
+
+def test_twist_from_poses_inverts_exp():
+    """twist_from_poses(η, η exp(Δt φ), Δt) = φ for a large rotation."""
+    phi = dq.twist_from_velocities(np.array([1.5, -2.0, 0.5]), np.array([0.3, 0.2, -1.0]))
+    start = _pose()
+    np.testing.assert_allclose(
+        twist_from_poses(start, dq.multiply(start, dq.exp(0.5 * phi)), 0.5), phi, atol=1e-12)
+
+
+def test_velocity_source_without_velocities_has_no_twist():
+    estimator = CableStateEstimator(ROBOT, _settings(twist_source="velocity"))
+    estimator.process(NAMES, ROBOT.lengths(_pose()), stamp_ns=STAMP0)
+    result = estimator.process(NAMES, ROBOT.lengths(_pose(x=0.11)), stamp_ns=STAMP0 + 1000)
+    assert isinstance(result, Estimate) and result.twist is None
+
+
+def test_wrench_matches_force_balance():
+    """Force and torque at the platform origin (platform frame) from Σ t_i u_i."""
+    pose = _pose()
+    tensions = np.linspace(20.0, 90.0, 8)
+    order = np.array([3, 1, 7, 0, 5, 2, 6, 4])
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process([NAMES[i] for i in order], ROBOT.lengths(pose)[order],
+                               (), tensions[order], stamp_ns=STAMP0)
+    q, t = dq.to_quaternion_translation(pose)
+    rotation = dq.rotation_matrix_from_quaternion(q)
+    attach = t + ROBOT.platform_anchors @ rotation.T
+    pull = ROBOT.frame_anchors - attach
+    pull /= np.linalg.norm(pull, axis=1, keepdims=True)
+    body_forces = (tensions[:, None] * pull) @ rotation
+    np.testing.assert_allclose(result.force, body_forces.sum(axis=0), atol=1e-9)
+    np.testing.assert_allclose(
+        result.torque, np.cross(ROBOT.platform_anchors, body_forces).sum(axis=0), atol=1e-9)
+
+
+def test_pose_covariance_matches_propagated_length_noise():
+    """σ² G Gᵀ, G = d(position, world rotation vector)/dℓ by central differences."""
+    sigma = 0.002
+    pose = _pose()
+    lengths = ROBOT.lengths(pose)
+    estimator = CableStateEstimator(ROBOT, _settings(cable_length_stddev=sigma))
+    reference = estimator.process(NAMES, lengths, stamp_ns=STAMP0)
+    h = 1e-6
+    columns = []
+    for i in range(8):
+        outputs = []
+        for sign in (1, -1):
+            bumped = lengths.copy()
+            bumped[i] += sign * h
+            fresh = CableStateEstimator(ROBOT, _settings(initial_pose=pose))
+            result = fresh.process(NAMES, bumped, stamp_ns=STAMP0)
+            outputs.append(np.concatenate([
+                result.position,
+                _rotation_vector_world(reference.orientation, result.orientation)]))
+        columns.append((outputs[0] - outputs[1]) / (2 * h))
+    jacobian = np.array(columns).T
+    expected = sigma ** 2 * jacobian @ jacobian.T
+    np.testing.assert_allclose(reference.pose_covariance, expected,
+                               atol=1e-6 * np.abs(expected).max())
+
+
+def test_twist_covariance_matches_propagated_rate_noise():
+    """σ_v² G Gᵀ in the order (vx, vy, vz, wx, wy, wz), G = d(v, w)/dℓ̇."""
+    sigma = 0.01
+    pose = _pose(yaw=0.8)
+    lengths = ROBOT.lengths(pose)
+    estimator = CableStateEstimator(ROBOT, _settings(cable_velocity_stddev=sigma))
+    result = estimator.process(NAMES, lengths, np.zeros(8), stamp_ns=STAMP0)
+    columns = []
+    for i in range(8):
+        rates = np.zeros(8)
+        rates[i] = 1.0
+        bumped = CableStateEstimator(ROBOT, _settings(initial_pose=pose)).process(
+            NAMES, lengths, rates, stamp_ns=STAMP0)
+        columns.append(np.concatenate([bumped.linear_velocity, bumped.angular_velocity]))
+    jacobian = np.array(columns).T
+    expected = sigma ** 2 * jacobian @ jacobian.T
+    np.testing.assert_allclose(result.twist_covariance, expected,
+                               atol=1e-9 * np.abs(expected).max())
+
+
+def test_length_mismatch_and_duplicate_names_are_dropped():
+    estimator = CableStateEstimator(ROBOT, _settings())
+    lengths = ROBOT.lengths(_pose())
+    result = estimator.process(NAMES, lengths[:7], stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason is DropReason.LENGTH_MISMATCH
+    names = list(NAMES)
+    names[3] = names[5]
+    result = estimator.process(names, lengths, stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason is DropReason.DUPLICATE_NAMES
+    assert names[5] in result.detail
+    assert estimator.counts[DropReason.LENGTH_MISMATCH] == 1
+    assert estimator.counts[DropReason.DUPLICATE_NAMES] == 1
+    assert isinstance(estimator.process(NAMES, lengths, stamp_ns=STAMP0), Estimate)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, 0.0])
+def test_invalid_length_drops_that_cable(bad):
+    pose = _pose()
+    lengths = ROBOT.lengths(pose)
+    lengths[2] = bad
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES, lengths, stamp_ns=STAMP0)
+    assert isinstance(result, Estimate) and result.degraded
+    assert not result.cables_used[2] and result.cables_used.sum() == 7
+    np.testing.assert_allclose(result.position, dq.translation(pose), atol=1e-9)
+    assert estimator.counts[Event.INVALID_LENGTH] == 1
+    assert estimator.counts[Event.DEGRADED] == 1
+
+
+def test_fewer_than_six_cables_is_dropped():
+    lengths = ROBOT.lengths(_pose())
+    lengths[[0, 4]] = np.nan
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES[:7], lengths[:7], stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason is DropReason.TOO_FEW_CABLES
+    assert estimator.counts[Event.MISSING_CABLE] == 1
+    assert estimator.counts[Event.INVALID_LENGTH] == 2
+
+
+def test_residual_above_threshold_is_dropped_and_warm_start_kept():
+    pose = _pose()
+    estimator = CableStateEstimator(ROBOT, _settings(residual_threshold=1e-3))
+    first = estimator.process(NAMES, ROBOT.lengths(pose), stamp_ns=STAMP0)
+    assert isinstance(first, Estimate) and first.cold_start
+    inconsistent = ROBOT.lengths(pose) + np.array([0.2, -0.2, 0.2, -0.2, 0, 0, 0, 0.1])
+    result = estimator.process(NAMES, inconsistent, stamp_ns=STAMP0 + 1000)
+    assert isinstance(result, Drop) and result.reason is DropReason.RESIDUAL_TOO_HIGH
+    moved = _pose(x=0.12)
+    after = estimator.process(NAMES, ROBOT.lengths(moved), stamp_ns=STAMP0 + 2000)
+    assert isinstance(after, Estimate) and not after.cold_start
+    assert after.twist_source == "poses"
+    np.testing.assert_allclose(after.position, dq.translation(moved), atol=1e-9)
+
+
+def test_solver_failure_after_one_cold_start_is_dropped():
+    estimator = CableStateEstimator(ROBOT, _settings())
+    assert isinstance(estimator.process(NAMES, ROBOT.lengths(_pose()), stamp_ns=STAMP0),
+                      Estimate)
+    estimator.update_settings(_settings(max_iterations=1))
+    cold = estimator.counts[Event.COLD_START]
+    far = _pose(x=-0.7, y=0.5, z=0.9, roll=-0.3, yaw=-0.5)
+    result = estimator.process(NAMES, ROBOT.lengths(far), stamp_ns=STAMP0 + 1000)
+    assert isinstance(result, Drop) and result.reason is DropReason.SOLVER_FAILED
+    assert estimator.counts[Event.COLD_START] == cold + 1
+    assert estimator.counts[DropReason.SOLVER_FAILED] == 1
+
+
+def test_stamps_zero_duplicate_and_backwards():
+    estimator = CableStateEstimator(ROBOT, _settings())
+    lengths = ROBOT.lengths(_pose())
+    result = estimator.process(NAMES, lengths, stamp_ns=0, fallback_stamp_ns=STAMP0)
+    assert isinstance(result, Estimate) and result.stamp_ns == STAMP0
+    assert estimator.counts[Event.ZERO_STAMP] == 1
+    result = estimator.process(NAMES, lengths, stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason is DropReason.DUPLICATE_STAMP
+    moving = estimator.process(NAMES, ROBOT.lengths(_pose(x=0.1001)), stamp_ns=STAMP0 + 1000)
+    assert moving.twist is not None
+    looped = estimator.process(NAMES, lengths, stamp_ns=STAMP0 - 5000)
+    assert isinstance(looped, Estimate)
+    assert estimator.counts[Event.STAMP_BACKWARDS] == 1
+    assert looped.twist is None and looped.cold_start
+
+
+def test_non_finite_velocity_or_effort_is_ignored_not_published():
+    lengths = ROBOT.lengths(_pose())
+    rates = np.zeros(8)
+    rates[1] = np.nan
+    efforts = np.full(8, 50.0)
+    efforts[4] = np.inf
+    estimator = CableStateEstimator(ROBOT, _settings(twist_source="velocity"))
+    result = estimator.process(NAMES, lengths, rates, efforts, stamp_ns=STAMP0)
+    assert isinstance(result, Estimate)
+    assert result.twist is None and result.force is None
+    assert estimator.counts[Event.VELOCITY_IGNORED] == 1
+    assert estimator.counts[Event.EFFORT_IGNORED] == 1
+
+
+def test_batch_equals_per_message_path():
+    rng = np.random.default_rng(7)
+    messages = []
+    for k in range(40):
+        pose = _pose(x=0.01 * k, yaw=0.02 * k)
+        lengths = ROBOT.lengths(pose) + rng.normal(0, 1e-4, 8)
+        if k == 10:
+            lengths[3] = np.nan
+        if k == 20:
+            lengths[:] = -1
+        stamp = STAMP0 + 1_000_000 * (k if k < 30 else k - 25)
+        messages.append((NAMES, lengths, rng.normal(0, 0.01, 8) if k % 2 else (),
+                         np.full(8, 40.0), stamp, STAMP0))
+    single = CableStateEstimator(ROBOT, _settings())
+    expected = [single.process(*message) for message in messages]
+    results, counts = estimate_batch(ROBOT, _settings(), *zip(*messages))
+    assert counts == single.counts
+    for got, want in zip(results, expected):
+        assert type(got) is type(want)
+        if isinstance(want, Drop):
+            assert got.reason == want.reason
+            continue
+        for field in ("pose", "twist", "pose_covariance", "twist_covariance", "force",
+                      "torque"):
+            a, b = getattr(got, field), getattr(want, field)
+            assert (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("field,value", [
+    ("tolerance", 0.0), ("tolerance", float("nan")), ("max_iterations", 0),
+    ("max_iterations", 2.5), ("residual_threshold", -1.0), ("cable_length_stddev", 0.0),
+    ("cable_velocity_stddev", float("inf")), ("twist_source", "magic"),
+    ("initial_pose", np.zeros(3)),
+])
+def test_bad_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        EstimatorSettings(**{field: value})
+
+
+def test_initial_pose_from_ros_order():
+    pose = EstimatorSettings.pose_from_xyz_quaternion([0.1, 0.2, 1.0, 0.0, 0.0, 0.0, 2.0])
+    np.testing.assert_allclose(pose, dq.from_quaternion_translation(
+        np.array([1.0, 0, 0, 0]), np.array([0.1, 0.2, 1.0])))
+    with pytest.raises(ValueError, match="initial_pose"):
+        EstimatorSettings.pose_from_xyz_quaternion([0, 0, 0, 0, 0, 0, 0])

@@ -1,0 +1,371 @@
+"""
+End-to-end tests of fk_node: a second node publishes cable_states and checks every output.
+
+Both nodes spin in one executor on a private rclpy context; test/conftest.py gives this test
+session its own ROS_DOMAIN_ID (set at import, before rclpy loads) and keeps DDS on loopback.
+Truths are independent of the node: lengths by inverse kinematics of known poses, length rates
+by central differences along a known constant twist, the wrench by a direct force balance.
+"""
+
+import signal
+import subprocess
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from cdpr_dq import dualquat as dq
+from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
+                               EstimatorSettings)
+from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
+from cdpr_dq.nodes.diagnostics import SolveStatistics, level_and_message
+from cdpr_dq.nodes.fk_node import FkNode
+from cdpr_dq.nodes.params import ParameterError
+from cdpr_dq.resources import config_path
+from cdpr_dq.robot import CableRobot
+
+LAB = config_path("lab_frame.yaml")
+ROBOT = CableRobot.from_yaml(LAB)
+NAMES = ROBOT.cable_names
+GEOMETRY = yaml.safe_load(LAB.read_text())["/**"]["ros__parameters"]
+STAMP0 = 1_700_000_000_000_000_000
+RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+W_TRUE, V_TRUE = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.15])
+START = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.1, -0.05, 0.2),
+                                       np.array([0.2, -0.1, 1.2]))
+
+
+def _truth(t: float) -> np.ndarray:
+    return dq.multiply(START, dq.exp(t * dq.twist_from_velocities(W_TRUE, V_TRUE)))
+
+
+def _rates(t: float, h: float = 1e-6) -> np.ndarray:
+    return (ROBOT.lengths(_truth(t + h)) - ROBOT.lengths(_truth(t - h))) / (2 * h)
+
+
+def _overrides(**changes) -> list:
+    values = {**GEOMETRY, "input_reliable": True, **changes}
+    return [Parameter(name, value=value) for name, value in values.items() if value is not None]
+
+
+@pytest.fixture(scope="module")
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+class Harness:
+    """fk_node plus a tester node that publishes cable_states and records every output."""
+
+    def __init__(self, context, **parameters):
+        self.fk = FkNode(context=context, parameter_overrides=_overrides(**parameters))
+        self.tester = Node("fk_node_tester", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.fk)
+        self.executor.add_node(self.tester)
+        self.received = defaultdict(list)
+        for topic, kind in (("pose", PoseStamped), ("twist", TwistStamped), ("odom", Odometry),
+                            ("wrench", WrenchStamped), ("/diagnostics", DiagnosticArray)):
+            self.tester.create_subscription(
+                kind, topic, lambda message, topic=topic: self.received[topic].append(message),
+                RELIABLE)
+        self.publisher = self.tester.create_publisher(JointState, "cable_states", RELIABLE)
+        self.spin_until(lambda: self.publisher.get_subscription_count() > 0
+                        and self.fk.pose_publisher.get_subscription_count() > 0
+                        and self.fk.diagnostics_publisher.get_subscription_count() > 0)
+
+    def spin_until(self, condition, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, "timed out waiting"
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def send(self, *args, **kwargs):
+        """Publish one JointState and spin until fk_node has processed it."""
+        count = self.fk.messages_received
+        self.publisher.publish(joint_state(*args, **kwargs))
+        self.spin_until(lambda: self.fk.messages_received > count)
+
+    def diagnostics(self):
+        """Return the values of the next diagnostics status as a dict, with level/message."""
+        count = len(self.received["/diagnostics"])
+        self.spin_until(lambda: len(self.received["/diagnostics"]) > count, timeout=5.0)
+        status = self.received["/diagnostics"][-1].status[0]
+        return status, {item.key: item.value for item in status.values}
+
+    def close(self):
+        self.executor.shutdown()
+        self.fk.destroy_node()
+        self.tester.destroy_node()
+
+
+@pytest.fixture
+def harness(context, request):
+    parameters = getattr(request, "param", {})
+    instance = Harness(context, **parameters)
+    yield instance
+    instance.close()
+
+
+def _assert_pose(message, pose):
+    q, t = dq.to_quaternion_translation(pose)
+    p = message.position
+    np.testing.assert_allclose([p.x, p.y, p.z], t, atol=1e-9)
+    o = message.orientation
+    got = np.array([o.w, o.x, o.y, o.z])
+    assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-9
+
+
+def _vector(v):
+    return np.array([v.x, v.y, v.z])
+
+
+def _force_balance(pose, tensions):
+    q, t = dq.to_quaternion_translation(pose)
+    rotation = dq.rotation_matrix_from_quaternion(q)
+    pull = ROBOT.frame_anchors - (t + ROBOT.platform_anchors @ rotation.T)
+    pull /= np.linalg.norm(pull, axis=1, keepdims=True)
+    body = (tensions[:, None] * pull) @ rotation
+    return body.sum(axis=0), np.cross(ROBOT.platform_anchors, body).sum(axis=0)
+
+
+def test_outputs_with_velocities_and_efforts_match_truth(harness):
+    order = np.array([5, 2, 7, 0, 3, 6, 1, 4])
+    names = [NAMES[i] for i in order] + ["unrelated_joint"]
+    tensions = np.linspace(30.0, 100.0, 8)
+    reference = CableStateEstimator(ROBOT, EstimatorSettings())
+    for k in range(4):
+        t = 0.01 * k
+        stamp = STAMP0 + k * 10_000_000
+        fields = (names, list(ROBOT.lengths(_truth(t))[order]) + [0.5],
+                  list(_rates(t)[order]) + [0.0], list(tensions[order]) + [0.0])
+        harness.send(*fields, stamp_ns=stamp)
+        expected = reference.process(*fields, stamp_ns=stamp)
+    harness.spin_until(lambda: all(len(harness.received[topic]) == 4
+                                   for topic in ("pose", "twist", "odom", "wrench")))
+    for k in range(4):
+        pose = _truth(0.01 * k)
+        stamp = STAMP0 + k * 10_000_000
+        message = harness.received["pose"][k]
+        assert message.header.frame_id == "world"
+        assert stamp_to_ns(message.header.stamp) == stamp
+        _assert_pose(message.pose, pose)
+        twist = harness.received["twist"][k]
+        assert twist.header.frame_id == "platform"
+        np.testing.assert_allclose(_vector(twist.twist.angular), W_TRUE, atol=1e-6)
+        np.testing.assert_allclose(_vector(twist.twist.linear), V_TRUE, atol=1e-6)
+        wrench = harness.received["wrench"][k]
+        assert wrench.header.frame_id == "platform"
+        force, torque = _force_balance(pose, tensions)
+        np.testing.assert_allclose(_vector(wrench.wrench.force), force, atol=1e-9)
+        np.testing.assert_allclose(_vector(wrench.wrench.torque), torque, atol=1e-9)
+    odom = harness.received["odom"][-1]
+    assert (odom.header.frame_id, odom.child_frame_id) == ("world", "platform")
+    _assert_pose(odom.pose.pose, _truth(0.03))
+    np.testing.assert_allclose(_vector(odom.twist.twist.linear), V_TRUE, atol=1e-6)
+    np.testing.assert_allclose(np.reshape(odom.pose.covariance, (6, 6)),
+                               expected.pose_covariance, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.reshape(odom.twist.covariance, (6, 6)),
+                               expected.twist_covariance, rtol=1e-12, atol=0)
+    assert np.all(np.linalg.eigvalsh(np.reshape(odom.pose.covariance, (6, 6))) > 0)
+
+
+def test_twist_from_poses_without_velocities_and_no_wrench(harness):
+    for k in range(3):
+        harness.send(NAMES[::-1], ROBOT.lengths(_truth(0.002 * k))[::-1],
+                     stamp_ns=STAMP0 + k * 2_000_000)
+    harness.spin_until(lambda: len(harness.received["pose"]) == 3
+                       and len(harness.received["odom"]) == 3
+                       and len(harness.received["twist"]) == 2)
+    for message in harness.received["twist"]:
+        np.testing.assert_allclose(_vector(message.twist.angular), W_TRUE, atol=1e-6)
+        np.testing.assert_allclose(_vector(message.twist.linear), V_TRUE, atol=1e-6)
+    first_odom = harness.received["odom"][0]
+    assert first_odom.twist.covariance[0] > 1e3
+    assert harness.received["wrench"] == []
+
+
+def test_bad_inputs_are_counted_in_diagnostics(harness):
+    lengths = ROBOT.lengths(START)
+    stamp = STAMP0
+    harness.send(NAMES, lengths, stamp_ns=stamp)
+    harness.send(NAMES, lengths[:7], stamp_ns=stamp + 1)
+    harness.send(list(NAMES[:7]) + [NAMES[0]], lengths, stamp_ns=stamp + 2)
+    for k, bad in enumerate((np.nan, np.inf, -1.0, 0.0)):
+        degraded = lengths.copy()
+        degraded[k] = bad
+        harness.send(NAMES, degraded, stamp_ns=stamp + 10 + k)
+    too_few = lengths.copy()
+    too_few[:3] = np.nan
+    harness.send(NAMES, too_few, stamp_ns=stamp + 20)
+    harness.send(NAMES, lengths + np.array([0.3, -0.3, 0.3, -0.3, 0, 0, 0, 0]),
+                 stamp_ns=stamp + 30)
+    harness.send(NAMES, lengths, stamp_ns=stamp + 40)
+    harness.send(NAMES, lengths, stamp_ns=stamp + 40)
+    harness.send(NAMES, lengths, stamp_ns=stamp - 1000)
+    harness.send(NAMES, lengths, stamp_ns=0)
+    status, values = harness.diagnostics()
+    assert values["dropped_length_mismatch"] == "1"
+    assert values["dropped_duplicate_names"] == "1"
+    assert values["invalid_lengths"] == str(4 + 3)
+    assert values["degraded_solves"] == "4"
+    assert values["dropped_too_few_cables"] == "1"
+    assert values["dropped_residual_too_high"] == "1"
+    assert values["zero_stamps"] == "1"
+    assert values["dropped_duplicate_stamp"] == "1"
+    assert values["stamp_backwards"] == "1"
+    assert values["dropped_total"] == "5"
+    assert int(values["cold_starts"]) >= 2
+    harness.spin_until(lambda: len(harness.received["pose"]) == 8)
+    poses = harness.received["pose"]
+    assert [stamp_to_ns(p.header.stamp) - stamp for p in poses[:7]] == [
+        0, 10, 11, 12, 13, 40, -1000]
+    zero_stamped = stamp_to_ns(poses[7].header.stamp)
+    assert abs(zero_stamped - time.time_ns()) < 60e9
+    status, values = harness.diagnostics()
+    assert status.level == status.WARN and "no input" in status.message
+
+
+def test_run_time_parameter_changes(harness):
+    harness.send(NAMES, ROBOT.lengths(START), stamp_ns=STAMP0)
+    results = harness.fk.set_parameters([Parameter("residual_threshold", value=1e-6)])
+    assert results[0].successful
+    noisy = ROBOT.lengths(START) + np.array([1e-4, -1e-4] * 4)
+    harness.send(NAMES, noisy, stamp_ns=STAMP0 + 1)
+    assert harness.fk.estimator.counts[DropReason.RESIDUAL_TOO_HIGH] == 1
+    harness.fk.set_parameters([Parameter("max_iterations", value=1)])
+    far = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.3, 0.2, -0.4),
+                                         np.array([-0.8, 0.5, 0.9]))
+    harness.send(NAMES, ROBOT.lengths(far), stamp_ns=STAMP0 + 2)
+    assert harness.fk.estimator.counts[DropReason.SOLVER_FAILED] == 1
+    harness.fk.set_parameters([Parameter("max_iterations", value=30),
+                               Parameter("residual_threshold", value=0.01)])
+    harness.send(NAMES, ROBOT.lengths(far), stamp_ns=STAMP0 + 3)
+    harness.spin_until(lambda: len(harness.received["pose"]) == 2)
+    _assert_pose(harness.received["pose"][-1].pose, far)
+    for name, value in (("tolerance", -1.0), ("twist_source", "guess"),
+                        ("max_iterations", 0), ("cable_length_stddev", float("nan"))):
+        result = harness.fk.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and name in result.reason
+    result = harness.fk.set_parameters([Parameter("characteristic_length", value=2.0)])[0]
+    assert not result.successful and "read-only" in result.reason
+    assert harness.fk.get_parameter("tolerance").value == 1e-10
+
+
+@pytest.mark.parametrize("changes,name", [
+    ({"cable_names": None}, "cable_names"),
+    ({"frame_anchors": [0.0] * 5}, "frame_anchors"),
+    ({"cable_names": ["a", "b", "c", "d", "e"]}, "cable_names"),
+    ({"tolerance": -1.0}, "tolerance"),
+    ({"max_iterations": "many"}, "max_iterations"),
+    ({"twist_source": "guess"}, "twist_source"),
+    ({"initial_pose": [0.0, 0.0, 1.0]}, "initial_pose"),
+    ({"cable_velocity_stddev": 0.0}, "cable_velocity_stddev"),
+])
+def test_bad_parameters_stop_start_up_naming_the_parameter(context, changes, name):
+    with pytest.raises(ParameterError, match=name):
+        FkNode(context=context, parameter_overrides=_overrides(**changes))
+
+
+def test_initial_pose_parameter_avoids_a_cold_start(context):
+    t, q = [0.2, -0.1, 1.2], [0.0, 0.0, 0.0, 1.0]
+    node = FkNode(context=context, parameter_overrides=_overrides(initial_pose=t + q))
+    try:
+        pose = dq.from_quaternion_translation(np.array([1.0, 0, 0, 0]), np.array(t))
+        result = node.estimator.process(NAMES, ROBOT.lengths(pose), stamp_ns=STAMP0)
+        assert not result.cold_start
+    finally:
+        node.destroy_node()
+
+
+def _estimate(degraded=False):
+    estimator = CableStateEstimator(ROBOT, EstimatorSettings())
+    lengths = ROBOT.lengths(START)
+    if degraded:
+        lengths[0] = np.nan
+    result = estimator.process(NAMES, lengths, stamp_ns=STAMP0)
+    assert isinstance(result, Estimate)
+    return result
+
+
+def test_diagnostics_levels():
+    window = SolveStatistics()
+    assert level_and_message(window, 1.0)[0] == DiagnosticStatus.WARN
+    window.add(Drop(DropReason.TOO_FEW_CABLES, STAMP0, ""))
+    level, message = level_and_message(window, 1.0)
+    assert level == DiagnosticStatus.ERROR and "too_few_cables" in message
+    window.add(_estimate())
+    level, message = level_and_message(window, 1.0)
+    assert level == DiagnosticStatus.WARN and "1 too_few_cables" in message
+    window = SolveStatistics()
+    window.add(_estimate())
+    assert level_and_message(window, 1.0)[0] == DiagnosticStatus.OK
+    window.add(_estimate(degraded=True))
+    level, message = level_and_message(window, 1.0)
+    assert level == DiagnosticStatus.WARN and "degraded" in message
+
+
+def test_fk_node_yaml_holds_the_lab_robot():
+    document = yaml.safe_load(config_path("fk_node.yaml").read_text())
+    parameters = document["cdpr_fk"]["ros__parameters"]
+    for key, value in GEOMETRY.items():
+        assert parameters[key] == value, key
+
+
+def test_process_runs_and_stops_cleanly_on_sigint(context, repo_root, subprocess_env,
+                                                  python_executable):
+    process = subprocess.Popen(
+        [python_executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file",
+         str(repo_root / "config" / "lab_frame.yaml")],
+        cwd=repo_root, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True)
+    tester = Node("fk_process_tester", context=context)
+    poses = []
+    tester.create_subscription(PoseStamped, "pose", poses.append, RELIABLE)
+    publisher = tester.create_publisher(JointState, "cable_states", RELIABLE)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(tester)
+    try:
+        deadline = time.monotonic() + 30.0
+        k = 0
+        while not poses:
+            assert time.monotonic() < deadline, "no pose from the fk_node process"
+            assert process.poll() is None, process.communicate()[0]
+            publisher.publish(joint_state(NAMES, ROBOT.lengths(START), stamp_ns=STAMP0 + k))
+            k += 1
+            executor.spin_once(timeout_sec=0.1)
+        _assert_pose(poses[0].pose, START)
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=20)
+        assert process.returncode == 0, output
+        assert "Traceback" not in output
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+        executor.shutdown()
+        tester.destroy_node()
+
+
+def test_process_with_bad_parameter_exits_non_zero(repo_root, subprocess_env,
+                                                   python_executable):
+    completed = subprocess.run(
+        [python_executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file",
+         str(repo_root / "config" / "lab_frame.yaml"), "-p", "tolerance:=-1.0"],
+        cwd=repo_root, env=subprocess_env, capture_output=True, text=True, timeout=60)
+    assert completed.returncode != 0
+    assert "tolerance" in completed.stderr + completed.stdout
+    assert "Traceback" not in completed.stderr + completed.stdout
