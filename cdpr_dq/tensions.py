@@ -1,0 +1,301 @@
+"""
+Cable tensions for a wanted platform wrench: inverse dynamics plus tension distribution.
+
+Sign convention.  The actuator forces f of eq. (64) are defined by the power f·ℓ̇ they put
+into the robot (eq. 65), and their wrench on the platform is τ = Λᵀ f (eq. 68-69).  A cable in
+tension t ≥ 0 pulls the platform toward its frame anchor: when the cable pays out (ℓ̇ > 0) the
+platform moves away from the anchor against the pull, so the cable's power is −t ℓ̇, that is
+f = −t.  Hence the wrench of tensions t is −Λᵀ t, and a wanted wrench τ needs Λᵀ t = −τ.
+
+With n cables there are n − 6 degrees of redundancy.  :func:`distribute` returns, for each
+sample, the tensions of minimum Euclidean norm with −Λᵀ t = τ and t_min ≤ t ≤ t_max, or flags
+the sample infeasible.  It writes t = t_p + N λ (t_p the least-norm solution, N an orthonormal
+basis of the null space of Λᵀ), so the problem becomes the projection of λ = 0 onto the polytope
+t_min − t_p ≤ N λ ≤ t_max − t_p.  The projection is the least-norm point of the affine subspace
+spanned by its active constraints, of which at most n − 6 are independent; the exact solution
+is found by evaluating every such candidate at once (vectorised over samples) and keeping the
+feasible one of least norm.  Numpy only; the work grows combinatorially with n − 6, which is
+small for real robots (2 for eight cables).
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+from itertools import combinations, product
+from typing import Any, Optional, Tuple
+
+import numpy as np
+
+from cdpr_dq.dynamics import PlatformModel, inverse_dynamics
+
+CHUNK = 2048
+
+
+@dataclass(frozen=True)
+class TensionDistribution:
+    """
+    Result of :func:`distribute` for a batch of samples.
+
+    Attributes
+    ----------
+    tensions : numpy.ndarray
+        (..., n) cable tensions, N, pulling (t ≥ 0 for taut cables).  Where infeasible: the
+        least-norm tensions that balance the wrench, clipped to the bounds.
+    feasible : numpy.ndarray
+        (...,) bool: a distribution within the bounds exists and was found.
+    residual : numpy.ndarray
+        (...,) largest component of |−Λᵀ t − τ| (N, N·m).
+
+    """
+
+    tensions: np.ndarray
+    feasible: np.ndarray
+    residual: np.ndarray
+
+
+def cable_wrench(jacobian: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+    """Return the wrench −Λᵀ t (eq. 68-69 with f = −t) of pulling tensions, ``(..., 6)``."""
+    return -np.einsum('...nj,...n->...j', np.asarray(jacobian, dtype=float),
+                      np.asarray(tensions, dtype=float))
+
+
+@lru_cache(maxsize=32)
+def _active_sets(n: int, redundancy: int, k: int) -> Tuple[np.ndarray, np.ndarray]:
+    # cable index sets of size k and, for each, every choice of lower (0) / upper (1) bound
+    cables = np.array(list(combinations(range(n), k)), dtype=int).reshape(-1, k)
+    sides = np.array(list(product((0, 1), repeat=k)), dtype=int).reshape(-1, k)
+    return cables, sides
+
+
+def _inverse_gram(gram: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    # inverse of small Gram matrices (..., k, k) and whether each is well conditioned
+    k = gram.shape[-1]
+    diagonal = np.prod(np.diagonal(gram, axis1=-2, axis2=-1), axis=-1)
+    if k == 1:
+        valid = diagonal > 0.0
+        return 1.0 / np.where(valid, gram[..., 0, 0], 1.0)[..., None, None], valid
+    if k == 2:
+        det = gram[..., 0, 0] * gram[..., 1, 1] - gram[..., 0, 1] * gram[..., 1, 0]
+        valid = det > 1e-10 * diagonal
+        adjugate = np.empty(gram.shape)
+        adjugate[..., 0, 0] = gram[..., 1, 1]
+        adjugate[..., 1, 1] = gram[..., 0, 0]
+        adjugate[..., 0, 1] = -gram[..., 0, 1]
+        adjugate[..., 1, 0] = -gram[..., 1, 0]
+        return adjugate / np.where(valid, det, 1.0)[..., None, None], valid
+    det = np.linalg.det(gram)
+    valid = det > 1e-10 * diagonal
+    safe = np.where(valid[..., None, None], gram, np.eye(k))
+    return np.linalg.inv(safe), valid
+
+
+def _candidates(basis: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                ) -> Tuple[np.ndarray, np.ndarray]:
+    # least-norm points λ (S, K, r) of every active set, and whether each is defined
+    samples, n, redundancy = basis.shape
+    points = [np.zeros((samples, 1, redundancy))]
+    defined = [np.ones((samples, 1), dtype=bool)]
+    bounds = np.stack([lower, upper], axis=-1)  # (S, n, 2), already shifted by t_p
+    for k in range(1, redundancy + 1):
+        cables, sides = _active_sets(n, redundancy, k)
+        rows = basis[:, cables, :]  # (S, C, k, r)
+        inverse, valid = _inverse_gram(rows @ np.swapaxes(rows, -1, -2))
+        # right-hand sides (S, C, P, k): the chosen bound of each active cable
+        rhs = bounds[:, cables[:, None, :], sides[None, :, :]]
+        lam = (rhs @ inverse) @ rows  # the Gram inverse is symmetric
+        ok = valid[:, :, None] & np.all(np.isfinite(lam), axis=-1)
+        points.append(np.where(ok[..., None], lam, 0.0).reshape(samples, -1, redundancy))
+        defined.append(ok.reshape(samples, -1))
+    return np.concatenate(points, axis=1), np.concatenate(defined, axis=1)
+
+
+def _least_norm(jacobian: np.ndarray, target: np.ndarray) -> np.ndarray:
+    # t_p = Λ (ΛᵀΛ)⁻¹ target: the least-norm solution of Λᵀ t = target.  The normal equations
+    # lose accuracy in t_p only along badly conditioned directions; the residual Λᵀ t_p − target
+    # stays at rounding level (backward-stable solve) and is checked by the caller.
+    gram = np.swapaxes(jacobian, -1, -2) @ jacobian
+    try:
+        return (jacobian @ np.linalg.solve(gram, target[..., None]))[..., 0]
+    except np.linalg.LinAlgError:
+        return (jacobian @ (np.linalg.pinv(gram) @ target[..., None]))[..., 0]
+
+
+def _null_space(jacobian: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    # orthonormal basis (S, n, n − 6) of the null space of Λᵀ, and whether Λ has full rank
+    q, r = np.linalg.qr(jacobian, mode='complete')
+    diagonal = np.abs(np.diagonal(r[:, :6, :], axis1=-2, axis2=-1))
+    regular = diagonal.min(axis=-1) > 1e-12 * np.maximum(diagonal.max(axis=-1), 1e-300)
+    return q[:, :, 6:], regular
+
+
+def _inside(tensions: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+            slack: np.ndarray) -> np.ndarray:
+    return np.all((tensions >= lower - slack) & (tensions <= upper + slack), axis=-1)
+
+
+def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, slack: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    # the least-norm feasible candidate of every active set (samples whose t_p is outside)
+    basis, regular = _null_space(jacobian)
+    # remove the rounding-level part of t_p along the null space, so that |t|² = |t_p|² + |λ|²
+    particular = particular - ((particular[:, None, :] @ basis) @ np.swapaxes(basis, -1, -2))[
+        :, 0, :]
+    lam, defined = _candidates(basis, lower - particular, upper - particular)
+    tensions = particular[:, None, :] + lam @ np.swapaxes(basis, -1, -2)
+    admissible = defined & _inside(tensions, lower[:, None, :], upper[:, None, :],
+                                   slack[:, None, None])
+    cost = np.where(admissible, np.sum(lam * lam, axis=-1), np.inf)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(particular.shape[0])
+    return tensions[rows, best], np.isfinite(cost[rows, best]) & regular
+
+
+def _distribute_chunk(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarray,
+                      upper: np.ndarray, tolerance: float
+                      ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    particular = _least_norm(jacobian, target)
+    magnitudes = np.abs(np.concatenate([lower, upper, particular], axis=-1))
+    slack = tolerance * np.maximum(
+        1.0, np.max(np.where(np.isfinite(magnitudes), magnitudes, 0.0), axis=-1))
+    # the unconstrained optimum t_p is the answer wherever it lies within the bounds
+    feasible = (np.all(np.isfinite(particular), axis=-1)
+                & _inside(particular, lower, upper, slack[:, None]))
+    result = particular.copy()
+    hard = np.flatnonzero(~feasible)
+    if hard.size and jacobian.shape[-2] > 6:
+        chosen, found = _projection(jacobian[hard], particular[hard], lower[hard], upper[hard],
+                                    slack[hard])
+        result[hard] = chosen
+        feasible[hard] = found
+    result = np.where(feasible[:, None], result, np.clip(np.nan_to_num(particular), lower, upper))
+    residual = np.max(np.abs((np.swapaxes(jacobian, -1, -2) @ result[..., None])[..., 0]
+                             - target), axis=-1)
+    return result, feasible & (residual <= slack), residual
+
+
+def distribute(jacobian: np.ndarray, wrench: np.ndarray, min_tension: Any = 0.0,
+               max_tension: Any = np.inf, tolerance: float = 1e-10) -> TensionDistribution:
+    """
+    Return minimum-norm cable tensions that apply ``wrench`` within the bounds.
+
+    Solves min |t|² subject to −Λᵀ t = τ and t_min ≤ t ≤ t_max for each sample exactly (see
+    the module docstring), vectorised over samples.
+
+    Parameters
+    ----------
+    jacobian : numpy.ndarray
+        (..., n, 6) Λ of eq. (66), n ≥ 6 (``robot.jacobian(pose)``).
+    wrench : numpy.ndarray
+        (..., 6) wanted wrench τ on the platform (eq. 33).
+    min_tension, max_tension : float or numpy.ndarray
+        Bounds (N), scalars or (n,) / (..., n) arrays; ``max_tension`` may be infinite.
+    tolerance : float
+        Relative tolerance on the bounds and on the wrench balance.
+
+    Returns
+    -------
+    TensionDistribution
+
+    """
+    jacobian = np.asarray(jacobian, dtype=float)
+    wrench = np.asarray(wrench, dtype=float)
+    if jacobian.ndim < 2 or jacobian.shape[-1] != 6 or jacobian.shape[-2] < 6:
+        raise ValueError(f'jacobian must have shape (..., n, 6) with n >= 6, '
+                         f'got {jacobian.shape}')
+    n = jacobian.shape[-2]
+    shape = np.broadcast_shapes(jacobian.shape[:-2], wrench.shape[:-1])
+    lower = np.broadcast_to(np.asarray(min_tension, dtype=float), shape + (n,))
+    upper = np.broadcast_to(np.asarray(max_tension, dtype=float), shape + (n,))
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(lower > upper):
+        raise ValueError('tension bounds must satisfy min_tension <= max_tension')
+    if not np.all(np.isfinite(lower)):
+        raise ValueError('min_tension must be finite')
+    flat_jac = np.broadcast_to(jacobian, shape + (n, 6)).reshape(-1, n, 6)
+    flat_target = -np.broadcast_to(wrench, shape + (6,)).reshape(-1, 6)
+    flat_lower, flat_upper = lower.reshape(-1, n), upper.reshape(-1, n)
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        parts = [_distribute_chunk(flat_jac[i:i + CHUNK], flat_target[i:i + CHUNK],
+                                   flat_lower[i:i + CHUNK], flat_upper[i:i + CHUNK],
+                                   tolerance)
+                 for i in range(0, flat_jac.shape[0], CHUNK)]
+    if not parts:
+        parts = [(np.zeros((0, n)), np.zeros(0, dtype=bool), np.zeros(0))]
+    tensions, feasible, residual = (np.concatenate(items) for items in zip(*parts))
+    return TensionDistribution(tensions=tensions.reshape(shape + (n,)),
+                               feasible=feasible.reshape(shape),
+                               residual=residual.reshape(shape))
+
+
+def tension_bounds(robot: Any) -> Tuple[float, float]:
+    """Return (min_tension, max_tension) of ``robot`` in N, defaults 0 and infinity."""
+    low = getattr(robot, 'min_tension', None)
+    high = getattr(robot, 'max_tension', None)
+    return (0.0 if low is None else float(low), np.inf if high is None else float(high))
+
+
+def _model(model: Any) -> PlatformModel:
+    return model if isinstance(model, PlatformModel) else PlatformModel.from_robot(model)
+
+
+def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndarray] = None,
+                         accelerations: Optional[np.ndarray] = None
+                         ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (tensions (..., n) in N, feasible (...,) bool) along sampled motion.
+
+    The wrench the cables must apply is the inverse dynamics τ = μ + Mα (eq. 87); the tensions
+    are its minimum-norm distribution within the robot's ``min_tension``/``max_tension``.
+
+    Parameters
+    ----------
+    model : PlatformModel or CableRobot
+        A robot must carry the dynamics fields (``platform_mass``, ``platform_inertia``...).
+    poses : numpy.ndarray
+        (..., 8) unit dual quaternions.
+    twists, accelerations : numpy.ndarray, optional
+        (..., 6) φ and α = φ̇ of the samples; zero (static) when omitted.
+
+    """
+    model = _model(model)
+    poses = np.asarray(poses, dtype=float)
+    zero = np.zeros(poses.shape[:-1] + (6,))
+    twists = zero if twists is None else np.asarray(twists, dtype=float)
+    accelerations = zero if accelerations is None else np.asarray(accelerations, dtype=float)
+    wrench = inverse_dynamics(model, poses, twists, accelerations)
+    low, high = tension_bounds(model.robot)
+    result = distribute(model.robot.jacobian(poses), wrench, low, high)
+    return result.tensions, result.feasible
+
+
+def length_control_tensions(model: Any, pose: np.ndarray, twist: np.ndarray,
+                            target_lengths: np.ndarray,
+                            target_rates: Optional[np.ndarray] = None,
+                            stiffness: float = 2.0e4, damping: float = 1.0e3) -> np.ndarray:
+    """
+    Return the tensions (n,) of a simple cable-length controller, N, within the bounds.
+
+    t = t_static + K (ℓ − ℓ*) + D (ℓ̇ − ℓ̇*), clipped to [min_tension, max_tension]: a cable
+    longer than its set-point pulls harder.  t_static is the minimum-norm distribution holding
+    the platform against gravity at the current pose.
+
+    Parameters
+    ----------
+    model : PlatformModel or CableRobot
+    pose, twist : numpy.ndarray
+        (8,) and (6,) current state.
+    target_lengths, target_rates : numpy.ndarray
+        (n,) cable-length set-points (m, as ``robot.lengths``) and their rates (m/s).
+    stiffness, damping : float
+        K (N/m) and D (N·s/m) per cable.
+
+    """
+    model = _model(model)
+    robot = model.robot
+    jac = np.asarray(robot.jacobian(pose), dtype=float)
+    lengths = np.asarray(robot.lengths(pose), dtype=float)
+    rates = jac @ np.asarray(twist, dtype=float)
+    target_rates = np.zeros_like(rates) if target_rates is None else target_rates
+    low, high = tension_bounds(robot)
+    static = distribute(jac, inverse_dynamics(model, pose, np.zeros(6), np.zeros(6)), low, high)
+    command = (static.tensions + stiffness * (lengths - np.asarray(target_lengths))
+               + damping * (rates - np.asarray(target_rates)))
+    return np.clip(command, low, high)
