@@ -15,7 +15,10 @@ from typing import Dict
 
 from cdpr_dq.cli.errors import CliError
 
-TOPICS = ()
+TOPICS = (
+    'algebra',
+    'node',
+)
 
 ALL = 'all'
 
