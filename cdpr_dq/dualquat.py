@@ -310,7 +310,16 @@ def _qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def quaternion_multiply(p, q) -> np.ndarray:
     """Return the Hamilton product ``p q`` of quaternions (..., 4) (i² = j² = k² = ijk = −1)."""
-    return _qmul(_array(p, 4, 'p'), _array(q, 4, 'q'))
+    p = _array(p, 4, 'p')
+    q = _array(q, 4, 'q')
+    if p.ndim == 1 and q.ndim == 1:
+        p0, p1, p2, p3 = p.tolist()
+        q0, q1, q2, q3 = q.tolist()
+        return np.array((p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+                         p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+                         p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+                         p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0))
+    return _qmul(p, q)
 
 
 def quaternion_conjugate(q) -> np.ndarray:
@@ -327,6 +336,23 @@ def quaternion_inverse(q) -> np.ndarray:
     return q * _QCONJ / q2
 
 
+def _sandwich_single(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """Return the 3×3 matrix of ``v ↦ Q v Q̄`` (``|Q|²`` times a rotation matrix)."""
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    return np.array(((ww + xx - yy - zz, 2.0 * (xy - wz), 2.0 * (xz + wy)),
+                     (2.0 * (xy + wz), ww - xx + yy - zz, 2.0 * (yz - wx)),
+                     (2.0 * (xz - wy), 2.0 * (yz + wx), ww - xx - yy + zz)))
+
+
+def _translation_single(eta: np.ndarray) -> tuple[float, float, float]:
+    q0, q1, q2, q3, b0, b1, b2, b3 = eta.tolist()
+    # 2 (q0 B_v − b0 u − B_v × u)
+    return (2.0 * (q0 * b1 - b0 * q1 - (b2 * q3 - b3 * q2)),
+            2.0 * (q0 * b2 - b0 * q2 - (b3 * q1 - b1 * q3)),
+            2.0 * (q0 * b3 - b0 * q3 - (b1 * q2 - b2 * q1)))
+
+
 def rotate(q, v) -> np.ndarray:
     """
     Return ``Q v Q̄`` for 3-vectors ``v`` (..., 3): ``v`` rotated by the unit quaternion ``q``.
@@ -335,6 +361,8 @@ def rotate(q, v) -> np.ndarray:
     """
     q = _array(q, 4, 'q')
     v = _array(v, 3, 'v')
+    if q.ndim == 1:
+        return v @ _sandwich_single(*q.tolist()).T
     w, u = q[..., 0:1], q[..., 1:]
     return ((w * w - np.sum(u * u, axis=-1, keepdims=True)) * v
             + 2.0 * np.sum(u * v, axis=-1, keepdims=True) * u + 2.0 * w * _cross3(u, v))
@@ -358,6 +386,12 @@ def from_quaternion_translation(q, t) -> np.ndarray:
     """
     q = _array(q, 4, 'q')
     t = _array(t, 3, 't')
+    if q.ndim == 1 and t.ndim == 1:
+        q0, q1, q2, q3 = q.tolist()
+        t0, t1, t2 = t.tolist()
+        return np.array((q0, q1, q2, q3, -0.5 * (t0 * q1 + t1 * q2 + t2 * q3),
+                         0.5 * (q0 * t0 + t1 * q3 - t2 * q2), 0.5 * (q0 * t1 + t2 * q1 - t0 * q3),
+                         0.5 * (q0 * t2 + t0 * q2 - t1 * q1)))
     lead = np.broadcast_shapes(q.shape[:-1], t.shape[:-1])
     out = np.empty(lead + (8,))
     out[..., :4] = q
@@ -392,6 +426,8 @@ def rotation(eta) -> np.ndarray:
 def translation(eta) -> np.ndarray:
     """Return the translation ``t = 2 B Q̄`` (eq. 21 solved for t) in metres, shape (..., 3)."""
     eta = _array(eta, 8, 'eta')
+    if eta.ndim == 1:
+        return np.array(_translation_single(eta))
     q0, u = eta[..., 0:1], eta[..., 1:4]
     b0, bv = eta[..., 4:5], eta[..., 5:8]
     return 2.0 * (q0 * bv - b0 * u - _cross3(bv, u))
@@ -409,6 +445,8 @@ def rotation_matrix_from_quaternion(q) -> np.ndarray:
     ``q`` need not be exactly unit: the result is that of ``q/|q|``.
     """
     q = _array(q, 4, 'q')
+    if q.ndim == 1:
+        return _sandwich_single(*q.tolist()) / float(q @ q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     s = 2.0 / (w * w + x * x + y * y + z * z)
     out = np.empty(q.shape[:-1] + (3, 3))
@@ -424,6 +462,18 @@ def rotation_matrix_from_quaternion(q) -> np.ndarray:
     return out
 
 
+def _quaternion_from_rotation_matrix_single(r: np.ndarray) -> np.ndarray:
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+    cand = ((1.0 + r00 + r11 + r22, r21 - r12, r02 - r20, r10 - r01),
+            (r21 - r12, 1.0 + r00 - r11 - r22, r01 + r10, r02 + r20),
+            (r02 - r20, r01 + r10, 1.0 - r00 + r11 - r22, r12 + r21),
+            (r10 - r01, r02 + r20, r12 + r21, 1.0 - r00 - r11 + r22))
+    best = max(range(4), key=lambda k: cand[k][k])
+    q = np.array(cand[best])
+    q /= math.sqrt(float(q @ q))
+    return -q if q[0] < 0.0 else q
+
+
 def quaternion_from_rotation_matrix(r) -> np.ndarray:
     """
     Return the unit quaternion (..., 4), ``w ≥ 0``, of rotation matrices (..., 3, 3).
@@ -434,6 +484,8 @@ def quaternion_from_rotation_matrix(r) -> np.ndarray:
     r = np.asarray(r, dtype=float)
     if r.shape[-2:] != (3, 3):
         raise ValueError(f'rotation matrix must have shape (..., 3, 3), got shape {r.shape}')
+    if r.ndim == 2:
+        return _quaternion_from_rotation_matrix_single(r)
     r00, r01, r02 = r[..., 0, 0], r[..., 0, 1], r[..., 0, 2]
     r10, r11, r12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
     r20, r21, r22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
@@ -454,6 +506,11 @@ def to_matrix(eta) -> np.ndarray:
     """Return the 4×4 homogeneous matrix ``[[R, t], [0, 1]]`` (eq. 4) of poses, (..., 4, 4)."""
     eta = _array(eta, 8, 'eta')
     out = np.zeros(eta.shape[:-1] + (4, 4))
+    if eta.ndim == 1:
+        out[:3, :3] = rotation_matrix_from_quaternion(eta[:4])
+        out[:3, 3] = _translation_single(eta)
+        out[3, 3] = 1.0
+        return out
     out[..., :3, :3] = rotation_matrix_from_quaternion(eta[..., :4])
     out[..., :3, 3] = translation(eta)
     out[..., 3, 3] = 1.0
@@ -492,6 +549,10 @@ def transform_points(eta, r) -> np.ndarray:
 
     """
     eta = _array(eta, 8, 'eta')
+    if eta.ndim == 1:
+        # One pose, many points: one 3×3 matrix product (the cable-robot hot path).
+        r = _array(r, 3, 'r')
+        return r @ _sandwich_single(*eta[:4].tolist()).T + _translation_single(eta)
     return rotate(eta[..., :4], r) + translation(eta)
 
 

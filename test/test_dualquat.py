@@ -298,3 +298,30 @@ def test_bad_shapes_and_zero_real_parts_are_named():
         dq.from_matrix(np.eye(3))
     with pytest.raises(ValueError, match=r'\(\.\.\., 3, 3\)'):
         dq.quaternion_from_rotation_matrix(np.eye(4))
+
+
+@EXAMPLES
+@given(st.data())
+def test_single_pose_fast_paths_agree_with_the_batched_code(data):
+    eta, other = data.draw(poses(shape=())), data.draw(poses(shape=()))
+    scaled = data.draw(st.floats(0.1, 10.0)) * eta
+    theta = dq.log(eta)
+    r = data.draw(hnp.arrays(float, (4, 3), elements=st.floats(-10.0, 10.0)))
+    matrix = dq.to_matrix(eta)
+    cases = [
+        (dq.multiply, (eta, other)), (dq.normalize, (scaled,)), (dq.exp, (theta,)),
+        (dq.log, (eta,)), (dq.quaternion_multiply, (eta[:4], other[:4])),
+        (dq.rotate, (scaled[:4], r[0])), (dq.translation, (eta,)),
+        (dq.from_quaternion_translation, (eta[:4], r[0])),
+        (dq.rotation_matrix_from_quaternion, (scaled[:4],)), (dq.to_matrix, (eta,)),
+        (dq.quaternion_from_rotation_matrix, (matrix[:3, :3],)),
+        (dq.transform_points, (eta, r[0])),
+    ]
+    for func, args in cases:
+        single = func(*args)
+        batched = func(*(x[None] for x in args))[0]
+        np.testing.assert_allclose(single, batched, rtol=1e-13, atol=1e-12,
+                                   err_msg=func.__name__)
+    # One pose against many points, as the cable-length computation does.
+    np.testing.assert_allclose(dq.transform_points(eta, r),
+                               dq.transform_points(np.broadcast_to(eta, (4, 8)), r), atol=1e-12)
