@@ -27,7 +27,7 @@ from typing import Any, NamedTuple, Optional, Tuple
 import numpy as np
 
 from cdpr_dq import dualquat
-from cdpr_dq.waypoints import Waypoints
+from cdpr_dq.waypoints import starting_from, Waypoints
 
 MODES = ('separate', 'dual_quaternion', 'screw')
 BOUNDARIES = ('natural', 'zero_velocity')
@@ -491,3 +491,97 @@ def check_cable_lengths(robot: Any, trajectory: Trajectory, min_length: Optional
             raise TrajectoryError(
                 f'cable {robot.cable_names[i]} length {lengths[k, i]:.4f} m at t = '
                 f'{times[k]:.3f} s is {relation} {name} {bound:g} m')
+
+
+class TrajectoryRunner:
+    """
+    What to command now: the loaded trajectory, when it started, and the held pose (no ROS).
+
+    The trajectory node keeps one runner.  Times are seconds on any one clock (the node uses
+    ROS time); a trajectory's time 0 is its ``origin``.  A new trajectory replaces the running
+    one only once it has passed every check, so bad input leaves the running one going.
+
+    Parameters
+    ----------
+    mode, boundary, ramp
+        As for :class:`Trajectory`.
+    start_from_current : bool
+        Begin every new or restarted trajectory at the current setpoint
+        (:func:`cdpr_dq.waypoints.starting_from`).
+    robot : CableRobot, optional
+        Needed for cable length limits.
+    min_cable_length, max_cable_length : float, optional
+        Limits (m) every trajectory must keep (checked by :func:`check_cable_lengths`).
+
+    """
+
+    def __init__(self, mode: str = 'separate', boundary: str = 'natural', ramp: bool = True,
+                 start_from_current: bool = False, robot: Any = None,
+                 min_cable_length: Optional[float] = None,
+                 max_cable_length: Optional[float] = None) -> None:
+        if mode not in MODES or boundary not in BOUNDARIES:
+            raise TrajectoryError(f'unknown mode {mode!r} or boundary {boundary!r}')
+        if robot is None and (min_cable_length is not None or max_cable_length is not None):
+            raise TrajectoryError('cable length limits need the robot geometry')
+        self.mode, self.boundary, self.ramp = mode, boundary, ramp
+        self.start_from_current = start_from_current
+        self.robot = robot
+        self.limits = (min_cable_length, max_cable_length)
+        self.loaded: Optional[Waypoints] = None
+        self.trajectory: Optional[Trajectory] = None
+        self.origin = 0.0
+        self.running = False
+        self._held: Optional[np.ndarray] = None
+
+    def build(self, waypoints: Waypoints) -> Trajectory:
+        """Return the checked trajectory through ``waypoints`` (raises TrajectoryError)."""
+        trajectory = Trajectory(waypoints, self.mode, self.boundary, self.ramp)
+        if self.robot is not None and self.limits != (None, None):
+            check_cable_lengths(self.robot, trajectory, *self.limits)
+        return trajectory
+
+    def run(self, waypoints: Waypoints, origin: float, now: float) -> Trajectory:
+        """Check and start a trajectory whose time 0 is ``origin``, replacing the current one."""
+        trajectory = self.build(self._from_current(waypoints, now))
+        self.loaded, self.trajectory, self.origin = waypoints, trajectory, origin
+        self.running, self._held = True, None
+        return trajectory
+
+    def load(self, waypoints: Waypoints) -> Trajectory:
+        """Check and keep a trajectory to be started later by :meth:`start`."""
+        trajectory = self.build(waypoints)
+        self.loaded = waypoints
+        if not self.running:
+            self.trajectory = trajectory
+        return trajectory
+
+    def start(self, now: float) -> Trajectory:
+        """(Re)start the loaded waypoints at ``now``; raises TrajectoryError if none."""
+        if self.loaded is None:
+            raise TrajectoryError('no trajectory loaded')
+        return self.run(self.loaded, now, now)
+
+    def stop(self, now: float) -> None:
+        """Stop and hold the current setpoint pose (with zero twist) from now on."""
+        current = self.setpoint(now)
+        self._held = None if current is None else current.pose
+        self.running = False
+
+    def setpoint(self, now: float) -> Optional[TrajectorySample]:
+        """Return the pose, twist and acceleration to command at ``now``, or None if none yet."""
+        if self._held is not None:
+            zero = np.zeros(6)
+            return TrajectorySample(self._held.copy(), zero, zero.copy())
+        if not self.running or self.trajectory is None:
+            return None
+        return self.trajectory.sample(now - self.origin)
+
+    def cable_setpoints(self, sample: TrajectorySample) -> Tuple[np.ndarray, np.ndarray]:
+        """Return cable lengths (m) and rates (m/s) of a setpoint (see :func:`cable_setpoints`)."""
+        if self.robot is None:
+            raise TrajectoryError('cable setpoints need the robot geometry')
+        return cable_setpoints(self.robot, sample)
+
+    def _from_current(self, waypoints: Waypoints, now: float) -> Waypoints:
+        current = self.setpoint(now) if self.start_from_current else None
+        return waypoints if current is None else starting_from(waypoints, current.pose)

@@ -1,0 +1,318 @@
+"""
+``trajectory_node`` (node ``cdpr_trajectory``): waypoints in; pose, twist and cable setpoints out.
+
+Waypoints come from the YAML file of parameter ``waypoints_file`` (loaded at start-up), from
+``waypoints`` (trajectory_msgs/MultiDOFJointTrajectory) and from ``waypoint_path``
+(nav_msgs/Path).  Publishes ``pose_setpoint`` (PoseStamped), ``twist_setpoint``
+(TwistStamped, platform frame) at ``rate`` Hz, ``planned_path`` (nav_msgs/Path, transient
+local) and, with ``publish_cable_setpoints``, ``cable_setpoints`` (JointState: lengths and
+rates).  Services ``start`` and ``stop`` (std_srvs/Trigger).  A thin layer: parameters, QoS and
+messages; the trajectories, their checks and the run state are in :mod:`cdpr_dq.trajectory`
+and :mod:`cdpr_dq.waypoints`.  Run::
+
+    ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
+"""
+
+import sys
+from typing import Any, Mapping, Optional
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from nav_msgs.msg import Path
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from cdpr_dq import dualquat
+from cdpr_dq import waypoints as wp
+from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
+from cdpr_dq.nodes.params import ParameterError, ParameterSpec, declare
+from cdpr_dq.robot import CableRobot, RobotConfigError
+from cdpr_dq.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
+
+NODE_NAME = 'cdpr_trajectory'
+NS_PER_S = 1_000_000_000
+
+ROBOT_PARAMETERS = (
+    ParameterSpec('cable_names', None, 'Cable names for cable_setpoints, n >= 6.',
+                  read_only=True),
+    ParameterSpec('frame_anchors', None,
+                  '3n doubles: where each cable leaves the frame, m, world frame.',
+                  read_only=True),
+    ParameterSpec('platform_anchors', None,
+                  '3n doubles: where each cable attaches, m, platform frame.', read_only=True),
+    ParameterSpec('length_offsets', None,
+                  'Optional n doubles added to each geometric length, m.', read_only=True),
+    ParameterSpec('characteristic_length', 1.0,
+                  'Length that weighs rotation against translation (eq. 11), m.',
+                  low=1e-6, high=1e3, read_only=True),
+    ParameterSpec('workspace_min', None, 'Optional lower bounds (x, y, z), m, world frame.',
+                  read_only=True),
+    ParameterSpec('workspace_max', None, 'Optional upper bounds (x, y, z), m, world frame.',
+                  read_only=True),
+)
+
+PARAMETERS = (
+    ParameterSpec('waypoints_file', '', 'Waypoint YAML file loaded at start-up (README '
+                  '"Trajectories and trajectory_node"); empty for none.', read_only=True),
+    ParameterSpec('autostart', True, 'Run the waypoints_file trajectory at start-up; false: '
+                  'wait for the start service.', read_only=True),
+    ParameterSpec('rate', 200.0, 'Setpoint publishing rate, Hz.', low=0.1, high=10000.0,
+                  read_only=True),
+    ParameterSpec('mode', 'separate', 'Interpolation: separate (rotation and translation), '
+                  'dual_quaternion (all 8 components) or screw (piecewise slerp).',
+                  choices=MODES, read_only=True),
+    ParameterSpec('boundary', 'natural', 'Cubic spline end condition: natural or '
+                  'zero_velocity.', choices=BOUNDARIES, read_only=True),
+    ParameterSpec('ramp', True, 'Ramp up and down (eq. 38-40): start and end at rest with '
+                  'bounded jerk.', read_only=True),
+    ParameterSpec('start_from_current', False, 'Begin every new trajectory at the current '
+                  'setpoint (prepended at time 0, or replacing a waypoint at time 0).',
+                  read_only=True),
+    ParameterSpec('frame_id', 'world', 'frame_id of pose_setpoint and planned_path; incoming '
+                  'waypoints must be in it (or leave frame_id empty).', read_only=True),
+    ParameterSpec('child_frame_id', 'platform', 'frame_id of twist_setpoint (body twist).',
+                  read_only=True),
+    ParameterSpec('planned_path_samples', 200, 'Poses in each planned_path message.',
+                  low=2, high=100000, read_only=True),
+    ParameterSpec('publish_cable_setpoints', False, 'Publish cable_setpoints (needs the robot '
+                  'geometry parameters).', read_only=True),
+    ParameterSpec('min_cable_length', 0.0, 'Reject trajectories with a shorter cable, m; 0: '
+                  'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
+    ParameterSpec('max_cable_length', 0.0, 'Reject trajectories with a longer cable, m; 0: '
+                  'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
+) + ROBOT_PARAMETERS
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def robot_from_values(values: Mapping[str, Any]) -> Optional[CableRobot]:
+    """Return the robot of the geometry parameters, None if ``cable_names`` is unset."""
+    if values.get('cable_names') is None:
+        return None
+    mapping = {spec.name: values[spec.name] for spec in ROBOT_PARAMETERS
+               if values.get(spec.name) is not None}
+    try:
+        return CableRobot.from_parameters(mapping)
+    except RobotConfigError as error:
+        raise ParameterError(error.key, error.problem) from None
+
+
+def runner_from_values(values: Mapping[str, Any]) -> TrajectoryRunner:
+    """Return the TrajectoryRunner of the parameters (raises ParameterError naming one)."""
+    robot = robot_from_values(values)
+    limits = [values[name] or None for name in ('min_cable_length', 'max_cable_length')]
+    needs_robot = [name for name, wanted in (
+        ('publish_cable_setpoints', values['publish_cable_setpoints']),
+        ('min_cable_length', limits[0] is not None),
+        ('max_cable_length', limits[1] is not None)) if wanted]
+    if robot is None and needs_robot:
+        raise ParameterError(needs_robot[0], 'needs the robot geometry (cable_names, '
+                             'frame_anchors, platform_anchors)')
+    if None not in limits and limits[0] >= limits[1]:
+        raise ParameterError('max_cable_length', f'must exceed min_cable_length {limits[0]}')
+    return TrajectoryRunner(values['mode'], values['boundary'], values['ramp'],
+                            values['start_from_current'], robot, *limits)
+
+
+def _seconds(duration: Any) -> float:
+    return duration.sec + duration.nanosec / NS_PER_S
+
+
+def waypoints_from_multi_dof(message: MultiDOFJointTrajectory) -> wp.Waypoints:
+    """Return the waypoints of a one-joint MultiDOFJointTrajectory (times: time_from_start)."""
+    if len(message.joint_names) != 1:
+        raise wp.WaypointError(None, 'joint_names',
+                               f'expected one joint, got {len(message.joint_names)}')
+    for index, point in enumerate(message.points):
+        if len(point.transforms) != 1:
+            raise wp.WaypointError(index, 'transforms',
+                                   f'expected one transform, got {len(point.transforms)}')
+    transforms = [point.transforms[0] for point in message.points]
+    return wp.make_waypoints(
+        [_seconds(point.time_from_start) for point in message.points],
+        [[t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z] for t in transforms],
+        [[t.translation.x, t.translation.y, t.translation.z] for t in transforms],
+        message.header.frame_id)
+
+
+def waypoints_from_path(message: Path) -> wp.Waypoints:
+    """Return the waypoints of a Path; times are pose stamps minus the header stamp."""
+    start = stamp_to_ns(message.header.stamp)
+    poses = [stamped.pose for stamped in message.poses]
+    return wp.make_waypoints(
+        [(stamp_to_ns(stamped.header.stamp) - start) / NS_PER_S for stamped in message.poses],
+        [[p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z] for p in poses],
+        [[p.position.x, p.position.y, p.position.z] for p in poses],
+        message.header.frame_id)
+
+
+def _fill_pose(target: Any, pose: np.ndarray) -> None:
+    (w, x, y, z), (px, py, pz) = (value.tolist() for value in
+                                  dualquat.to_quaternion_translation(pose))
+    target.position.x, target.position.y, target.position.z = px, py, pz
+    target.orientation.w, target.orientation.x = w, x
+    target.orientation.y, target.orientation.z = y, z
+
+
+class TrajectoryNode(Node):
+    """The trajectory node; see the module docstring and README "Trajectories"."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare(self, PARAMETERS)
+        self.runner = runner_from_values(values)
+        self.frame_id, self.child_frame_id = values['frame_id'], values['child_frame_id']
+        self.path_samples = values['planned_path_samples']
+        self.pose_publisher = self.create_publisher(PoseStamped, 'pose_setpoint', RELIABLE)
+        self.twist_publisher = self.create_publisher(TwistStamped, 'twist_setpoint', RELIABLE)
+        self.path_publisher = self.create_publisher(Path, 'planned_path', LATCHED)
+        self.cable_publisher = None
+        if values['publish_cable_setpoints']:
+            self.cable_publisher = self.create_publisher(JointState, 'cable_setpoints', RELIABLE)
+        if values['waypoints_file']:
+            self._load_file(values['waypoints_file'], values['autostart'])
+        self.create_subscription(MultiDOFJointTrajectory, 'waypoints', self._on_multi_dof,
+                                 RELIABLE)
+        self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE)
+        self.create_service(Trigger, 'start', self._on_start)
+        self.create_service(Trigger, 'stop', self._on_stop)
+        self.timer = self.create_timer(1.0 / values['rate'], self._publish_setpoint)
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _load_file(self, path: str, autostart: bool) -> None:
+        try:
+            waypoints = wp.load(path)
+            self._check_frame(waypoints)
+            if autostart:
+                now = self._now_ns()
+                self._started(self.runner.run(waypoints, now / NS_PER_S, now / NS_PER_S),
+                              now, f'file {path}')
+            else:
+                self.runner.load(waypoints)
+                self.get_logger().info(f'loaded {len(waypoints)} waypoints from {path}; '
+                                       'waiting for the start service')
+        except (wp.WaypointError, TrajectoryError) as error:
+            raise ParameterError('waypoints_file', str(error)) from None
+
+    def _check_frame(self, waypoints: wp.Waypoints) -> None:
+        if waypoints.frame_id and waypoints.frame_id != self.frame_id:
+            raise wp.WaypointError(None, 'frame_id', f'{waypoints.frame_id!r} is not the '
+                                   f'node frame_id {self.frame_id!r}')
+
+    def _on_multi_dof(self, message: MultiDOFJointTrajectory) -> None:
+        self._receive(waypoints_from_multi_dof, message, "topic 'waypoints'")
+
+    def _on_path(self, message: Path) -> None:
+        self._receive(waypoints_from_path, message, "topic 'waypoint_path'")
+
+    def _receive(self, convert: Any, message: Any, source: str) -> None:
+        now = self._now_ns()
+        # A zero header stamp means "start now".
+        origin = stamp_to_ns(message.header.stamp) or now
+        try:
+            waypoints = convert(message)
+            self._check_frame(waypoints)
+            trajectory = self.runner.run(waypoints, origin / NS_PER_S, now / NS_PER_S)
+        except (wp.WaypointError, TrajectoryError) as error:
+            self.get_logger().error(f'rejected waypoints from {source}: {error}; the running '
+                                    'trajectory goes on')
+            return
+        self._started(trajectory, origin, source)
+
+    def _started(self, trajectory: Any, origin_ns: int, source: str) -> None:
+        self.get_logger().info(
+            f'new trajectory from {source}: {len(trajectory.waypoints)} waypoints, '
+            f'{trajectory.duration:.3f} s, mode {trajectory.mode}')
+        self._publish_path(trajectory, origin_ns)
+
+    def _publish_path(self, trajectory: Any, origin_ns: int) -> None:
+        times = trajectory.sample_times(self.path_samples)
+        message = Path()
+        message.header.frame_id = self.frame_id
+        message.header.stamp = ns_to_stamp(max(origin_ns, 0))
+        for time, pose in zip(times.tolist(), trajectory.pose(times)):
+            stamped = PoseStamped()
+            stamped.header.frame_id = self.frame_id
+            stamped.header.stamp = ns_to_stamp(max(origin_ns + round(time * NS_PER_S), 0))
+            _fill_pose(stamped.pose, pose)
+            message.poses.append(stamped)
+        self.path_publisher.publish(message)
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        now = self._now_ns()
+        try:
+            trajectory = self.runner.start(now / NS_PER_S)
+        except (wp.WaypointError, TrajectoryError) as error:
+            response.success, response.message = False, f'cannot start: {error}'
+            self.get_logger().error(response.message)
+            return response
+        self._started(trajectory, now, 'start service')
+        response.success, response.message = True, (
+            f'started {len(trajectory.waypoints)} waypoints over {trajectory.duration:.3f} s')
+        return response
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        self.runner.stop(self._now_ns() / NS_PER_S)
+        response.success, response.message = True, 'stopped: holding the current pose'
+        self.get_logger().info(response.message)
+        return response
+
+    def _publish_setpoint(self) -> None:
+        now = self._now_ns()
+        setpoint = self.runner.setpoint(now / NS_PER_S)
+        if setpoint is None:
+            return
+        cables = None
+        if self.cable_publisher is not None:
+            cables = self.runner.cable_setpoints(setpoint)
+        values = [setpoint.pose, setpoint.twist] + ([] if cables is None else list(cables))
+        if not all(np.all(np.isfinite(value)) for value in values):
+            self.get_logger().error('setpoint is not finite; not published',
+                                    throttle_duration_sec=5.0)
+            return
+        stamp = ns_to_stamp(now)
+        pose = PoseStamped()
+        pose.header.stamp, pose.header.frame_id = stamp, self.frame_id
+        _fill_pose(pose.pose, setpoint.pose)
+        twist = TwistStamped()
+        twist.header.stamp, twist.header.frame_id = stamp, self.child_frame_id
+        w, v = (value.tolist() for value in dualquat.velocities_from_twist(setpoint.twist))
+        twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = w
+        twist.twist.linear.x, twist.twist.linear.y, twist.twist.linear.z = v
+        self.pose_publisher.publish(pose)
+        self.twist_publisher.publish(twist)
+        if cables is not None:
+            self.cable_publisher.publish(joint_state(self.runner.robot.cable_names, cables[0],
+                                                     cables[1], stamp_ns=now))
+
+
+def main(args: Optional[list] = None) -> int:
+    """Run the node until Ctrl-C; exit code 0 on a clean stop, 1 on bad parameters."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TrajectoryNode()
+        rclpy.spin(node)
+    except ParameterError as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {error}')
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
