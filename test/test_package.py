@@ -138,3 +138,20 @@ def test_entry_points_name_existing_functions(ament_prefix: Path):
         if result.returncode != 0:
             missing.append(f'{name} = {target}: {result.stderr.strip().splitlines()[-1]}')
     assert not missing, 'console scripts that cannot start:\n' + '\n'.join(missing)
+
+
+def test_sourcing_setup_bash_makes_the_install_usable(install_prefix: Path):
+    """What the README's ``source install/setup.bash`` gives: the package on both paths."""
+    bash = shutil.which('bash')
+    assert bash is not None, 'bash is needed to source install/setup.bash'
+    code = ('import os, cdpr_dq; from ament_index_python.packages import get_package_prefix; '
+            'print(get_package_prefix("cdpr_dq")); print(cdpr_dq.__file__)')
+    script = f'source {install_prefix.parent / "setup.bash"} && "$0" -c \'{code}\''
+    env = {key: value for key, value in os.environ.items()
+           if key not in ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'COLCON_PREFIX_PATH')}
+    result = subprocess.run([bash, '-c', script, sys.executable], env=env, cwd='/',
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    prefix, module_file = result.stdout.split()
+    assert Path(prefix) == install_prefix
+    assert Path(module_file).is_relative_to(install_prefix)
