@@ -176,6 +176,47 @@ def parse_points(key: str, value: Any, n: int) -> np.ndarray:
     return _numbers(key, value, 3 * n, 'x, y, z per cable').reshape(n, 3)
 
 
+def parse_nonnegative(key: str, value: Any, n: int) -> float:
+    """Parse a finite number >= 0."""
+    value = _number(key, value)
+    if value < 0.0:
+        raise RobotConfigError(key, f'must be >= 0, got {value}')
+    return value
+
+
+def _flattened(value: Any) -> Any:
+    # a matrix field re-validated after construction (dataclasses.replace) is nested lists
+    if isinstance(value, (list, tuple)) and value and all(
+            isinstance(row, (list, tuple)) for row in value):
+        return [item for row in value for item in row]
+    return value
+
+
+def _symmetric(key: str, matrix: np.ndarray, definite: bool) -> np.ndarray:
+    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+        raise RobotConfigError(key, 'must be a symmetric matrix')
+    smallest = np.linalg.eigvalsh(matrix).min()
+    if smallest < 0.0 or (definite and smallest == 0.0):
+        kind = 'positive definite' if definite else 'positive semi-definite'
+        raise RobotConfigError(key, f'must be {kind} (smallest eigenvalue {smallest:.3g})')
+    return matrix
+
+
+def parse_inertia(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse 9 numbers (row-major) into a symmetric positive definite 3×3 matrix."""
+    return _symmetric(key, parse_matrix3(key, _flattened(value), n), definite=True)
+
+
+def parse_actuator_inertia(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse n numbers (a diagonal) or n·n numbers (row-major) into an n×n matrix M_0 (eq. 83)."""
+    value = _flattened(value)
+    if hasattr(value, '__len__') and not isinstance(value, (str, bytes)) and len(value) == n:
+        matrix = np.diag(parse_per_cable(key, value, n))
+    else:
+        matrix = _numbers(key, value, n * n, f'{n} (diagonal) or {n}x{n} row-major').reshape(n, n)
+    return _symmetric(key, matrix, definite=False)
+
+
 @dataclasses.dataclass(frozen=True)
 class _Key:
     """One optional parameter: its dataclass field / file key and its parser."""
@@ -191,6 +232,13 @@ OPTIONAL_KEYS: tuple[_Key, ...] = (
     _Key('characteristic_length', parse_positive),
     _Key('workspace_min', parse_vector3),
     _Key('workspace_max', parse_vector3),
+    _Key('platform_mass', parse_positive),
+    _Key('platform_inertia', parse_inertia),
+    _Key('platform_com', parse_vector3),
+    _Key('actuator_inertia', parse_actuator_inertia),
+    _Key('gravity', parse_vector3),
+    _Key('min_tension', parse_nonnegative),
+    _Key('max_tension', parse_positive),
 )
 # Optional keys holding one value per cable (sliced by CableRobot.subset).
 PER_CABLE_KEYS: tuple[str, ...] = ('length_offsets',)
@@ -245,6 +293,19 @@ class CableRobot:
         l of the size ‖A + εB‖ = (|A|² + l⁻²|B|²)^½ (eq. 11), m.
     workspace_min, workspace_max : ndarray (3,) or None
         Bounds of the platform position t, m, world frame.
+    platform_mass : float or None
+        m_e, kg (dynamics, paper §13; goes with ``platform_inertia``).
+    platform_inertia : ndarray (3, 3) or None
+        M_e about the centre of mass, platform frame, kg·m² (9 numbers, row-major, in files).
+    platform_com : ndarray (3,) or None
+        r_0, centre of mass in the platform frame, m (absent: the platform origin).
+    actuator_inertia : ndarray (n, n) or None
+        M_0 of eq. 83, the effective no-load mass of the actuators, kg (n numbers for a
+        diagonal or n·n row-major in files).
+    gravity : ndarray (3,) or None
+        g, world frame, m/s² (absent: (0, 0, −9.81), applied by ``cdpr_dq.dynamics``).
+    min_tension, max_tension : float or None
+        Admissible cable tensions, N (absent: 0 and unbounded).
 
     """
 
@@ -255,6 +316,13 @@ class CableRobot:
     characteristic_length: float = 1.0
     workspace_min: np.ndarray | None = None
     workspace_max: np.ndarray | None = None
+    platform_mass: float | None = None
+    platform_inertia: np.ndarray | None = None
+    platform_com: np.ndarray | None = None
+    actuator_inertia: np.ndarray | None = None
+    gravity: np.ndarray | None = None
+    min_tension: float | None = None
+    max_tension: float | None = None
 
     def __post_init__(self) -> None:
         """Validate every field (raising RobotConfigError) and freeze the arrays."""
@@ -280,6 +348,14 @@ class CableRobot:
         if lo is not None and not np.all(lo < hi):
             raise RobotConfigError('workspace_max', f'must exceed workspace_min on every axis '
                                                     f'(min {lo.tolist()}, max {hi.tolist()})')
+        if (fields.get('platform_mass') is None) != (fields.get('platform_inertia') is None):
+            missing = 'platform_inertia' if fields.get('platform_inertia') is None \
+                else 'platform_mass'
+            raise RobotConfigError(missing, 'platform_mass and platform_inertia go together')
+        low, high = fields.get('min_tension'), fields.get('max_tension')
+        if low is not None and high is not None and low > high:
+            raise RobotConfigError('max_tension', f'must be >= min_tension ({low} N), '
+                                                  f'got {high} N')
         for key, value in fields.items():
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
@@ -369,6 +445,8 @@ class CableRobot:
             value = getattr(self, key)
             if isinstance(value, np.ndarray) and value.shape[:1] == (self.n,):
                 fields[key] = value[mask]
+        if self.actuator_inertia is not None:
+            fields['actuator_inertia'] = self.actuator_inertia[np.ix_(mask, mask)]
         return dataclasses.replace(self, **fields)
 
     def in_workspace(self, pose: np.ndarray, margin: float = 0.0) -> np.ndarray:

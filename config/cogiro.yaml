@@ -33,3 +33,15 @@
     characteristic_length: 1.0
     workspace_min: [-7.0, -5.0, 0.0]
     workspace_max: [7.0, 5.0, 5.0]
+    # Dynamics (same sheet): platform mass, centre of mass and inertia about it (platform frame);
+    # tension bounds as CASPR uses them (maximum from the sheet, 100 N minimum). The actuator
+    # inertia is not published, so it is left out (massless winches).
+    platform_mass: 91.058
+    platform_com: [-0.034, -0.013, 0.264]
+    platform_inertia: [
+      36.598, -0.453, 3.012,
+      -0.453, 35.982, -1.539,
+      3.012, -1.539, 25.439]
+    gravity: [0.0, 0.0, -9.81]
+    min_tension: 100.0
+    max_tension: 5000.0

@@ -32,3 +32,17 @@
     characteristic_length: 0.3
     workspace_min: [-1.2, -0.8, 0.6]
     workspace_max: [1.2, 0.8, 1.9]
+    # Dynamics (design values, not measured): a 2.5 kg platform, inertia of a uniform 0.3 m cube
+    # (m s^2 / 6) about its centre, which is the platform origin; winches with a rotor inertia of
+    # 1e-4 kg m^2 on a 3 cm drum act on the cable like 0.11 kg each (J / r^2); tensions kept
+    # between 5 N (taut) and 300 N.
+    platform_mass: 2.5
+    platform_com: [0.0, 0.0, 0.0]
+    platform_inertia: [
+      0.0375, 0.0, 0.0,
+      0.0, 0.0375, 0.0,
+      0.0, 0.0, 0.0375]
+    actuator_inertia: [0.11, 0.11, 0.11, 0.11, 0.11, 0.11, 0.11, 0.11]
+    gravity: [0.0, 0.0, -9.81]
+    min_tension: 5.0
+    max_tension: 300.0

@@ -408,3 +408,67 @@ def test_actuator_inertia_shape_is_checked():
 def test_model_from_robot_without_dynamics_fields_says_what_is_missing():
     with pytest.raises(ValueError, match='platform_mass'):
         dyn.PlatformModel.from_robot(cogiro())
+
+
+# -- robot parameter files: the dynamics fields ---------------------------------------------------
+
+
+def test_shipped_cogiro_file_has_the_published_mass_properties(config_dir):
+    robot = CableRobot.from_yaml(config_dir / 'cogiro.yaml')
+    model = dyn.PlatformModel.from_robot(robot)
+    assert model.mass == COGIRO_MASS
+    np.testing.assert_array_equal(model.inertia, COGIRO_INERTIA)
+    np.testing.assert_array_equal(model.com, COGIRO_COM)
+    np.testing.assert_array_equal(model.gravity, [0.0, 0.0, -9.81])
+    assert (robot.min_tension, robot.max_tension) == (100.0, 5000.0)
+    assert model.actuator_inertia is None
+
+
+def test_shipped_lab_frame_file_loads_with_actuators(config_dir):
+    robot = CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
+    model = dyn.PlatformModel.from_robot(robot)
+    assert model.actuator_inertia.shape == (8, 8)
+    assert robot.min_tension < robot.max_tension
+    again = CableRobot.from_parameters(robot.to_parameters())
+    np.testing.assert_array_equal(again.actuator_inertia, robot.actuator_inertia)
+    smaller = robot.subset(np.arange(8) != 2)
+    np.testing.assert_array_equal(smaller.actuator_inertia,
+                                  np.delete(np.delete(robot.actuator_inertia, 2, 0), 2, 1))
+
+
+def base_parameters():
+    """Return the parameters of a valid 8-cable robot without dynamics fields."""
+    robot = cogiro()
+    return {'cable_names': list(robot.cable_names),
+            'frame_anchors': robot.frame_anchors.ravel().tolist(),
+            'platform_anchors': robot.platform_anchors.ravel().tolist()}
+
+
+@pytest.mark.parametrize('extra, key', [
+    ({'platform_mass': -3.0, 'platform_inertia': [1, 0, 0, 0, 1, 0, 0, 0, 1]}, 'platform_mass'),
+    ({'platform_mass': 3.0}, 'platform_inertia'),
+    ({'platform_inertia': [1, 0, 0, 0, 1, 0, 0, 0, 1]}, 'platform_mass'),
+    ({'platform_mass': 3.0, 'platform_inertia': [1, 2, 0, 0, 1, 0, 0, 0, 1]}, 'platform_inertia'),
+    ({'platform_mass': 3.0, 'platform_inertia': [1, 0, 0, 0, 1, 0, 0, 0, -1]},
+     'platform_inertia'),
+    ({'platform_mass': 3.0, 'platform_inertia': [1, 0, 0]}, 'platform_inertia'),
+    ({'platform_com': [0.0, 1.0]}, 'platform_com'),
+    ({'actuator_inertia': [1.0] * 7}, 'actuator_inertia'),
+    ({'actuator_inertia': [-1.0] * 8}, 'actuator_inertia'),
+    ({'gravity': [0.0, 0.0, 'down']}, 'gravity'),
+    ({'min_tension': -1.0}, 'min_tension'),
+    ({'max_tension': 0.0}, 'max_tension'),
+    ({'min_tension': 100.0, 'max_tension': 50.0}, 'max_tension'),
+])
+def test_bad_dynamics_fields_name_their_key(extra, key):
+    from cdpr_dq.robot import RobotConfigError
+    with pytest.raises(RobotConfigError, match=f'^{key}:'):
+        CableRobot.from_parameters({**base_parameters(), **extra})
+
+
+def test_actuator_inertia_accepts_a_full_matrix():
+    matrix = np.eye(8) * 2.0
+    matrix[0, 1] = matrix[1, 0] = 0.5
+    robot = CableRobot.from_parameters({**base_parameters(),
+                                        'actuator_inertia': matrix.ravel().tolist()})
+    np.testing.assert_array_equal(robot.actuator_inertia, matrix)
