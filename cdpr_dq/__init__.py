@@ -1,4 +1,5 @@
-"""cdpr_dq: pose estimation and commanding for cable-driven parallel robots with dual quaternions.
+"""
+cdpr_dq: pose estimation and commanding for cable-driven parallel robots with dual quaternions.
 
 The core modules (everything outside :mod:`cdpr_dq.nodes`) depend on numpy only and are
 usable from plain Python; the ROS 2 nodes are thin rclpy layers on top of them.
