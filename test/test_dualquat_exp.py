@@ -213,3 +213,38 @@ def test_eq116_to_118_adjoint_products(data):
     np.testing.assert_allclose(lhs, dq.dot(alpha, dq.ltimes(gamma, beta)), atol=1e-14)
     np.testing.assert_allclose(lhs, dq.dot(beta, dq.rtimes(alpha, gamma)), atol=1e-14)
     np.testing.assert_allclose(dq.rtimes(alpha, beta), -dq.ltimes(beta, alpha), atol=0)
+
+
+@EXAMPLES
+@given(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
+       st.floats(-2.0, 2.0), st.floats(0.0, 2.0 * math.pi))
+def test_theorem2_screw_motion_eq95(w, v1, v2, t, turn):
+    # Orthonormal a, b; exp(½wta + ε(½v1ta + ½v2tb)) per eq. 95 and its translation.
+    a = np.array([math.cos(turn), math.sin(turn), 0.0])
+    b = np.array([-math.sin(turn), math.cos(turn), 0.0])
+    theta = np.concatenate([0.5 * w * t * a, 0.5 * v1 * t * a + 0.5 * v2 * t * b])
+    eta = dq.exp(theta)
+    half = 0.5 * w * t
+    rot = np.concatenate([[math.cos(half)], math.sin(half) * a])
+    if abs(w) > 1e-3:
+        expected = dq.multiply(np.concatenate([rot, np.zeros(4)]),
+                               np.concatenate([[1.0, 0, 0, 0, 0], 0.5 * v1 * t * a]))
+        expected[5:] += v2 / w * math.sin(half) * b
+        np.testing.assert_allclose(eta, expected, atol=1e-12)
+        shift = v1 * t * a + v2 / w * (math.sin(w * t) * b
+                                       + (1.0 - math.cos(w * t)) * np.cross(a, b))
+        np.testing.assert_allclose(dq.translation(eta), shift, atol=1e-11)
+    if w == 0.0:
+        # Eq. 96: no rotation, straight-line translation by v t.
+        np.testing.assert_allclose(eta, dq.from_translation((v1 * a + v2 * b) * t), atol=1e-15)
+
+
+@EXAMPLES
+@given(st.data())
+def test_eq93_both_forms_of_slerp_agree(data):
+    shape = data.draw(SHAPES)
+    a, b = data.draw(poses(shape)), data.draw(poses(shape))
+    t = data.draw(st.floats(0.0, 1.0))
+    right = dq.multiply(dq.exp(t * dq.log(dq.multiply(b, dq.conjugate(a)))), a)
+    scale = 1.0 + max(np.max(np.abs(a)), np.max(np.abs(b)))
+    np.testing.assert_allclose(dq.slerp(a, b, t), right, atol=1e-9 * scale ** 2)
