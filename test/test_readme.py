@@ -1,0 +1,76 @@
+"""
+README.md stays true to the code: the quick start runs what CI runs, every command is documented.
+
+The quick start must be exactly two commands, the second being the test command that
+``.ci/run`` executes; the command-line reference must name every registered ``cdpr-dq``
+subcommand and benchmark topic; the ROS 2 section must name every node executable.
+"""
+
+import re
+from pathlib import Path
+
+import pytest
+
+import cdpr_dq.cli as cli
+import cdpr_dq.cli.bench as bench
+
+NODE_EXECUTABLES = ('fk_node', 'trajectory_node', 'sim_node')
+
+
+def _sections(text: str) -> dict:
+    parts = re.split(r'^## (.+)$', text, flags=re.MULTILINE)
+    return dict(zip(parts[1::2], parts[2::2]))
+
+
+def _commands(section: str) -> list:
+    return [block.strip() for block in re.findall(r'```bash\n(.*?)```', section, flags=re.DOTALL)]
+
+
+@pytest.fixture(scope='module')
+def readme(repo_root: Path) -> dict:
+    """Return the README's second-level sections by title."""
+    return _sections((repo_root / 'README.md').read_text())
+
+
+def test_quick_start_is_two_one_line_commands_on_one_environment(readme: dict):
+    commands = _commands(readme['Quick start'])
+    assert len(commands) == 2
+    assert all('\n' not in command for command in commands)
+    setups = [command.rsplit(' && ', 1)[0] for command in commands]
+    assert setups[0] == setups[1]
+    assert setups[0].startswith('python3.11 -m venv .venv && ')
+
+
+def test_quick_start_test_command_is_what_ci_runs(readme: dict, repo_root: Path):
+    ci = (repo_root / '.ci' / 'run').read_text()
+    for step in _commands(readme['Quick start'])[1].split(' && '):
+        assert re.search(r'^' + re.escape(step) + r'(\s|$)', ci, flags=re.MULTILINE), (
+            f'.ci/run does not run {step!r} as the README does')
+
+
+def test_quick_start_main_job_is_a_registered_command(readme: dict):
+    main_job = _commands(readme['Quick start'])[0].rsplit(' && ', 1)[1].split()
+    assert main_job[0] == '.venv/bin/cdpr-dq'
+    assert main_job[1] in cli.SUBCOMMANDS
+    if main_job[1] == 'bench':
+        assert main_job[2] in bench.TOPICS + (bench.ALL,)
+
+
+def test_every_subcommand_is_in_the_command_line_reference(readme: dict):
+    reference = readme['Command line reference']
+    missing = [name for name in cli.SUBCOMMANDS if f'`cdpr-dq {name}' not in reference]
+    assert not missing, f'README "Command line reference" lacks: {missing}'
+
+
+def test_every_benchmark_topic_is_documented(readme: dict):
+    text = readme['Command line reference'] + readme['Benchmarks (measured figures)']
+    missing = [topic for topic in bench.TOPICS if f'bench {topic}' not in text]
+    assert not missing, f'README lacks the benchmark topics: {missing}'
+
+
+def test_ros_section_names_every_node_executable(readme: dict):
+    section = readme['Using it with ROS 2']
+    assert 'colcon build' in section and 'source install/setup.bash' in section
+    assert re.search(r'ros2 run cdpr_dq \w+ --ros-args --params-file \S+', section)
+    missing = [name for name in NODE_EXECUTABLES if f'`{name}`' not in section]
+    assert not missing
