@@ -22,6 +22,7 @@ WORLD_FRAME = 'world'
 PLATFORM_FRAME = 'platform'
 OUTPUT_TOPICS = ('/pose', '/twist', '/odom', '/wrench')
 BLOCK = 2000
+BATCH_BLOCK = 10000
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -114,9 +115,55 @@ def estimate(robot, settings, states, progress=None) -> EstimateArrays:
     """
     Estimate every message of ``states`` (a :class:`cdpr_dq.bag.JointStates`) in order.
 
-    This drives the estimator the live node uses (:func:`cdpr_dq.estimator.estimate_batch`),
-    block by block with its state carried over, so the outputs are the node's.  Stamp zero
-    falls back to the bag's log time (the node falls back to its clock).
+    Clean streams (see :func:`cdpr_dq.batch_estimator.clean_order`) are estimated in batches,
+    which reproduces the live estimator's outputs; any other stream, or a batch that cannot
+    reproduce them, goes through the live estimator itself, message by message.
+    """
+    from cdpr_dq.batch_estimator import clean_order
+    order = clean_order(states, robot)
+    if order is not None:
+        arrays = _estimate_batched(robot, settings, states, order, progress)
+        if arrays is not None:
+            return arrays
+        if progress is not None:
+            progress.done = 0
+    return estimate_sequential(robot, settings, states, progress)
+
+
+def _estimate_batched(robot, settings, states, order, progress) -> Optional[EstimateArrays]:
+    from cdpr_dq.batch_estimator import BatchState, estimate_clean
+    from cdpr_dq.fk import ForwardKinematics
+    solver = ForwardKinematics(robot, tolerance=settings.tolerance,
+                               max_iterations=settings.max_iterations)
+    n = robot.n
+    lengths = states.positions[:, :n][:, order]
+    rates = states.velocities[:, :n][:, order] if states.velocity_counts[0] else None
+    tensions = states.efforts[:, :n][:, order] if states.effort_counts[0] else None
+    state = BatchState(warm=settings.initial_pose)
+    parts, counts = [], Counter()
+    for start in range(0, len(states), BATCH_BLOCK):
+        block = slice(start, min(start + BATCH_BLOCK, len(states)))
+        out = estimate_clean(robot, settings, solver, lengths[block],
+                             None if rates is None else rates[block],
+                             None if tensions is None else tensions[block],
+                             states.stamps[block], state)
+        if out is None:
+            return None
+        arrays, block_counts = out
+        arrays['rows'] = arrays['rows'] + start
+        parts.append(EstimateArrays(**arrays))
+        counts.update(block_counts)
+        if progress is not None:
+            progress.update(block.stop - start)
+    return concatenate(parts, counts)
+
+
+def estimate_sequential(robot, settings, states, progress=None) -> EstimateArrays:
+    """
+    Estimate message by message with the live node's estimator (its exact code path).
+
+    This drives :func:`cdpr_dq.estimator.estimate_batch` block by block with its state
+    carried over.  Stamp zero falls back to the bag's log time (the node uses its clock).
     """
     from cdpr_dq.estimator import CableStateEstimator, estimate_batch
     estimator = CableStateEstimator(robot, settings)
