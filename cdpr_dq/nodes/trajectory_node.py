@@ -166,10 +166,14 @@ class TrajectoryNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        self._epoch_ns = self._now_ns()
         values = declare(self, PARAMETERS)
         self.runner = runner_from_values(values)
         self.frame_id, self.child_frame_id = values['frame_id'], values['child_frame_id']
         self.path_samples = values['planned_path_samples']
+        # Observable outcome of the incoming messages (for tests and introspection).
+        self.messages_handled = 0
+        self.last_rejection = ''
         self.pose_publisher = self.create_publisher(PoseStamped, 'pose_setpoint', RELIABLE)
         self.twist_publisher = self.create_publisher(TwistStamped, 'twist_setpoint', RELIABLE)
         self.path_publisher = self.create_publisher(Path, 'planned_path', LATCHED)
@@ -188,13 +192,18 @@ class TrajectoryNode(Node):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    def _seconds(self, stamp_ns: int) -> float:
+        # Seconds since the node started: converting whole epoch times to float would round
+        # them to a quarter of a microsecond.
+        return (stamp_ns - self._epoch_ns) / NS_PER_S
+
     def _load_file(self, path: str, autostart: bool) -> None:
         try:
             waypoints = wp.load(path)
             self._check_frame(waypoints)
             if autostart:
                 now = self._now_ns()
-                self._started(self.runner.run(waypoints, now / NS_PER_S, now / NS_PER_S),
+                self._started(self.runner.run(waypoints, self._seconds(now), self._seconds(now)),
                               now, f'file {path}')
             else:
                 self.runner.load(waypoints)
@@ -221,12 +230,13 @@ class TrajectoryNode(Node):
         try:
             waypoints = convert(message)
             self._check_frame(waypoints)
-            trajectory = self.runner.run(waypoints, origin / NS_PER_S, now / NS_PER_S)
+            trajectory = self.runner.run(waypoints, self._seconds(origin), self._seconds(now))
         except (wp.WaypointError, TrajectoryError) as error:
-            self.get_logger().error(f'rejected waypoints from {source}: {error}; the running '
-                                    'trajectory goes on')
-            return
-        self._started(trajectory, origin, source)
+            self.last_rejection = f'rejected waypoints from {source}: {error}'
+            self.get_logger().error(f'{self.last_rejection}; the running trajectory goes on')
+        else:
+            self._started(trajectory, origin, source)
+        self.messages_handled += 1
 
     def _started(self, trajectory: Any, origin_ns: int, source: str) -> None:
         self.get_logger().info(
@@ -250,7 +260,7 @@ class TrajectoryNode(Node):
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Any:
         now = self._now_ns()
         try:
-            trajectory = self.runner.start(now / NS_PER_S)
+            trajectory = self.runner.start(self._seconds(now))
         except (wp.WaypointError, TrajectoryError) as error:
             response.success, response.message = False, f'cannot start: {error}'
             self.get_logger().error(response.message)
@@ -261,14 +271,14 @@ class TrajectoryNode(Node):
         return response
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
-        self.runner.stop(self._now_ns() / NS_PER_S)
+        self.runner.stop(self._seconds(self._now_ns()))
         response.success, response.message = True, 'stopped: holding the current pose'
         self.get_logger().info(response.message)
         return response
 
     def _publish_setpoint(self) -> None:
         now = self._now_ns()
-        setpoint = self.runner.setpoint(now / NS_PER_S)
+        setpoint = self.runner.setpoint(self._seconds(now))
         if setpoint is None:
             return
         cables = None
