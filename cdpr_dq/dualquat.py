@@ -60,19 +60,27 @@ def _array(x, width: int, name: str) -> np.ndarray:
 
 
 def _blockwise(kernel, width: int, *arrays: np.ndarray) -> np.ndarray:
-    """Apply ``kernel(out, *arrays)`` over broadcast leading axes, in cache-sized blocks."""
+    """
+    Apply ``kernel(out, *arrays)`` over broadcast leading axes, in cache-sized blocks.
+
+    The kernel sees every array component-first (``x[i]`` is component ``i``), so that each
+    component formula runs on contiguous memory for large batches.
+    """
     lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrays))
     count = math.prod(lead)
+    out = np.empty(lead + (width,))
     if count <= _BLOCK:
-        out = np.empty(lead + (width,))
-        kernel(out, *arrays)
+        kernel(np.moveaxis(out, -1, 0), *(np.moveaxis(a, -1, 0) for a in arrays))
         return out
     flat = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(count, a.shape[-1]) for a in arrays]
-    out = np.empty((count, width))
+    flat_out = out.reshape(count, width)
+    block_out = np.empty((width, _BLOCK))
     for start in range(0, count, _BLOCK):
-        stop = start + _BLOCK
-        kernel(out[start:stop], *(a[start:stop] for a in flat))
-    return out.reshape(lead + (width,))
+        stop = min(start + _BLOCK, count)
+        target = block_out[:, :stop - start]
+        kernel(target, *(np.ascontiguousarray(a[start:stop].T) for a in flat))
+        flat_out[start:stop] = target.T
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -80,16 +88,16 @@ def _blockwise(kernel, width: int, *arrays: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 def _multiply_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
-    a0, a1, a2, a3, a4, a5, a6, a7 = (a[..., i] for i in range(8))
-    b0, b1, b2, b3, b4, b5, b6, b7 = (b[..., i] for i in range(8))
-    out[..., 0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
-    out[..., 1] = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
-    out[..., 2] = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
-    out[..., 3] = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
-    out[..., 4] = a0 * b4 - a1 * b5 - a2 * b6 - a3 * b7 + a4 * b0 - a5 * b1 - a6 * b2 - a7 * b3
-    out[..., 5] = a0 * b5 + a1 * b4 + a2 * b7 - a3 * b6 + a4 * b1 + a5 * b0 + a6 * b3 - a7 * b2
-    out[..., 6] = a0 * b6 - a1 * b7 + a2 * b4 + a3 * b5 + a4 * b2 - a5 * b3 + a6 * b0 + a7 * b1
-    out[..., 7] = a0 * b7 + a1 * b6 - a2 * b5 + a3 * b4 + a4 * b3 + a5 * b2 - a6 * b1 + a7 * b0
+    a0, a1, a2, a3, a4, a5, a6, a7 = a
+    b0, b1, b2, b3, b4, b5, b6, b7 = b
+    out[0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+    out[1] = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+    out[2] = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+    out[3] = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+    out[4] = a0 * b4 - a1 * b5 - a2 * b6 - a3 * b7 + a4 * b0 - a5 * b1 - a6 * b2 - a7 * b3
+    out[5] = a0 * b5 + a1 * b4 + a2 * b7 - a3 * b6 + a4 * b1 + a5 * b0 + a6 * b3 - a7 * b2
+    out[6] = a0 * b6 - a1 * b7 + a2 * b4 + a3 * b5 + a4 * b2 - a5 * b3 + a6 * b0 + a7 * b1
+    out[7] = a0 * b7 + a1 * b6 - a2 * b5 + a3 * b4 + a4 * b3 + a5 * b2 - a6 * b1 + a7 * b0
 
 
 def _multiply_single(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -207,11 +215,18 @@ def size(eta, characteristic_length: float = 1.0) -> np.ndarray:
 
 
 def _normalize_into(out: np.ndarray, eta: np.ndarray) -> None:
-    q, b = eta[..., :4], eta[..., 4:]
-    inv = 1.0 / np.sqrt(np.einsum('...i,...i->...', q, q))
-    bq = np.einsum('...i,...i->...', b, q) * inv * inv
-    out[..., :4] = q * inv[..., None]
-    out[..., 4:] = (b - q * bq[..., None]) * inv[..., None]
+    q0, q1, q2, q3, b0, b1, b2, b3 = eta
+    qq = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
+    inv = 1.0 / np.sqrt(qq)
+    bq = (b0 * q0 + b1 * q1 + b2 * q2 + b3 * q3) / qq
+    out[0] = q0 * inv
+    out[1] = q1 * inv
+    out[2] = q2 * inv
+    out[3] = q3 * inv
+    out[4] = (b0 - bq * q0) * inv
+    out[5] = (b1 - bq * q1) * inv
+    out[6] = (b2 - bq * q2) * inv
+    out[7] = (b3 - bq * q3) * inv
 
 
 def _normalize_single(eta: np.ndarray) -> np.ndarray:
@@ -674,14 +689,19 @@ def _exp_single(theta: np.ndarray) -> np.ndarray:
 
 
 def _exp_into(out: np.ndarray, theta: np.ndarray) -> None:
-    a, b = theta[..., :3], theta[..., 3:]
-    angle = np.sqrt(_dot3(a, a))
-    ab = _dot3(a, b)
+    a0, a1, a2, b0, b1, b2 = theta
+    angle = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    ab = a0 * b0 + a1 * b1 + a2 * b2
     sc = _sinc(angle)
-    out[..., 0] = np.cos(angle)
-    out[..., 1:4] = a * sc[..., None]
-    out[..., 4] = -ab * sc
-    out[..., 5:8] = b * sc[..., None] + a * (ab * _cos_minus_sinc_over_sq(angle))[..., None]
+    k = ab * _cos_minus_sinc_over_sq(angle)
+    out[0] = np.cos(angle)
+    out[1] = a0 * sc
+    out[2] = a1 * sc
+    out[3] = a2 * sc
+    out[4] = -ab * sc
+    out[5] = b0 * sc + a0 * k
+    out[6] = b1 * sc + a1 * k
+    out[7] = b2 * sc + a2 * k
 
 
 def exp(theta) -> np.ndarray:
@@ -734,19 +754,21 @@ def _log_single(eta: np.ndarray) -> np.ndarray:
 
 
 def _log_into(out: np.ndarray, eta: np.ndarray) -> None:
-    sign = np.where(eta[..., 0] < 0.0, -1.0, 1.0)[..., None]
-    q = eta[..., :4] * sign
-    b = eta[..., 4:] * sign
-    s = np.sqrt(_dot3(q[..., 1:], q[..., 1:]))
-    angle = np.arctan2(s, q[..., 0])
+    q0, q1, q2, q3, b0, b1, b2, b3 = eta
+    s = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
+    # The canonical sign (w ≥ 0) is folded into the factor applied to every component.
+    angle = np.arctan2(s, np.abs(q0))
     zero = s == 0.0
     # α / sin α; with w ≥ 0 the angle is at most π/2, so this never exceeds π/2.
     ratio = np.where(zero, 1.0, angle / np.where(zero, 1.0, s))
-    a = q[..., 1:] * ratio[..., None]
-    ab = -b[..., 0] * ratio
-    out[..., :3] = a
-    out[..., 3:] = (b[..., 1:] - a * (ab * _cos_minus_sinc_over_sq(angle))[..., None]) \
-        * ratio[..., None]
+    signed = np.where(q0 < 0.0, -ratio, ratio)
+    k = -b0 * signed * _cos_minus_sinc_over_sq(angle) * ratio
+    out[0] = q1 * signed
+    out[1] = q2 * signed
+    out[2] = q3 * signed
+    out[3] = b1 * signed - out[0] * k
+    out[4] = b2 * signed - out[1] * k
+    out[5] = b3 * signed - out[2] * k
 
 
 def log(eta) -> np.ndarray:

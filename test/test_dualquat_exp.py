@@ -248,3 +248,19 @@ def test_eq93_both_forms_of_slerp_agree(data):
     right = dq.multiply(dq.exp(t * dq.log(dq.multiply(b, dq.conjugate(a)))), a)
     scale = 1.0 + max(np.max(np.abs(a)), np.max(np.abs(b)))
     np.testing.assert_allclose(dq.slerp(a, b, t), right, atol=1e-9 * scale ** 2)
+
+
+def test_large_batches_go_through_blocks_with_the_same_results():
+    # More poses than one block (4096), with a remainder block, against single-pose calls.
+    rng = np.random.default_rng(3)
+    theta = rng.normal(size=(4100, 6))
+    theta[:50, :3] *= 1e-9
+    eta = dq.exp(theta)
+    scaled = eta * rng.uniform(0.5, 2.0, size=(4100, 1))
+    logs, units = dq.log(eta), dq.normalize(scaled)
+    for n in (0, 10, 4095, 4096, 4099):
+        np.testing.assert_allclose(eta[n], dq.exp(theta[n]), atol=1e-15)
+        np.testing.assert_allclose(logs[n], dq.log(eta[n]), atol=1e-14)
+        np.testing.assert_allclose(units[n], dq.normalize(scaled[n]), atol=1e-15)
+    grid = dq.exp(theta.reshape(2, 2050, 6))
+    np.testing.assert_array_equal(grid.reshape(4100, 8), eta)
