@@ -142,10 +142,6 @@ def _velocities(twist: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return 2.0 * twist[..., :3], 2.0 * twist[..., 3:]
 
 
-def _rotation_matrices(pose: np.ndarray) -> np.ndarray:
-    return dq.rotation_matrix_from_quaternion(dq.rotation(np.asarray(pose, dtype=float)))
-
-
 def _platform_matrix(mass: float, inertia: np.ndarray, com: np.ndarray) -> np.ndarray:
     star = _skew(com)
     upper = np.hstack([inertia - mass * star @ star, mass * star])
@@ -187,7 +183,8 @@ def effective_mass(model: PlatformModel, pose: np.ndarray) -> np.ndarray:
 
 
 def length_accelerations(robot: Any, pose: np.ndarray, twist: np.ndarray,
-                         acceleration: Optional[np.ndarray] = None) -> np.ndarray:
+                         acceleration: Optional[np.ndarray] = None,
+                         jacobian: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return the cable-length accelerations ℓ̈ = (L_φ Λ) φ + Λ α, shape ``(..., n)`` (m/s²).
 
@@ -196,33 +193,48 @@ def length_accelerations(robot: Any, pose: np.ndarray, twist: np.ndarray,
     with s_i = v + w × b_i (the anchor's velocity, platform frame) and û_i the unit vector
     from the platform anchor to the frame anchor in the platform frame,
     (L_φ Λ φ)_i = (|s_i|² − (û_i·s_i)²) / ℓ_i − û_i·(w × s_i).
+    ``jacobian`` is Λ at ``pose`` if the caller has it already.
     """
     pose = np.asarray(pose, dtype=float)
     twist = np.asarray(twist, dtype=float)
     w, v = _velocities(twist)
-    rot = _rotation_matrices(pose)
+    anchors = np.asarray(robot.platform_anchors, dtype=float)
     offset = np.asarray(robot.frame_anchors, dtype=float) - dq.translation(pose)[..., None, :]
     # frame anchors relative to the platform anchors, platform frame: (..., n, 3)
-    d = np.einsum('...ji,...nj->...ni', rot, offset) - np.asarray(robot.platform_anchors)
+    d = dq.rotate(dq.quaternion_conjugate(pose[..., None, :4]), offset) - anchors
     length = np.linalg.norm(d, axis=-1)
     u = d / length[..., None]
-    s = v[..., None, :] + _cross(w[..., None, :], robot.platform_anchors)
-    along = np.einsum('...ni,...ni->...n', u, s)
-    bias = ((np.einsum('...ni,...ni->...n', s, s) - along ** 2) / length
-            - np.einsum('...ni,...ni->...n', u, _cross(w[..., None, :], s)))
+    w = w[..., None, :]
+    s = v[..., None, :] + _cross(w, anchors)
+    along = np.sum(u * s, axis=-1)
+    bias = (np.sum(s * s, axis=-1) - along ** 2) / length - np.sum(u * _cross(w, s), axis=-1)
     if acceleration is None:
         return bias
-    jac = np.asarray(robot.jacobian(pose), dtype=float)
-    return bias + np.einsum('...nj,...j->...n', jac, np.asarray(acceleration, dtype=float))
+    jac = robot.jacobian(pose) if jacobian is None else jacobian
+    return bias + (jac @ np.asarray(acceleration, dtype=float)[..., None])[..., 0]
 
 
 def gravity_in_platform(model: PlatformModel, pose: np.ndarray) -> np.ndarray:
     """Return g̃ = Q̄ g Q (eq. 89): gravity in the platform frame, shape ``(..., 3)`` (m/s²)."""
-    rot = _rotation_matrices(pose)
-    return np.einsum('...ji,j->...i', rot, model.gravity)
+    return dq.rotate(dq.quaternion_conjugate(np.asarray(pose, dtype=float)[..., :4]),
+                     model.gravity)
 
 
-def bias_wrench(model: PlatformModel, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:
+def _platform_bias(model: PlatformModel, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    # rigid-body part of μ, written with the velocity of the centre of mass v_c = v + w × r_0:
+    # w × v + w × (w × r_0) = w × v_c, and the torque adds m r_0 × (w × v_c − g̃)
+    w, v = _velocities(twist)
+    star = _skew(model.com)
+    com_velocity = v + w @ star  # w @ [r_0]× = w × r_0
+    both = _cross(w[..., None, :], np.stack(np.broadcast_arrays(
+        com_velocity, w @ model.inertia.T), axis=-2))
+    linear = model.mass * (both[..., 0, :] - gravity_in_platform(model, pose))
+    torque = both[..., 1, :] + linear @ star.T
+    return 2.0 * np.concatenate(np.broadcast_arrays(torque, linear), axis=-1)
+
+
+def bias_wrench(model: PlatformModel, pose: np.ndarray, twist: np.ndarray,
+                jacobian: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return μ of the equation of motion τ = μ + Mα (eq. 87), shape ``(..., 6)``.
 
@@ -234,36 +246,41 @@ def bias_wrench(model: PlatformModel, pose: np.ndarray, twist: np.ndarray) -> np
     +2m (w·r_0)(w × r_0) disagrees with Newton–Euler, whose torque at the origin contains
     m r_0 × (w × (w × r_0)) = m (w·r_0)(r_0 × w).  The term does no work (it is orthogonal to
     w), so the energy balance cannot see it; Theorem 4 and Newton–Euler do (test_dynamics).
+    ``jacobian`` is Λ at ``pose`` if the caller has it already.
     """
     pose = np.asarray(pose, dtype=float)
     twist = np.asarray(twist, dtype=float)
-    w, v = _velocities(twist)
-    r0 = model.com
-    m = model.mass
-    g = gravity_in_platform(model, pose)
-    centripetal = _cross(w, v) + _cross(w, _cross(w, r0))
-    torque = (_cross(w, w @ model.inertia.T) + m * _cross(r0, centripetal)
-              - m * _cross(r0, g))
-    force = m * centripetal - m * g
-    mu = 2.0 * np.concatenate(np.broadcast_arrays(torque, force), axis=-1)
+    mu = _platform_bias(model, pose, twist)
     if model.actuator_inertia is None:
         return mu
-    jac = _jacobian(model, pose)
-    lengths_bias = length_accelerations(model.robot, pose, twist)
-    return mu + np.einsum('...nj,nk,...k->...j', jac, model.actuator_inertia, lengths_bias)
+    jac = _jacobian(model, pose) if jacobian is None else jacobian
+    return mu + _actuator_wrench(model, jac, length_accelerations(model.robot, pose, twist))
+
+
+def _actuator_wrench(model: PlatformModel, jac: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    # Λᵀ M_0 ℓ̈: the wrench of the no-load forces (eq. 91)
+    return (np.swapaxes(jac, -1, -2) @ (lengths @ model.actuator_inertia.T)[..., None])[..., 0]
 
 
 def inverse_dynamics(model: PlatformModel, pose: np.ndarray, twist: np.ndarray,
-                     acceleration: np.ndarray) -> np.ndarray:
+                     acceleration: np.ndarray, jacobian: Optional[np.ndarray] = None
+                     ) -> np.ndarray:
     """
     Return the wrench τ = μ + Mα (eq. 87) that produces ``acceleration``, ``(..., 6)``.
 
     With actuator inertia, τ = Λᵀ f is the wrench of the actuator forces f (eq. 68-69), which
     includes the no-load forces of eq. (92); without it, τ is the wrench the cables must apply.
+    ``jacobian`` is Λ at ``pose`` if the caller has it already.
     """
-    mass = effective_mass(model, pose)
-    return (bias_wrench(model, pose, twist)
-            + np.einsum('...ij,...j->...i', mass, np.asarray(acceleration, dtype=float)))
+    pose = np.asarray(pose, dtype=float)
+    twist = np.asarray(twist, dtype=float)
+    acceleration = np.asarray(acceleration, dtype=float)
+    tau = _platform_bias(model, pose, twist) + acceleration @ model.platform_matrix.T
+    if model.actuator_inertia is None:
+        return tau
+    jac = _jacobian(model, pose) if jacobian is None else jacobian
+    lengths = length_accelerations(model.robot, pose, twist, acceleration, jacobian=jac)
+    return tau + _actuator_wrench(model, jac, lengths)
 
 
 def forward_dynamics(model: PlatformModel, pose: np.ndarray, twist: np.ndarray,

@@ -150,26 +150,41 @@ def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
 
 
 def _distribute_chunk(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarray,
-                      upper: np.ndarray, tolerance: float
+                      upper: np.ndarray, tolerance: float, bound_scale: float
                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     particular = _least_norm(jacobian, target)
-    magnitudes = np.abs(np.concatenate([lower, upper, particular], axis=-1))
-    slack = tolerance * np.maximum(
-        1.0, np.max(np.where(np.isfinite(magnitudes), magnitudes, 0.0), axis=-1))
-    # the unconstrained optimum t_p is the answer wherever it lies within the bounds
-    feasible = (np.all(np.isfinite(particular), axis=-1)
-                & _inside(particular, lower, upper, slack[:, None]))
-    result = particular.copy()
-    hard = np.flatnonzero(~feasible)
-    if hard.size and jacobian.shape[-2] > 6:
-        chosen, found = _projection(jacobian[hard], particular[hard], lower[hard], upper[hard],
-                                    slack[hard])
-        result[hard] = chosen
-        feasible[hard] = found
-    result = np.where(feasible[:, None], result, np.clip(np.nan_to_num(particular), lower, upper))
+    slack = tolerance * np.maximum(bound_scale, np.max(np.abs(particular), axis=-1))
+    # the unconstrained optimum t_p is the answer wherever it lies within the bounds; NaN
+    # (singular Λ) fails the comparisons
+    feasible = _inside(particular, lower, upper, slack[:, None])
+    result = particular
+    if not feasible.all():
+        result = particular.copy()
+        hard = np.flatnonzero(~feasible)
+        if jacobian.shape[-2] > 6:
+            chosen, found = _projection(jacobian[hard], particular[hard],
+                                        np.broadcast_to(lower, particular.shape)[hard],
+                                        np.broadcast_to(upper, particular.shape)[hard],
+                                        slack[hard])
+            result[hard] = chosen
+            feasible[hard] = found
+        result = np.where(feasible[:, None], result,
+                          np.clip(np.nan_to_num(particular), lower, upper))
     residual = np.max(np.abs((np.swapaxes(jacobian, -1, -2) @ result[..., None])[..., 0]
                              - target), axis=-1)
     return result, feasible & (residual <= slack), residual
+
+
+def _flat_bounds(value: Any, shape: Tuple[int, ...], n: int) -> np.ndarray:
+    # bounds as (1, n) when shared by all samples, else (samples, n)
+    array = np.asarray(value, dtype=float)
+    if array.ndim <= 1:
+        return np.broadcast_to(array, (n,))[None, :]
+    return np.broadcast_to(array, shape + (n,)).reshape(-1, n)
+
+
+def _rows(bounds: np.ndarray, start: int) -> np.ndarray:
+    return bounds if bounds.shape[0] == 1 else bounds[start:start + CHUNK]
 
 
 def distribute(jacobian: np.ndarray, wrench: np.ndarray, min_tension: Any = 0.0,
@@ -203,23 +218,26 @@ def distribute(jacobian: np.ndarray, wrench: np.ndarray, min_tension: Any = 0.0,
                          f'got {jacobian.shape}')
     n = jacobian.shape[-2]
     shape = np.broadcast_shapes(jacobian.shape[:-2], wrench.shape[:-1])
-    lower = np.broadcast_to(np.asarray(min_tension, dtype=float), shape + (n,))
-    upper = np.broadcast_to(np.asarray(max_tension, dtype=float), shape + (n,))
-    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(lower > upper):
-        raise ValueError('tension bounds must satisfy min_tension <= max_tension')
-    if not np.all(np.isfinite(lower)):
-        raise ValueError('min_tension must be finite')
-    flat_jac = np.broadcast_to(jacobian, shape + (n, 6)).reshape(-1, n, 6)
+    lower, upper = (_flat_bounds(value, shape, n) for value in (min_tension, max_tension))
+    if not (np.all(lower <= upper) and np.all(np.isfinite(lower))):
+        raise ValueError('tension bounds must be numbers with min_tension <= max_tension, '
+                         'min_tension finite (max_tension may be infinite)')
+    bound_scale = max(1.0, float(np.abs(lower).max()),
+                      float(np.abs(upper[np.isfinite(upper)]).max(initial=0.0)))
+    if jacobian.shape[:-2] != shape:
+        jacobian = np.broadcast_to(jacobian, shape + (n, 6))
+    flat_jac = jacobian.reshape(-1, n, 6)
     flat_target = -np.broadcast_to(wrench, shape + (6,)).reshape(-1, 6)
-    flat_lower, flat_upper = lower.reshape(-1, n), upper.reshape(-1, n)
+    count = flat_jac.shape[0]
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-        parts = [_distribute_chunk(flat_jac[i:i + CHUNK], flat_target[i:i + CHUNK],
-                                   flat_lower[i:i + CHUNK], flat_upper[i:i + CHUNK],
-                                   tolerance)
-                 for i in range(0, flat_jac.shape[0], CHUNK)]
-    if not parts:
-        parts = [(np.zeros((0, n)), np.zeros(0, dtype=bool), np.zeros(0))]
-    tensions, feasible, residual = (np.concatenate(items) for items in zip(*parts))
+        if count <= CHUNK:
+            tensions, feasible, residual = _distribute_chunk(
+                flat_jac, flat_target, lower, upper, tolerance, bound_scale)
+        else:
+            parts = [_distribute_chunk(flat_jac[i:i + CHUNK], flat_target[i:i + CHUNK],
+                                       _rows(lower, i), _rows(upper, i), tolerance, bound_scale)
+                     for i in range(0, count, CHUNK)]
+            tensions, feasible, residual = (np.concatenate(items) for items in zip(*parts))
     return TensionDistribution(tensions=tensions.reshape(shape + (n,)),
                                feasible=feasible.reshape(shape),
                                residual=residual.reshape(shape))
