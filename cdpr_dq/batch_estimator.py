@@ -257,7 +257,8 @@ def estimate_clean(robot, settings: est.EstimatorSettings, solver, lengths: np.n
         twist_covariance=twist_ros, has_wrench=has_wrench, force=force, torque=torque,
         residual_rms=np.asarray(final['residual_rms'], dtype=float)[kept],
         iterations=np.asarray(final['iterations'], dtype=np.int64)[kept],
-        solve_time_s=np.full(len(kept), elapsed / max(count, 1)))
+        solve_time_s=np.full(len(kept), elapsed / max(count, 1)),
+        condition=np.asarray(final['condition'], dtype=float)[kept])
     return arrays, counts
 
 

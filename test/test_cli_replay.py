@@ -98,7 +98,7 @@ def test_output_bag_opens_in_rosbags_and_mcap(files):
             assert msg.child_frame_id == 'platform'
             assert message.log_time == message.publish_time
             decoded += 1
-    assert topics == {'/cable_states', '/pose', '/twist', '/odom'}
+    assert topics == {'/cable_states', '/pose', '/twist', '/odom', '/fk_stats'}
     assert decoded == 201
     odom = read_topic(out, '/odom')
     cov = np.array(odom[5][1].pose.covariance).reshape(6, 6)

@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     'bench',
     'simulate',
     'replay',
+    'report',
 )
 
 PROG = 'cdpr-dq'

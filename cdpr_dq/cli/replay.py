@@ -5,6 +5,8 @@ Reads the JointState messages of ``--input-topic`` from INPUT (a rosbag2 directo
 or SQLite3 storage, or a bare .mcap), runs them through the same estimator as fk_node and
 writes OUTPUT, a rosbag2 MCAP bag with /pose, /twist, /odom, /wrench (when efforts exist) and
 a copy of the input topic, each output stamped with its input's header stamp and log time.
+/fk_stats (sensor_msgs/JointState, one per pose) carries the solve's residual_rms (m),
+iterations, solve_time (s) and condition (of Λ) as named positions.
 """
 
 from __future__ import annotations
@@ -20,7 +22,9 @@ import numpy as np
 
 WORLD_FRAME = 'world'
 PLATFORM_FRAME = 'platform'
-OUTPUT_TOPICS = ('/pose', '/twist', '/odom', '/wrench')
+OUTPUT_TOPICS = ('/pose', '/twist', '/odom', '/wrench', '/fk_stats')
+STATS_TOPIC = '/fk_stats'
+STATS_NAMES = ('residual_rms', 'iterations', 'solve_time', 'condition')
 BLOCK = 2000
 BATCH_BLOCK = 10000
 
@@ -70,6 +74,7 @@ class EstimateArrays:
     residual_rms: np.ndarray
     iterations: np.ndarray
     solve_time_s: np.ndarray
+    condition: np.ndarray
     counts: Counter = field(default_factory=Counter)
 
 
@@ -101,7 +106,8 @@ def arrays_from_results(results, rows_offset: int = 0) -> EstimateArrays:
         force=stack('force', (3,), zeros3), torque=stack('torque', (3,), zeros3),
         residual_rms=np.array([e.residual_rms for e in kept], dtype=float),
         iterations=np.array([e.iterations for e in kept], dtype=np.int64),
-        solve_time_s=np.array([e.solve_time_s for e in kept], dtype=float))
+        solve_time_s=np.array([e.solve_time_s for e in kept], dtype=float),
+        condition=np.array([e.condition for e in kept], dtype=float))
 
 
 def concatenate(parts, counts: Counter) -> EstimateArrays:
@@ -209,6 +215,10 @@ def output_blocks(writer, states, arrays: EstimateArrays, input_topic: str,
         data = bag.serialize_fixed(bag.fixed_layout(strings, values.shape[1]),
                                    arrays.stamps[picked], values[picked])
         blocks.append(bag.Block(channel, rows[picked], log_times[picked], data))
+    stats = np.stack([arrays.residual_rms, arrays.iterations.astype(float),
+                      arrays.solve_time_s, arrays.condition], axis=1)
+    blocks.append(bag.Block(writer.add_topic(STATS_TOPIC, bag.JOINT_STATE), rows, log_times,
+                            bag.serialize_joint_states(STATS_NAMES, arrays.stamps, stats)))
     return blocks
 
 
@@ -255,7 +265,8 @@ def replay(input_path, output_path, robot, settings, input_topic: str = '/cable_
         blocks = output_blocks(writer, states, arrays, input_topic, msgdef)
         writer.write_blocks(blocks)
     out = Counter({input_topic: len(states), '/pose': len(arrays.rows),
-                   '/odom': len(arrays.rows), '/twist': int(arrays.has_twist.sum())})
+                   '/odom': len(arrays.rows), '/twist': int(arrays.has_twist.sum()),
+                   STATS_TOPIC: len(arrays.rows)})
     if np.any(states.effort_counts):
         out['/wrench'] = int(arrays.has_wrench.sum())
     reasons = {r.value for r in DropReason}
