@@ -41,23 +41,38 @@ def _config_files(repo_root: Path) -> list:
     return sorted(str(path.relative_to(config)) for path in config.rglob('*.yaml'))
 
 
-@pytest.fixture(scope='module')
-def install_prefix(repo_root: Path, tmp_path_factory) -> Path:
-    """Return ``install/cdpr_dq`` of a colcon build of a copy of the checkout."""
-    workspace = tmp_path_factory.mktemp('colcon_ws')
+def _colcon_build(repo_root: Path, workspace: Path, *options: str) -> Path:
+    """Build a copy of the checkout in ``workspace``; return the package's install prefix."""
     shutil.copytree(repo_root, workspace / 'src' / PACKAGE,
                     ignore=shutil.ignore_patterns(*NOT_SOURCE))
     command = [_colcon(), '--log-base', str(workspace / 'log'), 'build',
                '--base-paths', str(workspace / 'src'),
                '--build-base', str(workspace / 'build'),
                '--install-base', str(workspace / 'install'),
-               '--event-handlers', 'console_direct+']
+               '--event-handlers', 'console_direct+', *options]
     result = subprocess.run(command, cwd=workspace, capture_output=True, text=True,
                             timeout=COLCON_TIMEOUT_S)
     assert result.returncode == 0, (
         f'colcon build failed ({result.returncode}):\n{result.stdout}\n{result.stderr}')
     assert f'Finished <<< {PACKAGE}' in result.stdout, result.stdout
     return workspace / 'install' / PACKAGE
+
+
+def _run_sourced(install_prefix: Path, code: str) -> subprocess.CompletedProcess:
+    """Run Python ``code`` in bash after ``source install/setup.bash``, as a ROS user would."""
+    bash = shutil.which('bash')
+    assert bash is not None, 'bash is needed to source install/setup.bash'
+    script = f'source {install_prefix.parent / "setup.bash"} && "$0" -c "$1"'
+    env = {key: value for key, value in os.environ.items()
+           if key not in ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'COLCON_PREFIX_PATH')}
+    return subprocess.run([bash, '-c', script, sys.executable, code], env=env, cwd='/',
+                          capture_output=True, text=True, timeout=60)
+
+
+@pytest.fixture(scope='module')
+def install_prefix(repo_root: Path, tmp_path_factory) -> Path:
+    """Return ``install/cdpr_dq`` of a colcon build of a copy of the checkout."""
+    return _colcon_build(repo_root, tmp_path_factory.mktemp('colcon_ws'))
 
 
 @pytest.fixture
@@ -142,16 +157,28 @@ def test_entry_points_name_existing_functions(ament_prefix: Path):
 
 def test_sourcing_setup_bash_makes_the_install_usable(install_prefix: Path):
     """What the README's ``source install/setup.bash`` gives: the package on both paths."""
-    bash = shutil.which('bash')
-    assert bash is not None, 'bash is needed to source install/setup.bash'
-    code = ('import os, cdpr_dq; from ament_index_python.packages import get_package_prefix; '
-            'print(get_package_prefix("cdpr_dq")); print(cdpr_dq.__file__)')
-    script = f'source {install_prefix.parent / "setup.bash"} && "$0" -c \'{code}\''
-    env = {key: value for key, value in os.environ.items()
-           if key not in ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'COLCON_PREFIX_PATH')}
-    result = subprocess.run([bash, '-c', script, sys.executable], env=env, cwd='/',
-                            capture_output=True, text=True, timeout=60)
+    result = _run_sourced(install_prefix, SOURCED_CHECK)
     assert result.returncode == 0, result.stderr
     prefix, module_file = result.stdout.split()
     assert Path(prefix) == install_prefix
     assert Path(module_file).is_relative_to(install_prefix)
+
+
+SOURCED_CHECK = ('import cdpr_dq; from ament_index_python.packages import get_package_prefix; '
+                 'print(get_package_prefix("cdpr_dq")); print(cdpr_dq.__file__)')
+
+
+def test_symlink_install(repo_root: Path, tmp_path: Path):
+    """``colcon build --symlink-install``: same look-ups, files linked to the build copy."""
+    prefix = _colcon_build(repo_root, tmp_path, '--symlink-install')
+    for executable in NODE_EXECUTABLES + (COMMAND,):
+        assert os.access(prefix / 'lib' / PACKAGE / executable, os.X_OK), executable
+    share = prefix / 'share' / PACKAGE
+    assert (share / 'package.xml').read_bytes() == (repo_root / 'package.xml').read_bytes()
+    for name in _config_files(repo_root):
+        assert (share / 'config' / name).read_bytes() == (repo_root / 'config' / name).read_bytes()
+    result = _run_sourced(prefix, SOURCED_CHECK)
+    assert result.returncode == 0, result.stderr
+    found_prefix, module_file = result.stdout.split()
+    assert Path(found_prefix) == prefix
+    assert Path(module_file).resolve().is_relative_to(tmp_path / 'src' / PACKAGE)
