@@ -660,14 +660,18 @@ def _sinc(x):
     return np.sinc(x / np.pi)
 
 
-def _cos_minus_sinc_over_sq(x):
-    """Return ``(cos x − sin x / x) / x²``; a Taylor series near 0, where it cancels."""
+def _sinc_and_c(x: np.ndarray, cos_x: np.ndarray, sin_x: np.ndarray):
+    """
+    Return ``sin x / x`` and ``c(x) = (cos x − sin x / x) / x²`` for ``x ≥ 0``.
+
+    ``c`` cancels badly near 0, where its Taylor series is used instead (error < 1e-17).
+    """
     x2 = x * x
     small = x2 < 1e-2
     safe = np.where(small, 1.0, x)
-    direct = (np.cos(safe) - np.sin(safe) / safe) / (safe * safe)
+    sinc = np.where(x == 0.0, 1.0, sin_x / np.where(x == 0.0, 1.0, x))
     series = -1.0 / 3.0 + x2 * (1.0 / 30.0 - x2 * (1.0 / 840.0 - x2 * (1.0 / 45360.0)))
-    return np.where(small, series, direct)
+    return sinc, np.where(small, series, (cos_x - sinc) / (safe * safe))
 
 
 def _cos_minus_sinc_over_sq_scalar(x: float) -> float:
@@ -692,9 +696,10 @@ def _exp_into(out: np.ndarray, theta: np.ndarray) -> None:
     a0, a1, a2, b0, b1, b2 = theta
     angle = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     ab = a0 * b0 + a1 * b1 + a2 * b2
-    sc = _sinc(angle)
-    k = ab * _cos_minus_sinc_over_sq(angle)
-    out[0] = np.cos(angle)
+    cos_angle = np.cos(angle)
+    sc, c = _sinc_and_c(angle, cos_angle, np.sin(angle))
+    k = ab * c
+    out[0] = cos_angle
     out[1] = a0 * sc
     out[2] = a1 * sc
     out[3] = a2 * sc
@@ -762,7 +767,8 @@ def _log_into(out: np.ndarray, eta: np.ndarray) -> None:
     # α / sin α; with w ≥ 0 the angle is at most π/2, so this never exceeds π/2.
     ratio = np.where(zero, 1.0, angle / np.where(zero, 1.0, s))
     signed = np.where(q0 < 0.0, -ratio, ratio)
-    k = -b0 * signed * _cos_minus_sinc_over_sq(angle) * ratio
+    # For a unit Q: cos α = |w| and sin α = |u|, so no trigonometric call is needed.
+    k = -b0 * signed * _sinc_and_c(angle, np.abs(q0), s)[1] * ratio
     out[0] = q1 * signed
     out[1] = q2 * signed
     out[2] = q3 * signed

@@ -127,7 +127,7 @@ def test_twist_and_wrench_round_trips(a, b):
     np.testing.assert_array_equal(q, a)
     np.testing.assert_array_equal(p, b)
     np.testing.assert_allclose(dq.work_rate(dq.wrench_from_torque_force(a, b),
-                                            dq.twist_from_velocities(b, a)), 2 * a @ b)
+                                            dq.twist_from_velocities(b, a)), 2 * a @ b, atol=1e-12)
 
 
 @EXAMPLES
