@@ -1,4 +1,5 @@
-"""Forward-kinematics baselines for ``cdpr-dq bench fk``, sharing no code with the solver.
+"""
+Forward-kinematics baselines for ``cdpr-dq bench fk``, sharing no code with the solver.
 
 - :class:`EulerLM`: a classic Levenberg-Marquardt iteration on (r, 3-2-1 Euler angles),
   vectorized over a batch of measurements, analytic Jacobian, damping lambda starting at 1e-6
@@ -13,10 +14,13 @@ their own rotation formulas.
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 from cdpr_dq.bench import fk_protocol
+
+_EYE3 = np.eye(3)
 
 
 def _cross_matrix(v: np.ndarray) -> np.ndarray:
@@ -41,7 +45,8 @@ def rotation_from_rotation_vector(rotvec: np.ndarray) -> np.ndarray:
 
 
 def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
-    """Return the left Jacobian J_l(rho) (..., 3, 3) of SO(3).
+    """
+    Return the left Jacobian J_l(rho) (..., 3, 3) of SO(3).
 
     d/ds exp([rho + s d]x) = [J_l(rho) d]x exp([rho]x) at s = 0, with
     J_l = I + (1 - cos a)/a^2 [rho]x + (a - sin a)/a^3 [rho]x^2, a = |rho|.
@@ -59,7 +64,8 @@ def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
 
 
 def euler_rate_axes(euler: np.ndarray) -> np.ndarray:
-    """Return the world-frame angular velocity per unit rate of (yaw, pitch, roll).
+    """
+    Return the world-frame angular velocity per unit rate of (yaw, pitch, roll).
 
     For R = Rz(yaw) Ry(pitch) Rx(roll) the axes are e_z, Rz e_y and Rz Ry e_x; returned as
     the rows of a (..., 3, 3) array.
@@ -74,7 +80,8 @@ def euler_rate_axes(euler: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CableGeometry:
-    """Anchors and length offsets of a cable robot, as plain arrays.
+    """
+    Anchors and length offsets of a cable robot, as plain arrays.
 
     Attributes
     ----------
@@ -100,7 +107,8 @@ class CableGeometry:
 
 
 class EulerLM:
-    """Batched classic Levenberg-Marquardt on x = (r, yaw, pitch, roll).
+    """
+    Batched classic Levenberg-Marquardt on x = (r, yaw, pitch, roll).
 
     Parameters
     ----------
@@ -138,7 +146,8 @@ class EulerLM:
         return np.concatenate([direction, angular], axis=-1)
 
     def solve(self, measured: np.ndarray, initial: np.ndarray) -> dict:
-        """Run the iteration on measurements (N, n) from starts (N, 6).
+        """
+        Run the iteration on measurements (N, n) from starts (N, 6).
 
         Returns
         -------
@@ -181,7 +190,8 @@ class EulerLM:
 
 
 class RotationVectorProblem:
-    """Residual and Jacobian on x = (rho, t) for ``scipy.optimize.least_squares``.
+    """
+    Residual and Jacobian on x = (rho, t) for ``scipy.optimize.least_squares``.
 
     rho is the rotation vector of the platform orientation (R = exp([rho]x)), t the platform
     position (m, world frame). e(x) = |t + R b_i - a_i| + offset_i - y_i. With
@@ -196,16 +206,54 @@ class RotationVectorProblem:
 
     def residuals(self, state: np.ndarray) -> np.ndarray:
         """Return e(x) (n,), m, against :attr:`measured`."""
-        rotation = rotation_from_rotation_vector(state[:3])
-        lengths, _, _ = self.geometry.lengths_and_directions(rotation, state[3:])
-        return lengths - self.measured
+        chord = self._chords(state)
+        return np.sqrt(np.sum(chord * chord, axis=1)) + self._offset_minus_measured()
 
     def jacobian(self, state: np.ndarray) -> np.ndarray:
         """Return de/dx (n, 6) analytically."""
-        rotation = rotation_from_rotation_vector(state[:3])
-        _, direction, arm = self.geometry.lengths_and_directions(rotation, state[3:])
-        angular = np.cross(arm, direction) @ left_jacobian(state[:3])
-        return np.concatenate([angular, direction], axis=-1)
+        rotation, cross = _rodrigues(state[:3])
+        arm = self.geometry.platform_anchors @ rotation.T
+        chord = arm + (state[3:] - self.geometry.frame_anchors)
+        direction = chord / np.sqrt(np.sum(chord * chord, axis=1))[:, None]
+        out = np.empty((len(chord), 6))
+        moment = (arm[:, [1, 2, 0]] * direction[:, [2, 0, 1]]
+                  - arm[:, [2, 0, 1]] * direction[:, [1, 2, 0]])
+        out[:, :3] = moment @ _left_jacobian_single(state[:3], cross)
+        out[:, 3:] = direction
+        return out
+
+    def _chords(self, state: np.ndarray) -> np.ndarray:
+        rotation, _ = _rodrigues(state[:3])
+        return self.geometry.platform_anchors @ rotation.T + (state[3:]
+                                                              - self.geometry.frame_anchors)
+
+    def _offset_minus_measured(self) -> np.ndarray:
+        return self.geometry.length_offsets - self.measured
+
+
+def _rodrigues(rotvec: np.ndarray) -> tuple:
+    """Return exp([rho]x) and [rho]x for one rotation vector, with scalar math (fast path)."""
+    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    angle2 = x * x + y * y + z * z
+    if angle2 < 1e-8:
+        first, second = 1.0 - angle2 / 6.0, 0.5 - angle2 / 24.0
+    else:
+        angle = math.sqrt(angle2)
+        first, second = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
+    cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return _EYE3 + first * cross + second * (cross @ cross), cross
+
+
+def _left_jacobian_single(rotvec: np.ndarray, cross: np.ndarray) -> np.ndarray:
+    """Return J_l(rho) (3, 3) for one rotation vector (same formula as :func:`left_jacobian`)."""
+    angle2 = float(rotvec @ rotvec)
+    if angle2 < 1e-8:
+        first, second = 0.5 - angle2 / 24.0, 1.0 / 6.0 - angle2 / 120.0
+    else:
+        angle = math.sqrt(angle2)
+        first = (1.0 - math.cos(angle)) / angle2
+        second = (angle - math.sin(angle)) / (angle2 * angle)
+    return _EYE3 + first * cross + second * (cross @ cross)
 
 
 def rotation_vector_from_quaternion(q: np.ndarray) -> np.ndarray:

@@ -1,0 +1,614 @@
+"""
+Forward kinematics on CoGiRo: 1 kHz tracking, robustness from bad starts, batch throughput.
+
+All three parts run in one process on the same robot (``config/cogiro.yaml``), and every
+baseline runs next to the solver under test, so that ratios compare like with like.
+
+1. Tracking. A smooth 60 s trajectory sampled at 1 kHz (Lissajous sinusoids of position
+   about (0, 0, 2.5) m and of the 3-2-1 Euler angles, scaled so that the peak speed is
+   1 m/s and the peak angular rate 1 rad/s), cable lengths by inverse kinematics, each solve
+   warm-started from the previous result (the first from the true pose). Reported: µs per
+   solve (median, p99), iterations (median, max), worst position and orientation error
+   against the truth, for :class:`cdpr_dq.fk.ForwardKinematics` and for
+   ``scipy.optimize.least_squares(method='lm')`` on (rotation vector, translation) with the
+   same warm starts, once with its finite-difference Jacobian and once with the analytic one
+   of :class:`cdpr_dq.bench.fk_baselines.RotationVectorProblem`. The garbage collector is
+   paused while timing.
+2. Robustness, after H. Mahnke and R. J. Caverly, CableCon 2025 (doi
+   10.1007/978-3-031-94608-0_1): ``--poses`` (10,000) statically feasible poses with r
+   uniform in [-6.75, 6.75] x [-4.75, 4.75] x [0, 4.75] m and 3-2-1 Euler angles within
+   +-30 deg (feasible: 100 kg at the platform origin, gravity -z, some tensions within
+   [10, 6000] N in equilibrium); starts at the truth plus dr uniform in +-1 m per axis and
+   d(Euler) uniform in +-theta per angle for theta = 2, 5, 10, 15, 20, 25, 30, 35, 40 deg
+   (one set of uniform draws scaled by every theta); tolerance 1e-9, at most 30 iterations;
+   success = within 0.1 m and 1 deg of the truth. Our solver starts from the perturbed
+   guess only (no cold start), and a second row reports it with its own cold-start
+   fallback (told the 5 mm noise level in the noisy case); the baseline is a classic Levenberg-Marquardt on (r, Euler angles) with
+   damping 1e-6 (:class:`cdpr_dq.bench.fk_baselines.EulerLM`). Then the same with 5 mm
+   Gaussian noise on the lengths plus cable stretch y_i = |l_i| / (1 + T_i / (E A0)),
+   E = 35 GPa, A0 = 8.205e-6 m^2, T the minimum-norm tensions within the bounds; success is
+   still measured against the truth, so it is bounded by the estimation error itself: the
+   least-squares solution reached from the true pose (``reference_success_pct``) already
+   misses 0.1 m or 1 deg for about half of the noisy poses, and ``at_reference_pct`` tells
+   how often a run ends at that solution. Per theta: success rate, mean and p99
+   iterations, amortized µs per pose of the vectorized run, and median and p99 µs of
+   single solves on a subset of ``--timing-subset`` poses.
+3. Batch. ``--batch`` (100,000) measurements along the same trajectory (continued past
+   60 s) solved by ``solve_batch`` warm-started from the true pose of the previous sample,
+   and from starts perturbed as in the robustness protocol at theta = 10 deg; poses/s,
+   against a Python loop over ``solve`` on the first ``--loop-subset`` rows (and the largest
+   difference between the two).
+
+Targets (reported, not enforced): tracking median <= 100 µs per solve, >= 10x faster than
+the finite-difference scipy baseline and >= 5x faster than the analytic one, median
+iterations <= 3; robustness success >= 99.5 % at every theta noise-free and never below
+the LM baseline; batch >= 200,000 poses/s.
+"""
+
+import argparse
+import gc
+import os
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from typing import Any, Callable, Dict, Iterator, List
+
+import numpy as np
+
+from cdpr_dq import dualquat
+from cdpr_dq.bench import fk_baselines, fk_protocol
+from cdpr_dq.cli.errors import CliError
+
+ROBOT_FILE = 'cogiro.yaml'
+SAMPLE_RATE = 1000.0
+PEAK_SPEED = 1.0
+PEAK_ANGULAR_RATE = 1.0
+BATCH_THETA_DEG = 10.0
+
+TRAJECTORY_CENTRE = np.array([0.0, 0.0, 2.5])
+TRAJECTORY_AMPLITUDE = np.array([4.0, 2.5, 1.0])
+TRAJECTORY_FREQUENCY = np.array([1.0, 1.6, 2.3])
+TRAJECTORY_PHASE = np.array([0.0, 0.7, 1.9])
+EULER_AMPLITUDE = np.array([0.35, 0.2, 0.2])
+EULER_FREQUENCY = np.array([1.0, 1.4, 1.9])
+EULER_PHASE = np.array([0.3, 1.1, 2.0])
+
+TARGET_MEDIAN_US = 100.0
+TARGET_RATIO_FD = 10.0
+TARGET_RATIO_ANALYTIC = 5.0
+TARGET_MEDIAN_ITERATIONS = 3
+TARGET_SUCCESS = 0.995
+TARGET_POSES_PER_S = 200_000.0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'expected a positive integer, got {value}')
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a positive number, got {text!r}') from None
+    if not np.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f'expected a positive number, got {value}')
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``cdpr-dq bench fk`` (all with defaults)."""
+    parser.add_argument('--poses', type=_positive_int, default=10_000,
+                        help='robustness sample size (default: 10000, as in the protocol)')
+    parser.add_argument('--seed', type=int, default=2025,
+                        help='random seed of poses, starts and noise (default: 2025)')
+    parser.add_argument('--duration', type=_positive_float, default=60.0,
+                        help='tracking trajectory length at 1 kHz, s (default: 60)')
+    parser.add_argument('--batch', type=_positive_int, default=100_000,
+                        help='measurements in the batch part (default: 100000)')
+    parser.add_argument('--loop-subset', type=_positive_int, default=2000,
+                        help='rows solved one by one to compare with the batch (default: 2000)')
+    parser.add_argument('--timing-subset', type=_positive_int, default=200,
+                        help='poses per theta timed one solve at a time (default: 200)')
+    parser.add_argument('--skip-robustness', action='store_true',
+                        help='leave out the robustness protocol')
+    parser.add_argument('--robot', metavar='FILE', default=None,
+                        help='robot parameter file (default: the shipped cogiro.yaml)')
+    parser.add_argument('--plot', metavar='FILE.png', default=None,
+                        help='write success rate against theta_max to this PNG file')
+
+
+def run(args: argparse.Namespace) -> Dict[str, Any]:
+    """Run tracking, robustness and batch parts and return their results."""
+    if args.plot is not None and not args.plot.lower().endswith('.png'):
+        raise CliError(f'--plot: expected a .png file name, got {args.plot!r}')
+    if args.plot is not None and args.skip_robustness:
+        raise CliError('--plot needs the robustness part; drop --skip-robustness')
+    started = time.perf_counter()
+    robot = _load_robot(args.robot)
+    if robot.n != 8:
+        raise CliError(f'--robot: the robustness protocol needs 8 cables, got {robot.n}')
+    progress = Progress(sys.stderr)
+    results: Dict[str, Any] = {'robot': args.robot or ROBOT_FILE, 'seed': args.seed}
+    results['tracking'] = tracking(robot, args.duration, progress)
+    if not args.skip_robustness:
+        results['robustness'] = robustness(robot, args.poses, args.seed, args.timing_subset,
+                                           progress)
+    results['batch'] = batch(robot, args.batch, args.loop_subset, args.seed, progress)
+    results['targets'] = targets(results)
+    results['wall_time_s'] = time.perf_counter() - started
+    progress.done()
+    if args.plot is not None:
+        write_plot(results['robustness']['rows'], args.plot)
+        results['plot'] = args.plot
+    return results
+
+
+def _load_robot(path: Any) -> Any:
+    from cdpr_dq.robot import CableRobot, RobotConfigError
+    from cdpr_dq.resources import config_path
+    try:
+        return CableRobot.from_yaml(config_path(ROBOT_FILE) if path is None else path)
+    except (RobotConfigError, FileNotFoundError) as error:
+        raise CliError(f'--robot: {error}') from None
+
+
+def _solver(robot: Any, **options: Any) -> Any:
+    from cdpr_dq.fk import ForwardKinematics
+    return ForwardKinematics(robot, **options)
+
+
+def _geometry(robot: Any) -> fk_baselines.CableGeometry:
+    return fk_baselines.CableGeometry(np.asarray(robot.frame_anchors),
+                                      np.asarray(robot.platform_anchors),
+                                      np.asarray(robot.length_offsets))
+
+
+class Progress:
+    """One self-overwriting status line on a terminal; silent when not attached to one."""
+
+    def __init__(self, stream: Any) -> None:
+        """Write to ``stream`` only if it is a terminal."""
+        self.stream = stream
+        self.enabled = bool(getattr(stream, 'isatty', lambda: False)())
+        self.started = time.perf_counter()
+
+    def show(self, text: str) -> None:
+        """Replace the status line by ``text`` with the elapsed time."""
+        if self.enabled:
+            elapsed = time.perf_counter() - self.started
+            self.stream.write(f'\r\x1b[Kbench fk [{elapsed:6.1f} s] {text}')
+            self.stream.flush()
+
+    def done(self) -> None:
+        """Clear the status line."""
+        if self.enabled:
+            self.stream.write('\r\x1b[K')
+            self.stream.flush()
+
+
+@contextmanager
+def _no_gc() -> Iterator[None]:
+    """Pause the garbage collector, so that its pauses do not land in one solver's timings."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+# ----------------------------------------------------------------------------------------------
+# Trajectory
+
+
+def trajectory(duration: float, rate: float = SAMPLE_RATE) -> tuple:
+    """
+    Return times (N,), positions (N, 3) (m, world) and 3-2-1 Euler angles (N, 3) (rad).
+
+    Position c + A sin(w_p f t + phi) and Euler angles E sin(w_o g t + psi); the base
+    frequencies w_p and w_o are set so that the peak speed over a long window is 1 m/s and
+    the peak angular rate 1 rad/s. Defined for any duration, so the batch part continues the
+    tracking trajectory.
+    """
+    times = np.arange(int(round(duration * rate))) / rate
+    grid = np.linspace(0.0, 600.0, 60_001)
+    speed_scale = PEAK_SPEED / np.max(_linear_speed(grid, 1.0))
+    for _ in range(3):
+        speed_scale *= PEAK_SPEED / np.max(_linear_speed(grid, speed_scale))
+    turn_scale = PEAK_ANGULAR_RATE / np.max(_angular_rate(grid, 1.0))
+    for _ in range(3):
+        turn_scale *= PEAK_ANGULAR_RATE / np.max(_angular_rate(grid, turn_scale))
+    position = TRAJECTORY_CENTRE + TRAJECTORY_AMPLITUDE * np.sin(
+        speed_scale * TRAJECTORY_FREQUENCY * times[:, None] + TRAJECTORY_PHASE)
+    euler = EULER_AMPLITUDE * np.sin(turn_scale * EULER_FREQUENCY * times[:, None]
+                                     + EULER_PHASE)
+    return times, position, euler
+
+
+def _linear_speed(times: np.ndarray, scale: float) -> np.ndarray:
+    rate = scale * TRAJECTORY_FREQUENCY
+    return np.linalg.norm(TRAJECTORY_AMPLITUDE * rate
+                          * np.cos(rate * times[:, None] + TRAJECTORY_PHASE), axis=-1)
+
+
+def _angular_rate(times: np.ndarray, scale: float) -> np.ndarray:
+    rate = scale * EULER_FREQUENCY
+    euler = EULER_AMPLITUDE * np.sin(rate * times[:, None] + EULER_PHASE)
+    euler_rate = EULER_AMPLITUDE * rate * np.cos(rate * times[:, None] + EULER_PHASE)
+    omega = np.einsum('nk,nkj->nj', euler_rate, fk_baselines.euler_rate_axes(euler))
+    return np.linalg.norm(omega, axis=-1)
+
+
+def measured_peaks(times: np.ndarray, position: np.ndarray, euler: np.ndarray) -> tuple:
+    """Return the peak speed (m/s) and angular rate (rad/s) of sampled motion (differences)."""
+    step = times[1] - times[0]
+    speed = np.linalg.norm(np.diff(position, axis=0), axis=-1) / step
+    quaternion = fk_protocol.quaternion_from_euler_zyx(euler)
+    turn = fk_protocol.quaternion_angle(quaternion[:-1], quaternion[1:]) / step
+    return float(np.max(speed)), float(np.max(turn))
+
+
+def _poses(position: np.ndarray, euler: np.ndarray) -> np.ndarray:
+    return dualquat.from_quaternion_translation(fk_protocol.quaternion_from_euler_zyx(euler),
+                                                position)
+
+
+def _pose_errors(poses: np.ndarray, position: np.ndarray, quaternion: np.ndarray) -> tuple:
+    return fk_protocol.pose_errors(dualquat.translation(poses), dualquat.rotation(poses),
+                                   position, quaternion)
+
+
+# ----------------------------------------------------------------------------------------------
+# 1. Tracking
+
+
+def _timing_row(times_ns: np.ndarray, iterations: np.ndarray, position_error: np.ndarray,
+                angle_error: np.ndarray, **extra: Any) -> Dict[str, Any]:
+    micro = times_ns / 1e3
+    return {'median_us': float(np.median(micro)), 'p99_us': float(np.percentile(micro, 99)),
+            'median_iterations': float(np.median(iterations)),
+            'max_iterations': int(np.max(iterations)),
+            'max_position_error_m': float(np.max(position_error)),
+            'max_angle_error_deg': float(np.degrees(np.max(angle_error))), **extra}
+
+
+def tracking(robot: Any, duration: float, progress: Progress) -> Dict[str, Any]:
+    """Track the trajectory with warm starts: ours against scipy LM (FD and analytic)."""
+    times, position, euler = trajectory(duration)
+    if len(times) < 2:
+        raise CliError(f'--duration: {duration} s gives fewer than 2 samples at 1 kHz')
+    truth = _poses(position, euler)
+    quaternion = dualquat.rotation(truth)
+    lengths = robot.lengths(truth)
+    peak_speed, peak_rate = measured_peaks(times, position, euler)
+    rows = {}
+    progress.show(f'tracking: dual-quaternion Newton, {len(times)} solves')
+    rows['dq_newton'] = track_ours(robot, lengths, truth[0], position, quaternion)
+    geometry = _geometry(robot)
+    for name, analytic in (('scipy_lm_fd', False), ('scipy_lm_analytic', True)):
+        progress.show(f'tracking: {name}, {len(times)} solves')
+        rows[name] = track_scipy(geometry, lengths, truth[0], position, quaternion, analytic)
+    ours = rows['dq_newton']['median_us']
+    return {
+        'samples': len(times), 'rate_hz': SAMPLE_RATE,
+        'peak_speed_m_s': peak_speed, 'peak_angular_rate_rad_s': peak_rate,
+        'ratio_scipy_fd': rows['scipy_lm_fd']['median_us'] / ours,
+        'ratio_scipy_analytic': rows['scipy_lm_analytic']['median_us'] / ours,
+        'solvers': rows,
+    }
+
+
+def track_ours(robot: Any, lengths: np.ndarray, start: np.ndarray, position: np.ndarray,
+               quaternion: np.ndarray) -> Dict[str, Any]:
+    """Solve every sample warm-started from the previous solution; per-solve times in ns."""
+    solver = _solver(robot)
+    count = len(lengths)
+    poses = np.empty((count, 8))
+    times_ns = np.empty(count)
+    iterations = np.empty(count, dtype=int)
+    converged = np.empty(count, dtype=bool)
+    pose = start
+    clock = time.perf_counter_ns
+    with _no_gc():
+        for k in range(count):
+            begin = clock()
+            result = solver.solve(lengths[k], initial=pose)
+            times_ns[k] = clock() - begin
+            pose = result.pose
+            poses[k] = pose
+            iterations[k] = result.iterations
+            converged[k] = result.converged
+    position_error, angle_error = _pose_errors(poses, position, quaternion)
+    return _timing_row(times_ns, iterations, position_error, angle_error,
+                       converged_pct=100.0 * float(np.mean(converged)))
+
+
+def track_scipy(geometry: fk_baselines.CableGeometry, lengths: np.ndarray, start: np.ndarray,
+                position: np.ndarray, quaternion: np.ndarray, analytic: bool) -> Dict[str, Any]:
+    """
+    Run ``least_squares(method='lm')`` on (rotation vector, t) with warm starts.
+
+    Iterations are scipy's function evaluations (``nfev``); with the analytic Jacobian the
+    row also gives the median number of Jacobian evaluations (``njev``).
+    """
+    from scipy.optimize import least_squares
+    problem = fk_baselines.RotationVectorProblem(geometry)
+    jac = problem.jacobian if analytic else '2-point'
+    count = len(lengths)
+    states = np.empty((count, 6))
+    times_ns = np.empty(count)
+    evaluations = np.empty(count, dtype=int)
+    jacobians = np.zeros(count, dtype=int)
+    state = np.concatenate([fk_baselines.rotation_vector_from_quaternion(
+        dualquat.rotation(start)), dualquat.translation(start)])
+    clock = time.perf_counter_ns
+    with _no_gc():
+        for k in range(count):
+            problem.measured = lengths[k]
+            begin = clock()
+            result = least_squares(problem.residuals, state, jac=jac, method='lm')
+            times_ns[k] = clock() - begin
+            state = result.x
+            states[k] = state
+            evaluations[k] = result.nfev
+            jacobians[k] = result.njev or 0
+    position_error, angle_error = fk_protocol.pose_errors(
+        states[:, 3:], fk_baselines.quaternion_from_rotation_vector(states[:, :3]),
+        position, quaternion)
+    extra = {'median_jacobians': float(np.median(jacobians))} if analytic else {}
+    return _timing_row(times_ns, evaluations, position_error, angle_error, **extra)
+
+
+# ----------------------------------------------------------------------------------------------
+# 2. Robustness
+
+
+def robustness(robot: Any, count: int, seed: int, timing_subset: int,
+               progress: Progress) -> Dict[str, Any]:
+    """
+    Run the robustness protocol noise-free and noisy for our solver and the LM baseline.
+
+    Besides success against the truth, each row gives ``at_reference_pct``: how often the
+    run ends at the least-squares solution reached from the true pose (within 0.1 mm and
+    0.01 deg), which separates failures of the iteration from the estimation error the
+    noise and stretch cause by themselves (``reference_success_pct`` per case).
+    """
+    rng = np.random.default_rng(seed)
+    offsets = np.asarray(robot.length_offsets)
+    progress.show(f'robustness: drawing {count} statically feasible poses')
+    began = time.perf_counter()
+    sample = fk_protocol.sample_feasible_poses(np.asarray(robot.frame_anchors),
+                                               np.asarray(robot.platform_anchors),
+                                               offsets, count, rng)
+    sampling_s = time.perf_counter() - began
+    unit_position, unit_euler = fk_protocol.unit_perturbations(count, rng)
+    cases = {'noise-free': sample.lengths,
+             'noisy': fk_protocol.noisy_lengths(sample, offsets, rng)}
+    subset = np.arange(min(timing_subset, count))
+    plain = _solver(robot, tolerance=1e-9, max_iterations=30, fallback=False)
+    solvers = {
+        'dq_newton': _ours_runner(plain),
+        'dq_newton+cold_start': _ours_runner(_solver(robot, tolerance=1e-9, max_iterations=30,
+                                                     fallback=True)),
+        'euler_lm': _lm_runner(fk_baselines.EulerLM(_geometry(robot), tolerance=1e-9,
+                                                    max_iterations=30, damping=1e-6)),
+    }
+    # The fallback's residual test needs to know the noise level of the noisy case (5 sigma).
+    stddevs = {'noise-free': None, 'noisy': fk_protocol.NOISE_STDDEV}
+    truth = _poses(sample.position, sample.euler)
+    rows: List[Dict[str, Any]] = []
+    failures: Dict[str, Any] = {}
+    references: Dict[str, Any] = {}
+    for case, lengths in cases.items():
+        reference = np.asarray(plain.solve_batch(lengths, truth).pose)
+        ref_position, ref_quaternion = dualquat.translation(reference), dualquat.rotation(
+            reference)
+        references[case] = 100.0 * float(np.mean(fk_protocol.successes(
+            *fk_protocol.pose_errors(ref_position, ref_quaternion, sample.position,
+                                     sample.quaternion))))
+        for theta in fk_protocol.THETA_MAX_DEG:
+            start_position = sample.position + fk_protocol.POSITION_PERTURBATION * unit_position
+            start_euler = sample.euler + np.radians(theta) * unit_euler
+            for name, runner in solvers.items():
+                progress.show(f'robustness: {case}, theta {theta} deg, {name}')
+                row, position, quaternion = runner(lengths, start_position, start_euler, subset,
+                                                   stddevs[case])
+                success = fk_protocol.successes(*fk_protocol.pose_errors(
+                    position, quaternion, sample.position, sample.quaternion))
+                distance, angle = fk_protocol.pose_errors(position, quaternion, ref_position,
+                                                          ref_quaternion)
+                at_reference = (distance <= 1e-4) & (angle <= np.radians(0.01))
+                rows.append({'case': case, 'theta_deg': theta, 'solver': name,
+                             'success_pct': 100.0 * float(np.mean(success)),
+                             'at_reference_pct': 100.0 * float(np.mean(at_reference)), **row})
+                if name == 'dq_newton' and not np.all(success):
+                    failures[f'{case} {theta} deg'] = np.flatnonzero(~success)[:20].tolist()
+    return {'poses': count, 'drawn_for_feasibility': sample.drawn,
+            'feasible_fraction': count / sample.drawn, 'sampling_s': sampling_s,
+            'reference_success_pct': references,
+            'rows': rows, 'dq_newton_failures_first_20': failures}
+
+
+def _summary(iterations: np.ndarray, elapsed: float, single_ns: np.ndarray,
+             converged: np.ndarray) -> Dict[str, Any]:
+    return {'mean_iterations': float(np.mean(iterations)),
+            'p99_iterations': float(np.percentile(iterations, 99)),
+            'converged_pct': 100.0 * float(np.mean(converged)),
+            'batch_us_per_pose': 1e6 * elapsed / len(iterations),
+            'single_median_us': float(np.median(single_ns)) / 1e3,
+            'single_p99_us': float(np.percentile(single_ns, 99)) / 1e3}
+
+
+def _ours_runner(solver: Any) -> Callable:
+    def run_ours(lengths: np.ndarray, start_position: np.ndarray, start_euler: np.ndarray,
+                 subset: np.ndarray, stddev: Any) -> tuple:
+        starts = _poses(start_position, start_euler)
+        stddev = stddev if solver.fallback else None
+        with _no_gc():
+            began = time.perf_counter()
+            result = solver.solve_batch(lengths, starts, stddev=stddev)
+            elapsed = time.perf_counter() - began
+            single = _time_each(lambda k: solver.solve(lengths[k], initial=starts[k],
+                                                       stddev=stddev), subset)
+        row = _summary(np.asarray(result.iterations), elapsed, single,
+                       np.asarray(result.converged))
+        row['cold_start_pct'] = 100.0 * float(np.mean(result.cold_start))
+        pose = np.asarray(result.pose)
+        return row, dualquat.translation(pose), dualquat.rotation(pose)
+    return run_ours
+
+
+def _lm_runner(solver: fk_baselines.EulerLM) -> Callable:
+    def run_lm(lengths: np.ndarray, start_position: np.ndarray, start_euler: np.ndarray,
+               subset: np.ndarray, stddev: Any) -> tuple:
+        starts = np.concatenate([start_position, start_euler], axis=1)
+        with _no_gc():
+            began = time.perf_counter()
+            result = solver.solve(lengths, starts)
+            elapsed = time.perf_counter() - began
+            single = _time_each(lambda k: solver.solve(lengths[k:k + 1], starts[k:k + 1]),
+                                subset)
+        row = _summary(result['iterations'], elapsed, single, result['converged'])
+        state = result['state']
+        return row, state[:, :3], fk_protocol.quaternion_from_euler_zyx(state[:, 3:])
+    return run_lm
+
+
+def _time_each(solve: Callable[[int], Any], indices: np.ndarray) -> np.ndarray:
+    clock = time.perf_counter_ns
+    out = np.empty(len(indices))
+    for slot, k in enumerate(indices):
+        begin = clock()
+        solve(int(k))
+        out[slot] = clock() - begin
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# 3. Batch
+
+
+def batch(robot: Any, count: int, loop_subset: int, seed: int,
+          progress: Progress) -> Dict[str, Any]:
+    """Measure solve_batch throughput against a loop over solve on the same rows."""
+    _, position, euler = trajectory(count / SAMPLE_RATE)
+    truth = _poses(position, euler)
+    quaternion = dualquat.rotation(truth)
+    lengths = robot.lengths(truth)
+    rng = np.random.default_rng(seed + 1)
+    unit_position, unit_euler = fk_protocol.unit_perturbations(count, rng)
+    starts = {
+        'previous_sample': np.concatenate([truth[:1], truth[:-1]]),
+        'perturbed_10deg': _poses(position + fk_protocol.POSITION_PERTURBATION * unit_position,
+                                  euler + np.radians(BATCH_THETA_DEG) * unit_euler),
+    }
+    solver = _solver(robot)
+    subset = np.arange(min(loop_subset, count))
+    out: Dict[str, Any] = {'measurements': count, 'loop_subset': len(subset)}
+    rows = {}
+    for name, initial in starts.items():
+        progress.show(f'batch: solve_batch of {count}, {name}')
+        with _no_gc():
+            began = time.perf_counter()
+            result = solver.solve_batch(lengths, initial)
+            elapsed = time.perf_counter() - began
+            progress.show(f'batch: loop over solve on {len(subset)}, {name}')
+            looped = np.empty((len(subset), 8))
+            began = time.perf_counter()
+            for k in subset:
+                looped[k] = solver.solve(lengths[k], initial=initial[k]).pose
+            loop_elapsed = time.perf_counter() - began
+        poses = np.asarray(result.pose)
+        position_error, angle_error = _pose_errors(poses, position, quaternion)
+        same = np.where(np.sum(poses[subset] * looped, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+        rows[name] = {
+            'batch_poses_per_s': count / elapsed,
+            'loop_poses_per_s': len(subset) / loop_elapsed,
+            'ratio': (count / elapsed) / (len(subset) / loop_elapsed),
+            'mean_iterations': float(np.mean(result.iterations)),
+            'converged_pct': 100.0 * float(np.mean(result.converged)),
+            'max_position_error_m': float(np.max(position_error)),
+            'max_angle_error_deg': float(np.degrees(np.max(angle_error))),
+            'max_batch_vs_loop': float(np.max(np.abs(poses[subset] - same * looped))),
+        }
+    out['starts'] = rows
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Targets and plot
+
+
+def targets(results: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
+    """Return each target with its measured value and whether it is met."""
+    track = results['tracking']
+    ours = track['solvers']['dq_newton']
+    out = {
+        'tracking_median_us': _check(ours['median_us'], TARGET_MEDIAN_US, 'max'),
+        'ratio_scipy_fd': _check(track['ratio_scipy_fd'], TARGET_RATIO_FD, 'min'),
+        'ratio_scipy_analytic': _check(track['ratio_scipy_analytic'], TARGET_RATIO_ANALYTIC,
+                                       'min'),
+        'tracking_median_iterations': _check(ours['median_iterations'],
+                                             TARGET_MEDIAN_ITERATIONS, 'max'),
+    }
+    if 'robustness' in results:
+        rows = results['robustness']['rows']
+        ours_rows = [row for row in rows if row['solver'] == 'dq_newton']
+        clean = [row['success_pct'] for row in ours_rows if row['case'] == 'noise-free']
+        out['worst_success_pct_noise_free'] = _check(min(clean), 100.0 * TARGET_SUCCESS, 'min')
+        margin = min(row['success_pct'] - _lm_success(rows, row) for row in ours_rows)
+        out['worst_margin_over_lm_pct'] = _check(margin, 0.0, 'min')
+    out['batch_poses_per_s'] = _check(
+        results['batch']['starts']['previous_sample']['batch_poses_per_s'],
+        TARGET_POSES_PER_S, 'min')
+    return out
+
+
+def _lm_success(rows: List[Dict[str, Any]], row: Dict[str, Any]) -> float:
+    return next(other['success_pct'] for other in rows if other['solver'] == 'euler_lm'
+                and other['case'] == row['case'] and other['theta_deg'] == row['theta_deg'])
+
+
+def _check(measured: float, target: float, kind: str) -> Dict[str, Any]:
+    met = measured <= target if kind == 'max' else measured >= target
+    return {'measured': measured, 'target': ('<= ' if kind == 'max' else '>= ') + f'{target:g}',
+            'pass': bool(met)}
+
+
+def write_plot(rows: List[Dict[str, Any]], path: str) -> None:
+    """Write success rate against theta_max per solver and case to a PNG, atomically."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    figure, axes = plt.subplots(figsize=(7, 4.5))
+    for case, style in (('noise-free', '-'), ('noisy', '--')):
+        for solver in dict.fromkeys(row['solver'] for row in rows):
+            chosen = [row for row in rows if row['case'] == case and row['solver'] == solver]
+            axes.plot([row['theta_deg'] for row in chosen],
+                      [row['success_pct'] for row in chosen], style, marker='o',
+                      label=f'{solver}, {case}')
+    axes.set_xlabel('theta_max, deg (start error: +-1 m and +-theta_max per Euler angle)')
+    axes.set_ylabel('success, % (within 0.1 m and 1 deg)')
+    axes.set_title('CoGiRo forward kinematics from perturbed starts')
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize='small')
+    figure.tight_layout()
+    directory = os.path.dirname(os.path.abspath(path))
+    handle, temporary = tempfile.mkstemp(suffix='.png', dir=directory)
+    os.close(handle)
+    try:
+        figure.savefig(temporary, dpi=120)
+        os.replace(temporary, path)
+    except BaseException:
+        os.unlink(temporary)
+        raise
+    finally:
+        plt.close(figure)
