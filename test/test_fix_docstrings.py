@@ -56,8 +56,8 @@ def _pep257_errors(path: Path, monkeypatch, capsys) -> str:
     return capsys.readouterr().err
 
 
-def test_sample_fails_ament_pep257_before_and_passes_after(fixer, tmp_path, monkeypatch,
-                                                            capsys):
+def test_sample_fails_ament_pep257_before_and_passes_after(
+        fixer, tmp_path, monkeypatch, capsys):
     path = tmp_path / 'sample.py'
     path.write_text(SAMPLE)
     before = _pep257_errors(path, monkeypatch, capsys)
