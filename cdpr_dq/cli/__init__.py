@@ -20,6 +20,7 @@ SUBCOMMANDS = (
     'simulate',
     'replay',
     'report',
+    'demo',
 )
 
 PROG = 'cdpr-dq'
