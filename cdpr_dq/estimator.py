@@ -37,6 +37,8 @@ MIN_CABLES = 6
 TWIST_SOURCES = ("auto", "velocity", "poses")
 """Accepted values of :attr:`EstimatorSettings.twist_source`."""
 
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
+
 UNKNOWN_VARIANCE = 1.0e6
 """Variance put on the diagonal of a covariance whose quantity is unknown (no twist yet)."""
 
@@ -256,7 +258,7 @@ class Drop:
 Result = Union[Estimate, Drop]
 
 
-def pose_covariance_to_ros(covariance: np.ndarray, orientation: np.ndarray) -> np.ndarray:
+def pose_covariance_to_ros(covariance: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """
     Convert a pose covariance from the twist basis to nav_msgs order in the world frame.
 
@@ -270,8 +272,8 @@ def pose_covariance_to_ros(covariance: np.ndarray, orientation: np.ndarray) -> n
     ----------
     covariance : numpy.ndarray
         (..., 6, 6) in the basis (i, j, k, εi, εj, εk), platform frame.
-    orientation : numpy.ndarray
-        (..., 4) rotation quaternion R of the pose, scalar first.
+    rotation : numpy.ndarray
+        (..., 3, 3) rotation matrix R of the pose, platform to world.
 
     Returns
     -------
@@ -279,10 +281,9 @@ def pose_covariance_to_ros(covariance: np.ndarray, orientation: np.ndarray) -> n
         (..., 6, 6), m² / m·rad / rad², world-frame axes.
 
     """
-    rotation = dq.rotation_matrix_from_quaternion(orientation)
-    zero = np.zeros_like(rotation)
-    jacobian = np.concatenate([np.concatenate([zero, rotation], axis=-1),
-                               np.concatenate([rotation, zero], axis=-1)], axis=-2)
+    jacobian = np.zeros(rotation.shape[:-2] + (6, 6))
+    jacobian[..., :3, 3:] = rotation
+    jacobian[..., 3:, :3] = rotation
     return 4.0 * jacobian @ covariance @ np.swapaxes(jacobian, -1, -2)
 
 
@@ -308,26 +309,74 @@ def twist_covariance_to_ros(covariance: np.ndarray) -> np.ndarray:
     return 4.0 * covariance[..., order, :][..., :, order]
 
 
-def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray) -> np.ndarray:
+def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray,
+                            gram_inverse: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return the body twist φ that best explains measured length rates.
 
-    ℓ̇ = Λφ (eq. 67), solved in the least-squares sense over the rows given.
+    ℓ̇ = Λφ (eq. 67), solved in the least-squares sense over the rows given:
+    φ = (ΛᵀΛ)⁻¹ Λᵀ ℓ̇.
 
     Parameters
     ----------
     jacobian : numpy.ndarray
-        Λ (m, 6) over the cables used (eq. 66).
+        Λ (..., m, 6) over the cables used (eq. 66).
     rates : numpy.ndarray
-        ℓ̇ (m,), m/s.
+        ℓ̇ (..., m), m/s.
+    gram_inverse : numpy.ndarray, optional
+        (ΛᵀΛ)⁻¹ (..., 6, 6) when already known (the solver's covariance over σ²).
 
     Returns
     -------
     numpy.ndarray
-        φ (6,) in the basis (i, j, k, εi, εj, εk).
+        φ (..., 6) in the basis (i, j, k, εi, εj, εk).
 
     """
-    return np.linalg.lstsq(jacobian, rates, rcond=None)[0]
+    projected = np.einsum('...mi,...m->...i', jacobian, rates)
+    if gram_inverse is None:
+        gram = np.swapaxes(jacobian, -1, -2) @ jacobian
+        return np.linalg.solve(gram, projected[..., None])[..., 0]
+    return np.einsum('...ij,...j->...i', gram_inverse, projected)
+
+
+def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarray,
+                    rows: np.ndarray) -> np.ndarray:
+    """
+    Return the rows ``rows`` of Λ (eq. 66) at the pose (R, t), as CableRobot.jacobian does.
+
+    Λ_i = 2 (b_i × ũ_i, ũ_i) with ũ_i = Rᵀ(t + R b_i − a_i) / |t + R b_i − a_i|, platform
+    frame; written out for one pose because the per-message path of the node calls it at
+    every input.
+
+    Parameters
+    ----------
+    robot : CableRobot
+        Frame anchors a_i (world) and platform anchors b_i (platform frame), m.
+    rotation : numpy.ndarray
+        R (3, 3), platform to world.
+    position : numpy.ndarray
+        t (3,), m, world frame.
+    rows : numpy.ndarray
+        (n,) bool: the cables wanted.
+
+    Returns
+    -------
+    numpy.ndarray
+        (m, 6), m per unit of θ.
+
+    """
+    attach, anchors = robot.platform_anchors, robot.frame_anchors
+    if not rows.all():
+        attach, anchors = attach[rows], anchors[rows]
+    chord = attach @ rotation.T + (position - anchors)
+    direction = (chord / np.sqrt(np.einsum('ij,ij->i', chord, chord))[:, None]) @ rotation
+    out = np.empty((len(attach), 6))
+    out[:, 3:] = direction
+    # b × ũ from permuted columns: for (m, 3) arrays this is several times np.cross's speed.
+    out[:, :3] = (attach[:, _NEXT] * direction[:, _AFTER]
+                  - attach[:, _AFTER] * direction[:, _NEXT])
+    out *= 2.0
+    return out
 
 
 def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np.ndarray:
@@ -353,6 +402,41 @@ def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np
     return dq.log(dq.multiply(dq.unit_inverse(previous), current)) / dt
 
 
+class _Layout:
+    """Where the robot's cables sit in one JointState name list (cached per name tuple)."""
+
+    __slots__ = ("indices", "present", "complete", "identity", "repeated", "count")
+
+    def __init__(self, robot_names: tuple, names: tuple) -> None:
+        lookup = {name: i for i, name in enumerate(names)}
+        self.count = len(names)
+        self.indices = np.array([lookup.get(name, -1) for name in robot_names], dtype=np.intp)
+        self.present = self.indices >= 0
+        self.complete = bool(self.present.all())
+        self.identity = names == robot_names
+        self.repeated = tuple(sorted({n for n in names if names.count(n) > 1})) \
+            if len(lookup) != len(names) else ()
+
+    def gather(self, values: Sequence[float]) -> np.ndarray:
+        """Return ``values`` (one per name) per robot cable, 0 where a cable is absent."""
+        array = np.array(values, dtype=float)
+        if self.identity:
+            return array
+        out = np.zeros(self.indices.shape)
+        out[self.present] = array[self.indices[self.present]]
+        return out
+
+
+class _Admitted:
+    """A measurement past the input checks, ready to solve."""
+
+    __slots__ = ("layout", "lengths", "valid", "stamp_ns", "velocities", "efforts")
+
+    def __init__(self, layout, lengths, valid, stamp_ns, velocities, efforts) -> None:
+        self.layout, self.lengths, self.valid = layout, lengths, valid
+        self.stamp_ns, self.velocities, self.efforts = stamp_ns, velocities, efforts
+
+
 class CableStateEstimator:
     """
     Stateful estimator: one measurement in, one :class:`Estimate` or :class:`Drop` out.
@@ -374,9 +458,10 @@ class CableStateEstimator:
         """Start with no warm start (or ``settings.initial_pose``) and zero counts."""
         self.robot = robot
         self.counts: Counter = Counter()
-        self._index_cache: dict = {}
+        self._layouts: dict = {}
         self.settings = settings if settings is not None else EstimatorSettings()
         self._solver = self._make_solver(self.settings)
+        self._epoch = 0
         self.reset()
 
     def _make_solver(self, settings: EstimatorSettings) -> ForwardKinematics:
@@ -388,6 +473,7 @@ class CableStateEstimator:
         self._warm = self.settings.initial_pose
         self._last_stamp: Optional[int] = None
         self._previous: Optional[tuple] = None
+        self._epoch += 1
 
     def update_settings(self, settings: EstimatorSettings) -> None:
         """Apply new settings from the next measurement on, keeping the warm start."""
@@ -396,18 +482,13 @@ class CableStateEstimator:
             self._solver = self._make_solver(settings)
         self.settings = settings
 
-    def _cable_indices(self, names: tuple) -> tuple:
-        """Return (message index per robot cable, -1 if absent) and whether names repeat."""
-        cached = self._index_cache.get(names)
-        if cached is None:
-            duplicate = len(set(names)) != len(names)
-            lookup = {name: i for i, name in enumerate(names)}
-            indices = np.array([lookup.get(name, -1) for name in self.robot.cable_names])
-            cached = (indices, duplicate)
-            if len(self._index_cache) > 64:
-                self._index_cache.clear()
-            self._index_cache[names] = cached
-        return cached
+    def _layout(self, names: tuple) -> _Layout:
+        layout = self._layouts.get(names)
+        if layout is None:
+            if len(self._layouts) > 64:
+                self._layouts.clear()
+            layout = self._layouts[names] = _Layout(self.robot.cable_names, names)
+        return layout
 
     def process(self, names: Sequence[str], positions: Sequence[float],
                 velocities: Sequence[float] = (), efforts: Sequence[float] = (),
@@ -436,15 +517,23 @@ class CableStateEstimator:
         Estimate or Drop
 
         """
+        admitted = self._admit(names, positions, velocities, efforts, stamp_ns,
+                               fallback_stamp_ns)
+        if isinstance(admitted, Drop):
+            return admitted
+        result, elapsed = self._solve(admitted.lengths, admitted.valid)
+        return self._accept(admitted, result, elapsed)
+
+    def _admit(self, names, positions, velocities, efforts, stamp_ns, fallback_stamp_ns):
+        """Apply the input and stamp checks; return an _Admitted or a Drop."""
         names = tuple(names)
         if len(names) != len(positions):
             return self._drop(DropReason.LENGTH_MISMATCH, stamp_ns,
                               f"{len(names)} names but {len(positions)} positions")
-        indices, duplicate = self._cable_indices(names)
-        if duplicate:
-            repeated = sorted({n for n in names if names.count(n) > 1})
+        layout = self._layout(names)
+        if layout.repeated:
             return self._drop(DropReason.DUPLICATE_NAMES, stamp_ns,
-                              f"duplicate cable names: {', '.join(repeated)}")
+                              f"duplicate cable names: {', '.join(layout.repeated)}")
         stamp_ns = int(stamp_ns)
         if stamp_ns == 0:
             self.counts[Event.ZERO_STAMP] += 1
@@ -457,53 +546,57 @@ class CableStateEstimator:
                 self.counts[Event.STAMP_BACKWARDS] += 1
                 self.reset()
         self._last_stamp = stamp_ns
-        present = indices >= 0
-        lengths = np.zeros(self.robot.n)
-        lengths[present] = np.asarray(positions, dtype=float)[indices[present]]
-        valid = present & np.isfinite(lengths) & (lengths > 0.0)
-        self.counts[Event.MISSING_CABLE] += int(self.robot.n - np.count_nonzero(present))
-        self.counts[Event.INVALID_LENGTH] += int(np.count_nonzero(present & ~valid))
+        lengths = layout.gather(positions)
+        with np.errstate(invalid="ignore"):
+            valid = layout.present & (lengths > 0.0) & (lengths < math.inf)
         usable = int(np.count_nonzero(valid))
-        if usable < MIN_CABLES:
-            return self._drop(DropReason.TOO_FEW_CABLES, stamp_ns,
-                              f"{usable} usable cables, need {MIN_CABLES}")
-        lengths[~valid] = 0.0
-        return self._estimate(lengths, valid, indices, velocities, efforts, len(names),
-                              stamp_ns)
+        if not layout.complete:
+            self.counts[Event.MISSING_CABLE] += self.robot.n - int(
+                np.count_nonzero(layout.present))
+        if usable < self.robot.n:
+            self.counts[Event.INVALID_LENGTH] += int(np.count_nonzero(layout.present & ~valid))
+            if usable < MIN_CABLES:
+                return self._drop(DropReason.TOO_FEW_CABLES, stamp_ns,
+                                  f"{usable} usable cables, need {MIN_CABLES}")
+            lengths[~valid] = 0.0
+        return _Admitted(layout, lengths, valid, stamp_ns, velocities, efforts)
 
     def _solve(self, lengths: np.ndarray, valid: np.ndarray):
         """Return (accepted FkResult or None, elapsed s): warm start, then one cold start."""
         sigma = self.settings.cable_length_stddev
         start = time.perf_counter()
         result = self._solver.solve(lengths, initial=self._warm, mask=valid, stddev=sigma)
-        if not self._converged(result) and not result.cold_start:
+        if not _converged(result.converged, result.pose) and not result.cold_start:
             result = self._solver.solve(lengths, initial=None, mask=valid, stddev=sigma)
         elapsed = time.perf_counter() - start
         if result.cold_start:
             self.counts[Event.COLD_START] += 1
-        return (result if self._converged(result) else None), elapsed
+        return (result if _converged(result.converged, result.pose) else None), elapsed
 
-    @staticmethod
-    def _converged(result) -> bool:
-        return bool(result.converged) and bool(np.all(np.isfinite(result.pose)))
-
-    def _estimate(self, lengths, valid, indices, velocities, efforts, count, stamp_ns):
-        result, elapsed = self._solve(lengths, valid)
+    def _rejection(self, admitted: _Admitted, result, elapsed: float) -> Optional[Drop]:
+        """Return the Drop for a failed or ill-fitting solve, or None to publish it."""
         if result is None:
-            return self._drop(DropReason.SOLVER_FAILED, stamp_ns,
+            return self._drop(DropReason.SOLVER_FAILED, admitted.stamp_ns,
                               "no convergence from the warm start nor from a cold start",
                               elapsed)
         if not result.residual_rms <= self.settings.residual_threshold:
             return self._drop(
-                DropReason.RESIDUAL_TOO_HIGH, stamp_ns,
+                DropReason.RESIDUAL_TOO_HIGH, admitted.stamp_ns,
                 f"residual RMS {result.residual_rms:.3g} m above "
                 f"{self.settings.residual_threshold:.3g} m", elapsed)
-        pose = np.asarray(result.pose, dtype=float)
+        return None
+
+    def _accept(self, admitted: _Admitted, result, elapsed: float) -> Result:
+        """Turn an accepted solve into an Estimate (or a Drop) and advance the state."""
+        rejection = self._rejection(admitted, result, elapsed)
+        if rejection is not None:
+            return rejection
+        pose = dq.canonical(result.pose)
         quaternion, position = dq.to_quaternion_translation(pose)
+        rotation = dq.rotation_matrix_from_quaternion(quaternion)
         covariance = np.asarray(result.covariance, dtype=float)
-        twist, twist_cov, source = self._twist(pose, valid, indices, velocities, count,
-                                               covariance, stamp_ns)
-        torque, force = self._wrench(pose, indices, efforts, count)
+        twist, twist_cov, source = self._twist(admitted, pose, rotation, position, covariance)
+        torque, force = self._wrench(admitted, pose)
         if twist is None:
             angular = linear = None
             twist_ros = np.diag(np.full(6, UNKNOWN_VARIANCE))
@@ -511,68 +604,68 @@ class CableStateEstimator:
             angular, linear = dq.velocities_from_twist(twist)
             twist_ros = twist_covariance_to_ros(twist_cov)
         estimate = Estimate(
-            stamp_ns=stamp_ns, pose=pose, position=position, orientation=quaternion,
+            stamp_ns=admitted.stamp_ns, pose=pose, position=position, orientation=quaternion,
             twist=twist, angular_velocity=angular, linear_velocity=linear,
-            twist_source=source,
-            pose_covariance=pose_covariance_to_ros(covariance, quaternion),
+            twist_source=source, pose_covariance=pose_covariance_to_ros(covariance, rotation),
             twist_covariance=twist_ros, torque=torque, force=force,
             residual_rms=float(result.residual_rms), iterations=int(result.iterations),
-            condition=float(result.condition), cables_used=np.array(valid),
+            condition=float(result.condition), cables_used=admitted.valid,
             degraded=bool(result.degraded), cold_start=bool(result.cold_start),
             solve_time_s=elapsed)
         if not _all_finite(estimate):
-            return self._drop(DropReason.NON_FINITE_OUTPUT, stamp_ns,
+            return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
                               "the estimate holds a non-finite number", elapsed)
         if estimate.degraded:
             self.counts[Event.DEGRADED] += 1
         self._warm = pose
-        self._previous = (pose, stamp_ns, covariance)
+        self._previous = (pose, admitted.stamp_ns, covariance)
         return estimate
 
-    def _twist(self, pose, valid, indices, velocities, count, covariance, stamp_ns):
+    def _rates(self, admitted: _Admitted) -> Optional[np.ndarray]:
+        """Return the usable length rates per cable, or None (counted when present)."""
+        if self.settings.twist_source == "poses" or len(admitted.velocities) == 0:
+            return None
+        rates = _per_cable(admitted.layout, admitted.velocities, admitted.valid)
+        if rates is None:
+            self.counts[Event.VELOCITY_IGNORED] += 1
+        return rates
+
+    def _twist(self, admitted, pose, rotation, position, covariance):
         """Return (φ, covariance of φ, source) or (None, None, None) when unknown."""
-        source = self.settings.twist_source
-        if source != "poses" and len(velocities) > 0:
-            rates = self._per_cable(velocities, indices, count, valid)
-            if rates is None:
-                self.counts[Event.VELOCITY_IGNORED] += 1
-            else:
-                jacobian = self.robot.jacobian(pose)[valid]
-                normal = np.linalg.inv(jacobian.T @ jacobian)
-                sigma = self.settings.cable_velocity_stddev
-                return (twist_from_length_rates(jacobian, rates[valid]),
-                        sigma * sigma * normal, "velocity")
-        if source == "velocity" or self._previous is None:
+        rates = self._rates(admitted)
+        if rates is not None:
+            valid = admitted.valid
+            jacobian = length_jacobian(self.robot, rotation, position, valid)
+            length_sigma = self.settings.cable_length_stddev
+            gram_inverse = covariance / (length_sigma * length_sigma)
+            sigma = self.settings.cable_velocity_stddev
+            return (twist_from_length_rates(jacobian, rates[valid], gram_inverse),
+                    sigma * sigma * gram_inverse, "velocity")
+        if self.settings.twist_source == "velocity" or self._previous is None:
             return None, None, None
         previous, previous_stamp, previous_cov = self._previous
-        dt = (stamp_ns - previous_stamp) * 1e-9
+        dt = (admitted.stamp_ns - previous_stamp) * 1e-9
         # Errors of the two poses are independent, so their covariances add.
         return (twist_from_poses(previous, pose, dt),
                 (covariance + previous_cov) / (dt * dt), "poses")
 
-    def _wrench(self, pose, indices, efforts, count):
-        """Return (torque, force) in the platform frame, or (None, None) without efforts."""
-        if len(efforts) == 0:
-            return None, None
-        tensions = self._per_cable(efforts, indices, count, indices >= 0)
-        if tensions is None or not np.all(indices >= 0):
+    def _tensions(self, admitted: _Admitted) -> Optional[np.ndarray]:
+        """Return the tension of every robot cable, or None (counted when present)."""
+        if len(admitted.efforts) == 0:
+            return None
+        tensions = None
+        if admitted.layout.complete:
+            tensions = _per_cable(admitted.layout, admitted.efforts, admitted.layout.present)
+        if tensions is None:
             self.counts[Event.EFFORT_IGNORED] += 1
-            return None, None
-        torque, force = dq.torque_force_from_wrench(self.robot.wrench(pose, tensions))
-        return torque, force
+        return tensions
 
-    @staticmethod
-    def _per_cable(values, indices, count, required):
-        """Return values reordered per robot cable, or None if unusable where required."""
-        if len(values) != count:
-            return None
-        array = np.asarray(values, dtype=float)
-        per_cable = np.zeros(indices.shape)
-        present = indices >= 0
-        per_cable[present] = array[indices[present]]
-        if not np.all(np.isfinite(per_cable[required])):
-            return None
-        return per_cable
+    def _wrench(self, admitted: _Admitted, pose: np.ndarray) -> tuple:
+        """Return (torque, force) in the platform frame, or (None, None) without efforts."""
+        tensions = self._tensions(admitted)
+        if tensions is None:
+            return None, None
+        return dq.torque_force_from_wrench(self.robot.wrench(pose, tensions))
 
     def _drop(self, reason: DropReason, stamp_ns: int, detail: str,
               solve_time_s: float = 0.0) -> Drop:
@@ -581,12 +674,34 @@ class CableStateEstimator:
                     solve_time_s=solve_time_s)
 
 
+def _converged(converged, pose: np.ndarray) -> bool:
+    return bool(converged) and math.isfinite(float(pose.sum()))
+
+
+def _per_cable(layout: _Layout, values: Sequence[float], required: np.ndarray):
+    """Return values (one per name) per robot cable, or None if unusable where required."""
+    if len(values) != layout.count:
+        return None
+    per_cable = layout.gather(values)
+    if not math.isfinite(float(per_cable[required].sum())):
+        return None
+    return per_cable
+
+
 def _all_finite(estimate: Estimate) -> bool:
+    # One sum per array: NaN and infinities propagate into it (a finite array summing to
+    # infinity would need entries near 1e308, far outside anything physical).
+    total = estimate.residual_rms + estimate.condition
     for field in (estimate.pose, estimate.twist, estimate.pose_covariance,
                   estimate.twist_covariance, estimate.torque, estimate.force):
-        if field is not None and not np.all(np.isfinite(field)):
-            return False
-    return math.isfinite(estimate.residual_rms) and math.isfinite(estimate.condition)
+        if field is not None:
+            total += float(field.sum())
+    return math.isfinite(total)
+
+
+ANCHOR_SPACING = 64
+"""In :func:`estimate_batch` with ``exact=False``: one message in this many is solved on its
+own, warm-started from the previous such anchor; the others start from the last anchor."""
 
 
 def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
@@ -595,14 +710,24 @@ def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
                    efforts: Optional[Iterable[Sequence[float]]] = None,
                    stamps_ns: Optional[Iterable[int]] = None,
                    fallback_stamps_ns: Optional[Iterable[int]] = None,
-                   estimator: Optional[CableStateEstimator] = None) -> tuple:
+                   estimator: Optional[CableStateEstimator] = None,
+                   exact: bool = True) -> tuple:
     """
-    Estimate a sequence of measurements exactly as the live node would, in order.
+    Estimate a sequence of measurements as the live node would, in order.
 
     The live node warm-starts every solve from the previous published pose and derives the
-    pose-difference twist from the previous output, so each result depends on all earlier
-    ones; this runs the same per-message path in one loop, which makes the results equal to
-    the node's bit for bit (not just within 1e-9).
+    pose-difference twist from the previous output, so each result depends on the earlier
+    ones. With ``exact=True`` this runs the node's per-message path in one loop: results
+    equal to the node's bit for bit. With ``exact=False`` the input checks and stamp logic
+    still run message by message (they do not depend on the solves), but the solves are
+    vectorized: one message in :data:`ANCHOR_SPACING` is solved on its own, warm-started
+    from the previous one, the others in one :meth:`ForwardKinematics.solve_batch` from the
+    last anchor's pose; any message whose batch solve fails or fits badly is solved again
+    the node's way, from the previous published pose. A converged solve ends within the
+    tolerance of the same minimum whatever its start, so drop reasons are the node's and
+    poses and covariances equal the node's within 1e-9 (twists from pose differences within
+    about 2e-9 / Δt, wrenches within 1e-9 times the sum of the tensions); iteration counts,
+    solve times and the number of cold starts differ.
 
     Parameters
     ----------
@@ -620,6 +745,8 @@ def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
         Per message stamp used for stamp zero (the bag's log time), ns.
     estimator : CableStateEstimator, optional
         Continue the state of an existing estimator (for chunked replays).
+    exact : bool
+        Per-message path (True) or vectorized solves (False).
 
     Returns
     -------
@@ -635,7 +762,229 @@ def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
     efforts = [()] * count if efforts is None else efforts
     stamps_ns = [0] * count if stamps_ns is None else stamps_ns
     fallback_stamps_ns = [0] * count if fallback_stamps_ns is None else fallback_stamps_ns
-    process = estimator.process
-    results = [process(*message) for message in
-               zip(names, positions, velocities, efforts, stamps_ns, fallback_stamps_ns)]
-    return results, estimator.counts
+    messages = zip(names, positions, velocities, efforts, stamps_ns, fallback_stamps_ns)
+    if exact:
+        process = estimator.process
+        return [process(*message) for message in messages], estimator.counts
+    return _VectorizedRun(estimator).run(messages, count), estimator.counts
+
+
+class _VectorizedRun:
+    """The ``exact=False`` path of :func:`estimate_batch` (see there)."""
+
+    def __init__(self, estimator: CableStateEstimator) -> None:
+        self.est = estimator
+        self.settings = estimator.settings
+        # Per segment (a new one after every reset): warm start and previous output at its
+        # start.
+        self.start_warm = [estimator._warm]
+        self.start_previous = [estimator._previous]
+
+    def run(self, messages, count: int) -> list:
+        est = self.est
+        results: list = [None] * count
+        admitted, where, segments = [], [], []
+        for i, message in enumerate(messages):
+            epoch = est._epoch
+            outcome = est._admit(*message)
+            if est._epoch != epoch:
+                self.start_warm.append(est._warm)
+                self.start_previous.append(None)
+            if isinstance(outcome, Drop):
+                results[i] = outcome
+            else:
+                admitted.append(outcome)
+                where.append(i)
+                segments.append(len(self.start_warm) - 1)
+        solved = self._solve(admitted, segments)
+        accepted, previous = self._accept(admitted, segments, solved, results, where)
+        for row, result in zip(accepted, self._estimates(admitted, accepted, previous, solved)):
+            results[where[row]] = result
+        return results
+
+    def _solve(self, admitted: list, segments: list) -> list:
+        """Return (FkResult or None, elapsed) per admitted row, from anchors and a batch."""
+        est, threshold = self.est, self.settings.residual_threshold
+        solved: list = [None] * len(admitted)
+        initial = np.full((len(admitted), 8), np.nan)
+        warm, segment, since = None, -1, 0
+        for row, item in enumerate(admitted):
+            if segments[row] != segment:
+                segment, since = segments[row], 0
+                warm = self.start_warm[segment]
+            if since % ANCHOR_SPACING == 0:
+                est._warm = warm
+                solved[row] = est._solve(item.lengths, item.valid) + (("anchor", warm),)
+                result = solved[row][0]
+                if result is not None and result.residual_rms <= threshold:
+                    warm = dq.canonical(result.pose)
+            elif warm is not None:
+                initial[row] = warm
+            since += 1
+        rest = np.array([row for row in range(len(admitted)) if solved[row] is None],
+                        dtype=np.intp)
+        for rows, start in ((rest[np.isfinite(initial[rest, 0])], True),
+                            (rest[~np.isfinite(initial[rest, 0])], False)):
+            if rows.size == 0:
+                continue
+            began = time.perf_counter()
+            batch = est._solver.solve_batch(
+                np.stack([admitted[row].lengths for row in rows]),
+                initial=initial[rows] if start else None,
+                mask=np.stack([admitted[row].valid for row in rows]),
+                stddev=self.settings.cable_length_stddev)
+            elapsed = (time.perf_counter() - began) / rows.size
+            for k, row in enumerate(rows):
+                result = batch[k]
+                if result.cold_start:
+                    est.counts[Event.COLD_START] += 1
+                good = _converged(result.converged, result.pose)
+                solved[row] = (result if good else None, elapsed, ("batch", None))
+        return solved
+
+    def _accept(self, admitted, segments, solved, results, where) -> tuple:
+        """Walk the rows in order: re-solve failures from the last output; apply drops."""
+        est, threshold = self.est, self.settings.residual_threshold
+        accepted, previous = [], {}
+        last_row, segment, warm = None, -1, None
+        for row, item in enumerate(admitted):
+            if segments[row] != segment:
+                segment, last_row = segments[row], None
+                warm = self.start_warm[segment]
+            result, elapsed, (kind, start) = solved[row]
+            fits = result is not None and result.residual_rms <= threshold
+            if not fits and not (kind == "anchor" and start is warm):
+                est._warm = warm
+                result, elapsed = est._solve(item.lengths, item.valid)
+                solved[row] = (result, elapsed, ("anchor", warm))
+            rejection = est._rejection(item, result, elapsed)
+            if rejection is not None:
+                results[where[row]] = rejection
+                continue
+            warm = dq.canonical(result.pose)
+            previous[row] = last_row if last_row is not None else self.start_previous[segment]
+            last_row = row
+            accepted.append(row)
+        self._final_state(admitted, segments, solved, accepted, previous)
+        return accepted, previous
+
+    def _final_state(self, admitted, segments, solved, accepted, previous) -> None:
+        """Leave the estimator as the per-message path would after the last message."""
+        est, last = self.est, len(self.start_warm) - 1
+        rows = [row for row in accepted if segments[row] == last]
+        if rows:
+            row = rows[-1]
+            pose = dq.canonical(solved[row][0].pose)
+            est._warm = pose
+            est._previous = (pose, admitted[row].stamp_ns,
+                             np.asarray(solved[row][0].covariance, dtype=float))
+        else:
+            est._warm = self.start_warm[last]
+            est._previous = self.start_previous[last]
+
+    def _estimates(self, admitted, accepted, previous, solved) -> list:
+        """Return the Estimate (or non-finite Drop) of every accepted row, vectorized."""
+        est = self.est
+        if not accepted:
+            return []
+        items = [admitted[row] for row in accepted]
+        results = [solved[row][0] for row in accepted]
+        poses = dq.canonical(np.stack([result.pose for result in results]))
+        quaternions, positions = dq.to_quaternion_translation(poses)
+        rotations = dq.rotation_matrix_from_quaternion(quaternions)
+        covariances = np.stack([np.asarray(result.covariance, dtype=float)
+                                for result in results])
+        pose_covariances = pose_covariance_to_ros(covariances, rotations)
+        twists = np.zeros((len(items), 6))
+        twist_covariances = np.zeros((len(items), 6, 6))
+        sources: list = [None] * len(items)
+        self._velocity_twists(items, poses, covariances, twists, twist_covariances, sources)
+        self._pose_twists(accepted, previous, items, poses, covariances, twists,
+                          twist_covariances, sources)
+        known = np.array([source is not None for source in sources])
+        twist_ros = np.where(known[:, None, None], twist_covariance_to_ros(twist_covariances),
+                             np.diag(np.full(6, UNKNOWN_VARIANCE)))
+        angular, linear = dq.velocities_from_twist(twists)
+        tensions = [est._tensions(item) for item in items]
+        wrench_rows = [k for k, value in enumerate(tensions) if value is not None]
+        torques = np.zeros((len(items), 3))
+        forces = np.zeros((len(items), 3))
+        if wrench_rows:
+            torque, force = dq.torque_force_from_wrench(est.robot.wrench(
+                poses[wrench_rows], np.stack([tensions[k] for k in wrench_rows])))
+            torques[wrench_rows], forces[wrench_rows] = torque, force
+        finite = np.isfinite(
+            poses.sum(axis=1) + pose_covariances.sum(axis=(1, 2)) + twists.sum(axis=1)
+            + twist_ros.sum(axis=(1, 2)) + torques.sum(axis=1) + forces.sum(axis=1)
+            + np.array([result.residual_rms + result.condition for result in results]))
+        out = []
+        for k, (item, result) in enumerate(zip(items, results)):
+            has_twist, has_wrench = sources[k] is not None, tensions[k] is not None
+            estimate = Estimate(
+                stamp_ns=item.stamp_ns, pose=poses[k], position=positions[k],
+                orientation=quaternions[k], twist=twists[k] if has_twist else None,
+                angular_velocity=angular[k] if has_twist else None,
+                linear_velocity=linear[k] if has_twist else None, twist_source=sources[k],
+                pose_covariance=pose_covariances[k], twist_covariance=twist_ros[k],
+                torque=torques[k] if has_wrench else None,
+                force=forces[k] if has_wrench else None,
+                residual_rms=float(result.residual_rms), iterations=int(result.iterations),
+                condition=float(result.condition), cables_used=item.valid,
+                degraded=bool(result.degraded), cold_start=bool(result.cold_start),
+                solve_time_s=solved[accepted[k]][1])
+            if not finite[k]:
+                out.append(est._drop(DropReason.NON_FINITE_OUTPUT, item.stamp_ns,
+                                     "the estimate holds a non-finite number"))
+                continue
+            if estimate.degraded:
+                est.counts[Event.DEGRADED] += 1
+            out.append(estimate)
+        return out
+
+    def _velocity_twists(self, items, poses, covariances, twists, twist_covariances,
+                         sources) -> None:
+        """Fill the rows whose twist comes from length rates (eq. 67)."""
+        rates = [self.est._rates(item) for item in items]
+        rows = [k for k, value in enumerate(rates) if value is not None]
+        if not rows:
+            return
+        valid = np.stack([items[k].valid for k in rows])
+        jacobians = self.est.robot.jacobian(poses[rows]) * valid[:, :, None]
+        length_sigma = self.settings.cable_length_stddev
+        gram_inverse = covariances[rows] / (length_sigma * length_sigma)
+        twists[rows] = twist_from_length_rates(
+            jacobians, np.stack([rates[k] for k in rows]) * valid, gram_inverse)
+        sigma = self.settings.cable_velocity_stddev
+        twist_covariances[rows] = sigma * sigma * gram_inverse
+        for k in rows:
+            sources[k] = "velocity"
+
+    def _pose_twists(self, accepted, previous, items, poses, covariances, twists,
+                     twist_covariances, sources) -> None:
+        """Fill the rows whose twist comes from the previous output (Theorem 3)."""
+        if self.settings.twist_source == "velocity":
+            return
+        position = {row: k for k, row in enumerate(accepted)}
+        rows, before, before_cov, dts = [], [], [], []
+        for k, row in enumerate(accepted):
+            if sources[k] is not None or previous[row] is None:
+                continue
+            earlier = previous[row]
+            if isinstance(earlier, tuple):
+                pose, stamp, covariance = earlier
+            else:
+                j = position[earlier]
+                pose, stamp, covariance = poses[j], items[j].stamp_ns, covariances[j]
+            rows.append(k)
+            before.append(pose)
+            before_cov.append(covariance)
+            dts.append((items[k].stamp_ns - stamp) * 1e-9)
+        if not rows:
+            return
+        dt = np.array(dts)
+        twists[rows] = dq.log(dq.multiply(dq.unit_inverse(np.stack(before)), poses[rows])) \
+            / dt[:, None]
+        twist_covariances[rows] = (covariances[rows] + np.stack(before_cov)) \
+            / (dt * dt)[:, None, None]
+        for k in rows:
+            sources[k] = "poses"

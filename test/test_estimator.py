@@ -15,11 +15,13 @@ from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
-                               EstimatorSettings, Event, estimate_batch, twist_from_poses)
+                               EstimatorSettings, Event, estimate_batch, length_jacobian,
+                               twist_from_poses)
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
 
 STAMP0 = 1_700_000_000_000_000_000
+TENSION = 40.0
 ROBOT = CableRobot.from_yaml(config_path("lab_frame.yaml"))
 NAMES = ROBOT.cable_names
 
@@ -294,34 +296,89 @@ def test_non_finite_velocity_or_effort_is_ignored_not_published():
     assert estimator.counts[Event.EFFORT_IGNORED] == 1
 
 
-def test_batch_equals_per_message_path():
+def _replay_messages(count=150):
+    """Messages along a path at 1 kHz with gaps, bad rows, a loop back and mixed fields."""
     rng = np.random.default_rng(7)
     messages = []
-    for k in range(40):
-        pose = _pose(x=0.01 * k, yaw=0.02 * k)
+    for k in range(count):
+        pose = _pose(x=0.002 * k, y=0.1 * math.sin(0.01 * k), yaw=0.003 * k)
         lengths = ROBOT.lengths(pose) + rng.normal(0, 1e-4, 8)
-        if k == 10:
-            lengths[3] = np.nan
+        if k % 17 == 3:
+            lengths[k % 8] = np.nan
         if k == 20:
             lengths[:] = -1
-        stamp = STAMP0 + 1_000_000 * (k if k < 30 else k - 25)
-        messages.append((NAMES, lengths, rng.normal(0, 0.01, 8) if k % 2 else (),
-                         np.full(8, 40.0), stamp, STAMP0))
-    single = CableStateEstimator(ROBOT, _settings())
-    expected = [single.process(*message) for message in messages]
-    results, counts = estimate_batch(ROBOT, _settings(), *zip(*messages))
-    assert counts == single.counts
+        if k == 45:
+            lengths += np.array([0.3, -0.3, 0.3, -0.3, 0, 0, 0, 0])
+        stamp = STAMP0 + 1_000_000 * (k if k < 90 else k - 60)
+        if k == 60:
+            stamp = 0
+        if k == 100:
+            stamp -= 1_000_000
+        names = NAMES if k % 5 else NAMES[::-1]
+        messages.append((names if k != 110 else names[:7], lengths if k % 5 else lengths[::-1],
+                         rng.normal(0, 0.01, 8) if k % 3 == 0 else (),
+                         np.full(8, TENSION) if k % 4 else (), stamp, STAMP0 + 1_000_000 * k))
+    return messages
+
+
+def _assert_same(results, expected, exact):
+    """
+    Equal within 1e-9 (relative to 1 or the value), 0 when exact.
+
+    Without ``exact`` the poses agree within 1e-9, so twists from pose differences agree
+    within 2e-9 / Δt, and wrenches within 1e-9 times the sum of the tensions (N per m or
+    rad of pose).
+    """
+    assert len(results) == len(expected)
+    previous = None
     for got, want in zip(results, expected):
         assert type(got) is type(want)
         if isinstance(want, Drop):
             assert got.reason == want.reason
             continue
+        assert got.stamp_ns == want.stamp_ns and got.twist_source == want.twist_source
+        dt = 1.0 if previous is None else (want.stamp_ns - previous) * 1e-9
+        previous = want.stamp_ns
         for field in ("pose", "twist", "pose_covariance", "twist_covariance", "force",
-                      "torque"):
+                      "torque", "cables_used"):
             a, b = getattr(got, field), getattr(want, field)
-            assert (a is None) == (b is None)
-            if a is not None:
-                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+            assert (a is None) == (b is None), field
+            if a is None:
+                continue
+            bound = 0.0 if exact else 1e-9 * max(1.0, float(np.abs(b).max()))
+            if want.twist_source == "poses" and field == "twist":
+                bound *= 2.0 / dt
+            if field in ("force", "torque"):
+                bound = 0.0 if exact else 1e-9 * TENSION * 8
+            np.testing.assert_allclose(a, b, rtol=0, atol=bound, err_msg=field)
+
+
+@pytest.mark.parametrize("exact", [True, False])
+def test_batch_equals_per_message_path(exact):
+    """estimate_batch gives the node's outputs, also when called in chunks."""
+    messages = _replay_messages()
+    single = CableStateEstimator(ROBOT, _settings())
+    expected = [single.process(*message) for message in messages]
+    estimator = CableStateEstimator(ROBOT, _settings())
+    results = []
+    for chunk in (messages[:70], messages[70:]):
+        part, counts = estimate_batch(ROBOT, None, *zip(*chunk), estimator=estimator,
+                                      exact=exact)
+        results += part
+    _assert_same(results, expected, exact)
+    for key in (*DropReason, Event.ZERO_STAMP, Event.STAMP_BACKWARDS, Event.DEGRADED,
+                Event.INVALID_LENGTH, Event.VELOCITY_IGNORED, Event.EFFORT_IGNORED):
+        assert counts[key] == single.counts[key], key
+    assert sum(isinstance(r, Drop) for r in results) >= 4
+
+
+def test_length_jacobian_equals_robot_jacobian():
+    pose = _pose(roll=0.3, yaw=-0.4)
+    q, t = dq.to_quaternion_translation(pose)
+    rotation = dq.rotation_matrix_from_quaternion(q)
+    for rows in (np.ones(8, bool), np.array([1, 1, 0, 1, 1, 1, 0, 1], bool)):
+        np.testing.assert_allclose(length_jacobian(ROBOT, rotation, t, rows),
+                                   ROBOT.jacobian(pose)[rows], atol=1e-14)
 
 
 @pytest.mark.parametrize("field,value", [

@@ -30,7 +30,7 @@ from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
                                EstimatorSettings)
 from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
 from cdpr_dq.nodes.diagnostics import SolveStatistics, level_and_message
-from cdpr_dq.nodes.fk_node import FkNode
+from cdpr_dq.nodes.fk_node import ROBOT_PARAMETERS, FkNode
 from cdpr_dq.nodes.params import ParameterError
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
@@ -321,8 +321,8 @@ def test_diagnostics_levels():
 def test_fk_node_yaml_holds_the_lab_robot():
     document = yaml.safe_load(config_path("fk_node.yaml").read_text())
     parameters = document["cdpr_fk"]["ros__parameters"]
-    for key, value in GEOMETRY.items():
-        assert parameters[key] == value, key
+    for spec in ROBOT_PARAMETERS:
+        assert parameters.get(spec.name) == GEOMETRY.get(spec.name), spec.name
 
 
 def test_process_runs_and_stops_cleanly_on_sigint(context, repo_root, subprocess_env,
