@@ -255,7 +255,8 @@ def _model(model: Any) -> PlatformModel:
 
 
 def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndarray] = None,
-                         accelerations: Optional[np.ndarray] = None
+                         accelerations: Optional[np.ndarray] = None,
+                         min_tension: Optional[Any] = None, max_tension: Optional[Any] = None
                          ) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return (tensions (..., n) in N, feasible (...,) bool) along sampled motion.
@@ -271,6 +272,8 @@ def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndar
         (..., 8) unit dual quaternions.
     twists, accelerations : numpy.ndarray, optional
         (..., 6) φ and α = φ̇ of the samples; zero (static) when omitted.
+    min_tension, max_tension : float or numpy.ndarray, optional
+        Bounds (N) instead of the robot's own.
 
     """
     model = _model(model)
@@ -278,10 +281,37 @@ def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndar
     zero = np.zeros(poses.shape[:-1] + (6,))
     twists = zero if twists is None else np.asarray(twists, dtype=float)
     accelerations = zero if accelerations is None else np.asarray(accelerations, dtype=float)
-    wrench = inverse_dynamics(model, poses, twists, accelerations)
+    jac = model.robot.jacobian(poses)
+    wrench = inverse_dynamics(model, poses, twists, accelerations, jacobian=jac)
     low, high = tension_bounds(model.robot)
-    result = distribute(model.robot.jacobian(poses), wrench, low, high)
+    result = distribute(jac, wrench, low if min_tension is None else min_tension,
+                        high if max_tension is None else max_tension)
     return result.tensions, result.feasible
+
+
+class TensionError(ValueError):
+    """A motion that no admissible cable tensions can produce; the message says where."""
+
+
+def check_feasible(model: Any, trajectory: Any, samples: int = 2001) -> None:
+    """
+    Raise TensionError if the tensions a trajectory needs leave [min_tension, max_tension].
+
+    ``trajectory`` is a :class:`cdpr_dq.trajectory.Trajectory` (``sample_times``,
+    ``waypoints.times``, ``sample(t)`` giving pose, twist and acceleration); it is checked at
+    ``samples`` equally spaced times and at every waypoint, and the message names the first
+    infeasible time and how many sampled times are infeasible.
+    """
+    model = _model(model)
+    times = np.union1d(trajectory.sample_times(samples), trajectory.waypoints.times)
+    sample = trajectory.sample(times)
+    _, feasible = feedforward_tensions(model, sample.pose, sample.twist, sample.acceleration)
+    if not feasible.all():
+        bad = np.flatnonzero(~feasible)
+        low, high = tension_bounds(model.robot)
+        raise TensionError(
+            f'no cable tensions within [{low:g}, {high:g}] N produce the motion at '
+            f't = {times[bad[0]]:.3f} s ({bad.size} of {times.size} sampled times infeasible)')
 
 
 def length_control_tensions(model: Any, pose: np.ndarray, twist: np.ndarray,

@@ -259,3 +259,48 @@ def test_length_controller_brings_the_simulated_platform_to_its_set_point():
         sim.step(command, 0.01, substeps=2)
     assert np.abs(robot.lengths(sim.pose) - target).max() < 5e-3
     assert np.abs(sim.twist).max() < 1e-2
+
+
+# -- along a planned trajectory --------------------------------------------------------------------
+
+
+def planned(duration):
+    """Return a CoGiRo trajectory over 1.5 m with a yaw of 0.3 rad taking ``duration`` s."""
+    from cdpr_dq.trajectory import Trajectory
+    from cdpr_dq.waypoints import make_waypoints
+    quaternions = [dq.quaternion_from_rpy(0.0, 0.0, yaw) for yaw in (0.0, 0.15, 0.3)]
+    positions = [[0.0, 0.0, 2.0], [0.75, 0.2, 2.3], [1.5, 0.0, 2.0]]
+    return Trajectory(make_waypoints([0.0, duration / 2, duration], quaternions, positions))
+
+
+def test_check_feasible_accepts_slow_motions_and_names_the_time_of_fast_ones():
+    model = cogiro_model()
+    robot = model.robot
+    slow = CableRobot.from_parameters({**robot.to_parameters(), 'platform_mass': model.mass,
+                                       'platform_inertia': model.inertia.ravel().tolist(),
+                                       'platform_com': model.com.tolist(),
+                                       'min_tension': 100.0, 'max_tension': 5000.0})
+    ten.check_feasible(slow, planned(10.0), samples=201)
+    # 1.5 m in 0.3 s needs accelerations beyond what 5000 N per cable can give
+    with pytest.raises(ten.TensionError, match=r'within \[100, 5000\] N .* at t = \d'):
+        ten.check_feasible(slow, planned(0.3), samples=201)
+    sample = planned(10.0).sample(np.linspace(0.0, 10.0, 51))
+    tensions, feasible = ten.feedforward_tensions(slow, *sample)
+    assert feasible.all() and tensions.shape == (51, 8)
+    assert tensions.min() >= 100.0 - 1e-9 and tensions.max() <= 5000.0 + 1e-9
+
+
+def test_bench_dynamics_runs_and_agrees_with_its_baseline():
+    import argparse
+    from cdpr_dq.bench import dynamics as bench
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    results = bench.run(parser.parse_args(['--samples', '50', '--calls', '5', '--repeat', '1',
+                                           '--baseline-samples', '5']))
+    case = results['cases']['robot bounds']
+    assert case['feasible_fraction'] == 1.0 and case['max_residual_feasible'] < 1e-9
+    assert set(results['targets']) == {'single us per sample', 'batched samples/s'}
+    baseline = results['baseline']
+    if 'skipped' not in baseline:
+        # the weighted bounded least squares of scipy lands on the same tensions
+        assert baseline['max_tension_difference_N'] < 1e-3

@@ -17,6 +17,7 @@ from cdpr_dq.cli.errors import CliError
 
 TOPICS = (
     'algebra',
+    'dynamics',
     'fk',
     'node',
     'trajectory',
