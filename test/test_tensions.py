@@ -261,7 +261,7 @@ def test_length_controller_brings_the_simulated_platform_to_its_set_point():
     assert np.abs(sim.twist).max() < 1e-2
 
 
-# -- along a planned trajectory --------------------------------------------------------------------
+# -- along a planned trajectory ---------------------------------------------------------------
 
 
 def planned(duration):
