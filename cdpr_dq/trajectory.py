@@ -105,8 +105,11 @@ class CubicSpline:
     """
     Cubic spline through values y_k (shape (m, d)) at increasing knots x_k (shape (m,)).
 
-    The knot second derivatives come from one tridiagonal solve at construction; evaluation
-    finds the segment with a binary search and evaluates its cubic by Horner's rule.
+    The knot second derivatives come from one tridiagonal solve at construction.  Evaluation
+    finds each sample's segment with a binary search; the samples of one segment are then
+    evaluated together as one matrix product of the segment's (d × 4) coefficients with the
+    powers (1, u, u², u³) of u = x - x_k (and their time derivatives), so the cost per sample
+    hardly depends on d.
 
     Parameters
     ----------
@@ -127,33 +130,59 @@ class CubicSpline:
         h = np.diff(self.knots)[:, None]
         slope = np.diff(values, axis=0) / h
         second = _knot_second_derivatives(h[:, 0], slope, boundary)
-        # Segment k: y_k + c1 u + c2 u² + c3 u³ with u = x - x_k.
+        # Segment k: y_k + c1 u + c2 u² + c3 u³ with u = x - x_k; stored as (m - 1, d, 4).
         c1 = slope - h * (2.0 * second[:-1] + second[1:]) / 6.0
         c3 = (second[1:] - second[:-1]) / (6.0 * h)
-        # Shape (4, d, m - 1): gathering segments along the last axis gives contiguous rows.
-        self._table = np.ascontiguousarray(
-            np.stack([values[:-1], c1, 0.5 * second[:-1], c3]).transpose(0, 2, 1))
+        self._coefficients = np.stack([values[:-1], c1, 0.5 * second[:-1], c3], axis=-1)
         self.dimension = values.shape[1]
 
     def __call__(self, x: Any, order: int = 0) -> Tuple[np.ndarray, ...]:
         """
         Return the spline value and its derivatives up to ``order`` (<= 2) at x (shape (N,)).
 
-        Each returned array has shape (d, N) (component-major, so that every arithmetic step
-        runs over long contiguous rows).  Outside the knots the end cubics extend.
+        Each returned array has shape (d, N) (component-major, so that every later arithmetic
+        step runs over long contiguous rows).  Outside the knots the end cubics extend.
         """
         x = np.asarray(x, dtype=float)
-        index = np.searchsorted(self.knots, x, side='right') - 1
-        np.clip(index, 0, self.knots.shape[0] - 2, out=index)
-        u = x - self.knots[index]
-        c0, c1, c2, c3 = self._table[:, :, index]
-        value = ((c3 * u + c2) * u + c1) * u + c0
         if order == 0:
-            return (value,)
-        first = (3.0 * c3 * u + 2.0 * c2) * u + c1
-        if order == 1:
-            return value, first
-        return value, first, 6.0 * c3 * u + 2.0 * c2
+            return self.along(x)
+        return self.along(x, np.ones_like(x), np.zeros_like(x))[:order + 1]
+
+    def along(self, s: np.ndarray, ds: Optional[np.ndarray] = None,
+              dds: Optional[np.ndarray] = None) -> Tuple[np.ndarray, ...]:
+        """
+        Return γ(s(t)) and, given ds/dt and d²s/dt², also d/dt γ(s(t)) and d²/dt² γ(s(t)).
+
+        Chain rule: d/dt uʲ = j uʲ⁻¹ s', d²/dt² uʲ = j(j - 1) uʲ⁻² s'² + j uʲ⁻¹ s''.
+        Arrays (N,) in, (d, N) out.
+        """
+        index = np.searchsorted(self.knots, s, side='right') - 1
+        np.clip(index, 0, self.knots.shape[0] - 2, out=index)
+        order = None
+        if index.shape[0] > 1 and np.any(index[1:] < index[:-1]):
+            order = np.argsort(index, kind='stable')
+            index, s = index[order], s[order]
+            ds, dds = (None, None) if ds is None else (ds[order], dds[order])
+        u = s - self.knots[index]
+        u2 = u * u
+        basis = [np.stack([np.ones_like(u), u, u2, u2 * u])]
+        if ds is not None:
+            zero = np.zeros_like(u)
+            ds2 = ds * ds
+            basis.append(np.stack([zero, ds, 2.0 * u * ds, 3.0 * u2 * ds]))
+            basis.append(np.stack([zero, dds, 2.0 * (ds2 + u * dds),
+                                   6.0 * u * ds2 + 3.0 * u2 * dds]))
+        outputs = [np.empty((self.dimension, s.shape[0])) for _ in basis]
+        starts = np.searchsorted(index, np.arange(self._coefficients.shape[0] + 1))
+        for segment in np.flatnonzero(starts[1:] > starts[:-1]):
+            run = slice(starts[segment], starts[segment + 1])
+            for out, powers in zip(outputs, basis):
+                np.matmul(self._coefficients[segment], powers[:, run], out=out[:, run])
+        if order is not None:
+            for k, out in enumerate(outputs):
+                outputs[k] = np.empty_like(out)
+                outputs[k][:, order] = out
+        return tuple(outputs)
 
 
 def _knot_second_derivatives(h: np.ndarray, slope: np.ndarray, boundary: str) -> np.ndarray:
@@ -387,7 +416,7 @@ class Trajectory:
             index, u = self._segments(s)
             return dualquat.multiply(self._poses[index],
                                      dualquat.exp(u[:, None] * self._screws[index]))
-        (g,) = self._spline(s)
+        (g,) = self._spline.along(s)
         if self.mode == 'dual_quaternion':
             return _normalized_pose(g).T
         return _pose_rows(g[:4] / np.sqrt(_dot(g[:4], g[:4])), g[4:]).T
@@ -401,9 +430,7 @@ class Trajectory:
             pose = dualquat.multiply(self._poses[index],
                                      dualquat.exp(u[:, None] * self._screws[index]))
             return pose, rate * ds[:, None], rate * dds[:, None]
-        g, dg, ddg = self._spline(s, order=2)
-        # Chain rule through the time warp: d/dt γ(s) = γ' s', d²/dt² γ(s) = γ'' s'² + γ' s''.
-        dg, ddg = dg * ds, ddg * (ds * ds) + dg * dds
+        g, dg, ddg = self._spline.along(s, ds, dds)
         if self.mode == 'dual_quaternion':
             return _dual_quaternion_sample(g, dg, ddg)
         return _separate_sample(g, dg, ddg)
