@@ -6,6 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat
 from cdpr_dq import trajectory as tr
+from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
 from cdpr_dq.waypoints import make_waypoints
 
@@ -319,3 +320,44 @@ def test_cable_length_limits(lab_robot):
         tr.check_cable_lengths(lab_robot, trajectory, max_length=lengths.max() - 0.05)
     with pytest.raises(tr.TrajectoryError, match=r'below min_cable_length'):
         tr.check_cable_lengths(lab_robot, trajectory, min_length=lengths.min() + 0.05)
+
+
+# -- the run state the node keeps -------------------------------------------------------------
+
+def test_runner_runs_stops_restarts_and_keeps_the_running_trajectory_on_bad_input():
+    waypoints = random_waypoints(14, 4)
+    runner = tr.TrajectoryRunner()
+    assert runner.setpoint(0.0) is None
+    with pytest.raises(tr.TrajectoryError, match='no trajectory loaded'):
+        runner.start(0.0)
+    reference = tr.Trajectory(waypoints)
+    runner.run(waypoints, origin=10.0, now=10.0)
+    t = 10.0 + waypoints.times[1]
+    np.testing.assert_allclose(runner.setpoint(t).pose, reference.pose(waypoints.times[1]))
+    bad = make_waypoints(waypoints.times, waypoints.quaternions, waypoints.positions + 1e3)
+    limited = tr.TrajectoryRunner(robot=CableRobot.from_yaml(config_path('lab_frame.yaml')),
+                                  max_cable_length=100.0)
+    limited.run(waypoints, 0.0, 0.0)
+    with pytest.raises(tr.TrajectoryError, match='max_cable_length'):
+        limited.run(bad, 0.0, 0.0)
+    assert limited.loaded is waypoints and limited.running
+    runner.stop(t)
+    held = runner.setpoint(t + 5.0)
+    np.testing.assert_allclose(held.pose, reference.pose(waypoints.times[1]))
+    np.testing.assert_array_equal(held.twist, 0.0)
+    runner.start(50.0)
+    np.testing.assert_allclose(runner.setpoint(50.0 + waypoints.times[2]).pose,
+                               reference.pose(waypoints.times[2]))
+
+
+def test_runner_start_from_current_begins_at_the_setpoint():
+    first, second = random_waypoints(15, 3), random_waypoints(16, 3)
+    runner = tr.TrajectoryRunner(start_from_current=True)
+    runner.run(first, 0.0, 0.0)
+    now = first.times[1]
+    current = runner.setpoint(now).pose
+    runner.run(second, origin=now, now=now)
+    assert same_pose(runner.setpoint(now).pose, current) < 1e-12
+    assert same_pose(runner.setpoint(now + second.times[-1]).pose, second.poses[-1]) < 1e-12
+    with pytest.raises(tr.TrajectoryError, match='robot geometry'):
+        tr.TrajectoryRunner(max_cable_length=3.0)

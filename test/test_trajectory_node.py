@@ -135,10 +135,10 @@ def harness(context, request):
 
 
 def multi_dof(times=TIMES, quaternions=QUATERNIONS, positions=POSITIONS, stamp_ns=0,
-              frame_id='world', transforms_per_point=1):
+              frame_id='world', transforms_per_point=1, joints=('platform',)):
     message = MultiDOFJointTrajectory()
     message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), frame_id
-    message.joint_names = ['platform']
+    message.joint_names = list(joints)
     for t, (w, x, y, z), (px, py, pz) in zip(times, quaternions, positions):
         point = MultiDOFJointTrajectoryPoint()
         seconds = math.floor(t)
@@ -291,7 +291,8 @@ BAD_INPUTS = [
      'waypoint 2: orientation'),
     (multi_dof(positions=[[0, 0, 1], [0, float('nan'), 1], [0, 0, 1]]),
      'waypoint 1: position'),
-    (multi_dof(transforms_per_point=2), 'expected one transform'),
+    (multi_dof(transforms_per_point=2), 'waypoint 0: transforms: expected one transform'),
+    (multi_dof(joints=('a', 'b')), 'joint_names: expected one joint, got 2'),
     (multi_dof(frame_id='map'), "'map' is not the node frame_id"),
     (path(times=[0.0, 1.0, 0.5]), 'waypoint 2: time'),
     (path(positions=[[0, 0, 1], [0, 0, float('inf')], [0, 0, 1]]), 'waypoint 1: position'),
