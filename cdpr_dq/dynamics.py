@@ -56,6 +56,8 @@ class PlatformModel:
     robot: Any = None
     actuator_inertia: Optional[np.ndarray] = None
     platform_matrix: np.ndarray = field(init=False, repr=False)
+    com_star: np.ndarray = field(init=False, repr=False)
+    velocity_matrix: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         """Check and normalise the fields: arrays of the right shapes, physical values."""
@@ -75,6 +77,11 @@ class PlatformModel:
         object.__setattr__(self, 'gravity', gravity)
         object.__setattr__(self, 'actuator_inertia', self._checked_actuator_inertia())
         object.__setattr__(self, 'platform_matrix', _platform_matrix(mass, inertia, com))
+        star = _skew(com)
+        object.__setattr__(self, 'com_star', star)
+        # (w, v) ↦ (v_c, M_e w) with v_c = v + w × r_0 = v − [r_0]× w
+        object.__setattr__(self, 'velocity_matrix', np.block([[-star, np.eye(3)],
+                                                               [inertia, np.zeros((3, 3))]]))
 
     def _checked_actuator_inertia(self) -> Optional[np.ndarray]:
         if self.actuator_inertia is None:
@@ -223,14 +230,15 @@ def gravity_in_platform(model: PlatformModel, pose: np.ndarray) -> np.ndarray:
 def _platform_bias(model: PlatformModel, pose: np.ndarray, twist: np.ndarray) -> np.ndarray:
     # rigid-body part of μ, written with the velocity of the centre of mass v_c = v + w × r_0:
     # w × v + w × (w × r_0) = w × v_c, and the torque adds m r_0 × (w × v_c − g̃)
-    w, v = _velocities(twist)
-    star = _skew(model.com)
-    com_velocity = v + w @ star  # w @ [r_0]× = w × r_0
-    both = _cross(w[..., None, :], np.stack(np.broadcast_arrays(
-        com_velocity, w @ model.inertia.T), axis=-2))
+    velocities = 2.0 * twist
+    pair = (velocities @ model.velocity_matrix.T).reshape(twist.shape[:-1] + (2, 3))
+    both = _cross(velocities[..., None, :3], pair)  # w × v_c, w × (M_e w)
     linear = model.mass * (both[..., 0, :] - gravity_in_platform(model, pose))
-    torque = both[..., 1, :] + linear @ star.T
-    return 2.0 * np.concatenate(np.broadcast_arrays(torque, linear), axis=-1)
+    torque = both[..., 1, :] + linear @ model.com_star.T
+    out = np.empty(np.broadcast_shapes(torque.shape, linear.shape)[:-1] + (6,))
+    out[..., :3] = torque
+    out[..., 3:] = linear
+    return 2.0 * out
 
 
 def bias_wrench(model: PlatformModel, pose: np.ndarray, twist: np.ndarray,

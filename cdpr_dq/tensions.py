@@ -18,6 +18,7 @@ feasible one of least norm.  Numpy only; the work grows combinatorially with n â
 small for real robots (2 for eight cables).
 """
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import combinations, product
@@ -175,6 +176,24 @@ def _distribute_chunk(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarra
     return result, feasible & (residual <= slack), residual
 
 
+def _bounds(low: Any, high: Any, shape: Tuple[int, ...], n: int
+            ) -> Tuple[np.ndarray, np.ndarray, float]:
+    # checked bounds, each (1, n) or (samples, n), and the largest finite magnitude (â‰¥ 1)
+    if isinstance(low, (int, float)) and isinstance(high, (int, float)):
+        ok = math.isfinite(low) and low <= high
+        scale = max(1.0, abs(low), abs(high) if math.isfinite(high) else 0.0)
+        lower, upper = np.full((1, n), float(low)), np.full((1, n), float(high))
+    else:
+        lower, upper = _flat_bounds(low, shape, n), _flat_bounds(high, shape, n)
+        ok = bool(np.all(lower <= upper) and np.all(np.isfinite(lower)))
+        scale = max(1.0, float(np.abs(lower).max()),
+                    float(np.abs(upper[np.isfinite(upper)]).max(initial=0.0))) if ok else 1.0
+    if not ok:
+        raise ValueError('tension bounds must be numbers with min_tension <= max_tension, '
+                         'min_tension finite (max_tension may be infinite)')
+    return lower, upper, scale
+
+
 def _flat_bounds(value: Any, shape: Tuple[int, ...], n: int) -> np.ndarray:
     # bounds as (1, n) when shared by all samples, else (samples, n)
     array = np.asarray(value, dtype=float)
@@ -217,17 +236,14 @@ def distribute(jacobian: np.ndarray, wrench: np.ndarray, min_tension: Any = 0.0,
         raise ValueError(f'jacobian must have shape (..., n, 6) with n >= 6, '
                          f'got {jacobian.shape}')
     n = jacobian.shape[-2]
-    shape = np.broadcast_shapes(jacobian.shape[:-2], wrench.shape[:-1])
-    lower, upper = (_flat_bounds(value, shape, n) for value in (min_tension, max_tension))
-    if not (np.all(lower <= upper) and np.all(np.isfinite(lower))):
-        raise ValueError('tension bounds must be numbers with min_tension <= max_tension, '
-                         'min_tension finite (max_tension may be infinite)')
-    bound_scale = max(1.0, float(np.abs(lower).max()),
-                      float(np.abs(upper[np.isfinite(upper)]).max(initial=0.0)))
-    if jacobian.shape[:-2] != shape:
+    shape = jacobian.shape[:-2]
+    if wrench.shape[:-1] != shape:
+        shape = np.broadcast_shapes(shape, wrench.shape[:-1])
         jacobian = np.broadcast_to(jacobian, shape + (n, 6))
+        wrench = np.broadcast_to(wrench, shape + (6,))
+    lower, upper, bound_scale = _bounds(min_tension, max_tension, shape, n)
     flat_jac = jacobian.reshape(-1, n, 6)
-    flat_target = -np.broadcast_to(wrench, shape + (6,)).reshape(-1, 6)
+    flat_target = -wrench.reshape(-1, 6)
     count = flat_jac.shape[0]
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
         if count <= CHUNK:

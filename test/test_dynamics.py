@@ -472,3 +472,17 @@ def test_actuator_inertia_accepts_a_full_matrix():
     robot = CableRobot.from_parameters({**base_parameters(),
                                         'actuator_inertia': matrix.ravel().tolist()})
     np.testing.assert_array_equal(robot.actuator_inertia, matrix)
+
+
+def test_printed_eq90_drops_the_centre_of_mass_terms_of_eq86():
+    """Eq. (90) as printed omits 2m r0 × (ẇ × r0) and 2εm ẇ × r0, which eq. (86) contains."""
+    rng = np.random.default_rng(21)
+    mass, inertia, com = 2.0, random_inertia(rng), np.array([0.2, 0.4, -0.1])
+    model = dyn.PlatformModel(mass=mass, inertia=inertia, com=com)
+    dw, dv = rng.normal(size=(2, 3))
+    alpha = dq.twist_from_velocities(dw, dv)
+    m_alpha = dyn.effective_mass(model, dq.IDENTITY) @ alpha
+    printed = np.r_[2 * inertia @ dw + 2 * mass * np.cross(com, dv), 2 * mass * dv]
+    missing = np.r_[2 * mass * np.cross(com, np.cross(dw, com)), 2 * mass * np.cross(dw, com)]
+    np.testing.assert_allclose(m_alpha, printed + missing, rtol=1e-12, atol=1e-12)
+    assert np.abs(missing).max() > 0.1
