@@ -80,8 +80,8 @@ class PlatformModel:
         star = _skew(com)
         object.__setattr__(self, 'com_star', star)
         # (w, v) ↦ (v_c, M_e w) with v_c = v + w × r_0 = v − [r_0]× w
-        object.__setattr__(self, 'velocity_matrix', np.block([[-star, np.eye(3)],
-                                                               [inertia, np.zeros((3, 3))]]))
+        velocity_matrix = np.block([[-star, np.eye(3)], [inertia, np.zeros((3, 3))]])
+        object.__setattr__(self, 'velocity_matrix', velocity_matrix)
 
     def _checked_actuator_inertia(self) -> Optional[np.ndarray]:
         if self.actuator_inertia is None:
