@@ -1,16 +1,18 @@
-# trajectory_node (node cdpr_trajectory): every parameter with its default, running the demo
-# tour on the lab robot.
+# trajectory_node (node cdpr_trajectory): every parameter, at its default except
+# waypoints_file (default: none) and publish_cable_setpoints (default: false), so that it runs
+# the demo tour on the lab robot and publishes its cable setpoints.
 #
 #   ros2 run cdpr_dq trajectory_node --ros-args --params-file config/lab_frame.yaml \
 #       --params-file config/trajectory_node.yaml
 #
 # The robot geometry (cable_names, frame_anchors, platform_anchors, ...) is read from a robot
 # file such as config/lab_frame.yaml (its `/**` section applies to this node too); it is only
-# needed for publish_cable_setpoints and the cable length limits. Relative file paths are
-# taken from the working directory. All parameters are read-only (fixed at start-up).
+# needed for publish_cable_setpoints and the cable length limits. A relative waypoints_file that
+# does not exist from the working directory is looked up in the package's config/ (checkout or
+# installed share/cdpr_dq/config). All parameters are read-only (fixed at start-up).
 cdpr_trajectory:
   ros__parameters:
-    waypoints_file: config/waypoints/demo.yaml  # README "Trajectories and trajectory_node"
+    waypoints_file: waypoints/demo.yaml  # shipped config/waypoints/demo.yaml, or any path
     autostart: true             # run the file's trajectory at start-up (false: wait for start)
     rate: 200.0                 # Hz, pose_setpoint / twist_setpoint / cable_setpoints
     mode: separate              # separate | dual_quaternion | screw

@@ -16,6 +16,7 @@ from collections import defaultdict
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from geometry_msgs.msg import PoseStamped, Transform, TwistStamped
 from nav_msgs.msg import Path
 from rclpy.executors import SingleThreadedExecutor
@@ -323,6 +324,22 @@ def test_cable_length_limits_reject_trajectories(harness):
     harness.spin_for(0.05)
     assert harness.received['planned_path'][-1] is planned
     assert 'cable_setpoints' not in harness.received
+
+
+def test_shipped_parameter_file_starts_the_demo(context):
+    shipped = yaml.safe_load(config_path('trajectory_node.yaml').read_text())
+    parameters = {**GEOMETRY, **shipped['cdpr_trajectory']['ros__parameters']}
+    assert parameters['waypoints_file'] == 'waypoints/demo.yaml'
+    instance = Harness(context, **parameters)
+    try:
+        instance.spin_until(lambda: instance.count('planned_path') >= 1)
+        planned = instance.received['planned_path'][0]
+        assert_setpoints_follow(instance, Trajectory(wp.load(DEMO)),
+                                stamp_to_ns(planned.header.stamp), count=2)
+        cables = instance.wait_for('cable_setpoints')
+        assert len(cables.position) == len(cables.velocity) == ROBOT.n
+    finally:
+        instance.close()
 
 
 def test_file_that_is_not_started_until_the_start_service(context):

@@ -13,6 +13,7 @@ and :mod:`cdpr_dq.waypoints`.  Run::
     ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
 """
 
+import os
 import sys
 from typing import Any, Mapping, Optional
 
@@ -31,6 +32,7 @@ from cdpr_dq import dualquat
 from cdpr_dq import waypoints as wp
 from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, declare
+from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot, RobotConfigError
 from cdpr_dq.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
 
@@ -58,7 +60,9 @@ ROBOT_PARAMETERS = (
 
 PARAMETERS = (
     ParameterSpec('waypoints_file', '', 'Waypoint YAML file loaded at start-up (README '
-                  '"Trajectories and trajectory_node"); empty for none.', read_only=True),
+                  '"Trajectories and trajectory_node"); a relative path that does not exist is '
+                  "looked up in the package's config/ (e.g. waypoints/demo.yaml); empty for "
+                  'none.', read_only=True),
     ParameterSpec('autostart', True, 'Run the waypoints_file trajectory at start-up; false: '
                   'wait for the start service.', read_only=True),
     ParameterSpec('rate', 200.0, 'Setpoint publishing rate, Hz.', low=0.1, high=10000.0,
@@ -121,6 +125,16 @@ def runner_from_values(values: Mapping[str, Any]) -> TrajectoryRunner:
                             values['start_from_current'], robot, *limits)
 
 
+def waypoint_file_path(name: str) -> str:
+    """Return ``name`` if it exists or is absolute, else the shipped config file of that name."""
+    if os.path.isabs(name) or os.path.exists(name):
+        return name
+    try:
+        return str(config_path(name))
+    except (FileNotFoundError, ValueError):
+        return name
+
+
 def _seconds(duration: Any) -> float:
     return duration.sec + duration.nanosec / NS_PER_S
 
@@ -181,7 +195,7 @@ class TrajectoryNode(Node):
         if values['publish_cable_setpoints']:
             self.cable_publisher = self.create_publisher(JointState, 'cable_setpoints', RELIABLE)
         if values['waypoints_file']:
-            self._load_file(values['waypoints_file'], values['autostart'])
+            self._load_file(waypoint_file_path(values['waypoints_file']), values['autostart'])
         self.create_subscription(MultiDOFJointTrajectory, 'waypoints', self._on_multi_dof,
                                  RELIABLE)
         self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE)
