@@ -21,6 +21,7 @@ SUBCOMMANDS = (
     'replay',
     'report',
     'demo',
+    'play',
 )
 
 PROG = 'cdpr-dq'
