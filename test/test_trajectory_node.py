@@ -8,6 +8,8 @@ core library sampled at the message stamps, cable setpoints from the robot model
 """
 
 import math
+import os
+import select
 import signal
 import subprocess
 import time
@@ -388,14 +390,15 @@ def test_ctrl_c_stops_the_node_cleanly(python_executable, subprocess_env, repo_r
         [python_executable, '-m', 'cdpr_dq.nodes.trajectory_node', '--ros-args',
          '--params-file', str(LAB), '-p', f'waypoints_file:={DEMO}',
          '-p', 'publish_cable_setpoints:=true'],
-        cwd=repo_root, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+        cwd=repo_root, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 30.0
-        line = ''
-        while 'new trajectory' not in line:
-            assert time.monotonic() < deadline and process.poll() is None
-            line = process.stderr.readline()
+        started = b''
+        while b'new trajectory' not in started:
+            assert time.monotonic() < deadline and process.poll() is None, started
+            ready, _, _ = select.select([process.stderr], [], [], 0.5)
+            if ready:
+                started += os.read(process.stderr.fileno(), 4096)
         process.send_signal(signal.SIGINT)
         _, errors = process.communicate(timeout=20.0)
     finally:
@@ -403,4 +406,4 @@ def test_ctrl_c_stops_the_node_cleanly(python_executable, subprocess_env, repo_r
             process.kill()
             process.wait()
     assert process.returncode == 0, errors
-    assert 'Traceback' not in errors
+    assert b'Traceback' not in errors
