@@ -34,6 +34,8 @@ BOUNDARIES = ('natural', 'zero_velocity')
 # Samples are processed in blocks: temporaries of 2048 rows stay in the CPU cache and below
 # malloc's mmap threshold (128 KiB), which avoids page faults on every numpy temporary.
 CHUNK = 2048
+# Equally spaced times at which a new trajectory's cable lengths are checked.
+CHECK_SAMPLES = 2001
 
 
 class TrajectoryError(ValueError):
@@ -88,7 +90,8 @@ def ramp(t: Any, times: Any) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     s = ½(t_0+t_1) before t_0, t_0 + (t_1-t_0) f((t-t_0)/(t_1-t_0)) on [t_0, t_1), t on
     [t_1, t_{n-1}), t_n - (t_n-t_{n-1}) f((t_n-t)/(t_n-t_{n-1})) on [t_{n-1}, t_n) and
-    ½(t_{n-1}+t_n) after, with f of eq. 39; s is C² and s''' is bounded.
+    ½(t_{n-1}+t_n) after, with f of eq. 39; s is C² and s''' is bounded.  Needs at least
+    three times.
     """
     t = np.asarray(t, dtype=float)
     t0, t1, tm, tn = times[0], times[1], times[-2], times[-1]
@@ -498,7 +501,7 @@ def cable_setpoints(robot: Any, sample: TrajectorySample) -> Tuple[np.ndarray, n
 
 
 def check_cable_lengths(robot: Any, trajectory: Trajectory, min_length: Optional[float] = None,
-                        max_length: Optional[float] = None, samples: int = 2001) -> None:
+                        max_length: Optional[float] = None, samples: int = CHECK_SAMPLES) -> None:
     """
     Raise TrajectoryError if a cable length leaves [min_length, max_length] (m).
 
