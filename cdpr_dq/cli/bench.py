@@ -20,6 +20,7 @@ TOPICS = (
     'dynamics',
     'fk',
     'node',
+    'replay',
     'trajectory',
 )
 
