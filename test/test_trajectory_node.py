@@ -317,15 +317,20 @@ def test_bad_input_is_rejected_and_the_running_trajectory_goes_on(harness, capfd
     assert 'the running trajectory goes on' in logged
 
 
-@pytest.mark.parametrize('harness', [{'max_cable_length': 3.5, **GEOMETRY}], indirect=True)
-def test_cable_length_limits_reject_trajectories(harness):
+@pytest.mark.parametrize('harness,reason', [
+    ({'max_cable_length': 3.5, **GEOMETRY}, 'above max_cable_length 3.5 m'),
+    ({'min_cable_length': 2.0, **GEOMETRY}, 'below min_cable_length 2 m'),
+], indirect=['harness'])
+def test_cable_length_limits_reject_trajectories(harness, reason):
     _, planned = harness.planned_after(harness.send, harness.multi_dof, multi_dof())
     far = [[0.0, 0.0, 1.2], [1.2, 0.8, 1.9], [0.0, 0.0, 1.2]]
     harness.send(harness.multi_dof, multi_dof(positions=far))
-    assert 'above max_cable_length 3.5 m' in harness.node.last_rejection
+    assert reason in harness.node.last_rejection
     harness.spin_for(0.05)
     assert harness.received['planned_path'][-1] is planned
     assert 'cable_setpoints' not in harness.received
+    assert_setpoints_follow(harness, expected_trajectory(), stamp_to_ns(planned.header.stamp),
+                            count=2)
 
 
 def test_shipped_parameter_file_starts_the_demo(context):
