@@ -6,27 +6,49 @@ unit poses η with the retraction θ ↦ η·normalize(1 + θ) (eq. 79): the gra
 (eq. 80, r = L(η) − ℓ) and the Hessian H (eq. 81) are Lie derivatives, and the Newton step is
 θ = −H⁻¹δ, η ← η·normalize(1 + θ) (eq. 82), in the basis (i, j, k, εi, εj, εk).
 
-Safeguards: when H is not positive definite, or a step does not lower the loss, the step is
-damped, θ = −(H + μD)⁻¹δ with D = diag(1, 1, 1, l⁻², l⁻², l⁻²) (Levenberg-Marquardt on the same
-parameterization, l the characteristic length), μ growing until the loss decreases; only steps
-that lower the loss are accepted and the size ‖θ‖ (eq. 11) of a step is limited. Positions are
-kept inside the robot's workspace bounds. Iteration stops when the size (eq. 11) of the change
-η_{k+1} − η_k is below the tolerance, or at the iteration cap.
+Safeguards:
 
-Cold start (no initial pose, or a warm start that failed or converged to a residual far above
-the measurement noise): a position estimate from the intersection of the boxes |x − a_i| ≤
-ℓ_i + |b_i| (per axis), clipped to the workspace, then several orientations; the converged,
-in-bounds solution with the smallest residual is kept.
+* far from a solution (RMS residual above ``far_residual``) the residual-curvature part of H is
+  dropped, H ≈ ΛᵀΛ (Gauss-Newton): there the full H is often indefinite and pulls the iteration
+  into wrong minima; the full eq. 81 Hessian is used everywhere else;
+* when H is not positive definite, or a step does not lower the loss, the step is damped,
+  θ = −(H + μD)⁻¹δ with D = diag(1, 1, 1, l⁻², l⁻², l⁻²) (Levenberg-Marquardt on the same
+  parameterization, l the characteristic length), μ growing until the loss decreases; only
+  steps that lower the loss are accepted;
+* the size ‖θ‖ (eq. 11) of a step is limited to ``max_step``;
+* positions are kept inside the robot's workspace bounds (a step is clipped to them).
+
+Iteration stops when the size (eq. 11) of the change η_{k+1} − η_k is below the tolerance, or
+at the iteration cap.
+
+Cold start (no initial pose; or, with ``fallback``, a warm start that failed or converged to a
+residual above ``residual_limit``): a position estimate from the intersection of the boxes
+|x − a_i| <= ℓ_i + |b_i| (per axis), clipped to the workspace, then several orientations; the
+converged solution with the smallest residual is kept (every solution is inside the bounds).
+
+The batch solver runs the same iteration, decision for decision, vectorized over rows in
+cache-sized chunks.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
+import functools
 import math
 
 import numpy as np
 
-from .robot import CableRobot, RobotConfigError
+from .robot import CableRobot
+
+try:
+    # The gufuncs behind np.linalg.cholesky / solve: the public wrappers cost ~3 µs of checks
+    # per 6×6 call, several times the factorization itself. A failed factorization gives NaN.
+    from numpy.linalg import _umath_linalg as _gufuncs
+    _cholesky_lo, _solve6 = _gufuncs.cholesky_lo, _gufuncs.solve1
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _cholesky_lo, _solve6 = None, np.linalg.solve
 
 # Orientations tried by a cold start, as rotation vectors (rad), identity first.
 COLD_START_ROTATIONS = np.array([
@@ -36,13 +58,50 @@ COLD_START_ROTATIONS = np.array([
     [0.0, 0.5 * math.pi, 0.0], [0.0, -0.5 * math.pi, 0.0],
 ])
 
-try:
-    # The gufuncs behind np.linalg.cholesky / solve: the public wrappers cost ~3 µs of checks
-    # per 6×6 call, several times the factorization itself. A failed factorization gives NaN.
-    from numpy.linalg import _umath_linalg as _gufuncs
-    _cholesky_lo, _solve6 = _gufuncs.cholesky_lo, _gufuncs.solve1
-except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
-    _cholesky_lo, _solve6 = None, np.linalg.solve
+_MU_UP = 8.0
+_MU_DOWN = 1.0 / 8.0
+_MU_START = 1e-4  # relative to the largest scaled diagonal entry of H
+_CHUNK = 2048  # rows per vectorized block: its arrays stay in cache
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas_threads():
+    """Return (get, set) of the thread count of the OpenBLAS numpy loaded, or None."""
+    try:
+        with open('/proc/self/maps', encoding='utf-8') as maps:
+            paths = sorted({line.split()[-1] for line in maps
+                            if 'openblas' in line.lower() and '.so' in line})
+        for path in paths:
+            lib = ctypes.CDLL(path)
+            for prefix, suffix in (('scipy_openblas', '64_'), ('openblas', '64_'),
+                                   ('openblas', '')):
+                getter = getattr(lib, f'{prefix}_get_num_threads{suffix}', None)
+                setter = getattr(lib, f'{prefix}_set_num_threads{suffix}', None)
+                if getter is not None and setter is not None:
+                    return getter, setter
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """
+    Run the block with numpy's OpenBLAS limited to one thread (process-wide, then restored).
+
+    The batch solver's products are small (1024 × 80 by 80 × 36): OpenBLAS splits them over
+    threads that then spin-wait, 10 to 20 times slower than one thread on a busy machine.
+    """
+    controls = _openblas_threads()
+    previous = controls[0]() if controls is not None else 1
+    if previous <= 1:
+        yield
+        return
+    controls[1](1)
+    try:
+        yield
+    finally:
+        controls[1](previous)
 
 
 def _positive_definite(h: np.ndarray) -> bool:
@@ -60,9 +119,11 @@ def _positive_definite(h: np.ndarray) -> bool:
     return True
 
 
-_MU_UP = 8.0
-_MU_DOWN = 1.0 / 8.0
-_MU_START = 1e-4  # relative to the largest scaled diagonal entry of H
+def _condition(gram: np.ndarray) -> np.ndarray:
+    """Return cond(Λ) = (λ_max / λ_min)^½ of ΛᵀΛ (..., 6, 6); inf when singular."""
+    eig = np.linalg.eigvalsh(gram)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(eig[..., 0] > 0, np.sqrt(eig[..., -1] / eig[..., 0]), np.inf)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,29 +131,28 @@ class FkResult:
     """
     Outcome of one forward-kinematics solve.
 
+    ``condition`` and ``covariance`` are computed from ``gram`` when first read (a few µs).
+
     Attributes
     ----------
     pose : ndarray (8,)
         Unit dual quaternion of the platform (eq. 21).
     iterations : int
-        Newton / damped steps computed (of the last local solve when cold-starting).
+        Steps computed by the local solve that gave the pose.
     converged : bool
-        The last step was smaller than the tolerance (size, eq. 11) within the iteration cap.
+        Its last step was smaller than the tolerance (size, eq. 11) within the iteration cap.
     residual_rms : float
-        RMS of L(η) − ℓ over the cables used, m.
+        RMS of L(η) − ℓ over the cables used, m (at the last evaluated iterate).
     cables_used : ndarray (n,) of bool
         Cables that entered the solve.
     degraded : bool
         Fewer than all cables were used.
     cold_start : bool
-        The result comes from a cold start.
-    condition : float
-        Condition number of Λ (over the cables used) at the solution.
-    covariance : ndarray (6, 6) or None
-        σ²(ΛᵀΛ)⁻¹ for a cable-length standard deviation σ (m): covariance of θ in
-        η_estimate = η_true·normalize(1 + θ), basis (i, j, k, εi, εj, εk), platform (body)
-        frame. θ = ½a + ½εb, so the covariance of the rotation vector a (rad) and translation
-        b (m) is 4 times this. None when no σ was given.
+        A cold start was run (no initial pose, or the warm start was not good enough).
+    gram : ndarray (6, 6)
+        ΛᵀΛ over the cables used, at the solution.
+    stddev : float or None
+        The cable-length standard deviation σ (m) given to the solve.
 
     """
 
@@ -103,8 +163,26 @@ class FkResult:
     cables_used: np.ndarray
     degraded: bool
     cold_start: bool
-    condition: float
-    covariance: np.ndarray | None
+    gram: np.ndarray
+    stddev: float | None = None
+
+    @functools.cached_property
+    def condition(self) -> float:
+        """Return the condition number of Λ (cables used) at the solution."""
+        return float(_condition(self.gram))
+
+    @functools.cached_property
+    def covariance(self) -> np.ndarray | None:
+        """
+        Return σ²(ΛᵀΛ)⁻¹ (6, 6), or None when no σ was given.
+
+        The covariance of θ in η_estimate = η_true·normalize(1 + θ): basis (i, j, k, εi, εj,
+        εk), platform (body) frame. θ = ½a + ½εb, so the covariance of the rotation vector a
+        (rad) and the translation b (m, platform frame) is 4 times this.
+        """
+        if self.stddev is None:
+            return None
+        return self.stddev ** 2 * np.linalg.inv(self.gram)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,8 +196,20 @@ class FkBatchResult:
     cables_used: np.ndarray
     degraded: np.ndarray
     cold_start: np.ndarray
-    condition: np.ndarray
-    covariance: np.ndarray | None
+    gram: np.ndarray
+    stddev: float | None = None
+
+    @functools.cached_property
+    def condition(self) -> np.ndarray:
+        """Return cond(Λ) per row (N,)."""
+        return _condition(self.gram)
+
+    @functools.cached_property
+    def covariance(self) -> np.ndarray | None:
+        """Return σ²(ΛᵀΛ)⁻¹ per row (N, 6, 6) (see :attr:`FkResult.covariance`), or None."""
+        if self.stddev is None:
+            return None
+        return self.stddev ** 2 * np.linalg.inv(self.gram)
 
     def __len__(self) -> int:
         """Return N."""
@@ -131,8 +221,7 @@ class FkBatchResult:
             pose=self.pose[k], iterations=int(self.iterations[k]),
             converged=bool(self.converged[k]), residual_rms=float(self.residual_rms[k]),
             cables_used=self.cables_used[k], degraded=bool(self.degraded[k]),
-            cold_start=bool(self.cold_start[k]), condition=float(self.condition[k]),
-            covariance=None if self.covariance is None else self.covariance[k])
+            cold_start=bool(self.cold_start[k]), gram=self.gram[k], stddev=self.stddev)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -156,12 +245,12 @@ def _dual_part(q: list, t: list) -> list:
             0.5 * (w * tz + tx * y - ty * x)]
 
 
-def _retract(q: list, t: list, rot: list, theta: list) -> tuple[list, list]:
+def _retract(q: list, t: list, rot: list, theta: tuple) -> tuple[list, list]:
     """
-    Return (q, t) of η·normalize(1 + θ) (eq. 79, 82).
+    Return (Q, t) of η·normalize(1 + θ) (eq. 79, 82).
 
-    normalize(1 + θ) with θ = α + εβ has the quaternion (1, α)/√(1 + |α|²) and the
-    translation 2(β + α × β)/(1 + |α|²).
+    normalize(1 + θ) with θ = α + εβ has the quaternion (1, α)/√(1 + |α|²) and the translation
+    2(β + α × β)/(1 + |α|²) (platform frame).
     """
     a0, a1, a2, b0, b1, b2 = theta
     s2 = 1.0 + a0 * a0 + a1 * a1 + a2 * a2
@@ -172,17 +261,16 @@ def _retract(q: list, t: list, rot: list, theta: list) -> tuple[list, list]:
     d2 = k * (b2 + a0 * b1 - a1 * b0)
     w, x, y, z = q
     c0, c1, c2 = a0 * s, a1 * s, a2 * s
-    qn = [w * s - x * c0 - y * c1 - z * c2,
-          w * c0 + x * s + y * c2 - z * c1,
-          w * c1 - x * c2 + y * s + z * c0,
-          w * c2 + x * c1 - y * c0 + z * s]
-    norm = 1.0 / math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
-    qn = [v * norm for v in qn]
+    w, x, y, z = (w * s - x * c0 - y * c1 - z * c2,
+                  w * c0 + x * s + y * c2 - z * c1,
+                  w * c1 - x * c2 + y * s + z * c0,
+                  w * c2 + x * c1 - y * c0 + z * s)
+    norm = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     r0, r1, r2 = rot
-    tn = [t[0] + r0[0] * d0 + r0[1] * d1 + r0[2] * d2,
-          t[1] + r1[0] * d0 + r1[1] * d1 + r1[2] * d2,
-          t[2] + r2[0] * d0 + r2[1] * d1 + r2[2] * d2]
-    return qn, tn
+    return [w * norm, x * norm, y * norm, z * norm], [
+        t[0] + r0[0] * d0 + r0[1] * d1 + r0[2] * d2,
+        t[1] + r1[0] * d0 + r1[1] * d1 + r1[2] * d2,
+        t[2] + r2[0] * d0 + r2[1] * d1 + r2[2] * d2]
 
 
 def _step_size(q0: list, t0: list, q1: list, t1: list, inv_l2: float) -> float:
@@ -201,16 +289,12 @@ def _clip(t: list, limits: tuple[list, list]) -> list:
             min(max(t[2], lo[2]), hi[2])]
 
 
-def _array3(rot: list) -> np.ndarray:
-    return np.array(rot)
-
-
 def _evaluate(augmented: np.ndarray, anchors: np.ndarray, target: np.ndarray, rot: list,
               t: list):
     """
     Return chords d_i = R b_i + t − a_i, their lengths, the residuals and the loss (eq. 77).
 
-    One product with the augmented attachment points [b_i, 1] and the 4×3 matrix [Rᵀ; tᵀ].
+    One product of the augmented attachment points [b_i, 1] with the 4×3 matrix [Rᵀ; tᵀ].
     """
     r0, r1, r2 = rot
     chord = augmented @ np.array(((r0[0], r1[0], r2[0]), (r0[1], r1[1], r2[1]),
@@ -218,28 +302,6 @@ def _evaluate(augmented: np.ndarray, anchors: np.ndarray, target: np.ndarray, ro
     geometric = np.sqrt(np.einsum('ij,ij->i', chord, chord))
     residual = geometric - target
     return chord, geometric, residual, 0.5 * float(residual @ residual)
-
-
-def _pose_array(q, t) -> np.ndarray:
-    """Return η = Q + ½εtQ (..., 8) of quaternions (..., 4) and translations (..., 3)."""
-    q = np.asarray(q, dtype=float)
-    t = np.asarray(t, dtype=float)
-    out = np.empty(np.broadcast_shapes(q.shape[:-1], t.shape[:-1]) + (8,))
-    w, v = q[..., 0], q[..., 1:]
-    out[..., :4] = q
-    out[..., 4] = -0.5 * np.sum(t * v, axis=-1)
-    out[..., 5:] = 0.5 * (w[..., None] * t + _cross(t, v))
-    return out
-
-
-def _quaternion_translation(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return (Q (..., 4), t (..., 3)) of poses (..., 8), Q normalized, t = 2 B Q̄."""
-    pose = np.asarray(pose, dtype=float)
-    q = pose[..., :4] / np.linalg.norm(pose[..., :4], axis=-1, keepdims=True)
-    b = pose[..., 4:]
-    w, v = q[..., :1], q[..., 1:]
-    t = 2.0 * (w * b[..., 1:] - b[..., :1] * v + _cross(v, b[..., 1:]))
-    return q, t
 
 
 def _quaternion_translation_list(pose: np.ndarray) -> tuple[list, list]:
@@ -252,8 +314,12 @@ def _quaternion_translation_list(pose: np.ndarray) -> tuple[list, list]:
                           2.0 * (w * b3 - b0 * z + x * b2 - y * b1)]
 
 
+# ----------------------------------------------------------------------------------------------
+# The same arithmetic over rows (k, ...) for the batch solver.
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Return a × b over the last axis (np.cross costs tens of microseconds per call)."""
+    """Return a × b over the last axis (np.cross costs tens of µs per call)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
     out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
@@ -261,60 +327,169 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _pose_rows(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Return η = Q + ½εtQ (..., 8) of quaternions (..., 4) and translations (..., 3)."""
+    out = np.empty(np.broadcast_shapes(q.shape[:-1], t.shape[:-1]) + (8,))
+    w, v = q[..., 0], q[..., 1:]
+    out[..., :4] = q
+    out[..., 4] = -0.5 * np.sum(t * v, axis=-1)
+    out[..., 5:] = 0.5 * (w[..., None] * t + _cross(t, v))
+    return out
+
+
+def _quaternion_translation_rows(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (Q (..., 4), t (..., 3)) of poses (..., 8), Q normalized, t = 2 B Q̄."""
+    q = pose[..., :4] / np.linalg.norm(pose[..., :4], axis=-1, keepdims=True)
+    b = pose[..., 4:]
+    w, v = q[..., :1], q[..., 1:]
+    return q, 2.0 * (w * b[..., 1:] - b[..., :1] * v + _cross(v, b[..., 1:]))
+
+
 def _quaternions_from_rotation_vectors(rotvec: np.ndarray) -> np.ndarray:
     angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    scale = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5)
-    return np.concatenate([np.cos(half), scale * rotvec], axis=-1)
+    safe = np.where(angle > 1e-12, angle, 1.0)
+    scale = np.where(angle > 1e-12, np.sin(0.5 * angle) / safe, 0.5)
+    return np.concatenate([np.cos(0.5 * angle), scale * rotvec], axis=-1)
+
+
+def _rotation_rows(q: np.ndarray) -> np.ndarray:
+    """Return the rotation matrices of quaternions (k, 4) as rows (k, 9), row-major."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    rot = np.empty((q.shape[0], 9))
+    rot[:, 0] = 1.0 - 2.0 * (y * y + z * z)
+    rot[:, 1] = 2.0 * (x * y - w * z)
+    rot[:, 2] = 2.0 * (x * z + w * y)
+    rot[:, 3] = 2.0 * (x * y + w * z)
+    rot[:, 4] = 1.0 - 2.0 * (x * x + z * z)
+    rot[:, 5] = 2.0 * (y * z - w * x)
+    rot[:, 6] = 2.0 * (x * z - w * y)
+    rot[:, 7] = 2.0 * (y * z + w * x)
+    rot[:, 8] = 1.0 - 2.0 * (x * x + y * y)
+    return rot
+
+
+def _retract_rows(q: np.ndarray, t: np.ndarray, rot: np.ndarray, theta: np.ndarray):
+    """Vectorized :func:`_retract`."""
+    a, b = theta[:, :3], theta[:, 3:]
+    s2 = 1.0 + np.sum(a * a, axis=1)
+    s = 1.0 / np.sqrt(s2)
+    d = (2.0 / s2)[:, None] * (b + _cross(a, b))
+    c0, c1, c2 = a[:, 0] * s, a[:, 1] * s, a[:, 2] * s
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    qn = np.empty_like(q)
+    qn[:, 0] = w * s - x * c0 - y * c1 - z * c2
+    qn[:, 1] = w * c0 + x * s + y * c2 - z * c1
+    qn[:, 2] = w * c1 - x * c2 + y * s + z * c0
+    qn[:, 3] = w * c2 + x * c1 - y * c0 + z * s
+    qn /= np.sqrt(np.sum(qn * qn, axis=1))[:, None]
+    tn = t + np.einsum('kij,kj->ki', rot.reshape(-1, 3, 3), d)
+    return qn, tn
+
+
+def _step_size_rows(q0, t0, q1, t1, inv_l2: float) -> np.ndarray:
+    """Vectorized :func:`_step_size`."""
+    diff = _pose_rows(q1, t1) - _pose_rows(q0, t0)
+    diff *= diff
+    return np.sqrt(diff[:, :4].sum(axis=1) + inv_l2 * diff[:, 4:].sum(axis=1))
+
+
+def _cholesky_solve(h: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Solve h x = g for rows of 6×6 matrices h (k, 36) and g (k, 6); flag positive definite rows.
+
+    A Cholesky factorization written over the row axis: numpy's batched LAPACK calls cost
+    about a microsecond per matrix, this a few tens of nanoseconds.
+    """
+    a = np.ascontiguousarray(h.T)
+    b = np.ascontiguousarray(g.T)
+    ok = np.ones(a.shape[1], dtype=bool)
+    low = [[None] * 6 for _ in range(6)]
+    for j in range(6):
+        s = a[7 * j].copy()
+        for k in range(j):
+            s -= low[j][k] * low[j][k]
+        ok &= s > 0.0
+        root = np.sqrt(np.where(s > 0.0, s, 1.0))
+        low[j][j] = root
+        inv = 1.0 / root
+        for i in range(j + 1, 6):
+            v = a[6 * i + j].copy()
+            for k in range(j):
+                v -= low[i][k] * low[j][k]
+            low[i][j] = v * inv
+    y = [None] * 6
+    for i in range(6):
+        v = b[i].copy()
+        for k in range(i):
+            v -= low[i][k] * y[k]
+        y[i] = v / low[i][i]
+    x = [None] * 6
+    for i in range(5, -1, -1):
+        v = y[i].copy()
+        for k in range(i + 1, 6):
+            v -= low[k][i] * x[k]
+        x[i] = v / low[i][i]
+    return np.stack(x, axis=1), ok
 
 
 # ----------------------------------------------------------------------------------------------
 
 
 class _Cables:
-    """Constant arrays of the cables of one mask, arranged for the solver's inner loop."""
+    """Constant arrays of the cables of one mask, arranged for the solver's inner loops."""
 
     def __init__(self, robot: CableRobot, mask: np.ndarray) -> None:
         index = np.flatnonzero(mask)
         self.mask = mask
-        self.m = index.size
+        self.m = m = index.size
         self.anchors = robot.frame_anchors[index]
         self.attach = robot.platform_anchors[index]
         self.offsets = robot.length_offsets[index]
         self.reach = np.linalg.norm(self.attach, axis=-1)
-        m = self.m
+        self.limits = (None if robot.workspace_min is None
+                       else (robot.workspace_min.tolist(), robot.workspace_max.tolist()))
+        self.bounds = (None if robot.workspace_min is None
+                       else (robot.workspace_min, robot.workspace_max))
+        # Λ_i = 2 ũ_iᵀ J_i with J_i = [−[b_i]×, I] (see CableRobot.length_hessians).
         jac = np.zeros((m, 3, 6))
         bx, by, bz = self.attach.T
         jac[:, 0, 1], jac[:, 0, 2] = bz, -by
         jac[:, 1, 0], jac[:, 1, 2] = -bz, bx
         jac[:, 2, 0], jac[:, 2, 1] = by, -bx
         jac[:, :, 3:] = np.eye(3)
-        # Λ_i = 2 ũ_iᵀ J_i with J_i = [−[b_i]×, I] (see CableRobot.length_hessians).
-        self.jac2 = 2.0 * jac
-        gram = np.einsum('nki,nkj->nij', jac, jac).reshape(m, 36)
-        turn = np.zeros((m, 3, 6, 6))
+        # Σ r_i H_i = 4 Σ w_i J_iᵀJ_i − Σ w_i Λ_iᵀΛ_i + 4 Σ_ik r_i ũ_ik S_k(b_i), w_i = r_i/|d_i|,
+        # with S_k(b) the matrix of the a·a and a·b terms of CableRobot.length_hessians.
+        gram = 4.0 * np.einsum('nki,nkj->nij', jac, jac)
+        turn = np.zeros((3, m, 6, 6))
         eye = np.eye(3)
         for k in range(3):
-            e = eye[k]
-            outer = e[None, :, None] * self.attach[:, None, :]
-            turn[:, k, :3, :3] = 0.5 * (outer + np.swapaxes(outer, 1, 2)) \
-                - self.attach[:, k, None, None] * eye
-            skew = np.array([[0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]])
-            turn[:, k, :3, 3:] = -0.5 * skew
-            turn[:, k, 3:, :3] = 0.5 * skew
-        # Σ r_i H_i = 4 Σ (r_i/|d_i|) J_iᵀJ_i − Σ (r_i/|d_i|) Λ_iᵀΛ_i + 4 Σ_ik r_i ũ_ik S(e_k).
-        self.curvature = 4.0 * np.concatenate([gram, turn.reshape(3 * m, 36)])
-        self.curvature_w = self.curvature[:m].copy()
-        self.curvature_u = self.curvature[m:].copy()
-        # Λ.ravel() = ũ.ravel() @ jac_flat: the per-cable products as one block-diagonal matrix.
+            outer = eye[k][None, :, None] * self.attach[:, None, :]
+            turn[k, :, :3, :3] = 2.0 * (outer + np.swapaxes(outer, 1, 2)) \
+                - 4.0 * self.attach[:, k, None, None] * eye
+            skew = np.cross(eye[k], -eye)
+            turn[k, :, :3, 3:] = -2.0 * skew
+            turn[k, :, 3:, :3] = 2.0 * skew
+        # Single solve: Λ.ravel() = ũ.ravel() @ jac_flat, H = Λᵀ diag(1 − w) Λ + w @ curvature_w
+        # + (r ũ).ravel() @ curvature_u.
         self.jac_flat = np.zeros((3 * m, 6 * m))
         for i in range(m):
-            self.jac_flat[3 * i:3 * i + 3, 6 * i:6 * i + 6] = self.jac2[i]
+            self.jac_flat[3 * i:3 * i + 3, 6 * i:6 * i + 6] = 2.0 * jac[i]
+        self.curvature_w = gram.reshape(m, 36)
+        self.curvature_u = np.swapaxes(turn, 0, 1).reshape(3 * m, 36).copy()
         self.augmented = np.hstack([self.attach, np.ones((m, 1))])
-        self.limits = (None if robot.workspace_min is None
-                       else (robot.workspace_min.tolist(), robot.workspace_max.tolist()))
-        self.bounds = (None if robot.workspace_min is None
-                       else (robot.workspace_min, robot.workspace_max))
+        # Batch: H = coef @ hess_rows with coef = [w | (1 − w) ũ_a ũ_b for a <= b | r ũ_k],
+        # blocks of m columns; Λ_iᵀΛ_i = 4 Σ_ab ũ_a ũ_b J_i[a]ᵀ J_i[b]; δ = (r ũ) @ grad_rows.
+        pairs = []
+        for a, b in _PAIRS:
+            block = np.einsum('ni,nj->nij', jac[:, a], jac[:, b])
+            if a != b:
+                block = block + np.swapaxes(block, 1, 2)
+            pairs.append(4.0 * block.reshape(m, 36))
+        self.hess_rows = np.concatenate([self.curvature_w] + pairs + [
+            turn[k].reshape(m, 36) for k in range(3)])
+        self.grad_rows = np.concatenate([2.0 * jac[:, k] for k in range(3)])
+        self.ax, self.ay, self.az = (self.anchors[:, k].copy() for k in range(3))
+        self.bx, self.by, self.bz = (self.attach[:, k].copy() for k in range(3))
 
     def box_center(self, lengths: np.ndarray) -> np.ndarray:
         """
@@ -331,6 +506,59 @@ class _Cables:
             center = np.clip(center, *self.bounds)
         return center
 
+    def evaluate_rows(self, rot: np.ndarray, t: np.ndarray, target: np.ndarray):
+        """Return chords (3 arrays (k, m)), lengths, residuals and losses of rows of poses."""
+        r = [rot[:, j:j + 1] for j in range(9)]
+        cx = r[0] * self.bx + r[1] * self.by + r[2] * self.bz + (t[:, 0:1] - self.ax)
+        cy = r[3] * self.bx + r[4] * self.by + r[5] * self.bz + (t[:, 1:2] - self.ay)
+        cz = r[6] * self.bx + r[7] * self.by + r[8] * self.bz + (t[:, 2:3] - self.az)
+        geometric = np.sqrt(cx * cx + cy * cy + cz * cz)
+        residual = geometric - target
+        loss = 0.5 * np.einsum('ki,ki->k', residual, residual)
+        return (cx, cy, cz), geometric, residual, loss
+
+    def directions_rows(self, rot: np.ndarray, chord, geometric: np.ndarray):
+        """Return ũ = Rᵀ d / |d| (platform frame) as 3 arrays (k, m)."""
+        cx, cy, cz = chord
+        r = [rot[:, j:j + 1] for j in range(9)]
+        inv = 1.0 / geometric
+        return ((cx * r[0] + cy * r[3] + cz * r[6]) * inv,
+                (cx * r[1] + cy * r[4] + cz * r[7]) * inv,
+                (cx * r[2] + cy * r[5] + cz * r[8]) * inv)
+
+    def derivatives_rows(self, direction, geometric, residual, far):
+        """Return δ (k, 6) and H (k, 36) (eq. 80-81; Gauss-Newton ΛᵀΛ in ``far`` rows)."""
+        m = self.m
+        u = direction
+        coef = np.empty((residual.shape[0], 10 * m))
+        for k in range(3):
+            np.multiply(residual, u[k], out=coef[:, (7 + k) * m:(8 + k) * m])
+        grad = coef[:, 7 * m:] @ self.grad_rows
+        weight = residual / geometric
+        if far.any():
+            weight[far] = 0.0
+            coef[far, 7 * m:] = 0.0
+        coef[:, :m] = weight
+        keep = 1.0 - weight
+        for p, (a, b) in enumerate(_PAIRS):
+            block = coef[:, (1 + p) * m:(2 + p) * m]
+            np.multiply(u[a], u[b], out=block)
+            block *= keep
+        return grad, coef @ self.hess_rows
+
+    def gram_rows(self, direction) -> np.ndarray:
+        """Return ΛᵀΛ (k, 6, 6) from the directions ũ."""
+        m = self.m
+        u = direction
+        coef = np.empty((u[0].shape[0], 6 * m))
+        for p, (a, b) in enumerate(_PAIRS):
+            np.multiply(u[a], u[b], out=coef[:, p * m:(p + 1) * m])
+        return (coef @ self.hess_rows[m:7 * m]).reshape(-1, 6, 6)
+
+
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_DIAGONAL = np.arange(6) * 7
+
 
 class ForwardKinematics:
     """
@@ -341,53 +569,63 @@ class ForwardKinematics:
     robot : CableRobot
         The robot.
     tolerance : float
-        Stop when the size ‖η_{k+1} − η_k‖ (eq. 11, characteristic length of the robot) of a
-        step is below this.
+        Stop when the size ‖η_{k+1} − η_k‖ (eq. 11, with the robot's characteristic length) of
+        a step is below this.
     max_iterations : int
         Cap on the steps of one local solve.
     max_step : float
         Largest size ‖θ‖ (eq. 11) of one step; longer steps are shortened.
+    far_residual : float
+        RMS residual (m) above which H is replaced by its Gauss-Newton part ΛᵀΛ.
     residual_limit : float
         RMS residual (m) above which a converged warm start counts as a wrong minimum and
         triggers a cold start (raised to 5σ when a length standard deviation σ is given).
     fallback : bool
-        Cold-start when a warm start fails (or converges to a residual above the limit).
+        Cold-start when a warm start fails or converges to a residual above the limit.
     rotations : array_like (k, 3)
         Rotation vectors (rad) of the orientations a cold start tries, in order.
 
     """
 
     def __init__(self, robot: CableRobot, tolerance: float = 1e-10, max_iterations: int = 30,
-                 max_step: float = 0.5, residual_limit: float = 1e-3, fallback: bool = True,
+                 max_step: float = 0.3, far_residual: float = 0.02,
+                 residual_limit: float = 1e-3, fallback: bool = True,
                  rotations: np.ndarray = COLD_START_ROTATIONS) -> None:
         """Check the settings and precompute the robot's constant arrays."""
         for name, value in (('tolerance', tolerance), ('max_step', max_step),
+                            ('far_residual', far_residual),
                             ('residual_limit', residual_limit)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-        if int(max_iterations) != max_iterations or max_iterations < 1:
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) \
+                or max_iterations < 1:
             raise ValueError(f'max_iterations must be an integer >= 1, got {max_iterations!r}')
         self.robot = robot
         self.tolerance = float(tolerance)
-        self.max_iterations = int(max_iterations)
+        self.max_iterations = max_iterations
         self.max_step = float(max_step)
+        self.far_residual = float(far_residual)
         self.residual_limit = float(residual_limit)
         self.fallback = bool(fallback)
         rotations = np.asarray(rotations, dtype=float).reshape(-1, 3)
+        if rotations.shape[0] == 0 or not np.all(np.isfinite(rotations)):
+            raise ValueError('rotations must hold at least one finite rotation vector')
         self.start_quaternions = _quaternions_from_rotation_vectors(rotations)
         self._inv_l2 = 1.0 / robot.characteristic_length ** 2
-        self._metric = np.diag([1.0, 1.0, 1.0] + [self._inv_l2] * 3)
-        self._metric_diag = np.diag(self._metric).copy()
+        self._metric_diag = np.array([1.0, 1.0, 1.0] + [self._inv_l2] * 3)
+        self._metric = np.diag(self._metric_diag)
         self._cables: dict[bytes, _Cables] = {}
         self._full = self._cables_for(np.ones(robot.n, dtype=bool))
 
     def _cables_for(self, mask: np.ndarray) -> _Cables:
-        key = np.packbits(mask).tobytes() + bytes([mask.size % 8])
+        key = mask.tobytes()
         cables = self._cables.get(key)
         if cables is None:
-            if mask.sum() < 6:
-                raise ValueError(f'need at least 6 valid cables, got {int(mask.sum())} '
-                                 f'({[n for n, k in zip(self.robot.cable_names, mask) if k]})')
+            used = int(mask.sum())
+            if used < 6:
+                names = [n for n, k in zip(self.robot.cable_names, mask) if k]
+                raise ValueError(f'need at least 6 valid cables, got {used} {names}')
             cables = self._cables[key] = _Cables(self.robot, mask.copy())
         return cables
 
@@ -396,18 +634,18 @@ class ForwardKinematics:
     def _check(self, lengths, mask, initial, batch: bool):
         n = self.robot.n
         lengths = np.asarray(lengths, dtype=float)
-        shape = (lengths.shape[0], n) if batch and lengths.ndim == 2 else (n,)
-        if lengths.shape != shape or (batch and lengths.ndim != 2):
-            want = f'(N, {n})' if batch else f'({n},)'
-            raise ValueError(f'lengths must have shape {want}, got {lengths.shape}')
-        finite = np.isfinite(lengths)
-        if mask is None:
-            mask = finite
-        else:
-            mask = np.asarray(mask, dtype=bool)
-            if mask.shape != lengths.shape:
-                raise ValueError(f'mask must have shape {lengths.shape}, got {mask.shape}')
-            mask = mask & finite
+        if batch:
+            if lengths.ndim != 2 or lengths.shape[1] != n:
+                raise ValueError(f'lengths must have shape (N, {n}), got {lengths.shape}')
+        elif lengths.shape != (n,):
+            raise ValueError(f'lengths must have shape ({n},), got {lengths.shape}')
+        mask_valid = np.isfinite(lengths)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != lengths.shape or mask.dtype != bool:
+                raise ValueError(f'mask must be booleans of shape {lengths.shape}, '
+                                 f'got {mask.dtype} {mask.shape}')
+            mask_valid &= mask
         if initial is not None:
             initial = np.asarray(initial, dtype=float)
             want = lengths.shape[:-1] + (8,)
@@ -415,16 +653,17 @@ class ForwardKinematics:
                 raise ValueError(f'initial must have shape {want}, got {initial.shape}')
             if not np.all(np.isfinite(initial)):
                 raise ValueError('initial pose is not finite')
-        return lengths, mask, initial
+            if np.any(np.sum(initial[..., :4] ** 2, axis=-1) < 1e-12):
+                raise ValueError('initial pose has a zero rotation quaternion')
+        return lengths, mask_valid, initial
 
-    @staticmethod
-    def _sigma(stddev) -> float | None:
+    def _limit(self, stddev) -> tuple[float | None, float]:
         if stddev is None:
-            return None
+            return None, self.residual_limit
         stddev = float(stddev)
         if not (math.isfinite(stddev) and stddev > 0):
             raise ValueError(f'stddev must be a finite number > 0, got {stddev}')
-        return stddev
+        return stddev, max(self.residual_limit, 5.0 * stddev)
 
     # -- single solve ----------------------------------------------------------------------------
 
@@ -441,39 +680,47 @@ class ForwardKinematics:
         initial : array_like (8,) or None
             Warm start (usually the previous solution); None for a cold start.
         mask : array_like (n,) of bool or None
-            Cables to use (at least 6); the result is flagged degraded when some are left out.
+            Cables to use (at least 6 valid ones); the result is flagged degraded when some
+            are left out.
         stddev : float or None
             Cable-length standard deviation σ (m) for the covariance σ²(ΛᵀΛ)⁻¹.
 
+        Raises
+        ------
+        ValueError
+            On wrong shapes, a non-finite initial pose, or fewer than 6 usable cables.
+
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=False)
-        sigma = self._sigma(stddev)
+        stddev, limit = self._limit(stddev)
         cables = self._full if mask.all() else self._cables_for(mask)
         target = lengths[cables.mask] - cables.offsets
-        limit = self.residual_limit if sigma is None else max(self.residual_limit, 5.0 * sigma)
         cold = initial is None
         with np.errstate(invalid='ignore'):
             if not cold:
-                q, t = _quaternion_translation_list(initial)
-                best = self._local(cables, target, q, t)
-                if self.fallback and not self._good(best, cables, limit):
-                    cold = True
+                best = self._local(cables, target, *_quaternion_translation_list(initial))
+                cold = self.fallback and not self._good(best, cables, limit)
             if cold:
                 candidate = self._cold(cables, target, lengths[cables.mask], limit)
-                if initial is None or _better(candidate, best, cables):
+                if initial is None or _better(candidate, best):
                     best = candidate
-        return self._result(best, cables, sigma, cold)
+        q, t, lam, converged, loss, iterations = best
+        return FkResult(
+            pose=np.array(q + _dual_part(q, t)), iterations=iterations, converged=converged,
+            residual_rms=math.sqrt(2.0 * loss / cables.m), cables_used=cables.mask.copy(),
+            degraded=cables.m < self.robot.n, cold_start=cold, gram=lam.T @ lam,
+            stddev=stddev)
 
-    def _good(self, outcome, cables, limit) -> bool:
-        converged, loss = outcome[3], outcome[4]
-        return converged and math.sqrt(2.0 * loss / cables.m) <= limit
+    @staticmethod
+    def _good(outcome, cables: _Cables, limit: float) -> bool:
+        return outcome[3] and 2.0 * outcome[4] <= cables.m * limit * limit
 
     def _cold(self, cables: _Cables, target: np.ndarray, lengths: np.ndarray, limit: float):
         center = cables.box_center(lengths).tolist()
         best = None
         for q in self.start_quaternions.tolist():
             outcome = self._local(cables, target, q, center)
-            if best is None or _better(outcome, best, cables):
+            if best is None or _better(outcome, best):
                 best = outcome
             if self._good(best, cables, limit):
                 break
@@ -481,7 +728,7 @@ class ForwardKinematics:
 
     def _local(self, cables: _Cables, target: np.ndarray, q: list, t: list):
         """
-        Run the safeguarded Newton iteration; return (q, t, Λ, converged, loss, iterations).
+        Run the safeguarded Newton iteration; return (Q, t, Λ, converged, loss, iterations).
 
         The hot path of tracking: Python floats for the pose, one numpy call per array step.
         """
@@ -491,6 +738,7 @@ class ForwardKinematics:
         inv_l2, tol, max_step2 = self._inv_l2, self.tolerance, self.max_step ** 2
         augmented, anchors, jac_flat = cables.augmented, cables.anchors, cables.jac_flat
         curv_w, curv_u, m = cables.curvature_w, cables.curvature_u, cables.m
+        far_loss = 0.5 * m * self.far_residual ** 2
         rot = _rotation_list(q)
         chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
         mu = mu_start = 0.0
@@ -499,13 +747,16 @@ class ForwardKinematics:
         while iterations < self.max_iterations:
             iterations += 1
             if fresh:
-                direction = (chord @ _array3(rot)) / geometric[:, None]
+                direction = (chord @ np.array(rot)) / geometric[:, None]
                 lam = (direction.ravel() @ jac_flat).reshape(m, 6)
                 grad = residual @ lam
-                weight = residual / geometric
-                hess = (lam.T * (1.0 - weight)) @ lam + (
-                    weight @ curv_w + (residual[:, None] * direction).ravel() @ curv_u
-                ).reshape(6, 6)
+                if loss > far_loss:
+                    hess = lam.T @ lam
+                else:
+                    weight = residual / geometric
+                    hess = (lam.T * (1.0 - weight)) @ lam + (
+                        weight @ curv_w + (residual[:, None] * direction).ravel() @ curv_u
+                    ).reshape(6, 6)
                 fresh = False
             damped = hess if mu == 0.0 else hess + mu * self._metric
             while not _positive_definite(damped):
@@ -543,25 +794,13 @@ class ForwardKinematics:
         return _MU_START * max(float(np.max(np.abs(np.diag(hess)) / self._metric_diag)),
                                1e-300)
 
-    def _result(self, outcome, cables: _Cables, sigma, cold: bool) -> FkResult:
-        q, t, lam, converged, loss, iterations = outcome
-        gram = lam.T @ lam
-        eig = np.linalg.eigvalsh(gram)
-        condition = math.sqrt(eig[-1] / eig[0]) if eig[0] > 0 else math.inf
-        covariance = None if sigma is None else sigma * sigma * np.linalg.inv(gram)
-        return FkResult(
-            pose=np.array(q + _dual_part(q, t)), iterations=iterations, converged=converged,
-            residual_rms=math.sqrt(2.0 * loss / cables.m), cables_used=cables.mask.copy(),
-            degraded=cables.m < self.robot.n, cold_start=cold, condition=condition,
-            covariance=covariance)
-
     # -- batch solve -----------------------------------------------------------------------------
 
     def solve_batch(self, lengths: np.ndarray, initial: np.ndarray | None = None,
                     mask: np.ndarray | None = None,
                     stddev: float | None = None) -> FkBatchResult:
         """
-        Solve N measurements at once, vectorized over N; rows equal :meth:`solve`'s.
+        Solve N measurements at once, vectorized over N; row k equals ``solve`` of row k.
 
         Parameters
         ----------
@@ -570,93 +809,92 @@ class ForwardKinematics:
         initial : array_like (N, 8) or None
             Start of each row; None cold-starts every row.
         mask : array_like (N, n) of bool or None
-            Cables to use per row (at least 6 per row).
+            Cables to use per row (at least 6 valid ones per row).
         stddev : float or None
             Cable-length standard deviation σ (m) for the covariances.
 
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=True)
-        sigma = self._sigma(stddev)
+        stddev, limit = self._limit(stddev)
         count, n = lengths.shape
-        limit = self.residual_limit if sigma is None else max(self.residual_limit, 5.0 * sigma)
-        out_q = np.zeros((count, 4))
-        out_t = np.zeros((count, 3))
-        out_it = np.zeros(count, dtype=int)
-        out_conv = np.zeros(count, dtype=bool)
-        out_loss = np.zeros(count)
-        out_cold = np.zeros(count, dtype=bool)
-        out_lam = np.zeros((count, n, 6))
-        out_rms = np.zeros(count)
-        patterns, groups = np.unique(mask, axis=0, return_inverse=True)
-        for g, pattern in enumerate(patterns):
-            rows = np.flatnonzero(groups.ravel() == g)
-            cables = self._cables_for(pattern)
-            target = lengths[np.ix_(rows, np.flatnonzero(pattern))] - cables.offsets
-            if initial is None:
-                state = self._cold_batch(cables, target, lengths[np.ix_(rows, np.flatnonzero(
-                    pattern))], limit)
-                cold = np.ones(rows.size, dtype=bool)
-            else:
-                q, t = _quaternion_translation(initial[rows])
-                state = _BatchState(*self._local_batch(cables, target, q, t))
-                cold = np.zeros(rows.size, dtype=bool)
-                if self.fallback:
-                    bad = ~state.good(cables, limit)
-                    if bad.any():
-                        retry = self._cold_batch(cables, target[bad], lengths[np.ix_(
-                            rows[bad], np.flatnonzero(pattern))], limit)
-                        state.merge(np.flatnonzero(bad), retry, cables)
-                        cold[bad] = True
-            out_q[rows], out_t[rows] = state.q, state.t
-            out_it[rows], out_conv[rows], out_loss[rows] = state.its, state.conv, state.loss
-            out_cold[rows] = cold
-            out_lam[np.ix_(rows, np.flatnonzero(pattern))] = state.lam
-            out_rms[rows] = np.sqrt(2.0 * state.loss / cables.m)
-        gram = np.einsum('kni,knj->kij', out_lam, out_lam)
-        eig = np.linalg.eigvalsh(gram)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            condition = np.where(eig[:, 0] > 0, np.sqrt(eig[:, -1] / eig[:, 0]), np.inf)
-        covariance = None if sigma is None else sigma * sigma * np.linalg.inv(gram)
-        used = mask.sum(axis=1)
+        q_out, t_out = np.zeros((count, 4)), np.zeros((count, 3))
+        its, conv = np.zeros(count, dtype=int), np.zeros(count, dtype=bool)
+        rms, cold = np.zeros(count), np.zeros(count, dtype=bool)
+        gram = np.zeros((count, 6, 6))
+        if mask.all():
+            patterns, groups = mask[:1], None
+        else:
+            patterns, groups = np.unique(mask, axis=0, return_inverse=True)
+            groups = groups.ravel()
+        with np.errstate(invalid='ignore'), _one_blas_thread():
+            for g, pattern in enumerate(patterns):
+                rows = np.arange(count) if groups is None else np.flatnonzero(groups == g)
+                cables = self._cables_for(pattern)
+                used = lengths[rows][:, pattern]
+                target = used - cables.offsets
+                if initial is None:
+                    state = self._cold_rows(cables, target, used, limit)
+                    cold[rows] = True
+                else:
+                    state = self._local_rows(cables, target,
+                                             *_quaternion_translation_rows(initial[rows]))
+                    if self.fallback:
+                        bad = np.flatnonzero(~state.good(cables, limit))
+                        if bad.size:
+                            state.merge(bad, self._cold_rows(cables, target[bad], used[bad],
+                                                             limit))
+                            cold[rows[bad]] = True
+                q_out[rows], t_out[rows] = state.q, state.t
+                its[rows], conv[rows] = state.iterations, state.converged
+                rms[rows] = np.sqrt(2.0 * state.loss / cables.m)
+                gram[rows] = state.gram
         return FkBatchResult(
-            pose=_pose_array(out_q, out_t), iterations=out_it, converged=out_conv,
-            residual_rms=out_rms, cables_used=mask, degraded=used < n, cold_start=out_cold,
-            condition=condition, covariance=covariance)
+            pose=_pose_rows(q_out, t_out), iterations=its, converged=conv, residual_rms=rms,
+            cables_used=mask, degraded=mask.sum(axis=1) < n, cold_start=cold, gram=gram,
+            stddev=stddev)
 
-    def _cold_batch(self, cables: _Cables, target: np.ndarray, lengths: np.ndarray,
-                    limit: float) -> '_BatchState':
+    def _cold_rows(self, cables: _Cables, target: np.ndarray, lengths: np.ndarray,
+                   limit: float) -> '_Outcomes':
         center = cables.box_center(lengths)
-        rows = target.shape[0]
         state = None
-        todo = np.arange(rows)
+        todo = np.arange(target.shape[0])
         for q0 in self.start_quaternions:
-            q = np.broadcast_to(q0, (todo.size, 4)).copy()
-            trial = _BatchState(*self._local_batch(cables, target[todo], q, center[todo]))
+            q = np.broadcast_to(q0, (todo.size, 4))
+            trial = self._local_rows(cables, target[todo], q, center[todo])
             if state is None:
                 state = trial
             else:
-                state.merge(todo, trial, cables)
+                state.merge(todo, trial)
             todo = np.flatnonzero(~state.good(cables, limit))
             if todo.size == 0:
                 break
         return state
 
-    def _local_batch(self, cables: _Cables, target: np.ndarray, q: np.ndarray, t: np.ndarray):
-        """Vectorized :meth:`_local`: the same decisions row by row, arrays over rows."""
+    def _local_rows(self, cables: _Cables, target: np.ndarray, q: np.ndarray,
+                    t: np.ndarray) -> '_Outcomes':
+        """Run :meth:`_local` on every row, in chunks of rows that stay in cache."""
+        parts = [self._local_chunk(cables, target[k:k + _CHUNK], q[k:k + _CHUNK],
+                                   t[k:k + _CHUNK])
+                 for k in range(0, target.shape[0], _CHUNK)]
+        return _Outcomes(*(np.concatenate(field) for field in zip(*parts)))
+
+    def _local_chunk(self, cables: _Cables, target: np.ndarray, q: np.ndarray,
+                     t: np.ndarray) -> tuple:
+        """Vectorized :meth:`_local`: the same decisions row by row, numpy over the rows."""
         count = target.shape[0]
         q = np.array(q, dtype=float)
         t = np.array(t, dtype=float)
         if cables.bounds is not None:
             t = np.clip(t, *cables.bounds)
         inv_l2, tol, max_step2 = self._inv_l2, self.tolerance, self.max_step ** 2
-        m = cables.m
-        rot = _rotation_batch(q)
-        chord, geometric, residual, loss = _evaluate_batch(cables, rot, t, target)
-        lam = np.zeros((count, m, 6))
-        grad = np.zeros((count, 6))
-        hess = np.zeros((count, 6, 6))
-        mu = np.zeros(count)
-        mu_start = np.zeros(count)
+        far_loss = 0.5 * cables.m * self.far_residual ** 2
+        metric = self._metric_diag
+        rot = _rotation_rows(q)
+        chord, geometric, residual, loss = cables.evaluate_rows(rot, t, target)
+        chord = np.stack(chord)
+        direction = np.zeros_like(chord)
+        grad, hess = np.zeros((count, 6)), np.zeros((count, 36))
+        mu, mu_start = np.zeros(count), np.zeros(count)
         fresh = np.ones(count, dtype=bool)
         converged = np.zeros(count, dtype=bool)
         iterations = np.zeros(count, dtype=int)
@@ -667,184 +905,82 @@ class ForwardKinematics:
             iterations[active] += 1
             new = active[fresh[active]]
             if new.size:
-                lam[new], grad[new], hess[new] = _derivatives_batch(
-                    cables, rot[new], chord[new], geometric[new], residual[new])
+                u = cables.directions_rows(rot[new], chord[:, new], geometric[new])
+                direction[:, new] = u
+                grad[new], hess[new] = cables.derivatives_rows(u, geometric[new],
+                                                               residual[new],
+                                                               loss[new] > far_loss)
                 fresh[new] = False
-            h = hess[active]
-            damped = h + mu[active, None, None] * self._metric
+            damped = hess[active]
+            damped[:, _DIAGONAL] += mu[active, None] * metric
             theta, ok = _cholesky_solve(damped, grad[active])
             while not ok.all():
                 bad = np.flatnonzero(~ok)
                 rows = active[bad]
-                unset = mu_start[rows] == 0.0
-                if unset.any():
-                    mu_start[rows[unset]] = _mu_start_batch(hess[rows[unset]],
-                                                            self._metric_diag)
+                unset = rows[mu_start[rows] == 0.0]
+                if unset.size:
+                    mu_start[unset] = _MU_START * np.maximum(
+                        np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
                 mu[rows] = np.maximum(mu[rows] * _MU_UP, mu_start[rows])
-                damped[bad] = hess[rows] + mu[rows, None, None] * self._metric
-                theta[bad], ok[bad] = _cholesky_solve(damped[bad], grad[rows])
+                retry = hess[rows]
+                retry[:, _DIAGONAL] += mu[rows, None] * metric
+                theta[bad], ok[bad] = _cholesky_solve(retry, grad[rows])
             squares = theta * theta
             size2 = squares[:, :3].sum(axis=1) + inv_l2 * squares[:, 3:].sum(axis=1)
-            scale = np.where(size2 <= max_step2, -1.0,
-                             -np.sqrt(max_step2 / np.maximum(size2, max_step2)))
-            theta *= scale[:, None]
-            qc, tc = _retract_batch(q[active], t[active], rot[active], theta)
+            theta *= np.where(size2 <= max_step2, -1.0,
+                              -np.sqrt(max_step2 / np.maximum(size2, max_step2)))[:, None]
+            q_a, t_a = q[active], t[active]
+            qc, tc = _retract_rows(q_a, t_a, rot[active], theta)
             if cables.bounds is not None:
                 tc = np.clip(tc, *cables.bounds)
-            small = _step_size_batch(q[active], t[active], qc, tc, inv_l2) < tol
+            small = _step_size_rows(q_a, t_a, qc, tc, inv_l2) < tol
             done = active[small]
             q[done], t[done] = qc[small], tc[small]
             converged[done] = True
-            keep = ~small
-            rest = active[keep]
-            qc, tc = qc[keep], tc[keep]
-            rot_c = _rotation_batch(qc)
-            chord_c, geometric_c, residual_c, loss_c = _evaluate_batch(cables, rot_c, tc,
-                                                                       target[rest])
+            rest, qc, tc = active[~small], qc[~small], tc[~small]
+            rot_c = _rotation_rows(qc)
+            chord_c, geometric_c, residual_c, loss_c = cables.evaluate_rows(rot_c, tc,
+                                                                            target[rest])
             accept = loss_c < loss[rest]
             up = rest[accept]
             q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
-            chord[up], geometric[up] = chord_c[accept], geometric_c[accept]
-            residual[up], loss[up] = residual_c[accept], loss_c[accept]
+            chord[:, up] = np.stack(chord_c)[:, accept]
+            geometric[up], residual[up] = geometric_c[accept], residual_c[accept]
+            loss[up] = loss_c[accept]
             fresh[up] = True
             mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
             down = rest[~accept]
             unset = down[mu_start[down] == 0.0]
             if unset.size:
-                mu_start[unset] = _mu_start_batch(hess[unset], self._metric_diag)
+                mu_start[unset] = _MU_START * np.maximum(
+                    np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
             mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
             active = rest
-        return q, t, lam, converged, loss, iterations
+        return q, t, cables.gram_rows(direction), converged, loss, iterations
 
 
-def _better(a, b, cables: _Cables) -> bool:
+def _better(a: tuple, b: tuple) -> bool:
     """Return whether local outcome a beats b: converged first, then the smaller loss."""
     if a[3] != b[3]:
         return a[3]
     return a[4] < b[4]
 
 
-class _BatchState:
-    """Outcomes of a batch of local solves (q, t, Λ, converged, loss, iterations)."""
+class _Outcomes:
+    """Outcomes of local solves over rows: Q, t, ΛᵀΛ, converged, loss, iterations."""
 
-    def __init__(self, q, t, lam, conv, loss, its) -> None:
-        self.q, self.t, self.lam, self.conv, self.loss, self.its = q, t, lam, conv, loss, its
+    FIELDS = ('q', 't', 'gram', 'converged', 'loss', 'iterations')
+
+    def __init__(self, q, t, gram, converged, loss, iterations) -> None:
+        self.q, self.t, self.gram = q, t, gram
+        self.converged, self.loss, self.iterations = converged, loss, iterations
 
     def good(self, cables: _Cables, limit: float) -> np.ndarray:
-        return self.conv & (np.sqrt(2.0 * self.loss / cables.m) <= limit)
+        return self.converged & (2.0 * self.loss <= cables.m * limit * limit)
 
-    def merge(self, rows: np.ndarray, other: '_BatchState', cables: _Cables) -> None:
-        """Take the rows of ``other`` (for ``rows`` of self) where they beat self's."""
-        conv, loss = self.conv[rows], self.loss[rows]
-        better = np.where(other.conv != conv, other.conv, other.loss < loss)
-        take = rows[better]
-        for name in ('q', 't', 'lam', 'conv', 'loss', 'its'):
-            getattr(self, name)[take] = getattr(other, name)[better]
-
-
-def _rotation_batch(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q.T
-    rot = np.empty((q.shape[0], 3, 3))
-    rot[:, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    rot[:, 0, 1] = 2.0 * (x * y - w * z)
-    rot[:, 0, 2] = 2.0 * (x * z + w * y)
-    rot[:, 1, 0] = 2.0 * (x * y + w * z)
-    rot[:, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    rot[:, 1, 2] = 2.0 * (y * z - w * x)
-    rot[:, 2, 0] = 2.0 * (x * z - w * y)
-    rot[:, 2, 1] = 2.0 * (y * z + w * x)
-    rot[:, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    return rot
-
-
-def _evaluate_batch(cables: _Cables, rot, t, target):
-    chord = cables.attach @ np.swapaxes(rot, 1, 2) + (t[:, None, :] - cables.anchors)
-    geometric = np.sqrt(np.einsum('kij,kij->ki', chord, chord))
-    residual = geometric - target
-    loss = 0.5 * np.einsum('ki,ki->k', residual, residual)
-    return chord, geometric, residual, loss
-
-
-def _derivatives_batch(cables: _Cables, rot, chord, geometric, residual):
-    direction = (chord / geometric[..., None]) @ rot
-    lam = np.einsum('kni,nij->knj', direction, cables.jac2, optimize=True)
-    grad = np.einsum('kn,kni->ki', residual, lam)
-    weight = residual / geometric
-    coef = np.concatenate((weight, (residual[..., None] * direction).reshape(len(rot), -1)),
-                          axis=1)
-    hess = np.einsum('kni,knj->kij', lam * (1.0 - weight)[..., None], lam, optimize=True) \
-        + (coef @ cables.curvature).reshape(-1, 6, 6)
-    return lam, grad, hess
-
-
-def _mu_start_batch(hess, metric_diag):
-    diag = np.abs(np.diagonal(hess, axis1=1, axis2=2)) / metric_diag
-    return _MU_START * np.maximum(np.max(diag, axis=1), 1e-300)
-
-
-def _cholesky_solve(h: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """
-    Solve h x = g for stacks of 6×6 matrices (k, 6, 6); also return which are positive definite.
-
-    A hand-written Cholesky over the stack axis: numpy's batched LAPACK calls cost about a
-    microsecond per matrix, this costs a few nanoseconds.
-    """
-    a = np.ascontiguousarray(np.moveaxis(h, 0, -1))
-    b = np.ascontiguousarray(g.T)
-    size = a.shape[0]
-    ok = np.ones(a.shape[-1], dtype=bool)
-    low = [[None] * size for _ in range(size)]
-    for j in range(size):
-        s = a[j, j].copy()
-        for k in range(j):
-            s -= low[j][k] * low[j][k]
-        ok &= s > 0.0
-        root = np.sqrt(np.where(s > 0.0, s, 1.0))
-        low[j][j] = root
-        inv = 1.0 / root
-        for i in range(j + 1, size):
-            v = a[i, j].copy()
-            for k in range(j):
-                v -= low[i][k] * low[j][k]
-            low[i][j] = v * inv
-    y = [None] * size
-    for i in range(size):
-        v = b[i].copy()
-        for k in range(i):
-            v -= low[i][k] * y[k]
-        y[i] = v / low[i][i]
-    x = [None] * size
-    for i in range(size - 1, -1, -1):
-        v = y[i]
-        for k in range(i + 1, size):
-            v = v - low[k][i] * x[k]
-        x[i] = v / low[i][i]
-    return np.stack(x, axis=1), ok
-
-
-def _retract_batch(q, t, rot, theta):
-    """Vectorized :func:`_retract`."""
-    a, b = theta[:, :3], theta[:, 3:]
-    s2 = 1.0 + np.sum(a * a, axis=1)
-    s = 1.0 / np.sqrt(s2)
-    d = (2.0 / s2)[:, None] * (b + _cross(a, b))
-    c = a * s[:, None]
-    w, x, y, z = q.T
-    c0, c1, c2 = c.T
-    qn = np.stack([w * s - x * c0 - y * c1 - z * c2,
-                   w * c0 + x * s + y * c2 - z * c1,
-                   w * c1 - x * c2 + y * s + z * c0,
-                   w * c2 + x * c1 - y * c0 + z * s], axis=1)
-    qn /= np.linalg.norm(qn, axis=1, keepdims=True)
-    tn = t + np.einsum('kij,kj->ki', rot, d)
-    return qn, tn
-
-
-def _step_size_batch(q0, t0, q1, t1, inv_l2):
-    b0 = _pose_array(q0, t0)[:, 4:]
-    b1 = _pose_array(q1, t1)[:, 4:]
-    return np.sqrt(np.sum((q1 - q0) ** 2, axis=1) + inv_l2 * np.sum((b1 - b0) ** 2, axis=1))
-
-
-__all__ = ['COLD_START_ROTATIONS', 'FkBatchResult', 'FkResult', 'ForwardKinematics',
-           'RobotConfigError']
+    def merge(self, rows: np.ndarray, other: '_Outcomes') -> None:
+        """Take the rows of ``other`` (standing for ``rows`` of self) that beat self's."""
+        mine, loss = self.converged[rows], self.loss[rows]
+        better = np.where(other.converged != mine, other.converged, other.loss < loss)
+        for name in self.FIELDS:
+            getattr(self, name)[rows[better]] = getattr(other, name)[better]
