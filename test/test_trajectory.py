@@ -161,10 +161,12 @@ def test_separate_twist_is_the_body_velocity():
     np.testing.assert_allclose(dualquat.rotate(sample.pose[:, :4], v), velocity, atol=1e-7)
 
 
+@settings(max_examples=5)
+@given(seed=st.integers(0, 2 ** 32 - 1))
 @pytest.mark.parametrize('mode', SPLINE_MODES)
 @pytest.mark.parametrize('ramp', [True, False])
-def test_pose_velocity_and_acceleration_are_continuous_across_knots(mode, ramp):
-    waypoints = random_waypoints(7)
+def test_pose_velocity_and_acceleration_are_continuous_across_knots(mode, ramp, seed):
+    waypoints = random_waypoints(seed)
     trajectory = tr.Trajectory(waypoints, mode, ramp=ramp)
     knots = np.union1d(waypoints.times[1:-1], tr.ramp_knots(waypoints.times)[[0, -1]])
     jumps = []
