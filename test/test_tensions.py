@@ -304,3 +304,29 @@ def test_bench_dynamics_runs_and_agrees_with_its_baseline():
     if 'skipped' not in baseline:
         # the weighted bounded least squares of scipy lands on the same tensions
         assert baseline['max_tension_difference_N'] < 1e-3
+
+
+def test_dynamic_follower_drives_the_simulated_robot_to_its_set_point(config_dir):
+    from cdpr_dq.simulation import SimulatedRobot
+    for name in ('cogiro', 'lab_frame'):
+        robot = CableRobot.from_yaml(config_dir / f'{name}.yaml')
+        model = dyn.PlatformModel.from_robot(robot)
+        start = dq.from_translation(0.5 * (robot.workspace_min + robot.workspace_max))
+        goal = dq.multiply(start, dq.from_quaternion_translation(
+            dq.quaternion_from_rpy(0.02, 0.0, 0.05), np.array([0.05, -0.03, 0.04])))
+        follower = ten.DynamicFollower(model)
+        simulated = SimulatedRobot(robot, start, follower)
+        simulated.set_setpoint(goal)
+        for _ in range(60):
+            simulated.step(0.02)
+        assert np.abs(robot.lengths(simulated.pose) - robot.lengths(goal)).max() < 2e-3, name
+        assert np.abs(simulated.twist).max() < 2e-2, name
+        lengths, rates = simulated.measure()
+        np.testing.assert_allclose(rates, robot.jacobian(simulated.pose) @ simulated.twist)
+        low, high = ten.tension_bounds(robot)
+        assert np.all(follower.tensions >= low) and np.all(follower.tensions <= high)
+
+
+def test_dynamic_follower_rejects_bad_gains():
+    with pytest.raises(ValueError, match='bandwidth'):
+        ten.DynamicFollower(cogiro_model(), bandwidth=0.0)
