@@ -27,6 +27,7 @@ from typing import Any, Optional, Tuple
 import numpy as np
 
 from cdpr_dq.dynamics import PlatformModel, inverse_dynamics
+from cdpr_dq.trajectory import TrajectoryError
 
 CHUNK = 2048
 
@@ -305,8 +306,13 @@ def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndar
     return result.tensions, result.feasible
 
 
-class TensionError(ValueError):
-    """A motion that no admissible cable tensions can produce; the message says where."""
+class TensionError(TrajectoryError):
+    """
+    A motion that no admissible cable tensions can produce; the message says where.
+
+    A :class:`cdpr_dq.trajectory.TrajectoryError`, so whatever rejects bad trajectories
+    rejects these too.
+    """
 
 
 def check_feasible(model: Any, trajectory: Any, samples: int = 2001) -> None:

@@ -284,6 +284,8 @@ def test_check_feasible_accepts_slow_motions_and_names_the_time_of_fast_ones():
     # 1.5 m in 0.3 s needs accelerations beyond what 5000 N per cable can give
     with pytest.raises(ten.TensionError, match=r'within \[100, 5000\] N .* at t = \d'):
         ten.check_feasible(slow, planned(0.3), samples=201)
+    from cdpr_dq.trajectory import TrajectoryError
+    assert issubclass(ten.TensionError, TrajectoryError)
     sample = planned(10.0).sample(np.linspace(0.0, 10.0, 51))
     tensions, feasible = ten.feedforward_tensions(slow, *sample)
     assert feasible.all() and tensions.shape == (51, 8)
