@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq import dynamics as dyn
+from cdpr_dq import lie
 from cdpr_dq.robot import CableRobot
 
 COGIRO_FRAME = np.array([
@@ -180,18 +181,7 @@ def test_length_acceleration_bias_is_the_second_lie_derivative():
                                rtol=1e-10, atol=1e-10)
 
 
-# -- Theorem 4 with numerical Lie derivatives -------------------------------------------------
-
-
-def lie_directional(g, pose, theta, h=1e-5):
-    """Return L_θ g (eq. 51) by central differences along η exp(sθ)."""
-    return (g(dq.multiply(pose, dq.exp(h * theta)))
-            - g(dq.multiply(pose, dq.exp(-h * theta)))) / (2 * h)
-
-
-def lie_full(g, pose):
-    """Return the full Lie derivative L g (eq. 55) of a scalar g."""
-    return np.array([lie_directional(g, pose, basis) for basis in np.eye(6)])
+# -- Theorem 4 with numerical Lie derivatives (central differences along η exp(±sθ)) ------
 
 
 @pytest.mark.parametrize('with_actuators', [False, True])
@@ -216,8 +206,8 @@ def test_bias_wrench_matches_theorem_4(with_actuators):
             return dyn.potential_energy(model, eta)
 
         mass = dyn.effective_mass(model, pose)
-        mu1 = (lie_directional(mass_times_phi, pose, phi) - 0.5 * lie_full(energy, pose)
-               + lie_full(potential, pose))
+        mu1 = (lie.directional(mass_times_phi, pose, phi) - 0.5 * lie.full_numeric(energy, pose)
+               + lie.full_numeric(potential, pose))
         mu2 = 2.0 * dq.ltimes(mass @ phi, phi)
         # eq. (121) as the definition of μ2, independent of the ⋉ implementation
         mu2_by_121 = np.array([2.0 * phi @ mass @ dq.cross(psi, phi) for psi in np.eye(6)])
