@@ -649,11 +649,14 @@ class BagWriter:
         order = np.lexsort((rank, rows))
         sizes = np.concatenate([_sizes(b.data, len(b.rows)) for b in blocks]) + 31
         ends = np.cumsum(sizes[order])
+        sorted_rows = rows[order]
         start = 0
         while start < len(order):
             base = ends[start - 1] if start else 0
             stop = int(np.searchsorted(ends, base + self.chunk_bytes, side='right'))
             stop = max(stop, start + 1)
+            # End chunks between rows, so that a row's records share one chunk.
+            stop = int(np.searchsorted(sorted_rows, sorted_rows[stop - 1], side='right'))
             self._write_chunk(blocks, order[start:stop], sizes, rank)
             start = stop
 
@@ -662,18 +665,18 @@ class BagWriter:
         firsts = np.cumsum([0] + [len(b.rows) for b in blocks])
         offsets = np.zeros(len(order), dtype=np.int64)
         offsets[1:] = np.cumsum(sizes[order])[:-1]
-        buffer = np.zeros(int(offsets[-1] + sizes[order[-1]]), dtype=np.uint8)
-        index_records = []
-        times_all = []
+        ranks = rank[order]
+        index_records, times_all, parts = [], [], []
         for i, block in enumerate(blocks):
-            picked = order[rank[order] == i]
+            picked = order[ranks == i]
             if not len(picked):
                 continue
             local = picked - firsts[i]
-            dest = offsets[rank[order] == i]
+            dest = offsets[ranks == i]
             times = np.asarray(block.log_times, dtype=np.int64)[local]
             times_all.append(times)
-            _scatter(buffer, dest, _message_records(block, local, times))
+            parts.append((np.asarray(block.rows)[local], dest,
+                          _message_records(block, local, times)))
             pairs = np.empty((len(local), 2), dtype='<u8')
             pairs[:, 0] = times
             pairs[:, 1] = dest
@@ -681,10 +684,18 @@ class BagWriter:
             index_records.append((block.channel, _record(
                 0x07, _u16(block.channel) + _u32(len(entries)) + entries)))
             self._counts[block.channel] += len(local)
+        size = int(offsets[-1] + sizes[order[-1]])
+        if _regular(parts):
+            # Every row has one record of every block: the chunk is the rows side by side.
+            buffer = np.hstack([records for _, _, records in parts]).ravel()
+        else:
+            buffer = np.zeros(size, dtype=np.uint8)
+            for _, dest, records in parts:
+                _scatter(buffer, dest, records)
         times = np.concatenate(times_all)
         first, last = int(times.min()), int(times.max())
         self._start, self._end = min(self._start, first), max(self._end, last)
-        data = buffer.tobytes()
+        data = memoryview(buffer)
         chunk_start = self._file.tell()
         body = (_u64(first) + _u64(last) + _u64(len(data)) + _u32(zlib.crc32(data))
                 + _string('') + _u64(len(data)))
@@ -811,6 +822,14 @@ def _message_records(block: Block, local: np.ndarray, times: np.ndarray):
         return np.hstack([head, payload])
     return [_record(0x05, _u16(block.channel) + _u32(0) + _u64(int(t)) + _u64(int(t))
                     + bytes(block.data[i])) for i, t in zip(local, times)]
+
+
+def _regular(parts: list) -> bool:
+    """Return whether every part is a matrix over the same strictly increasing rows."""
+    rows = parts[0][0]
+    return (all(isinstance(records, np.ndarray) for _, _, records in parts)
+            and bool(np.all(np.diff(rows) > 0))
+            and all(len(r) == len(rows) and np.array_equal(r, rows) for r, _, _ in parts))
 
 
 def _scatter(buffer: np.ndarray, dest: np.ndarray, records) -> None:
