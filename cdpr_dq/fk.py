@@ -61,6 +61,9 @@ COLD_START_ROTATIONS = np.array([
 _MU_UP = 8.0
 _MU_DOWN = 1.0 / 8.0
 _MU_START = 1e-4  # relative to the largest scaled diagonal entry of H
+# A step "lowers the loss" unless it raises it by more than rounding: next to a noisy minimum
+# the loss cannot resolve changes of steps near the tolerance.
+_NOT_WORSE = 1.0 + 1e-12
 _CHUNK = 2048  # rows per vectorized block: its arrays stay in cache
 
 
@@ -778,7 +781,7 @@ class ForwardKinematics:
             rot_c = _rotation_list(qc)
             chord_c, geometric_c, residual_c, loss_c = _evaluate(augmented, anchors, target,
                                                                  rot_c, tc)
-            if loss_c < loss:
+            if loss_c < loss * _NOT_WORSE:
                 q, t, rot = qc, tc, rot_c
                 chord, geometric, residual, loss = chord_c, geometric_c, residual_c, loss_c
                 fresh = True
@@ -941,7 +944,7 @@ class ForwardKinematics:
             rot_c = _rotation_rows(qc)
             chord_c, geometric_c, residual_c, loss_c = cables.evaluate_rows(rot_c, tc,
                                                                             target[rest])
-            accept = loss_c < loss[rest]
+            accept = loss_c < loss[rest] * _NOT_WORSE
             up = rest[accept]
             q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
             chord[:, up] = np.stack(chord_c)[:, accept]

@@ -1,0 +1,304 @@
+"""Tests of cdpr_dq.fk: Newton-Raphson forward kinematics on unit dual quaternions."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from cdpr_dq import dualquat as dq
+from cdpr_dq import fk as fk_module
+from cdpr_dq.fk import ForwardKinematics
+from cdpr_dq.robot import CableRobot
+
+ROBOTS = ('lab_frame', 'cogiro')
+
+
+@pytest.fixture(scope='module', params=ROBOTS)
+def robot(request, config_dir):
+    return CableRobot.from_yaml(config_dir / f'{request.param}.yaml')
+
+
+@pytest.fixture(scope='module')
+def lab(config_dir):
+    return CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
+
+
+def workspace_poses(robot, rng, count, max_angle=0.35, margin=0.1):
+    """Poses inside the workspace bounds, rotations up to max_angle rad per Euler angle."""
+    lo = robot.workspace_min + margin
+    hi = robot.workspace_max - margin
+    t = rng.uniform(lo, hi, (count, 3))
+    q = dq.quaternion_from_euler_zyx(*rng.uniform(-max_angle, max_angle, (3, count)))
+    return dq.from_quaternion_translation(q, t)
+
+
+def pose_errors(estimate, truth):
+    """Return (position error m, rotation angle rad) between poses (..., 8)."""
+    position = np.linalg.norm(dq.translation(estimate) - dq.translation(truth), axis=-1)
+    relative = dq.quaternion_multiply(dq.quaternion_conjugate(dq.rotation(truth)),
+                                      dq.rotation(estimate))
+    angle = 2.0 * np.arctan2(np.linalg.norm(relative[..., 1:], axis=-1),
+                             np.abs(relative[..., 0]))
+    return position, angle
+
+
+def perturb(pose, rng, translation, rotation):
+    """Right-perturb poses by random translations (m) and rotations (rad) of the given size."""
+    shape = pose.shape[:-1] + (3,)
+    axis = rng.normal(size=shape)
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    step = rng.normal(size=shape)
+    step *= translation / np.linalg.norm(step, axis=-1, keepdims=True)
+    return dq.multiply(pose, dq.from_quaternion_translation(
+        dq.quaternion_from_rotation_vector(rotation * axis), step))
+
+
+# -- round trips ----------------------------------------------------------------------------------
+
+
+def test_round_trip_warm_start_single(robot):
+    rng = np.random.default_rng(10)
+    truth = workspace_poses(robot, rng, 25)
+    start = perturb(truth, rng, 0.05, 0.05)
+    solver = ForwardKinematics(robot)
+    for k in range(len(truth)):
+        result = solver.solve(robot.lengths(truth[k]), initial=start[k])
+        position, angle = pose_errors(result.pose, truth[k])
+        assert result.converged and not result.cold_start and not result.degraded
+        assert position <= 1e-9 and angle <= 1e-9
+        assert result.residual_rms <= 1e-9
+        assert np.linalg.norm(result.pose[:4]) == pytest.approx(1.0, abs=1e-12)
+        assert abs(np.dot(result.pose[:4], result.pose[4:])) <= 1e-12
+
+
+def test_round_trip_over_workspace_batch(robot):
+    rng = np.random.default_rng(11)
+    truth = workspace_poses(robot, rng, 400)
+    start = perturb(truth, rng, 0.1, 0.1)
+    result = ForwardKinematics(robot).solve_batch(robot.lengths(truth), start)
+    position, angle = pose_errors(result.pose, truth)
+    assert result.converged.all()
+    assert position.max() <= 1e-9 and angle.max() <= 1e-9
+
+
+def test_newton_converges_quadratically_from_close(robot):
+    """From 1 mm / 1 mrad the Newton iteration of eq. 82 needs only a few steps."""
+    rng = np.random.default_rng(12)
+    truth = workspace_poses(robot, rng, 50)
+    start = perturb(truth, rng, 1e-3, 1e-3)
+    result = ForwardKinematics(robot).solve_batch(robot.lengths(truth), start)
+    assert result.converged.all()
+    assert np.median(result.iterations) <= 4 and result.iterations.max() <= 6
+
+
+def test_cold_start(robot):
+    rng = np.random.default_rng(13)
+    truth = workspace_poses(robot, rng, 40)
+    solver = ForwardKinematics(robot)
+    batch = solver.solve_batch(robot.lengths(truth))
+    position, angle = pose_errors(batch.pose, truth)
+    assert batch.cold_start.all() and batch.converged.all()
+    assert position.max() <= 1e-9 and angle.max() <= 1e-9
+    assert robot.in_workspace(batch.pose).all()
+    for k in range(5):
+        single = solver.solve(robot.lengths(truth[k]))
+        assert single.cold_start
+        np.testing.assert_allclose(single.pose, batch.pose[k], atol=1e-9)
+
+
+def test_far_warm_start_falls_back_to_cold_start(robot):
+    """A start far away (2 m and 120° off) ends on the truth thanks to the cold start."""
+    rng = np.random.default_rng(14)
+    truth = workspace_poses(robot, rng, 10)
+    start = perturb(truth, rng, 2.0, np.radians(120))
+    solver = ForwardKinematics(robot)
+    for k in range(len(truth)):
+        result = solver.solve(robot.lengths(truth[k]), initial=start[k])
+        position, angle = pose_errors(result.pose, truth[k])
+        assert position <= 1e-9 and angle <= 1e-9
+
+
+def test_solutions_stay_in_workspace_bounds(config_dir):
+    """The bounds of CoGiRo exclude the mirror image above its nearly planar anchors."""
+    robot = CableRobot.from_yaml(config_dir / 'cogiro.yaml')
+    rng = np.random.default_rng(15)
+    truth = workspace_poses(robot, rng, 30)
+    above = dq.from_quaternion_translation(dq.rotation(truth), dq.translation(truth)
+                                           + [0.0, 0.0, 8.0])
+    result = ForwardKinematics(robot).solve_batch(robot.lengths(truth), above)
+    assert robot.in_workspace(result.pose).all()
+    position, angle = pose_errors(result.pose, truth)
+    assert position.max() <= 1e-9 and angle.max() <= 1e-9
+
+
+# -- subsets --------------------------------------------------------------------------------------
+
+
+def test_subset_solves_are_flagged_degraded(robot):
+    rng = np.random.default_rng(16)
+    truth = workspace_poses(robot, rng, 6)
+    start = perturb(truth, rng, 0.02, 0.02)
+    lengths = robot.lengths(truth)
+    solver = ForwardKinematics(robot)
+    mask = np.ones(robot.n, dtype=bool)
+    mask[[2, 5]] = False
+    for k in range(len(truth)):
+        measured = lengths[k].copy()
+        measured[2] = 1e6  # ignored: masked out
+        measured[5] = np.nan
+        result = solver.solve(measured, initial=start[k], mask=mask)
+        position, angle = pose_errors(result.pose, truth[k])
+        assert result.degraded and np.array_equal(result.cables_used, mask)
+        assert position <= 1e-9 and angle <= 1e-9
+        gram = robot.subset(mask).jacobian(result.pose)
+        np.testing.assert_allclose(result.gram, gram.T @ gram, rtol=1e-6, atol=1e-9)
+    missing = lengths[0].copy()
+    missing[[0, 1, 3]] = np.nan
+    with pytest.raises(ValueError, match='at least 6'):
+        solver.solve(missing, initial=start[0])
+
+
+def test_batch_equals_single(robot):
+    """Rows of solve_batch equal solve within 1e-9: warm, cold, masked and noisy rows mixed."""
+    rng = np.random.default_rng(17)
+    count = 24
+    truth = workspace_poses(robot, rng, count)
+    lengths = robot.lengths(truth) + rng.normal(scale=1e-3, size=(count, robot.n))
+    start = perturb(truth, rng, 0.3, 0.3)
+    start[::5] = perturb(truth[::5], rng, 2.0, 2.0)
+    mask = np.ones((count, robot.n), dtype=bool)
+    mask[1::4, 0] = False
+    mask[2::4, [3, 6]] = False
+    solver = ForwardKinematics(robot)
+    batch = solver.solve_batch(lengths, start, mask=mask, stddev=1e-3)
+    assert len(batch) == count
+    for k in range(count):
+        single = solver.solve(lengths[k], start[k], mask=mask[k], stddev=1e-3)
+        row = batch[k]
+        np.testing.assert_allclose(row.pose, single.pose, atol=1e-9)
+        # Summation order differs (BLAS over rows vs per-row products): a step whose size is
+        # within rounding of the tolerance may end one iteration earlier or later.
+        assert abs(row.iterations - single.iterations) <= 1
+        assert row.converged == single.converged
+        assert row.cold_start == single.cold_start and row.degraded == single.degraded
+        assert row.residual_rms == pytest.approx(single.residual_rms, abs=1e-9)
+        np.testing.assert_allclose(row.covariance, single.covariance, rtol=1e-6)
+        assert row.condition == pytest.approx(single.condition, rel=1e-6)
+    cold = solver.solve_batch(lengths[:4])
+    for k in range(4):
+        np.testing.assert_allclose(cold.pose[k], solver.solve(lengths[k]).pose, atol=1e-9)
+
+
+# -- derivatives used by the solver ---------------------------------------------------------------
+
+
+@settings(max_examples=15)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(ROBOTS),
+       noise=st.sampled_from([0.0, 0.01, 0.2]))
+def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
+    """The solver's fast δ and H (single and batch forms) equal CableRobot's eq. 80-81."""
+    robot = CableRobot.from_yaml(config_dir / f'{name}.yaml')
+    rng = np.random.default_rng(seed)
+    pose = workspace_poses(robot, rng, 1, max_angle=1.0)[0]
+    measured = robot.lengths(pose) + rng.normal(scale=noise, size=robot.n)
+    cables = ForwardKinematics(robot)._full
+    q, t = fk_module._quaternion_translation_list(pose)
+    rot = fk_module._rotation_rows(np.array([q]))
+    chord, geometric, residual, loss = cables.evaluate_rows(rot, np.array([t]),
+                                                            measured[None] - cables.offsets)
+    direction = cables.directions_rows(rot, chord, geometric)
+    grad, hess = cables.derivatives_rows(direction, geometric, residual, np.array([False]))
+    np.testing.assert_allclose(loss[0], robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
+    np.testing.assert_allclose(grad[0], robot.loss_gradient(pose, measured), atol=1e-10)
+    np.testing.assert_allclose(hess[0].reshape(6, 6), robot.loss_hessian(pose, measured),
+                               atol=1e-9)
+    jac = robot.jacobian(pose)
+    np.testing.assert_allclose(cables.gram_rows(direction)[0], jac.T @ jac, atol=1e-9)
+    _, far_hess = cables.derivatives_rows(direction, geometric, residual, np.array([True]))
+    np.testing.assert_allclose(far_hess[0].reshape(6, 6), jac.T @ jac, atol=1e-9)
+
+
+def test_cholesky_solve_flags_indefinite_rows():
+    rng = np.random.default_rng(18)
+    a = rng.normal(size=(5, 6, 6))
+    h = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(6)
+    h[3] -= 50 * np.eye(6)
+    g = rng.normal(size=(5, 6))
+    x, ok = fk_module._cholesky_solve(h.reshape(5, 36), g)
+    assert ok.tolist() == [True, True, True, False, True]
+    np.testing.assert_allclose(np.einsum('kij,kj->ki', h[ok], x[ok]), g[ok], atol=1e-9)
+    with np.errstate(invalid='ignore'):
+        assert [fk_module._positive_definite(m) for m in h] == ok.tolist()
+
+
+# -- uncertainty ----------------------------------------------------------------------------------
+
+
+def test_error_matches_cramer_rao_bound(robot):
+    """With Gaussian length noise the error covariance is σ²(ΛᵀΛ)⁻¹ (within 10 %)."""
+    rng = np.random.default_rng(19)
+    truth = workspace_poses(robot, rng, 1, margin=0.5)[0]
+    sigma = 1e-3
+    trials = 4000
+    noisy = robot.lengths(truth) + rng.normal(scale=sigma, size=(trials, robot.n))
+    result = ForwardKinematics(robot).solve_batch(noisy, np.broadcast_to(truth, (trials, 8)),
+                                                  stddev=sigma)
+    assert result.converged.all() and not result.cold_start.any()
+    error = dq.lie_difference(result.pose, truth)
+    empirical = np.cov(error, rowvar=False)
+    jac = robot.jacobian(truth)
+    bound = sigma ** 2 * np.linalg.inv(jac.T @ jac)
+    assert np.trace(empirical) == pytest.approx(np.trace(bound), rel=0.1)
+    np.testing.assert_allclose(np.diag(empirical), np.diag(bound), rtol=0.1)
+    np.testing.assert_allclose(result.covariance.mean(axis=0), bound, rtol=1e-3,
+                               atol=1e-3 * np.abs(bound).max())
+    assert np.sqrt(np.mean(result.residual_rms ** 2)) == pytest.approx(
+        sigma * np.sqrt((robot.n - 6) / robot.n), rel=0.1)
+
+
+def test_condition_and_covariance_fields(lab):
+    rng = np.random.default_rng(20)
+    truth = workspace_poses(lab, rng, 1)[0]
+    solver = ForwardKinematics(lab)
+    result = solver.solve(lab.lengths(truth), initial=truth, stddev=0.002)
+    jac = lab.jacobian(truth)
+    assert result.condition == pytest.approx(np.linalg.cond(jac), rel=1e-6)
+    np.testing.assert_allclose(result.covariance, 4e-6 * np.linalg.inv(jac.T @ jac),
+                               rtol=1e-6)
+    assert solver.solve(lab.lengths(truth), initial=truth).covariance is None
+
+
+def test_noisy_warm_start_with_stddev_is_not_restarted(lab):
+    """Residuals that the stated noise explains do not trigger a cold start."""
+    rng = np.random.default_rng(21)
+    truth = workspace_poses(lab, rng, 20)
+    noisy = lab.lengths(truth) + rng.normal(scale=0.004, size=(20, lab.n))
+    result = ForwardKinematics(lab).solve_batch(noisy, truth, stddev=0.004)
+    assert result.converged.all() and not result.cold_start.any()
+    position, angle = pose_errors(result.pose, truth)
+    assert position.max() < 0.05 and angle.max() < 0.2
+
+
+# -- bad input ------------------------------------------------------------------------------------
+
+
+def test_bad_input(lab):
+    solver = ForwardKinematics(lab)
+    lengths = lab.lengths(dq.from_translation([0.0, 0.0, 1.2]))
+    with pytest.raises(ValueError, match=r'lengths must have shape \(8,\)'):
+        solver.solve(lengths[:7])
+    with pytest.raises(ValueError, match=r'shape \(N, 8\)'):
+        solver.solve_batch(lengths)
+    with pytest.raises(ValueError, match='initial must have shape'):
+        solver.solve(lengths, initial=np.zeros(7))
+    with pytest.raises(ValueError, match='not finite'):
+        solver.solve(lengths, initial=np.full(8, np.nan))
+    with pytest.raises(ValueError, match='zero rotation'):
+        solver.solve(lengths, initial=np.zeros(8))
+    with pytest.raises(ValueError, match='mask must be booleans'):
+        solver.solve(lengths, mask=np.ones(8))
+    with pytest.raises(ValueError, match='stddev'):
+        solver.solve(lengths, stddev=-1.0)
+    for option in ({'tolerance': 0.0}, {'max_step': np.inf}, {'max_iterations': 0},
+                   {'residual_limit': -1.0}, {'far_residual': 'x'}, {'rotations': []}):
+        with pytest.raises(ValueError):
+            ForwardKinematics(lab, **option)
