@@ -243,7 +243,7 @@ def test_residual_above_threshold_is_dropped_and_warm_start_kept():
     estimator = CableStateEstimator(ROBOT, _settings(residual_threshold=1e-3))
     first = estimator.process(NAMES, ROBOT.lengths(pose), stamp_ns=STAMP0)
     assert isinstance(first, Estimate) and first.cold_start
-    inconsistent = ROBOT.lengths(pose) + np.array([0.2, -0.2, 0.2, -0.2, 0, 0, 0, 0.1])
+    inconsistent = ROBOT.lengths(pose) + np.array([0.06, -0.06, 0.06, -0.06, 0, 0, 0, 0.03])
     result = estimator.process(NAMES, inconsistent, stamp_ns=STAMP0 + 1000)
     assert isinstance(result, Drop) and result.reason is DropReason.RESIDUAL_TOO_HIGH
     moved = _pose(x=0.12)
@@ -308,7 +308,7 @@ def _replay_messages(count=150):
         if k == 20:
             lengths[:] = -1
         if k == 45:
-            lengths += np.array([0.3, -0.3, 0.3, -0.3, 0, 0, 0, 0])
+            lengths += np.array([0.06, -0.06, 0.06, -0.06, 0, 0, 0, 0])
         stamp = STAMP0 + 1_000_000 * (k if k < 90 else k - 60)
         if k == 60:
             stamp = 0

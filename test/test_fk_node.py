@@ -198,6 +198,17 @@ def test_twist_from_poses_without_velocities_and_no_wrench(harness):
     assert harness.received["wrench"] == []
 
 
+def test_queued_messages_are_all_processed_in_order(harness):
+    """A burst published while fk_node is not spinning is drained in one go, in order."""
+    for k in range(20):
+        harness.publisher.publish(joint_state(NAMES, ROBOT.lengths(_truth(0.001 * k)),
+                                              stamp_ns=STAMP0 + k * 1_000_000))
+    harness.spin_until(lambda: len(harness.received["pose"]) == 20)
+    stamps = [stamp_to_ns(message.header.stamp) for message in harness.received["pose"]]
+    assert stamps == [STAMP0 + k * 1_000_000 for k in range(20)]
+    _assert_pose(harness.received["pose"][-1].pose, _truth(0.019))
+
+
 def test_bad_inputs_are_counted_in_diagnostics(harness):
     lengths = ROBOT.lengths(START)
     stamp = STAMP0
@@ -211,7 +222,7 @@ def test_bad_inputs_are_counted_in_diagnostics(harness):
     too_few = lengths.copy()
     too_few[:3] = np.nan
     harness.send(NAMES, too_few, stamp_ns=stamp + 20)
-    harness.send(NAMES, lengths + np.array([0.3, -0.3, 0.3, -0.3, 0, 0, 0, 0]),
+    harness.send(NAMES, lengths + np.array([0.06, -0.06, 0.06, -0.06, 0, 0, 0, 0]),
                  stamp_ns=stamp + 30)
     harness.send(NAMES, lengths, stamp_ns=stamp + 40)
     harness.send(NAMES, lengths, stamp_ns=stamp + 40)

@@ -31,6 +31,7 @@ from cdpr_dq.robot import CableRobot
 
 MESSAGES_PER_CIRCLE = 2000
 SETTLE_S = 1.0
+DIAGNOSTICS_WAIT_S = 1.1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="highest rate tried in phase 2, Hz (default 10000)")
     parser.add_argument("--params", default=None,
                         help="robot parameter file (default: the shipped lab_frame.yaml)")
+    parser.add_argument("--reliable", action="store_true",
+                        help="reliable QoS on cable_states (fk_node input_reliable:=true) "
+                             "instead of the default best effort")
 
 
 def trajectory_messages(robot: CableRobot, count: int = MESSAGES_PER_CIRCLE) -> tuple:
@@ -99,24 +103,41 @@ class _Receiver:
     """Subscription to ``pose`` in this process, recording (stamp, receive time)."""
 
     def __init__(self, context) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         self.node = Node("bench_node_receiver", context=context)
+        self._message_type = PoseStamped
         self.stamps: List[int] = []
         self.latencies_ns: List[int] = []
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.subscription = self.node.create_subscription(PoseStamped, "pose", self._on_pose,
                                                           qos)
+        self.node_messages = 0
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics,
+                                      qos)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
 
     def _on_pose(self, message) -> None:
-        now = time.time_ns()
-        stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-        self.stamps.append(stamp)
-        self.latencies_ns.append(now - stamp)
+        """Record ``message`` and those queued behind it (skipping the executor's overhead)."""
+        handle = self.subscription.handle
+        while message is not None:
+            now = time.time_ns()
+            stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+            self.stamps.append(stamp)
+            self.latencies_ns.append(now - stamp)
+            with handle:
+                taken = handle.take_message(self._message_type, False)
+            message = None if taken is None else taken[0]
+
+    def _on_diagnostics(self, message) -> None:
+        for status in message.status:
+            for item in status.values:
+                if item.key == "messages":
+                    self.node_messages += int(item.value)
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -134,14 +155,17 @@ class _Receiver:
         return stamps, latencies
 
 
-def _publish_phase(receiver: _Receiver, params: str, rate: float, duration: float) -> dict:
+def _publish_phase(receiver: _Receiver, params: str, rate: float, duration: float,
+                   reliable: bool) -> dict:
     """Run one publisher process at ``rate`` for ``duration``; return its loss and latency."""
     publisher = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.bench.node", "--publish", "--rate", str(rate),
-         "--duration", str(duration), "--params", params],
+         "--duration", str(duration), "--params", params] + (["--reliable"] if reliable else []),
         env=_child_env(), stdout=subprocess.PIPE, text=True)
     receiver.take()
+    before = receiver.node_messages
     receiver.spin_while(publisher)
+    receiver.spin_for(DIAGNOSTICS_WAIT_S)
     report = json.loads(publisher.stdout.read().strip().splitlines()[-1])
     stamps, latencies = receiver.take()
     received = len(set(stamps))
@@ -152,6 +176,7 @@ def _publish_phase(receiver: _Receiver, params: str, rate: float, duration: floa
         "published": report["published"],
         "received": received,
         "lost": report["published"] - received,
+        "node_received": receiver.node_messages - before,
         "latency_p50_ms": float(np.percentile(latencies_ms, 50)) if received else float("nan"),
         "latency_p99_ms": float(np.percentile(latencies_ms, 99)) if received else float("nan"),
         "latency_max_ms": float(latencies_ms.max()) if received else float("nan"),
@@ -166,6 +191,7 @@ def run(args: argparse.Namespace) -> dict:
     results = {"estimator_in_process": estimator_cost_us(robot)}
     node = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file", params,
+         "-p", f"input_reliable:={'true' if args.reliable else 'false'}",
          "--log-level", "error"], env=_child_env())
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -177,14 +203,14 @@ def run(args: argparse.Namespace) -> dict:
                 raise RuntimeError("fk_node did not start")
             receiver.spin_for(0.1)
         cpu_before, wall_before = _cpu_seconds(node.pid), time.monotonic()
-        phase = _publish_phase(receiver, params, args.rate, args.duration)
+        phase = _publish_phase(receiver, params, args.rate, args.duration, args.reliable)
         wall = time.monotonic() - wall_before
         phase["node_cpu_percent"] = 100.0 * (_cpu_seconds(node.pid) - cpu_before) / wall
         results["latency"] = phase
         steps = []
         rate = 1000.0
         while rate <= args.max_rate:
-            step = _publish_phase(receiver, params, rate, args.step_duration)
+            step = _publish_phase(receiver, params, rate, args.step_duration, args.reliable)
             steps.append({key: step[key] for key in (
                 "rate_hz", "achieved_rate_hz", "lost", "latency_p50_ms", "latency_p99_ms")})
             if step["lost"] > 0:
@@ -205,7 +231,7 @@ def run(args: argparse.Namespace) -> dict:
     return results
 
 
-def publish(rate: float, duration: float, params: str) -> dict:
+def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
     """
     Publish JointState at ``rate`` Hz for ``duration`` s once fk_node listens.
 
@@ -213,13 +239,15 @@ def publish(rate: float, duration: float, params: str) -> dict:
     before publishing and returns the count and elapsed time.
     """
     import rclpy
-    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import JointState
     robot = CableRobot.from_yaml(params)
     lengths, rates = trajectory_messages(robot)
     rclpy.init()
     node = rclpy.create_node("bench_node_publisher")
-    publisher = node.create_publisher(JointState, "cable_states", qos_profile_sensor_data)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) if reliable else \
+        qos_profile_sensor_data
+    publisher = node.create_publisher(JointState, "cable_states", qos)
     messages = []
     for k in range(len(lengths)):
         message = JointState()
@@ -256,8 +284,9 @@ def main(argv: Optional[list] = None) -> int:
     parser.add_argument("--rate", type=float, required=True)
     parser.add_argument("--duration", type=float, required=True)
     parser.add_argument("--params", required=True)
+    parser.add_argument("--reliable", action="store_true")
     args = parser.parse_args(argv)
-    print(json.dumps(publish(args.rate, args.duration, args.params)), flush=True)
+    print(json.dumps(publish(args.rate, args.duration, args.params, args.reliable)), flush=True)
     return 0
 
 

@@ -8,7 +8,7 @@ flattened row-major into the 36-element message arrays.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
@@ -52,60 +52,68 @@ def joint_state(names: Sequence[str], positions: Sequence[float],
 
 
 def _fill_pose(pose, estimate: Estimate) -> None:
-    x, y, z = estimate.position
-    w, qx, qy, qz = estimate.orientation
-    pose.position.x, pose.position.y, pose.position.z = float(x), float(y), float(z)
-    orientation = pose.orientation
-    orientation.x, orientation.y, orientation.z, orientation.w = (
-        float(qx), float(qy), float(qz), float(w))
+    position, orientation = pose.position, pose.orientation
+    position.x, position.y, position.z = estimate.position.tolist()
+    orientation.w, orientation.x, orientation.y, orientation.z = estimate.orientation.tolist()
 
 
 def _fill_twist(twist, estimate: Estimate) -> None:
     if estimate.linear_velocity is None:
         return
-    twist.linear.x, twist.linear.y, twist.linear.z = (
-        float(value) for value in estimate.linear_velocity)
-    twist.angular.x, twist.angular.y, twist.angular.z = (
-        float(value) for value in estimate.angular_velocity)
+    linear, angular = twist.linear, twist.angular
+    linear.x, linear.y, linear.z = estimate.linear_velocity.tolist()
+    angular.x, angular.y, angular.z = estimate.angular_velocity.tolist()
 
 
-def pose_stamped(estimate: Estimate, frame_id: str) -> PoseStamped:
-    """Return the platform pose in ``frame_id`` (the world frame)."""
+def pose_stamped(estimate: Estimate, frame_id: str, stamp: Optional[Time] = None
+                 ) -> PoseStamped:
+    """
+    Return the platform pose in ``frame_id`` (the world frame).
+
+    ``stamp`` (the estimate's, as a message) may be passed to share one between outputs.
+    """
     message = PoseStamped()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
     message.header.frame_id = frame_id
     _fill_pose(message.pose, estimate)
     return message
 
 
-def twist_stamped(estimate: Estimate, frame_id: str) -> TwistStamped:
+def twist_stamped(estimate: Estimate, frame_id: str, stamp: Optional[Time] = None
+                  ) -> TwistStamped:
     """Return the body twist (w, v) in ``frame_id`` (the platform frame)."""
     message = TwistStamped()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
     message.header.frame_id = frame_id
     _fill_twist(message.twist, estimate)
     return message
 
 
-def odometry(estimate: Estimate, world_frame: str, platform_frame: str) -> Odometry:
-    """Return nav_msgs/Odometry: pose in ``world_frame``, twist in ``platform_frame``."""
+def odometry(estimate: Estimate, world_frame: str, platform_frame: str,
+             stamp: Optional[Time] = None) -> Odometry:
+    """
+    Return nav_msgs/Odometry: pose in ``world_frame``, twist in ``platform_frame``.
+
+    The covariances are the estimate's 6×6 matrices flattened row-major.
+    """
     message = Odometry()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
     message.header.frame_id = world_frame
     message.child_frame_id = platform_frame
     _fill_pose(message.pose.pose, estimate)
-    message.pose.covariance = [float(value) for value in estimate.pose_covariance.ravel()]
+    message.pose.covariance = estimate.pose_covariance.reshape(36)
     _fill_twist(message.twist.twist, estimate)
-    message.twist.covariance = [float(value) for value in estimate.twist_covariance.ravel()]
+    message.twist.covariance = estimate.twist_covariance.reshape(36)
     return message
 
 
-def wrench_stamped(estimate: Estimate, frame_id: str) -> WrenchStamped:
+def wrench_stamped(estimate: Estimate, frame_id: str, stamp: Optional[Time] = None
+                   ) -> WrenchStamped:
     """Return the cable wrench (force, torque at the platform origin) in ``frame_id``."""
     message = WrenchStamped()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns)
+    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
     message.header.frame_id = frame_id
     wrench = message.wrench
-    wrench.force.x, wrench.force.y, wrench.force.z = (float(v) for v in estimate.force)
-    wrench.torque.x, wrench.torque.y, wrench.torque.z = (float(v) for v in estimate.torque)
+    wrench.force.x, wrench.force.y, wrench.force.z = estimate.force.tolist()
+    wrench.torque.x, wrench.torque.y, wrench.torque.z = estimate.torque.tolist()
     return message

@@ -21,7 +21,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings
@@ -34,6 +34,7 @@ from cdpr_dq.robot import CableRobot, RobotConfigError
 NODE_NAME = "cdpr_fk"
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
+DRAIN_LIMIT = 50
 
 ROBOT_PARAMETERS = (
     ParameterSpec("cable_names", None, "Cable names as in JointState.name, n >= 6.",
@@ -90,8 +91,15 @@ INTERFACE_PARAMETERS = (
 
 ALL_PARAMETERS = ROBOT_PARAMETERS + SOLVER_PARAMETERS + INTERFACE_PARAMETERS
 
-OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-INPUT_RELIABLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+QUEUE_DEPTH = 100
+"""History depth of every topic: 0.1 s at 1 kHz, so a stream survives scheduling hiccups."""
+
+INPUT_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+"""Sensor-data QoS (best effort, volatile, keep last) with a deeper queue than its 5."""
+
+INPUT_RELIABLE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+OUTPUT_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
@@ -165,8 +173,7 @@ class FkNode(Node):
         self.wrench_publisher = self.create_publisher(WrenchStamped, "wrench", OUTPUT_QOS)
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, "/diagnostics", OUTPUT_QOS)
-        input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else \
-            qos_profile_sensor_data
+        input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, input_qos)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
@@ -188,6 +195,23 @@ class FkNode(Node):
         return None
 
     def _on_cable_states(self, message: JointState) -> None:
+        """
+        Handle ``message``, then the ones already queued behind it (up to DRAIN_LIMIT).
+
+        Taking queued messages here instead of returning to the executor saves its
+        per-message wait-set rebuild, about a third of the cost of a message in Python,
+        exactly when the node has fallen behind.
+        """
+        self._handle(message)
+        handle = self.subscription.handle
+        for _ in range(DRAIN_LIMIT):
+            with handle:
+                taken = handle.take_message(JointState, False)
+            if taken is None:
+                return
+            self._handle(taken[0])
+
+    def _handle(self, message: JointState) -> None:
         self.messages_received += 1
         names, positions, velocities, efforts, stamp_ns = conversions.joint_state_fields(message)
         fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
@@ -198,14 +222,16 @@ class FkNode(Node):
             self.get_logger().warning(f"cable_states dropped ({result.reason.value}): "
                                       f"{result.detail}", throttle_duration_sec=WARN_THROTTLE_S)
             return
-        self.pose_publisher.publish(conversions.pose_stamped(result, self.world_frame))
+        stamp = conversions.ns_to_stamp(result.stamp_ns)
+        self.pose_publisher.publish(conversions.pose_stamped(result, self.world_frame, stamp))
         if result.linear_velocity is not None:
-            self.twist_publisher.publish(conversions.twist_stamped(result, self.platform_frame))
+            self.twist_publisher.publish(
+                conversions.twist_stamped(result, self.platform_frame, stamp))
         self.odom_publisher.publish(
-            conversions.odometry(result, self.world_frame, self.platform_frame))
+            conversions.odometry(result, self.world_frame, self.platform_frame, stamp))
         if result.force is not None:
             self.wrench_publisher.publish(
-                conversions.wrench_stamped(result, self.platform_frame))
+                conversions.wrench_stamped(result, self.platform_frame, stamp))
 
     def publish_diagnostics(self) -> None:
         """Publish the status of the window since the previous call and start a new one."""
