@@ -561,11 +561,13 @@ def targets(results: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
     }
     if 'robustness' in results:
         rows = results['robustness']['rows']
-        ours_rows = [row for row in rows if row['solver'] == 'dq_newton']
-        clean = [row['success_pct'] for row in ours_rows if row['case'] == 'noise-free']
-        out['worst_success_pct_noise_free'] = _check(min(clean), 100.0 * TARGET_SUCCESS, 'min')
-        margin = min(row['success_pct'] - _lm_success(rows, row) for row in ours_rows)
-        out['worst_margin_over_lm_pct'] = _check(margin, 0.0, 'min')
+        for solver, suffix in (('dq_newton', ''), ('dq_newton+cold_start', '_with_cold_start')):
+            ours_rows = [row for row in rows if row['solver'] == solver]
+            clean = [row['success_pct'] for row in ours_rows if row['case'] == 'noise-free']
+            out['worst_success_pct_noise_free' + suffix] = _check(
+                min(clean), 100.0 * TARGET_SUCCESS, 'min')
+            margin = min(row['success_pct'] - _lm_success(rows, row) for row in ours_rows)
+            out['worst_margin_over_lm_pct' + suffix] = _check(margin, 0.0, 'min')
     out['batch_poses_per_s'] = _check(
         results['batch']['starts']['previous_sample']['batch_poses_per_s'],
         TARGET_POSES_PER_S, 'min')
@@ -584,22 +586,26 @@ def _check(measured: float, target: float, kind: str) -> Dict[str, Any]:
 
 
 def write_plot(rows: List[Dict[str, Any]], path: str) -> None:
-    """Write success rate against theta_max per solver and case to a PNG, atomically."""
+    """Write success and at-reference rates against theta_max to a PNG, atomically."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    figure, axes = plt.subplots(figsize=(7, 4.5))
-    for case, style in (('noise-free', '-'), ('noisy', '--')):
-        for solver in dict.fromkeys(row['solver'] for row in rows):
-            chosen = [row for row in rows if row['case'] == case and row['solver'] == solver]
-            axes.plot([row['theta_deg'] for row in chosen],
-                      [row['success_pct'] for row in chosen], style, marker='o',
-                      label=f'{solver}, {case}')
-    axes.set_xlabel('theta_max, deg (start error: +-1 m and +-theta_max per Euler angle)')
-    axes.set_ylabel('success, % (within 0.1 m and 1 deg)')
-    axes.set_title('CoGiRo forward kinematics from perturbed starts')
-    axes.grid(True, alpha=0.3)
-    axes.legend(fontsize='small')
+    figure, panels = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    solvers = list(dict.fromkeys(row['solver'] for row in rows))
+    for axes, key, title in ((panels[0], 'success_pct', 'within 0.1 m and 1 deg of the truth'),
+                             (panels[1], 'at_reference_pct',
+                              'at the least-squares solution found from the truth')):
+        for case, style in (('noise-free', '-'), ('noisy', '--')):
+            for colour, solver in enumerate(solvers):
+                chosen = [row for row in rows if row['case'] == case and row['solver'] == solver]
+                axes.plot([row['theta_deg'] for row in chosen], [row[key] for row in chosen],
+                          style, marker='o', color=f'C{colour}', label=f'{solver}, {case}')
+        axes.set_xlabel('theta_max, deg (start: ±1 m, ±theta_max per Euler angle)')
+        axes.set_title(title, fontsize='medium')
+        axes.grid(True, alpha=0.3)
+    panels[0].set_ylabel('runs, %')
+    panels[1].legend(fontsize='small')
+    figure.suptitle('CoGiRo forward kinematics from perturbed starts')
     figure.tight_layout()
     directory = os.path.dirname(os.path.abspath(path))
     handle, temporary = tempfile.mkstemp(suffix='.png', dir=directory)

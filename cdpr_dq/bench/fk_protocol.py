@@ -1,4 +1,5 @@
-"""Data of the forward-kinematics robustness protocol, independent of the solver under test.
+"""
+Data of the forward-kinematics robustness protocol, independent of the solver under test.
 
 The protocol (H. Mahnke and R. J. Caverly, CableCon 2025, doi 10.1007/978-3-031-94608-0_1) on
 CoGiRo:
@@ -65,7 +66,8 @@ THETA_MAX_DEG = (2, 5, 10, 15, 20, 25, 30, 35, 40)
 
 
 def rotation_from_euler_zyx(euler: np.ndarray) -> np.ndarray:
-    """Return R = Rz(yaw) Ry(pitch) Rx(roll) for 3-2-1 Euler angles.
+    """
+    Return R = Rz(yaw) Ry(pitch) Rx(roll) for 3-2-1 Euler angles.
 
     Parameters
     ----------
@@ -90,7 +92,8 @@ def rotation_from_euler_zyx(euler: np.ndarray) -> np.ndarray:
 
 
 def quaternion_from_euler_zyx(euler: np.ndarray) -> np.ndarray:
-    """Return the unit quaternion (w, x, y, z) of qz(yaw) qy(pitch) qx(roll).
+    """
+    Return the unit quaternion (w, x, y, z) of qz(yaw) qy(pitch) qx(roll).
 
     Parameters
     ----------
@@ -115,7 +118,8 @@ def quaternion_from_euler_zyx(euler: np.ndarray) -> np.ndarray:
 
 
 def quaternion_angle(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
-    """Return the angle of the rotation between two unit quaternions, rad in [0, pi].
+    """
+    Return the angle of the rotation between two unit quaternions, rad in [0, pi].
 
     Uses 2 atan2(|vec(q_a* q_b)|, |w(q_a* q_b)|), accurate at small angles and
     insensitive to the sign of either quaternion.
@@ -130,7 +134,8 @@ def quaternion_angle(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
 
 def cable_vectors(frame_anchors: np.ndarray, platform_anchors: np.ndarray,
                   rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
-    """Return the world-frame vectors from each frame anchor to its platform anchor, m.
+    """
+    Return the world-frame vectors from each frame anchor to its platform anchor, m.
 
     Parameters
     ----------
@@ -153,7 +158,8 @@ def cable_vectors(frame_anchors: np.ndarray, platform_anchors: np.ndarray,
 
 def equilibrium_matrix(frame_anchors: np.ndarray, platform_anchors: np.ndarray,
                        rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
-    """Return W with W T = wrench of the cable tensions T on the platform, world frame.
+    """
+    Return W with W T = wrench of the cable tensions T on the platform, world frame.
 
     Rows 0-2: force, rows 3-5: torque about the platform origin. Cable i pulls the
     platform toward its frame anchor, along -u_i with u_i = (r + R b_i - a_i)/l_i.
@@ -177,7 +183,8 @@ def gravity_wrench(mass: float = PAYLOAD_MASS) -> np.ndarray:
 def minimum_norm_tensions(matrix: np.ndarray, wrench: np.ndarray,
                           low: float = TENSION_MIN, high: float = TENSION_MAX,
                           slack: float = 1e-7) -> tuple:
-    """Return the minimum-norm tensions within bounds that balance a wrench, and feasibility.
+    """
+    Return the minimum-norm tensions within bounds that balance a wrench, and feasibility.
 
     Solves min |T|^2 subject to W T + w = 0 and low <= T <= high for n = 8 cables.
     With T = T_p + N lam (T_p the pseudo-inverse solution, N an orthonormal basis of
@@ -251,7 +258,8 @@ def _polygon_candidates(normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PoseSample:
-    """Statically feasible poses of the protocol with their ideal cable lengths.
+    """
+    Statically feasible poses of the protocol with their ideal cable lengths.
 
     Attributes
     ----------
@@ -294,20 +302,24 @@ def sample_feasible_poses(frame_anchors: np.ndarray, platform_anchors: np.ndarra
         rotation = rotation_from_euler_zyx(euler)
         matrix = equilibrium_matrix(frame_anchors, platform_anchors, rotation, position)
         tensions, feasible = minimum_norm_tensions(matrix, gravity_wrench())
+        found = np.flatnonzero(feasible)
+        needed = count - kept_count
+        # drawn counts the draws up to the last pose kept, not the rest of the last chunk.
+        drawn = total + (int(found[needed - 1]) + 1 if found.size >= needed else chunk)
         total += chunk
         if total > 1000 * max(count, 100) and kept_count == 0:
             raise RuntimeError('no statically feasible pose found in the sampled box')
         kept['position'].append(position[feasible])
         kept['euler'].append(euler[feasible])
         kept['tensions'].append(tensions[feasible])
-        kept_count += int(np.count_nonzero(feasible))
+        kept_count += found.size
     position, euler, tensions = (np.concatenate(kept[key])[:count]
                                  for key in ('position', 'euler', 'tensions'))
     lengths = rigid_lengths(frame_anchors, platform_anchors, length_offsets,
                             rotation_from_euler_zyx(euler), position)
     return PoseSample(position=position, euler=euler,
                       quaternion=quaternion_from_euler_zyx(euler),
-                      tensions=tensions, lengths=lengths, drawn=total)
+                      tensions=tensions, lengths=lengths, drawn=drawn)
 
 
 def rigid_lengths(frame_anchors: np.ndarray, platform_anchors: np.ndarray,
@@ -320,7 +332,8 @@ def rigid_lengths(frame_anchors: np.ndarray, platform_anchors: np.ndarray,
 
 def noisy_lengths(sample: PoseSample, length_offsets: np.ndarray,
                   rng: np.random.Generator) -> np.ndarray:
-    """Return stretched, noisy cable lengths of the protocol's noisy case, m.
+    """
+    Return stretched, noisy cable lengths of the protocol's noisy case, m.
 
     y_i = |l_i| / (1 + T_i / (E A0)) + offset_i + n_i with n_i ~ N(0, (5 mm)^2).
     """
@@ -331,7 +344,8 @@ def noisy_lengths(sample: PoseSample, length_offsets: np.ndarray,
 
 
 def unit_perturbations(count: int, rng: np.random.Generator) -> tuple:
-    """Return uniform draws in [-1, 1] for the position and Euler-angle start errors.
+    """
+    Return uniform draws in [-1, 1] for the position and Euler-angle start errors.
 
     The same draws are scaled by every theta_max (common random numbers), so the
     success-rate curve against theta_max is not blurred by resampling.
