@@ -177,6 +177,7 @@ def effective_mass(model: PlatformModel, pose: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     model : PlatformModel
+        Mass properties (and cables, for the actuator part).
     pose : numpy.ndarray
         (..., 8) unit dual quaternions; the actuator part depends on the pose through Λ.
 
@@ -350,6 +351,7 @@ def integrate(model: PlatformModel, pose: np.ndarray, twist: np.ndarray,
     Parameters
     ----------
     model : PlatformModel
+        Mass properties, gravity and cables of the platform.
     pose, twist : numpy.ndarray
         (..., 8) and (..., 6) state at the start of the step.
     wrench : callable

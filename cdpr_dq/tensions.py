@@ -353,12 +353,15 @@ def length_control_tensions(model: Any, pose: np.ndarray, twist: np.ndarray,
     Parameters
     ----------
     model : PlatformModel or CableRobot
+        Mass properties and cables (a robot must carry the dynamics fields).
     pose, twist : numpy.ndarray
         (8,) and (6,) current state.
     target_lengths, target_rates : numpy.ndarray
         (n,) cable-length set-points (m, as ``robot.lengths``) and their rates (m/s).
     stiffness, damping : float
         K (N/m) and D (N·s/m) per cable.
+    preload : float, optional
+        Least static tension, N (applied only where feasible).
 
     """
     model = _model(model)

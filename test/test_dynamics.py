@@ -320,7 +320,7 @@ def test_energy_balance_along_a_driven_motion_with_actuators():
 
 
 def test_elastic_cable_pendulum_conserves_energy():
-    """CoGiRo hanging on elastic cables under gravity swings without gaining or losing energy."""
+    """The CoGiRo platform on elastic cables swings under gravity with constant energy."""
     model = cogiro_model()
     robot = model.robot
     rest = dq.from_quaternion_translation(dq.IDENTITY[:4], np.array([0.0, 0.0, 2.0]))
