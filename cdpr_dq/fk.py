@@ -308,9 +308,19 @@ def _evaluate(augmented: np.ndarray, anchors: np.ndarray, target: np.ndarray, ro
 
 
 def _quaternion_translation_list(pose: np.ndarray) -> tuple[list, list]:
-    """Return (Q, t) of one pose (8,) as lists of floats, Q normalized, t = 2 B Q̄."""
-    w, x, y, z, b0, b1, b2, b3 = pose.tolist()
-    norm = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    """
+    Return (Q, t) of one pose (8,) as lists of floats, Q normalized, t = 2 B Q̄.
+
+    Raises ValueError for a non-finite pose or a zero quaternion.
+    """
+    values = pose.tolist()
+    if not math.isfinite(sum(values)):
+        raise ValueError('initial pose is not finite')
+    w, x, y, z, b0, b1, b2, b3 = values
+    square = w * w + x * x + y * y + z * z
+    if square < 1e-12:
+        raise ValueError('initial pose has a zero rotation quaternion')
+    norm = 1.0 / math.sqrt(square)
     w, x, y, z = w * norm, x * norm, y * norm, z * norm
     return [w, x, y, z], [2.0 * (w * b1 - b0 * x + y * b3 - z * b2),
                           2.0 * (w * b2 - b0 * y + z * b1 - x * b3),
@@ -444,6 +454,7 @@ class _Cables:
     def __init__(self, robot: CableRobot, mask: np.ndarray) -> None:
         index = np.flatnonzero(mask)
         self.mask = mask
+        mask.setflags(write=False)
         self.m = m = index.size
         self.anchors = robot.frame_anchors[index]
         self.attach = robot.platform_anchors[index]
@@ -654,10 +665,11 @@ class ForwardKinematics:
             want = lengths.shape[:-1] + (8,)
             if initial.shape != want:
                 raise ValueError(f'initial must have shape {want}, got {initial.shape}')
-            if not np.all(np.isfinite(initial)):
-                raise ValueError('initial pose is not finite')
-            if np.any(np.sum(initial[..., :4] ** 2, axis=-1) < 1e-12):
-                raise ValueError('initial pose has a zero rotation quaternion')
+            if batch:
+                if not np.isfinite(initial).all():
+                    raise ValueError('initial pose is not finite')
+                if (np.einsum('ki,ki->k', initial[:, :4], initial[:, :4]) < 1e-12).any():
+                    raise ValueError('initial pose has a zero rotation quaternion')
         return lengths, mask_valid, initial
 
     def _limit(self, stddev) -> tuple[float | None, float]:
@@ -699,9 +711,10 @@ class ForwardKinematics:
         cables = self._full if mask.all() else self._cables_for(mask)
         target = lengths[cables.mask] - cables.offsets
         cold = initial is None
+        start = None if cold else _quaternion_translation_list(initial)
         with np.errstate(invalid='ignore'):
             if not cold:
-                best = self._local(cables, target, *_quaternion_translation_list(initial))
+                best = self._local(cables, target, *start)
                 cold = self.fallback and not self._good(best, cables, limit)
             if cold:
                 candidate = self._cold(cables, target, lengths[cables.mask], limit)
@@ -710,7 +723,7 @@ class ForwardKinematics:
         q, t, lam, converged, loss, iterations = best
         return FkResult(
             pose=np.array(q + _dual_part(q, t)), iterations=iterations, converged=converged,
-            residual_rms=math.sqrt(2.0 * loss / cables.m), cables_used=cables.mask.copy(),
+            residual_rms=math.sqrt(2.0 * loss / cables.m), cables_used=cables.mask,
             degraded=cables.m < self.robot.n, cold_start=cold, gram=lam.T @ lam,
             stddev=stddev)
 
