@@ -415,7 +415,11 @@ def read_joint_states(path: os.PathLike | str, topic: str = '/cable_states') -> 
 def check_cable_names(states: JointStates, cable_names: Sequence[str],
                       path: os.PathLike | str = '<bag>') -> None:
     """
-    Check that every message names exactly the robot's cables (in any order).
+    Check that the bag's messages name the robot's cables, and no others, between them.
+
+    Single messages may lack cables (the estimator solves without them or drops the message),
+    but a cable that no message names, or a name the robot does not have, means the robot
+    file is not the bag's.
 
     Raises
     ------
@@ -424,16 +428,15 @@ def check_cable_names(states: JointStates, cable_names: Sequence[str],
 
     """
     expected = set(cable_names)
-    for names in states.names:
-        if set(names) != expected or len(names) != len(expected):
-            missing = sorted(expected - set(names))
-            extra = sorted(set(names) - expected)
-            detail = '; '.join(part for part in (
-                f'the bag lacks {", ".join(missing)}' if missing else '',
-                f'the robot has no {", ".join(extra)}' if extra else '',
-                'duplicated names' if not missing and not extra else '') if part)
-            raise BagError(f'{path}: cable names in the bag {list(names)} do not match the '
-                           f'robot\'s {list(cable_names)} ({detail})')
+    found = set().union(*states.names)
+    if found != expected:
+        missing = sorted(expected - found)
+        extra = sorted(found - expected)
+        detail = '; '.join(part for part in (
+            f'the bag lacks {", ".join(missing)}' if missing else '',
+            f'the robot has no {", ".join(extra)}' if extra else '') if part)
+        raise BagError(f'{path}: the cable names in the bag do not match the robot\'s '
+                       f'{list(cable_names)} ({detail})')
 
 
 # --------------------------------------------------------------------------------------------

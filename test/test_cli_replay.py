@@ -187,3 +187,78 @@ def test_bad_inputs_exit_non_zero_with_one_line(files, subprocess_env, capsys):
                                     str(bad / 'o'), '--params', params], root, subprocess_env)
     assert code == 2 and len(stderr.strip().splitlines()) == 1
     assert 'Traceback' not in stderr
+
+
+def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, capsys):
+    """Missing cables, NaN lengths, shuffled names, repeated and zero stamps, efforts."""
+    from rosbags.rosbag2 import Writer
+
+    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
+    from cdpr_dq.robot import CableRobot
+    robot = CableRobot.from_yaml(files['params'])
+    clean = bag.read_joint_states(files['sim'])
+    JointState = TYPESTORE.types['sensor_msgs/msg/JointState']
+    Header = TYPESTORE.types['std_msgs/msg/Header']
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+    rng = np.random.default_rng(7)
+    messages = []
+    for i in range(60):
+        names, lengths, rates = list(robot.cable_names), clean.positions[i, :8].copy(), \
+            clean.velocities[i, :8].copy()
+        stamp_ns = int(clean.stamps[i])
+        efforts = rng.uniform(10, 40, 8) if i % 3 == 0 else np.zeros(0)
+        if i % 7 == 3:
+            lengths[2] = np.nan
+        if i % 11 == 5:
+            names, lengths, rates = names[1:], lengths[1:], rates[1:]
+            efforts = efforts[1:] if len(efforts) else efforts
+        if i % 5 == 1:
+            order = rng.permutation(len(names))
+            names = [names[k] for k in order]
+            lengths, rates = lengths[order], rates[order]
+            efforts = efforts[order] if len(efforts) else efforts
+        if i == 20:
+            stamp_ns = int(clean.stamps[i - 1])
+        if i == 30:
+            stamp_ns = 0
+        raw = bytes(TYPESTORE.serialize_cdr(JointState(
+            header=Header(stamp=Time(sec=stamp_ns // bag.NS, nanosec=stamp_ns % bag.NS),
+                          frame_id=''),
+            name=names, position=lengths, velocity=rates, effort=efforts), bag.JOINT_STATE))
+        messages.append((int(clean.log_times[i]) + 5, raw))
+    source = tmp_path / 'irregular'
+    with Writer(source, version=9) as writer:
+        conn = writer.add_connection('/cable_states', bag.JOINT_STATE, typestore=TYPESTORE)
+        for log_time, raw in messages:
+            writer.write(conn, log_time, raw)
+    out = tmp_path / 'out'
+    assert main(['replay', str(source), '--output', str(out), '--params',
+                 str(files['params'])]) == 0
+    summary = capsys.readouterr().out
+    states = bag.read_joint_states(source)
+    node = CableStateEstimator(robot, EstimatorSettings())
+    expected = [node.process(*states.message(i), int(states.stamps[i]),
+                             int(states.log_times[i])) for i in range(len(states))]
+    rows = [i for i, e in enumerate(expected) if isinstance(e, Estimate)]
+    assert 0 < len(rows) < 60
+    assert f'dropped:       {60 - len(rows)} (' in summary
+    poses = read_topic(out, '/pose')
+    assert [t for t, _ in poses] == [int(states.log_times[i]) for i in rows]
+    for (_, msg), i in zip(poses, rows):
+        assert stamp(msg) == expected[i].stamp_ns
+        assert [msg.pose.position.x, msg.pose.position.y, msg.pose.position.z] == \
+            expected[i].position.tolist()
+    wrenches = read_topic(out, '/wrench')
+    assert len(wrenches) == sum(expected[i].force is not None for i in rows) > 0
+    from cdpr_dq.cli import replay
+    arrays = replay.estimate(robot, EstimatorSettings(), states)
+    assert arrays.rows.tolist() == rows
+    for k, i in enumerate(rows):
+        estimate = expected[i]
+        np.testing.assert_array_equal(arrays.position[k], estimate.position)
+        assert arrays.stamps[k] == estimate.stamp_ns
+        assert arrays.has_wrench[k] == (estimate.force is not None)
+        if estimate.force is not None:
+            np.testing.assert_array_equal(arrays.force[k], estimate.force)
+    assert arrays.stamps[rows.index(30)] == states.log_times[30]
+    assert dict(arrays.counts) == dict(node.counts)
