@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_dq import bag
+from cdpr_dq import bag, dualquat as dq
 from cdpr_dq.cli import demo, main, report
 
 
@@ -79,3 +79,78 @@ def test_bounds_check_reports_each_violation():
     values = {name: bound / 2 for name, bound in demo.BOUNDS.items()}
     values['coverage'] = 1.0
     assert demo.check(values) == []
+
+
+def test_sim_node_follows_the_setpoint_and_reports_lengths(request):
+    import time
+
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from cdpr_dq.nodes.fk_node import ROBOT_PARAMETERS
+    from cdpr_dq.nodes.params import ParameterError
+    from cdpr_dq.nodes.sim_node import SimNode
+    from cdpr_dq.robot import CableRobot
+    robot = CableRobot.from_yaml(Path(request.config.rootpath) / 'config' / 'lab_frame.yaml')
+    geometry = [Parameter(k, value=v) for k, v in robot.to_parameters().items()
+                if k in {s.name for s in ROBOT_PARAMETERS}]
+    context = Context()
+    rclpy.init(args=[], context=context)
+    try:
+        with pytest.raises(ParameterError, match='dynamics'):
+            SimNode(context=context, parameter_overrides=geometry + [
+                Parameter('dynamics', value=True)])
+        sim = SimNode(context=context, parameter_overrides=geometry + [
+            Parameter('rate', value=50.0), Parameter('time_constant', value=0.05)])
+        helper = rclpy.create_node('sim_helper', context=context)
+        states, truths = [], []
+        helper.create_subscription(JointState, 'cable_states', states.append, 100)
+        helper.create_subscription(PoseStamped, 'true_pose', truths.append, 100)
+        setpoint = helper.create_publisher(PoseStamped, 'pose_setpoint', 10)
+        target = PoseStamped()
+        target.pose.position.x, target.pose.position.y, target.pose.position.z = 0.2, -0.1, 1.3
+        target.pose.orientation.z, target.pose.orientation.w = np.sin(0.1), np.cos(0.1)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(sim)
+        executor.add_node(helper)
+        end = time.monotonic() + 2.5
+        while time.monotonic() < end:
+            setpoint.publish(target)
+            executor.spin_once(timeout_sec=0.02)
+        received = sim.setpoints_received
+        executor.shutdown()
+        sim.destroy_node()
+        helper.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert received > 0 and len(states) > 20 and len(truths) > 20
+    last = truths[-1].pose
+    assert abs(last.position.x - 0.2) < 1e-6 and abs(last.orientation.z - np.sin(0.1)) < 1e-6
+    by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in states}
+    message = by_stamp[(truths[-1].header.stamp.sec, truths[-1].header.stamp.nanosec)]
+    pose = dq.from_quaternion_translation(
+        [last.orientation.w, last.orientation.x, last.orientation.y, last.orientation.z],
+        [last.position.x, last.position.y, last.position.z])
+    assert list(message.name) == list(robot.cable_names)
+    np.testing.assert_allclose(message.position, robot.lengths(pose), atol=1e-12)
+    np.testing.assert_allclose(message.velocity, 0.0, atol=1e-6)
+
+
+def test_progress_bar_draws_only_on_a_terminal():
+    from cdpr_dq.cli.progress import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal, pipe = Terminal(), io.StringIO()
+    for stream in (terminal, pipe):
+        with Progress(10, 'replay', stream) as bar:
+            for _ in range(10):
+                bar.update()
+    assert pipe.getvalue() == ''
+    assert '10/10' in terminal.getvalue() and '#' * 30 in terminal.getvalue()
