@@ -61,6 +61,9 @@ COLD_START_ROTATIONS = np.array([
 _MU_UP = 8.0
 _MU_DOWN = 1.0 / 8.0
 _MU_START = 1e-4  # relative to the largest scaled diagonal entry of H
+# Gauss-Newton far from a solution ends once an accepted step is smaller than this (size,
+# eq. 11): at a minimum with a large residual (stretched cables) it would converge slowly.
+_NEAR_STEP = 0.01
 # A step "lowers the loss" unless it raises it by more than rounding: next to a noisy minimum
 # the loss cannot resolve changes of steps near the tolerance.
 _NOT_WORSE = 1.0 + 1e-12
@@ -295,16 +298,16 @@ def _clip(t: list, limits: tuple[list, list]) -> list:
 def _evaluate(augmented: np.ndarray, anchors: np.ndarray, target: np.ndarray, rot: list,
               t: list):
     """
-    Return chords d_i = R b_i + t − a_i, their lengths, the residuals and the loss (eq. 77).
+    Return [Rᵀ; tᵀ] (4, 3), chords d_i = R b_i + t − a_i, lengths, residuals and loss (eq. 77).
 
     One product of the augmented attachment points [b_i, 1] with the 4×3 matrix [Rᵀ; tᵀ].
     """
     r0, r1, r2 = rot
-    chord = augmented @ np.array(((r0[0], r1[0], r2[0]), (r0[1], r1[1], r2[1]),
-                                  (r0[2], r1[2], r2[2]), t)) - anchors
+    frame = np.array(((r0[0], r1[0], r2[0]), (r0[1], r1[1], r2[1]), (r0[2], r1[2], r2[2]), t))
+    chord = augmented @ frame - anchors
     geometric = np.sqrt(np.einsum('ij,ij->i', chord, chord))
     residual = geometric - target
-    return chord, geometric, residual, 0.5 * float(residual @ residual)
+    return frame, chord, geometric, residual, 0.5 * float(residual @ residual)
 
 
 def _quaternion_translation_list(pose: np.ndarray) -> tuple[list, list]:
@@ -756,17 +759,17 @@ class ForwardKinematics:
         curv_w, curv_u, m = cables.curvature_w, cables.curvature_u, cables.m
         far_loss = 0.5 * m * self.far_residual ** 2
         rot = _rotation_list(q)
-        chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
+        frame, chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
         mu = mu_start = 0.0
-        fresh, converged, iterations = True, False, 0
+        fresh, converged, iterations, moved = True, False, 0, math.inf
         lam = grad = hess = None
         while iterations < self.max_iterations:
             iterations += 1
             if fresh:
-                direction = (chord @ np.array(rot)) / geometric[:, None]
+                direction = (chord @ frame[:3].T) / geometric[:, None]
                 lam = (direction.ravel() @ jac_flat).reshape(m, 6)
                 grad = residual @ lam
-                if loss > far_loss:
+                if loss > far_loss and moved > _NEAR_STEP:
                     hess = lam.T @ lam
                 else:
                     weight = residual / geometric
@@ -792,12 +795,13 @@ class ForwardKinematics:
                 converged = True
                 break
             rot_c = _rotation_list(qc)
-            chord_c, geometric_c, residual_c, loss_c = _evaluate(augmented, anchors, target,
-                                                                 rot_c, tc)
+            frame_c, chord_c, geometric_c, residual_c, loss_c = _evaluate(
+                augmented, anchors, target, rot_c, tc)
             if loss_c < loss * _NOT_WORSE:
-                q, t, rot = qc, tc, rot_c
+                q, t, rot, frame = qc, tc, rot_c, frame_c
                 chord, geometric, residual, loss = chord_c, geometric_c, residual_c, loss_c
                 fresh = True
+                moved = abs(scale) * math.sqrt(size2)
                 mu = 0.0 if mu <= mu_start else mu * _MU_DOWN
             else:
                 if mu_start == 0.0:
@@ -911,6 +915,7 @@ class ForwardKinematics:
         direction = np.zeros_like(chord)
         grad, hess = np.zeros((count, 6)), np.zeros((count, 36))
         mu, mu_start = np.zeros(count), np.zeros(count)
+        moved = np.full(count, np.inf)
         fresh = np.ones(count, dtype=bool)
         converged = np.zeros(count, dtype=bool)
         iterations = np.zeros(count, dtype=int)
@@ -923,9 +928,9 @@ class ForwardKinematics:
             if new.size:
                 u = cables.directions_rows(rot[new], chord[:, new], geometric[new])
                 direction[:, new] = u
+                far = (loss[new] > far_loss) & (moved[new] > _NEAR_STEP)
                 grad[new], hess[new] = cables.derivatives_rows(u, geometric[new],
-                                                               residual[new],
-                                                               loss[new] > far_loss)
+                                                               residual[new], far)
                 fresh[new] = False
             damped = hess[active]
             damped[:, _DIAGONAL] += mu[active, None] * metric
@@ -943,8 +948,10 @@ class ForwardKinematics:
                 theta[bad], ok[bad] = _cholesky_solve(retry, grad[rows])
             squares = theta * theta
             size2 = squares[:, :3].sum(axis=1) + inv_l2 * squares[:, 3:].sum(axis=1)
-            theta *= np.where(size2 <= max_step2, -1.0,
-                              -np.sqrt(max_step2 / np.maximum(size2, max_step2)))[:, None]
+            scale = np.where(size2 <= max_step2, -1.0,
+                             -np.sqrt(max_step2 / np.maximum(size2, max_step2)))
+            theta *= scale[:, None]
+            step = np.abs(scale) * np.sqrt(size2)
             q_a, t_a = q[active], t[active]
             qc, tc = _retract_rows(q_a, t_a, rot[active], theta)
             if cables.bounds is not None:
@@ -953,7 +960,7 @@ class ForwardKinematics:
             done = active[small]
             q[done], t[done] = qc[small], tc[small]
             converged[done] = True
-            rest, qc, tc = active[~small], qc[~small], tc[~small]
+            rest, qc, tc, step = active[~small], qc[~small], tc[~small], step[~small]
             rot_c = _rotation_rows(qc)
             chord_c, geometric_c, residual_c, loss_c = cables.evaluate_rows(rot_c, tc,
                                                                             target[rest])
@@ -963,6 +970,7 @@ class ForwardKinematics:
             chord[:, up] = np.stack(chord_c)[:, accept]
             geometric[up], residual[up] = geometric_c[accept], residual_c[accept]
             loss[up] = loss_c[accept]
+            moved[up] = step[accept]
             fresh[up] = True
             mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
             down = rest[~accept]
