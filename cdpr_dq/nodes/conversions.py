@@ -8,7 +8,7 @@ flattened row-major into the 36-element message arrays.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Sequence
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
@@ -58,48 +58,35 @@ def _fill_pose(pose, estimate: Estimate) -> None:
 
 
 def _fill_twist(twist, estimate: Estimate) -> None:
-    if estimate.linear_velocity is None:
-        return
     linear, angular = twist.linear, twist.angular
+    if estimate.linear_velocity is None:
+        linear.x = linear.y = linear.z = angular.x = angular.y = angular.z = 0.0
+        return
     linear.x, linear.y, linear.z = estimate.linear_velocity.tolist()
     angular.x, angular.y, angular.z = estimate.angular_velocity.tolist()
 
 
-def pose_stamped(estimate: Estimate, frame_id: str, stamp: Optional[Time] = None
-                 ) -> PoseStamped:
-    """
-    Return the platform pose in ``frame_id`` (the world frame).
+def _fill_stamp(header, nanoseconds: int) -> None:
+    header.stamp.sec, header.stamp.nanosec = divmod(int(nanoseconds), NS_PER_S)
 
-    ``stamp`` (the estimate's, as a message) may be passed to share one between outputs.
-    """
-    message = PoseStamped()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
-    message.header.frame_id = frame_id
+
+def fill_pose_stamped(message: PoseStamped, estimate: Estimate) -> PoseStamped:
+    """Write the platform pose and the stamp into ``message`` (frame_id left as it is)."""
+    _fill_stamp(message.header, estimate.stamp_ns)
     _fill_pose(message.pose, estimate)
     return message
 
 
-def twist_stamped(estimate: Estimate, frame_id: str, stamp: Optional[Time] = None
-                  ) -> TwistStamped:
-    """Return the body twist (w, v) in ``frame_id`` (the platform frame)."""
-    message = TwistStamped()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
-    message.header.frame_id = frame_id
+def fill_twist_stamped(message: TwistStamped, estimate: Estimate) -> TwistStamped:
+    """Write the body twist (w, v, platform frame) and the stamp into ``message``."""
+    _fill_stamp(message.header, estimate.stamp_ns)
     _fill_twist(message.twist, estimate)
     return message
 
 
-def odometry(estimate: Estimate, world_frame: str, platform_frame: str,
-             stamp: Optional[Time] = None) -> Odometry:
-    """
-    Return nav_msgs/Odometry: pose in ``world_frame``, twist in ``platform_frame``.
-
-    The covariances are the estimate's 6×6 matrices flattened row-major.
-    """
-    message = Odometry()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
-    message.header.frame_id = world_frame
-    message.child_frame_id = platform_frame
+def fill_odometry(message: Odometry, estimate: Estimate) -> Odometry:
+    """Write pose, twist, their covariances (6×6 row-major) and the stamp into ``message``."""
+    _fill_stamp(message.header, estimate.stamp_ns)
     _fill_pose(message.pose.pose, estimate)
     message.pose.covariance = estimate.pose_covariance.reshape(36)
     _fill_twist(message.twist.twist, estimate)
@@ -107,13 +94,39 @@ def odometry(estimate: Estimate, world_frame: str, platform_frame: str,
     return message
 
 
-def wrench_stamped(estimate: Estimate, frame_id: str, stamp: Optional[Time] = None
-                   ) -> WrenchStamped:
-    """Return the cable wrench (force, torque at the platform origin) in ``frame_id``."""
-    message = WrenchStamped()
-    message.header.stamp = ns_to_stamp(estimate.stamp_ns) if stamp is None else stamp
-    message.header.frame_id = frame_id
+def fill_wrench_stamped(message: WrenchStamped, estimate: Estimate) -> WrenchStamped:
+    """Write the cable force and torque (platform origin and frame) and the stamp."""
+    _fill_stamp(message.header, estimate.stamp_ns)
     wrench = message.wrench
     wrench.force.x, wrench.force.y, wrench.force.z = estimate.force.tolist()
     wrench.torque.x, wrench.torque.y, wrench.torque.z = estimate.torque.tolist()
     return message
+
+
+def pose_stamped(estimate: Estimate, frame_id: str) -> PoseStamped:
+    """Return the platform pose in ``frame_id`` (the world frame)."""
+    message = PoseStamped()
+    message.header.frame_id = frame_id
+    return fill_pose_stamped(message, estimate)
+
+
+def twist_stamped(estimate: Estimate, frame_id: str) -> TwistStamped:
+    """Return the body twist (w, v) in ``frame_id`` (the platform frame)."""
+    message = TwistStamped()
+    message.header.frame_id = frame_id
+    return fill_twist_stamped(message, estimate)
+
+
+def odometry(estimate: Estimate, world_frame: str, platform_frame: str) -> Odometry:
+    """Return nav_msgs/Odometry: pose in ``world_frame``, twist in ``platform_frame``."""
+    message = Odometry()
+    message.header.frame_id = world_frame
+    message.child_frame_id = platform_frame
+    return fill_odometry(message, estimate)
+
+
+def wrench_stamped(estimate: Estimate, frame_id: str) -> WrenchStamped:
+    """Return the cable wrench (force, torque at the platform origin) in ``frame_id``."""
+    message = WrenchStamped()
+    message.header.frame_id = frame_id
+    return fill_wrench_stamped(message, estimate)

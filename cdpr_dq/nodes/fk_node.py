@@ -11,6 +11,7 @@ with the offline replay. Run::
 
 from __future__ import annotations
 
+import gc
 import sys
 import time
 from typing import Any, Mapping, Optional
@@ -165,6 +166,11 @@ class FkNode(Node):
         self.world_frame = self._values["world_frame"]
         self.platform_frame = self._values["platform_frame"]
         self.messages_received = 0
+        self._pose, self._twist = PoseStamped(), TwistStamped()
+        self._odom, self._wrench = Odometry(), WrenchStamped()
+        self._pose.header.frame_id = self._odom.header.frame_id = self.world_frame
+        self._twist.header.frame_id = self._wrench.header.frame_id = self.platform_frame
+        self._odom.child_frame_id = self.platform_frame
         self._window = SolveStatistics()
         self._window_start = time.monotonic()
         self.pose_publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
@@ -222,16 +228,14 @@ class FkNode(Node):
             self.get_logger().warning(f"cable_states dropped ({result.reason.value}): "
                                       f"{result.detail}", throttle_duration_sec=WARN_THROTTLE_S)
             return
-        stamp = conversions.ns_to_stamp(result.stamp_ns)
-        self.pose_publisher.publish(conversions.pose_stamped(result, self.world_frame, stamp))
+        # One message object per topic, refilled: publish() serializes before returning, and
+        # building nested messages anew costs as much as a solve in Python.
+        self.pose_publisher.publish(conversions.fill_pose_stamped(self._pose, result))
         if result.linear_velocity is not None:
-            self.twist_publisher.publish(
-                conversions.twist_stamped(result, self.platform_frame, stamp))
-        self.odom_publisher.publish(
-            conversions.odometry(result, self.world_frame, self.platform_frame, stamp))
+            self.twist_publisher.publish(conversions.fill_twist_stamped(self._twist, result))
+        self.odom_publisher.publish(conversions.fill_odometry(self._odom, result))
         if result.force is not None:
-            self.wrench_publisher.publish(
-                conversions.wrench_stamped(result, self.platform_frame, stamp))
+            self.wrench_publisher.publish(conversions.fill_wrench_stamped(self._wrench, result))
 
     def publish_diagnostics(self) -> None:
         """Publish the status of the window since the previous call and start a new one."""
@@ -252,6 +256,9 @@ def main(args: Optional[list] = None) -> int:
     node = None
     try:
         node = FkNode()
+        # Start-up objects (modules, messages, the robot) never die: keeping them out of the
+        # collector's generations shortens the pauses it adds to the per-message latency.
+        gc.freeze()
         rclpy.spin(node)
     except ParameterError as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {error}")
