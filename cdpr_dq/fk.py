@@ -409,14 +409,16 @@ def _step_size_rows(q0, t0, q1, t1, inv_l2: float) -> np.ndarray:
     return np.sqrt(diff[:, :4].sum(axis=1) + inv_l2 * diff[:, 4:].sum(axis=1))
 
 
-def _cholesky_solve(h: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cholesky_solve(h: np.ndarray, g: np.ndarray,
+                    shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
-    Solve h x = g for rows of 6×6 matrices h (k, 36) and g (k, 6); flag positive definite rows.
+    Solve (h + diag(shift)) x = g for rows h (k, 36), g (k, 6), shift (k, 6); flag PD rows.
 
     A Cholesky factorization written over the row axis: numpy's batched LAPACK calls cost
     about a microsecond per matrix, this a few tens of nanoseconds.
     """
     a = np.ascontiguousarray(h.T)
+    a[_DIAGONAL] += shift.T
     b = np.ascontiguousarray(g.T)
     ok = np.ones(a.shape[1], dtype=bool)
     low = [[None] * 6 for _ in range(6)]
@@ -848,9 +850,12 @@ class ForwardKinematics:
             groups = groups.ravel()
         with np.errstate(invalid='ignore'), _one_blas_thread():
             for g, pattern in enumerate(patterns):
-                rows = np.arange(count) if groups is None else np.flatnonzero(groups == g)
+                if groups is None:
+                    rows, used = slice(None), lengths
+                else:
+                    rows = np.flatnonzero(groups == g)
+                    used = lengths[rows][:, pattern]
                 cables = self._cables_for(pattern)
-                used = lengths[rows][:, pattern]
                 target = used - cables.offsets
                 if initial is None:
                     state = self._cold_rows(cables, target, used, limit)
@@ -863,7 +868,7 @@ class ForwardKinematics:
                         if bad.size:
                             state.merge(bad, self._cold_rows(cables, target[bad], used[bad],
                                                              limit))
-                            cold[rows[bad]] = True
+                            cold[np.arange(count)[rows][bad]] = True
                 q_out[rows], t_out[rows] = state.q, state.t
                 its[rows], conv[rows] = state.iterations, state.converged
                 rms[rows] = np.sqrt(2.0 * state.loss / cables.m)
@@ -893,14 +898,25 @@ class ForwardKinematics:
     def _local_rows(self, cables: _Cables, target: np.ndarray, q: np.ndarray,
                     t: np.ndarray) -> '_Outcomes':
         """Run :meth:`_local` on every row, in chunks of rows that stay in cache."""
-        parts = [self._local_chunk(cables, target[k:k + _CHUNK], q[k:k + _CHUNK],
-                                   t[k:k + _CHUNK])
-                 for k in range(0, target.shape[0], _CHUNK)]
-        return _Outcomes(*(np.concatenate(field) for field in zip(*parts)))
+        count = target.shape[0]
+        out = _Outcomes(np.empty((count, 4)), np.empty((count, 3)), np.empty((count, 6, 6)),
+                        np.empty(count, dtype=bool), np.empty(count),
+                        np.empty(count, dtype=int))
+        for k in range(0, count, _CHUNK):
+            part = slice(k, k + _CHUNK)
+            for name, value in zip(_Outcomes.FIELDS,
+                                   self._local_chunk(cables, target[part], q[part], t[part])):
+                getattr(out, name)[part] = value
+        return out
 
     def _local_chunk(self, cables: _Cables, target: np.ndarray, q: np.ndarray,
                      t: np.ndarray) -> tuple:
-        """Vectorized :meth:`_local`: the same decisions row by row, numpy over the rows."""
+        """
+        Vectorized :meth:`_local`: the same decisions row by row, numpy over the rows.
+
+        Rows leave the working set when they converge; while every row is still in it, whole
+        arrays are used instead of gathering rows.
+        """
         count = target.shape[0]
         q = np.array(q, dtype=float)
         t = np.array(t, dtype=float)
@@ -919,53 +935,65 @@ class ForwardKinematics:
         fresh = np.ones(count, dtype=bool)
         converged = np.zeros(count, dtype=bool)
         iterations = np.zeros(count, dtype=int)
-        active = np.arange(count)
+        everything = np.arange(count)
+        active = everything
         for _ in range(self.max_iterations):
             if active.size == 0:
                 break
-            iterations[active] += 1
-            new = active[fresh[active]]
+            whole = active.size == count
+            rows = slice(None) if whole else active
+            iterations[rows] += 1
+            new = active[fresh[rows]]
             if new.size:
-                u = cables.directions_rows(rot[new], chord[:, new], geometric[new])
-                direction[:, new] = u
-                far = (loss[new] > far_loss) & (moved[new] > _NEAR_STEP)
-                grad[new], hess[new] = cables.derivatives_rows(u, geometric[new],
-                                                               residual[new], far)
-                fresh[new] = False
-            damped = hess[active]
-            damped[:, _DIAGONAL] += mu[active, None] * metric
-            theta, ok = _cholesky_solve(damped, grad[active])
+                pick = slice(None) if new.size == count else new
+                u = cables.directions_rows(rot[pick], chord[:, pick], geometric[pick])
+                direction[:, pick] = u
+                far = (loss[pick] > far_loss) & (moved[pick] > _NEAR_STEP)
+                grad[pick], hess[pick] = cables.derivatives_rows(u, geometric[pick],
+                                                                 residual[pick], far)
+                fresh[pick] = False
+            shift = mu[rows, None] * metric
+            theta, ok = _cholesky_solve(hess[rows], grad[rows], shift)
             while not ok.all():
                 bad = np.flatnonzero(~ok)
-                rows = active[bad]
-                unset = rows[mu_start[rows] == 0.0]
+                sick = active[bad]
+                unset = sick[mu_start[sick] == 0.0]
                 if unset.size:
                     mu_start[unset] = _MU_START * np.maximum(
                         np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
-                mu[rows] = np.maximum(mu[rows] * _MU_UP, mu_start[rows])
-                retry = hess[rows]
-                retry[:, _DIAGONAL] += mu[rows, None] * metric
-                theta[bad], ok[bad] = _cholesky_solve(retry, grad[rows])
+                mu[sick] = np.maximum(mu[sick] * _MU_UP, mu_start[sick])
+                theta[bad], ok[bad] = _cholesky_solve(hess[sick], grad[sick],
+                                                      mu[sick, None] * metric)
             squares = theta * theta
             size2 = squares[:, :3].sum(axis=1) + inv_l2 * squares[:, 3:].sum(axis=1)
             scale = np.where(size2 <= max_step2, -1.0,
                              -np.sqrt(max_step2 / np.maximum(size2, max_step2)))
             theta *= scale[:, None]
             step = np.abs(scale) * np.sqrt(size2)
-            q_a, t_a = q[active], t[active]
-            qc, tc = _retract_rows(q_a, t_a, rot[active], theta)
+            q_a, t_a = q[rows], t[rows]
+            qc, tc = _retract_rows(q_a, t_a, rot[rows], theta)
             if cables.bounds is not None:
                 tc = np.clip(tc, *cables.bounds)
             small = _step_size_rows(q_a, t_a, qc, tc, inv_l2) < tol
-            done = active[small]
-            q[done], t[done] = qc[small], tc[small]
-            converged[done] = True
-            rest, qc, tc, step = active[~small], qc[~small], tc[~small], step[~small]
+            if small.any():
+                done = active[small]
+                q[done], t[done] = qc[small], tc[small]
+                converged[done] = True
+                keep = ~small
+                active, qc, tc, step = active[keep], qc[keep], tc[keep], step[keep]
+                whole = False
+            rest = slice(None) if whole else active
             rot_c = _rotation_rows(qc)
             chord_c, geometric_c, residual_c, loss_c = cables.evaluate_rows(rot_c, tc,
                                                                             target[rest])
             accept = loss_c < loss[rest] * _NOT_WORSE
-            up = rest[accept]
+            if whole and accept.all():
+                q, t, rot, chord = qc, tc, rot_c, np.stack(chord_c)
+                geometric, residual, loss, moved = geometric_c, residual_c, loss_c, step
+                fresh[:] = True
+                mu = np.where(mu <= mu_start, 0.0, mu * _MU_DOWN)
+                continue
+            up = active[accept]
             q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
             chord[:, up] = np.stack(chord_c)[:, accept]
             geometric[up], residual[up] = geometric_c[accept], residual_c[accept]
@@ -973,13 +1001,12 @@ class ForwardKinematics:
             moved[up] = step[accept]
             fresh[up] = True
             mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
-            down = rest[~accept]
+            down = active[~accept]
             unset = down[mu_start[down] == 0.0]
             if unset.size:
                 mu_start[unset] = _MU_START * np.maximum(
                     np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
             mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
-            active = rest
         return q, t, cables.gram_rows(direction), converged, loss, iterations
 
 

@@ -223,7 +223,7 @@ def test_cholesky_solve_flags_indefinite_rows():
     h = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(6)
     h[3] -= 50 * np.eye(6)
     g = rng.normal(size=(5, 6))
-    x, ok = fk_module._cholesky_solve(h.reshape(5, 36), g)
+    x, ok = fk_module._cholesky_solve(h.reshape(5, 36) - np.eye(6).ravel(), g, np.ones((5, 6)))
     assert ok.tolist() == [True, True, True, False, True]
     np.testing.assert_allclose(np.einsum('kij,kj->ki', h[ok], x[ok]), g[ok], atol=1e-9)
     with np.errstate(invalid='ignore'):
