@@ -839,10 +839,11 @@ class ForwardKinematics:
         lengths, mask, initial = self._check(lengths, mask, initial, batch=True)
         stddev, limit = self._limit(stddev)
         count, n = lengths.shape
-        q_out, t_out = np.zeros((count, 4)), np.zeros((count, 3))
-        its, conv = np.zeros(count, dtype=int), np.zeros(count, dtype=bool)
-        rms, cold = np.zeros(count), np.zeros(count, dtype=bool)
-        gram = np.zeros((count, 6, 6))
+        cold = np.zeros(count, dtype=bool)
+        out = _Outcomes(np.empty((count, 4)), np.empty((count, 3)), np.empty((count, 6, 6)),
+                        np.empty(count, dtype=bool), np.empty(count),
+                        np.empty(count, dtype=int))
+        used_cables = np.empty(count)
         if mask.all():
             patterns, groups = mask[:1], None
         else:
@@ -869,14 +870,16 @@ class ForwardKinematics:
                             state.merge(bad, self._cold_rows(cables, target[bad], used[bad],
                                                              limit))
                             cold[np.arange(count)[rows][bad]] = True
-                q_out[rows], t_out[rows] = state.q, state.t
-                its[rows], conv[rows] = state.iterations, state.converged
-                rms[rows] = np.sqrt(2.0 * state.loss / cables.m)
-                gram[rows] = state.gram
+                if groups is None:
+                    out = state
+                else:
+                    for name in _Outcomes.FIELDS:
+                        getattr(out, name)[rows] = getattr(state, name)
+                used_cables[rows] = cables.m
         return FkBatchResult(
-            pose=_pose_rows(q_out, t_out), iterations=its, converged=conv, residual_rms=rms,
-            cables_used=mask, degraded=mask.sum(axis=1) < n, cold_start=cold, gram=gram,
-            stddev=stddev)
+            pose=_pose_rows(out.q, out.t), iterations=out.iterations, converged=out.converged,
+            residual_rms=np.sqrt(2.0 * out.loss / used_cables), cables_used=mask,
+            degraded=used_cables < n, cold_start=cold, gram=out.gram, stddev=stddev)
 
     def _cold_rows(self, cables: _Cables, target: np.ndarray, lengths: np.ndarray,
                    limit: float) -> '_Outcomes':
