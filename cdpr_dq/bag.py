@@ -157,6 +157,9 @@ def read_raw(path: os.PathLike | str, topic: str,
     path = Path(path)
     with open_reader(path) as reader:
         conns = topic_connections(reader, path, topic, msgtype)
+        fast = read_indexed_mcap(path, topic)
+        if fast is not None and fast[0]:
+            return fast[0], fast[1], conns[0]
         raws: List[bytes] = []
         times: List[int] = []
         try:
@@ -169,6 +172,131 @@ def read_raw(path: os.PathLike | str, topic: str,
         if not raws:
             raise BagError(f'{path}: empty bag (no messages on {topic})')
         return raws, np.asarray(times, dtype=np.int64), conns[0]
+
+
+def _mcap_files(path: Path) -> Optional[List[Path]]:
+    """Return the MCAP storage files of a bag without message or file compression, or None."""
+    if path.is_file():
+        return [path] if path.suffix == '.mcap' else None
+    try:
+        info = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    if info.get('storage_identifier') != 'mcap' or (info.get('compression_mode') or '') != '':
+        return None
+    return [path / Path(name).name for name in info.get('relative_file_paths', [])]
+
+
+def _decompressor(name: str):
+    if name == '':
+        return lambda data, size: data
+    if name == 'zstd':
+        try:
+            from compression import zstd
+        except ImportError:
+            from backports import zstd
+        return lambda data, size: zstd.decompress(data)
+    if name == 'lz4':
+        from lz4.frame import decompress
+        return lambda data, size: decompress(data)
+    return None
+
+
+def read_indexed_mcap(path: os.PathLike | str,
+                      topic: str) -> Optional[Tuple[List[bytes], np.ndarray]]:
+    """
+    Read a topic of indexed MCAP storage through its chunk and message indexes.
+
+    The message index of each chunk gives every message's offset, so whole chunks are
+    decompressed, checked against their CRC and cut into messages with numpy, without walking
+    the records one by one.  Messages come in log-time order (stable).
+
+    Returns
+    -------
+    tuple (list of bytes, ndarray int64) or None
+        The serialized messages and their log times; None when the storage is not indexed
+        MCAP or anything in it does not add up, for the caller to read it another way.
+
+    Raises
+    ------
+    BagError
+        A chunk whose CRC does not match its data.
+
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    files = _mcap_files(Path(path))
+    if not files:
+        return None
+    raws: List[bytes] = []
+    times: List[np.ndarray] = []
+    try:
+        for name in files:
+            with open(name, 'rb') as stream:
+                summary = make_reader(stream).get_summary()
+                if summary is None or not summary.chunk_indexes:
+                    return None
+                channels = {c.id for c in summary.channels.values() if c.topic == topic}
+                for index in summary.chunk_indexes:
+                    wanted = [index.message_index_offsets[c] for c in channels
+                              if c in index.message_index_offsets]
+                    if wanted:
+                        chunk_raws, chunk_times = _chunk_messages(stream, index, wanted,
+                                                                  Path(path))
+                        raws += chunk_raws
+                        times.append(chunk_times)
+    except (McapError, OSError, ValueError, struct.error, IndexError, KeyError, EOFError):
+        return None
+    if not times:
+        return [], np.zeros(0, dtype=np.int64)
+    log_times = np.concatenate(times)
+    order = np.argsort(log_times, kind='stable')
+    if np.any(np.diff(order) != 1):
+        raws = [raws[i] for i in order]
+    return raws, log_times[order]
+
+
+def _chunk_messages(stream, index, message_index_offsets, path: Path):
+    """Return (messages, log times) of the channels whose message indexes start at offsets."""
+    decompress = _decompressor(index.compression)
+    if decompress is None:
+        raise ValueError(f'unsupported chunk compression {index.compression!r}')
+    stream.seek(index.chunk_start_offset)
+    record = stream.read(index.chunk_length)
+    if len(record) != index.chunk_length or record[0] != 0x06:
+        raise ValueError('chunk record does not match its index')
+    _, _, size, crc = struct.unpack_from('<QQQI', record, 9)
+    name_length = struct.unpack_from('<I', record, 37)[0]
+    start = 41 + name_length + 8
+    data = decompress(record[start:start + index.compressed_size], size)
+    if len(data) != size:
+        raise ValueError('chunk size does not match its header')
+    if crc and zlib.crc32(data) != crc:
+        raise BagError(f'{path}: truncated or corrupt MCAP (chunk checksum mismatch at '
+                       f'offset {index.chunk_start_offset})')
+    pairs = []
+    for offset in message_index_offsets:
+        stream.seek(offset)
+        head = stream.read(15)
+        if len(head) != 15 or head[0] != 0x07:
+            raise ValueError('message index record missing')
+        length = struct.unpack_from('<I', head, 11)[0]
+        entries = stream.read(length)
+        if len(entries) != length or length % 16:
+            raise ValueError('message index record cut short')
+        pairs.append(np.frombuffer(entries, dtype='<u8').reshape(-1, 2))
+    entries = np.concatenate(pairs).astype(np.int64)
+    offsets = entries[:, 1]
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    if np.any(offsets + 31 > size) or np.any(buffer[offsets] != 0x05):
+        raise ValueError('message index points outside the chunk or not at a message')
+    lengths = buffer[(offsets[:, None] + np.arange(1, 9))].copy().view('<u8')[:, 0]
+    ends = offsets + 9 + lengths.astype(np.int64)
+    if np.any(lengths < 22) or np.any(ends > size):
+        raise ValueError('message record overruns its chunk')
+    log_times = buffer[(offsets[:, None] + np.arange(15, 23))].copy().view('<u8')[:, 0]
+    return ([data[a:b] for a, b in zip((offsets + 31).tolist(), ends.tolist())],
+            log_times.astype(np.int64))
 
 
 # --------------------------------------------------------------------------------------------

@@ -269,3 +269,30 @@ def test_paths_are_not_left_open(tmp_path):
         targets = [os.readlink(fd_dir / fd) for fd in os.listdir(fd_dir)
                    if (fd_dir / fd).is_symlink()]
         assert not [t for t in targets if t.startswith(str(out))]
+
+
+def test_indexed_mcap_reading_equals_rosbags(tmp_path):
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader
+    messages = [(t, r) for t, r, *_ in sample_messages(300)]
+    other = [(t + 3, joint_state(t, names=NAMES[:6])) for t, _ in messages[::3]]
+    for name, mode in (('plain', None), ('zstd', CompressionMode.STORAGE)):
+        path = tmp_path / name
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if mode is not None:
+            writer.set_compression(mode, CompressionFormat.ZSTD)
+        with writer:
+            states = writer.add_connection('/cable_states', bag.JOINT_STATE, typestore=TYPESTORE)
+            extra = writer.add_connection('/other', bag.JOINT_STATE, typestore=TYPESTORE)
+            merged = sorted([(t, 0, r) for t, r in messages] + [(t, 1, r) for t, r in other])
+            for log_time, which, raw in merged:
+                writer.write(extra if which else states, log_time, raw)
+        raws, times = bag.read_indexed_mcap(path, '/cable_states')
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if c.topic == '/cable_states']
+            expected = [(t, bytes(r)) for _, t, r in reader.messages(conns)]
+        assert [(int(t), bytes(r)) for t, r in zip(times, raws)] == expected
+    (tmp_path / 'mine').mkdir()
+    mine, *_ = written_bag(tmp_path / 'mine', 500)
+    raws, times = bag.read_indexed_mcap(mine, '/pose')
+    assert len(raws) == 250 and np.all(np.diff(times) > 0)
+    assert bag.read_indexed_mcap(tmp_path / 'plain' / 'metadata.yaml', '/x') is None
