@@ -19,6 +19,7 @@ the path and what is wrong with it.
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import struct
@@ -42,15 +43,11 @@ class BagError(ValueError):
     """A bag that cannot be used, with a one-line message naming the path and the problem."""
 
 
+@functools.lru_cache(maxsize=1)
 def _typestore():
+    """Return the ROS 2 Jazzy message types of rosbags (built once, on first use)."""
     from rosbags.typesys import Stores, get_typestore
-    global _TYPESTORE
-    if _TYPESTORE is None:
-        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-    return _TYPESTORE
-
-
-_TYPESTORE = None
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 # --------------------------------------------------------------------------------------------
