@@ -106,27 +106,40 @@ def test_output_bag_opens_in_rosbags_and_mcap(files):
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
-def test_replay_equals_the_node_estimator(files):
+@pytest.mark.parametrize('twist_source', ['auto', 'poses', 'velocity'])
+def test_replay_equals_the_node_estimator(files, twist_source):
     from cdpr_dq.cli import replay
     from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
     from cdpr_dq.robot import CableRobot
     robot = CableRobot.from_yaml(files['params'])
     states = bag.read_joint_states(files['sim'])
-    settings = EstimatorSettings()
+    settings = EstimatorSettings(twist_source=twist_source)
     arrays = replay.estimate(robot, settings, states)
     node = CableStateEstimator(robot, settings)
     expected = [node.process(*states.message(i), int(states.stamps[i]))
                 for i in range(len(states))]
     kept = [e for e in expected if isinstance(e, Estimate)]
-    assert len(kept) == len(arrays.rows)
+    assert arrays.rows.tolist() == [i for i, e in enumerate(expected) if e in kept]
+    assert {k: v for k, v in arrays.counts.items() if v} == \
+        {k: v for k, v in node.counts.items() if v}
+    # A pose-difference twist divides the poses' agreement by the 10 ms between messages.
+    twist_tolerance = 1e-9 if twist_source != 'poses' else 1e-9 / 0.01
     for row, estimate in enumerate(kept):
+        assert arrays.stamps[row] == estimate.stamp_ns
         np.testing.assert_allclose(arrays.position[row], estimate.position, atol=1e-9, rtol=0)
         np.testing.assert_allclose(arrays.orientation[row], estimate.orientation, atol=1e-9,
                                    rtol=0)
-        np.testing.assert_allclose(arrays.linear[row], estimate.linear_velocity, atol=1e-9,
-                                   rtol=0)
         np.testing.assert_allclose(arrays.pose_covariance[row], estimate.pose_covariance,
                                    atol=1e-9, rtol=1e-9)
+        assert arrays.has_twist[row] == (estimate.linear_velocity is not None)
+        if estimate.linear_velocity is not None:
+            np.testing.assert_allclose(arrays.linear[row], estimate.linear_velocity,
+                                       atol=twist_tolerance, rtol=0)
+            np.testing.assert_allclose(arrays.angular[row], estimate.angular_velocity,
+                                       atol=twist_tolerance, rtol=0)
+        np.testing.assert_allclose(arrays.twist_covariance[row], estimate.twist_covariance,
+                                   atol=1e-9, rtol=1e-9)
+        assert arrays.residual_rms[row] == pytest.approx(estimate.residual_rms, abs=1e-12)
     pose = dq.from_quaternion_translation(arrays.orientation, arrays.position)
     assert np.all(np.isfinite(pose))
 
