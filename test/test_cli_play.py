@@ -36,6 +36,7 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
 
     from cdpr_dq.nodes.fk_node import FkNode, ROBOT_PARAMETERS
     from cdpr_dq.robot import CableRobot
@@ -53,12 +54,17 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
         listener.create_subscription(
             PoseStamped, 'pose', lambda m: received.append(m),
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        clock = []
+        listener.create_subscription(
+            Clock, '/clock', lambda m: clock.append(m.clock.sec * bag.NS + m.clock.nanosec),
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(fk)
         executor.add_node(listener)
         process = subprocess.Popen(
             [sys.executable, '-m', 'cdpr_dq.cli', 'play', str(path), '--rate', '2',
-             '--topics', '/cable_states', '--delay', '0.5', '--wait-for-subscribers', '20'],
+             '--topics', '/cable_states', '--delay', '0.5', '--wait-for-subscribers', '20',
+             '--clock'],
             env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 60.0
         while process.poll() is None and time.monotonic() < deadline:
@@ -84,6 +90,9 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
                              - by_stamp[m.header.stamp.sec * bag.NS + m.header.stamp.nanosec])
               for m in received]
     assert len(truth[0]) == 101
+    # /clock runs in bag time, never backwards, over the bag's span.
+    assert len(clock) > 101 and np.all(np.diff(clock) >= 0)
+    assert true_poses.stamps[0] <= clock[0] and clock[-1] == true_poses.stamps[-1]
     assert max(errors) < 2e-3
 
 
