@@ -30,6 +30,7 @@ from cdpr_dq.dynamics import PlatformModel, inverse_dynamics
 from cdpr_dq.trajectory import TrajectoryError
 
 CHUNK = 2048
+SEED_SPACING = 8
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,31 @@ def _inverse_gram(gram: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return np.linalg.inv(safe), valid
 
 
+def _affine_points(rows: np.ndarray, rhs: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    # least-norm λ (S, C, P, r) with rows λ = rhs, rows (S, C, k, r), rhs (S, C, P, k); the
+    # one- and two-row cases in closed form (the common eight-cable robot has r = 2)
+    k, r = rows.shape[-2:]
+    if k == 1:
+        row = rows[:, :, None, 0, :]
+        square = np.sum(row * row, axis=-1)
+        valid = square > 0.0
+        scale = rhs[..., 0] / np.where(valid, square, 1.0)
+        return row * scale[..., None], np.broadcast_to(valid, scale.shape)
+    if k == 2 and r == 2:
+        a, b = rows[:, :, None, 0, 0], rows[:, :, None, 0, 1]
+        c, d = rows[:, :, None, 1, 0], rows[:, :, None, 1, 1]
+        det = a * d - b * c
+        valid = np.abs(det) > 1e-5 * np.sqrt((a * a + b * b) * (c * c + d * d))
+        det = np.where(valid, det, 1.0)
+        first, second = rhs[..., 0], rhs[..., 1]
+        lam = np.stack([(d * first - b * second) / det, (a * second - c * first) / det],
+                       axis=-1)
+        return lam, np.broadcast_to(valid, first.shape)
+    inverse, valid = _inverse_gram(rows @ np.swapaxes(rows, -1, -2))
+    lam = (rhs @ inverse) @ rows  # the Gram inverse is symmetric
+    return lam, np.broadcast_to(valid[:, :, None], lam.shape[:-1])
+
+
 def _candidates(basis: np.ndarray, lower: np.ndarray, upper: np.ndarray
                 ) -> Tuple[np.ndarray, np.ndarray]:
     # least-norm points λ (S, K, r) of every active set, and whether each is defined
@@ -100,11 +126,10 @@ def _candidates(basis: np.ndarray, lower: np.ndarray, upper: np.ndarray
     for k in range(1, redundancy + 1):
         cables, sides = _active_sets(n, redundancy, k)
         rows = basis[:, cables, :]  # (S, C, k, r)
-        inverse, valid = _inverse_gram(rows @ np.swapaxes(rows, -1, -2))
         # right-hand sides (S, C, P, k): the chosen bound of each active cable
         rhs = bounds[:, cables[:, None, :], sides[None, :, :]]
-        lam = (rhs @ inverse) @ rows  # the Gram inverse is symmetric
-        ok = valid[:, :, None] & np.all(np.isfinite(lam), axis=-1)
+        lam, valid = _affine_points(rows, rhs)
+        ok = valid & np.all(np.isfinite(lam), axis=-1)
         points.append(np.where(ok[..., None], lam, 0.0).reshape(samples, -1, redundancy))
         defined.append(ok.reshape(samples, -1))
     return np.concatenate(points, axis=1), np.concatenate(defined, axis=1)
@@ -134,21 +159,108 @@ def _inside(tensions: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     return np.all((tensions >= lower - slack) & (tensions <= upper + slack), axis=-1)
 
 
-def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, slack: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    # the least-norm feasible candidate of every active set (samples whose t_p is outside)
-    basis, regular = _null_space(jacobian)
-    # remove the rounding-level part of t_p along the null space, so that |t|² = |t_p|² + |λ|²
-    particular = particular - ((particular[:, None, :] @ basis) @ np.swapaxes(basis, -1, -2))[
-        :, 0, :]
+@lru_cache(maxsize=32)
+def _set_table(n: int, redundancy: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # size k, cables and sides (padded to r) of every candidate, in the order of _candidates
+    sizes, cables, sides = [0], [np.zeros(redundancy, dtype=int)], [np.zeros(redundancy,
+                                                                             dtype=int)]
+    for k in range(1, redundancy + 1):
+        sets, choices = _active_sets(n, redundancy, k)
+        for chosen in sets:
+            for side in choices:
+                sizes.append(k)
+                cables.append(np.pad(chosen, (0, redundancy - k)))
+                sides.append(np.pad(side, (0, redundancy - k)))
+    return np.array(sizes), np.array(cables), np.array(sides)
+
+
+def _enumerate(basis: np.ndarray, particular: np.ndarray, lower: np.ndarray,
+               upper: np.ndarray, slack: np.ndarray
+               ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # tensions, found and candidate index of the least-norm feasible candidate of each sample
     lam, defined = _candidates(basis, lower - particular, upper - particular)
-    tensions = particular[:, None, :] + lam @ np.swapaxes(basis, -1, -2)
+    tensions = np.repeat(particular[:, None, :], lam.shape[1], axis=1)
+    for j in range(basis.shape[-1]):
+        tensions += lam[:, :, j, None] * basis[:, None, :, j]
     admissible = defined & _inside(tensions, lower[:, None, :], upper[:, None, :],
                                    slack[:, None, None])
     cost = np.where(admissible, np.sum(lam * lam, axis=-1), np.inf)
     best = np.argmin(cost, axis=1)
     rows = np.arange(particular.shape[0])
-    return tensions[rows, best], np.isfinite(cost[rows, best]) & regular
+    return tensions[rows, best], np.isfinite(cost[rows, best]), best
+
+
+def _optimal_for_set(basis: np.ndarray, particular: np.ndarray, lower: np.ndarray,
+                     upper: np.ndarray, slack: np.ndarray, choice: np.ndarray
+                     ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the tensions of one candidate active set per sample and whether they are optimal.
+
+    The least-norm point λ = Σ w_i N_i of the set's bounds is the optimum exactly when it
+    satisfies the KKT conditions of this strictly convex problem: it is feasible and the
+    multipliers have their signs (w_i ≥ 0 on a lower bound, w_i ≤ 0 on an upper one).
+    """
+    samples, n, redundancy = basis.shape
+    sizes, cables, sides = _set_table(n, redundancy)
+    tensions = particular.copy()
+    optimal = np.zeros(samples, dtype=bool)
+    bounds = np.stack([lower - particular, upper - particular], axis=-1)
+    for k in range(1, redundancy + 1):
+        index = np.flatnonzero(sizes[choice] == k)
+        if not index.size:
+            continue
+        chosen, side = cables[choice[index], :k], sides[choice[index], :k]
+        rows = basis[index[:, None], chosen]  # (m, k, r)
+        inverse, valid = _inverse_gram(rows @ np.swapaxes(rows, -1, -2))
+        rhs = bounds[index[:, None], chosen, side]  # (m, k)
+        weights = (rhs[:, None, :] @ inverse)[:, 0, :]
+        lam = (weights[:, None, :] @ rows)[:, 0, :]
+        candidate = particular[index] + (basis[index] @ lam[..., None])[..., 0]
+        tolerance = 1e-12 * np.maximum(1.0, np.abs(weights).max(axis=-1, keepdims=True))
+        signs = np.all(np.where(side == 0, weights >= -tolerance, weights <= tolerance),
+                       axis=-1)
+        optimal[index] = valid & signs & _inside(candidate, lower[index], upper[index],
+                                                 slack[index, None])
+        tensions[index] = candidate
+    return tensions, optimal
+
+
+def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, slack: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the least-norm feasible tensions of samples whose t_p is outside the bounds.
+
+    Every SEED_SPACING-th sample is solved by enumeration; the others first try the active set
+    of the seed before them (neighbouring samples of a trajectory mostly share it), accepted
+    only where it passes the KKT test, and the rest are enumerated too.
+    """
+    basis, regular = _null_space(jacobian)
+    # remove the rounding-level part of t_p along the null space, so that |t|² = |t_p|² + |λ|²
+    particular = particular - ((particular[:, None, :] @ basis) @ np.swapaxes(basis, -1, -2))[
+        :, 0, :]
+    samples = particular.shape[0]
+    if samples < 2 * SEED_SPACING:
+        tensions, found, _ = _enumerate(basis, particular, lower, upper, slack)
+        return tensions, found & regular
+    seeds = np.arange(0, samples, SEED_SPACING)
+    tensions = np.empty_like(particular)
+    found = np.zeros(samples, dtype=bool)
+    tensions[seeds], found[seeds], best = _enumerate(basis[seeds], particular[seeds],
+                                                     lower[seeds], upper[seeds], slack[seeds])
+    others = np.setdiff1d(np.arange(samples), seeds)
+    # the active set of the seed before, or after where that one has no feasible solution
+    before = others // SEED_SPACING
+    after = np.minimum(before + 1, seeds.size - 1)
+    seed_found = found[seeds]
+    fallback = np.where(seed_found[after], best[after], 0)
+    guess = np.where(seed_found[before], best[before], fallback)
+    tensions[others], found[others] = _optimal_for_set(
+        basis[others], particular[others], lower[others], upper[others], slack[others], guess)
+    rest = others[~found[others]]
+    if rest.size:
+        tensions[rest], found[rest], _ = _enumerate(basis[rest], particular[rest],
+                                                    lower[rest], upper[rest], slack[rest])
+    return tensions, found & regular
 
 
 def _distribute_chunk(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarray,

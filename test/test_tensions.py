@@ -332,3 +332,36 @@ def test_dynamic_follower_drives_the_simulated_robot_to_its_set_point(config_dir
 def test_dynamic_follower_rejects_bad_gains():
     with pytest.raises(ValueError, match='bandwidth'):
         ten.DynamicFollower(cogiro_model(), bandwidth=0.0)
+
+
+@pytest.mark.parametrize('smooth', [True, False])
+def test_batches_with_active_bounds_match_single_samples(smooth):
+    """Large batches reuse active sets between neighbouring samples; the result must not change."""
+    rng = np.random.default_rng(31 + smooth)
+    robot = lab_frame(8)
+    count = 70
+    low, high = 140.0, 400.0
+    if smooth:
+        s = np.linspace(0.0, 1.0, count)[:, None]
+        translations = np.array([0.0, 0.0, 1.5]) + 0.3 * np.hstack(
+            [np.sin(3 * s), np.cos(2 * s) - 1, 0.5 * s])
+        poses = dq.from_quaternion_translation(
+            dq.quaternion_from_rpy(0.2 * s[:, 0], -0.1 * s[:, 0], 0.4 * s[:, 0]), translations)
+        made_by = 250.0 + 100.0 * np.sin(5.0 * s + np.arange(8))
+    else:
+        poses = np.stack([random_pose(rng, centre=(0, 0, 1.5), spread=0.3, angle=0.3)
+                          for _ in range(count)])
+        made_by = rng.uniform(low, high, (count, 8))
+    jac = robot.jacobian(poses)
+    wrench = ten.cable_wrench(jac, made_by)
+    # some wrenches no tensions within the bounds can make, to mix in infeasible samples
+    wrench[::9] *= 50.0
+    batch = ten.distribute(jac, wrench, low, high)
+    assert 0 < (~batch.feasible).sum() < count // 4
+    assert np.any(np.isclose(batch.tensions[batch.feasible], low))
+    for k in range(count):
+        single = ten.distribute(jac[k], wrench[k], low, high)
+        assert single.feasible == batch.feasible[k]
+        np.testing.assert_allclose(batch.tensions[k], single.tensions, atol=1e-9)
+        if batch.feasible[k]:
+            assert kkt_residual(jac[k], wrench[k], batch.tensions[k], low, high, 1e-7) < 1e-6
