@@ -380,3 +380,21 @@ def test_process_with_bad_parameter_exits_non_zero(repo_root, subprocess_env,
     assert completed.returncode != 0
     assert "tolerance" in completed.stderr + completed.stdout
     assert "Traceback" not in completed.stderr + completed.stdout
+
+
+def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
+    """`cdpr-dq bench node` with tiny durations: every figure present and consistent."""
+    import argparse
+    from cdpr_dq.bench import node as bench_node
+    monkeypatch.setenv("PYTHONPATH", subprocess_env["PYTHONPATH"])
+    parser = argparse.ArgumentParser()
+    bench_node.add_arguments(parser)
+    results = bench_node.run(parser.parse_args(
+        ["--duration", "0.5", "--step-duration", "0.3", "--max-rate", "1000"]))
+    phase = results["latency"]
+    assert phase["published"] == 500
+    assert phase["received"] + phase["lost"] == phase["published"]
+    assert phase["node_received"] >= phase["received"]
+    assert 0.0 < phase["node_cpu_percent"]
+    assert len(results["rate_steps"]) == 1
+    assert results["estimate_batch"]["vectorized_messages_per_s"] > 0

@@ -8,8 +8,8 @@ latency = receive time − header stamp (one clock, one machine). Phase 1: ``--r
 ``--duration`` s: latency p50/p99/max, messages lost, CPU use of the node process (utime+stime
 from /proc/<pid>/stat over wall time). Phase 2: the rate stepped up 1, 2, 3, ... kHz for
 ``--step-duration`` s each until messages are lost; the highest rate without loss is reported.
-Also the in-process cost of :meth:`CableStateEstimator.process` per message (the bound on the
-offline replay's throughput).
+Also, in this process, the cost of :meth:`CableStateEstimator.process` per message and the
+throughput of ``estimate_batch`` (exact and vectorized, the offline replay's bound).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -85,6 +86,29 @@ def estimator_cost_us(robot: CableRobot, count: int = 2000) -> dict:
             "messages_per_s": float(1e6 / np.median(times_us))}
 
 
+def batch_throughput(robot: CableRobot, count: int = 4000) -> dict:
+    """
+    Return messages/s of estimate_batch, exact and vectorized, on one 1 kHz sequence.
+
+    Lengths with 0.1 mm noise and length rates along :func:`trajectory_messages`; the
+    vectorized/exact ratio is measured in the same process on the same data.
+    """
+    from cdpr_dq.estimator import estimate_batch
+    lengths, rates = trajectory_messages(robot, count)
+    lengths = lengths + np.random.default_rng(0).normal(0.0, 1e-4, lengths.shape)
+    names = [list(robot.cable_names)] * count
+    stamps = [1_000_000 * (k + 1) for k in range(count)]
+    out = {}
+    for exact in (True, False):
+        start = time.perf_counter()
+        estimate_batch(robot, None, names, lengths.tolist(), rates.tolist(), None, stamps,
+                       exact=exact)
+        out["exact" if exact else "vectorized"] = count / (time.perf_counter() - start)
+    return {"exact_messages_per_s": out["exact"],
+            "vectorized_messages_per_s": out["vectorized"],
+            "vectorized_over_exact": out["vectorized"] / out["exact"]}
+
+
 def _cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -149,6 +173,10 @@ class _Receiver:
             self.executor.spin_once(timeout_sec=0.01)
         self.spin_for(SETTLE_S)
 
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
     def take(self) -> tuple:
         stamps, latencies = self.stamps, self.latencies_ns
         self.stamps, self.latencies_ns = [], []
@@ -188,13 +216,15 @@ def run(args: argparse.Namespace) -> dict:
     import rclpy
     params = args.params or str(config_path("lab_frame.yaml"))
     robot = CableRobot.from_yaml(params)
-    results = {"estimator_in_process": estimator_cost_us(robot)}
+    results = {"estimator_in_process": estimator_cost_us(robot),
+               "estimate_batch": batch_throughput(robot)}
     node = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file", params,
          "-p", f"input_reliable:={'true' if args.reliable else 'false'}",
          "--log-level", "error"], env=_child_env())
     context = rclpy.Context()
     rclpy.init(context=context)
+    receiver = None
     try:
         receiver = _Receiver(context)
         deadline = time.monotonic() + 30.0
@@ -220,7 +250,9 @@ def run(args: argparse.Namespace) -> dict:
         results["rate_steps"] = steps
         results["max_lossless_rate_hz"] = max(lossless) if lossless else 0.0
     finally:
-        node.send_signal(2)
+        if receiver is not None:
+            receiver.close()
+        node.send_signal(signal.SIGINT)
         try:
             node.wait(timeout=10)
         except subprocess.TimeoutExpired:
