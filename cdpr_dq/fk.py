@@ -65,8 +65,9 @@ _MU_START = 1e-4  # relative to the largest scaled diagonal entry of H
 # eq. 11): at a minimum with a large residual (stretched cables) it would converge slowly.
 _NEAR_STEP = 0.01
 # A step "lowers the loss" unless it raises it by more than rounding: next to a noisy minimum
-# the loss cannot resolve changes of steps near the tolerance.
-_NOT_WORSE = 1.0 + 1e-12
+# the loss (residuals ~1 mm of ~10 m lengths, so ~1e-12 relative rounding) cannot resolve the
+# changes of steps near the tolerance.
+_NOT_WORSE = 1.0 + 1e-9
 _CHUNK = 2048  # rows per vectorized block: its arrays stay in cache
 
 
@@ -763,7 +764,7 @@ class ForwardKinematics:
         rot = _rotation_list(q)
         frame, chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
         mu = mu_start = 0.0
-        fresh, converged, iterations, moved = True, False, 0, math.inf
+        fresh, converged, iterations, moved, previous = True, False, 0, math.inf, 0.0
         lam = grad = hess = None
         while iterations < self.max_iterations:
             iterations += 1
@@ -790,9 +791,13 @@ class ForwardKinematics:
             scale = -1.0 if size2 <= max_step2 else -math.sqrt(max_step2 / size2)
             qc, tc = _retract(q, t, rot, (scale * a0, scale * a1, scale * a2,
                                           scale * b0, scale * b1, scale * b2))
+            newton = mu == 0.0 and scale == -1.0
             if limits is not None:
-                tc = _clip(tc, limits)
-            if _step_size(q, t, qc, tc, inv_l2) < tol:
+                clipped = _clip(tc, limits)
+                newton = newton and clipped == tc
+                tc = clipped
+            size = _step_size(q, t, qc, tc, inv_l2)
+            if size < tol:
                 q, t = qc, tc
                 converged = True
                 break
@@ -805,10 +810,19 @@ class ForwardKinematics:
                 fresh = True
                 moved = abs(scale) * math.sqrt(size2)
                 mu = 0.0 if mu <= mu_start else mu * _MU_DOWN
+                if newton and size * size * size < tol * previous * previous:
+                    # Quadratic convergence predicts a next step C·s² (C = s / s_prev²)
+                    # below the tolerance: done, with Λ at the final iterate.
+                    converged = True
+                    direction = (chord @ frame[:3].T) / geometric[:, None]
+                    lam = (direction.ravel() @ jac_flat).reshape(m, 6)
+                    break
+                previous = size if newton else 0.0
             else:
                 if mu_start == 0.0:
                     mu_start = self._mu_start(hess)
                 mu = max(mu * _MU_UP, mu_start)
+                previous = 0.0
         return q, t, lam, converged, loss, iterations
 
     def _mu_start(self, hess: np.ndarray) -> float:
@@ -931,10 +945,10 @@ class ForwardKinematics:
         rot = _rotation_rows(q)
         chord, geometric, residual, loss = cables.evaluate_rows(rot, t, target)
         chord = np.stack(chord)
-        direction = np.zeros_like(chord)
         grad, hess = np.zeros((count, 6)), np.zeros((count, 36))
         mu, mu_start = np.zeros(count), np.zeros(count)
         moved = np.full(count, np.inf)
+        previous = np.zeros(count)
         fresh = np.ones(count, dtype=bool)
         converged = np.zeros(count, dtype=bool)
         iterations = np.zeros(count, dtype=int)
@@ -950,7 +964,6 @@ class ForwardKinematics:
             if new.size:
                 pick = slice(None) if new.size == count else new
                 u = cables.directions_rows(rot[pick], chord[:, pick], geometric[pick])
-                direction[:, pick] = u
                 far = (loss[pick] > far_loss) & (moved[pick] > _NEAR_STEP)
                 grad[pick], hess[pick] = cables.derivatives_rows(u, geometric[pick],
                                                                  residual[pick], far)
@@ -975,41 +988,55 @@ class ForwardKinematics:
             step = np.abs(scale) * np.sqrt(size2)
             q_a, t_a = q[rows], t[rows]
             qc, tc = _retract_rows(q_a, t_a, rot[rows], theta)
+            newton = (mu[rows] == 0.0) & (scale == -1.0)
             if cables.bounds is not None:
-                tc = np.clip(tc, *cables.bounds)
-            small = _step_size_rows(q_a, t_a, qc, tc, inv_l2) < tol
+                clipped = np.clip(tc, *cables.bounds)
+                newton &= (clipped == tc).all(axis=1)
+                tc = clipped
+            size = _step_size_rows(q_a, t_a, qc, tc, inv_l2)
+            small = size < tol
             if small.any():
                 done = active[small]
                 q[done], t[done] = qc[small], tc[small]
                 converged[done] = True
                 keep = ~small
-                active, qc, tc, step = active[keep], qc[keep], tc[keep], step[keep]
+                active, qc, tc = active[keep], qc[keep], tc[keep]
+                step, newton, size = step[keep], newton[keep], size[keep]
                 whole = False
             rest = slice(None) if whole else active
             rot_c = _rotation_rows(qc)
             chord_c, geometric_c, residual_c, loss_c = cables.evaluate_rows(rot_c, tc,
                                                                             target[rest])
             accept = loss_c < loss[rest] * _NOT_WORSE
+            # Quadratic convergence predicts a next step C·s² (C = s / s_prev²) below tol.
+            finish = accept & newton & (size ** 3 < tol * previous[rest] ** 2)
             if whole and accept.all():
                 q, t, rot, chord = qc, tc, rot_c, np.stack(chord_c)
                 geometric, residual, loss, moved = geometric_c, residual_c, loss_c, step
                 fresh[:] = True
                 mu = np.where(mu <= mu_start, 0.0, mu * _MU_DOWN)
-                continue
-            up = active[accept]
-            q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
-            chord[:, up] = np.stack(chord_c)[:, accept]
-            geometric[up], residual[up] = geometric_c[accept], residual_c[accept]
-            loss[up] = loss_c[accept]
-            moved[up] = step[accept]
-            fresh[up] = True
-            mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
-            down = active[~accept]
-            unset = down[mu_start[down] == 0.0]
-            if unset.size:
-                mu_start[unset] = _MU_START * np.maximum(
-                    np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
-            mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
+                previous = np.where(newton, size, 0.0)
+            else:
+                up = active[accept]
+                q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
+                chord[:, up] = np.stack(chord_c)[:, accept]
+                geometric[up], residual[up] = geometric_c[accept], residual_c[accept]
+                loss[up] = loss_c[accept]
+                moved[up] = step[accept]
+                fresh[up] = True
+                mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
+                previous[up] = np.where(newton[accept], size[accept], 0.0)
+                down = active[~accept]
+                unset = down[mu_start[down] == 0.0]
+                if unset.size:
+                    mu_start[unset] = _MU_START * np.maximum(
+                        np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
+                mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
+                previous[down] = 0.0
+            if finish.any():
+                converged[active[finish]] = True
+                active = active[~finish]
+        direction = cables.directions_rows(rot, chord, geometric)
         return q, t, cables.gram_rows(direction), converged, loss, iterations
 
 
