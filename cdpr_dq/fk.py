@@ -8,9 +8,10 @@ unit poses η with the retraction θ ↦ η·normalize(1 + θ) (eq. 79): the gra
 
 Safeguards:
 
-* far from a solution (RMS residual above ``far_residual``) the residual-curvature part of H is
-  dropped, H ≈ ΛᵀΛ (Gauss-Newton): there the full H is often indefinite and pulls the iteration
-  into wrong minima; the full eq. 81 Hessian is used everywhere else;
+* far from a solution (RMS residual above ``far_residual`` and the last accepted step larger
+  than 0.01) the residual-curvature part of H is dropped, H ≈ ΛᵀΛ (Gauss-Newton): there the
+  full H is often indefinite and pulls the iteration into wrong minima; the full eq. 81
+  Hessian is used everywhere else (also at minima with a large residual);
 * when H is not positive definite, or a step does not lower the loss, the step is damped,
   θ = −(H + μD)⁻¹δ with D = diag(1, 1, 1, l⁻², l⁻², l⁻²) (Levenberg-Marquardt on the same
   parameterization, l the characteristic length), μ growing until the loss decreases; only
@@ -18,8 +19,10 @@ Safeguards:
 * the size ‖θ‖ (eq. 11) of a step is limited to ``max_step``;
 * positions are kept inside the robot's workspace bounds (a step is clipped to them).
 
-Iteration stops when the size (eq. 11) of the change η_{k+1} − η_k is below the tolerance, or
-at the iteration cap.
+Iteration stops when the size s_k (eq. 11) of the change η_{k+1} − η_k is below the tolerance;
+or when two successive undamped Newton steps predict it for the next step, s_k³/s_{k−1}² below
+the tolerance (quadratic convergence, s_{k+1} ≈ C s_k² with C ≈ s_k/s_{k−1}²), which saves the
+last iteration, whose only purpose would be to find that the step is tiny; or at the cap.
 
 Cold start (no initial pose; or, with ``fallback``, a warm start that failed or converged to a
 residual above ``residual_limit``): a position estimate from the intersection of the boxes
@@ -147,7 +150,8 @@ class FkResult:
     iterations : int
         Steps computed by the local solve that gave the pose.
     converged : bool
-        Its last step was smaller than the tolerance (size, eq. 11) within the iteration cap.
+        Its last step (or the next one, predicted by quadratic convergence) was smaller than
+        the tolerance (size, eq. 11) within the iteration cap.
     residual_rms : float
         RMS of L(η) − ℓ over the cables used, m (at the last evaluated iterate).
     cables_used : ndarray (n,) of bool
