@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import combinations, product
+from operator import mul
 from typing import Any, Optional, Tuple
 
 import numpy as np
@@ -31,6 +32,7 @@ from cdpr_dq.trajectory import TrajectoryError
 
 CHUNK = 2048
 SEED_SPACING = 8
+SINGLE_SAMPLES = 4
 
 
 @dataclass(frozen=True)
@@ -225,6 +227,96 @@ def _optimal_for_set(basis: np.ndarray, particular: np.ndarray, lower: np.ndarra
     return tensions, optimal
 
 
+def _dot(a: Any, b: Any) -> float:
+    return sum(map(mul, a, b))
+
+
+def _solve_small(gram: list, rhs: list) -> list:
+    # Gaussian elimination with partial pivoting on a k×k system of Python floats (k ≤ n − 6)
+    k = len(rhs)
+    rows = [list(gram[i]) + [rhs[i]] for i in range(k)]
+    for col in range(k):
+        pivot = max(range(col, k), key=lambda i: abs(rows[i][col]))
+        rows[col], rows[pivot] = rows[pivot], rows[col]
+        for i in range(col + 1, k):
+            factor = rows[i][col] / rows[col][col]
+            for j in range(col, k + 1):
+                rows[i][j] -= factor * rows[col][j]
+    out = [0.0] * k
+    for i in reversed(range(k)):
+        out[i] = (rows[i][k] - sum(rows[i][j] * out[j] for j in range(i + 1, k))) / rows[i][i]
+    return out
+
+
+def _dual_active_set(normals: np.ndarray, offsets: np.ndarray,
+                     tolerance: float) -> Optional[list]:
+    """
+    Return the projection of 0 onto {x : a_iᵀx ≥ b_i}, or None if the set is empty.
+
+    The dual active-set method of Goldfarb and Idnani with the identity as Hessian, in plain
+    Python floats (one sample, a handful of iterations): starting from x = 0 it adds the most
+    violated constraint, moving x along the part of its normal orthogonal to the active ones
+    and dropping active constraints whose multiplier reaches zero; a violated constraint
+    whose normal lies in the span of active ones with no multiplier to release proves
+    infeasibility.
+    """
+    r = normals.shape[1]
+    rows_of = [tuple(row) for row in normals.tolist()]
+    x = [0.0] * r
+    active: list = []
+    multipliers: list = []
+    for _ in range(4 * len(rows_of) + 10):
+        values = normals @ x - offsets
+        p = int(np.argmin(values))
+        if values[p] >= -tolerance:
+            return x
+        a_p = rows_of[p]
+        added = 0.0
+        while True:
+            rows = [rows_of[i] for i in active]
+            if rows:
+                gram = [[_dot(u, v) for v in rows] for u in rows]
+                dual = _solve_small(gram, [_dot(u, a_p) for u in rows])
+                z = list(a_p)
+                for weight, row in zip(dual, rows):
+                    z = [zj - weight * vj for zj, vj in zip(z, row)]
+            else:
+                dual, z = [], list(a_p)
+            partial, drop = math.inf, None
+            for index, (rate, value) in enumerate(zip(dual, multipliers)):
+                if rate > 1e-12 and value / rate < partial:
+                    partial, drop = value / rate, index
+            along = _dot(z, a_p)
+            if along <= 1e-12 * _dot(a_p, a_p):
+                if drop is None:
+                    return None
+                step = partial
+            else:
+                full = (float(offsets[p]) - _dot(a_p, x)) / along
+                step = min(partial, full)
+                x = [xj + step * zj for xj, zj in zip(x, z)]
+            multipliers = [value - step * rate for value, rate in zip(multipliers, dual)]
+            added += step
+            if drop is None or step < partial:
+                active.append(p)
+                multipliers.append(added)
+                break
+            del active[drop], multipliers[drop]
+    return None
+
+
+def _projection_single(basis: np.ndarray, particular: np.ndarray, lower: np.ndarray,
+                       upper: np.ndarray, slack: float) -> Tuple[np.ndarray, bool]:
+    # one sample by the dual active-set method: constraints N_i λ ≥ lo_i − t_i, −N_i λ ≥ t_i − hi_i
+    normals = np.concatenate([basis, -basis])
+    offsets = np.concatenate([lower - particular, particular - upper])
+    lam = _dual_active_set(normals, offsets, float(slack))
+    if lam is None:
+        return particular, False
+    tensions = particular + basis @ np.array(lam)
+    return tensions, bool(_inside(tensions, lower, upper, slack))
+
+
 def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, slack: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """
@@ -239,6 +331,11 @@ def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
     particular = particular - ((particular[:, None, :] @ basis) @ np.swapaxes(basis, -1, -2))[
         :, 0, :]
     samples = particular.shape[0]
+    if samples <= SINGLE_SAMPLES:
+        pairs = [_projection_single(basis[k], particular[k], lower[k], upper[k], slack[k])
+                 for k in range(samples)]
+        return (np.array([pair[0] for pair in pairs]),
+                np.array([pair[1] for pair in pairs]) & regular)
     if samples < 2 * SEED_SPACING:
         tensions, found, _ = _enumerate(basis, particular, lower, upper, slack)
         return tensions, found & regular
@@ -282,8 +379,9 @@ def _distribute_chunk(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarra
                                         slack[hard])
             result[hard] = chosen
             feasible[hard] = found
-        result = np.where(feasible[:, None], result,
-                          np.clip(np.nan_to_num(particular), lower, upper))
+        if not feasible.all():
+            result = np.where(feasible[:, None], result,
+                              np.clip(np.nan_to_num(particular), lower, upper))
     residual = np.max(np.abs((np.swapaxes(jacobian, -1, -2) @ result[..., None])[..., 0]
                              - target), axis=-1)
     return result, feasible & (residual <= slack), residual
