@@ -11,11 +11,17 @@ With n cables there are n − 6 degrees of redundancy.  :func:`distribute` retur
 sample, the tensions of minimum Euclidean norm with −Λᵀ t = τ and t_min ≤ t ≤ t_max, or flags
 the sample infeasible.  It writes t = t_p + N λ (t_p the least-norm solution, N an orthonormal
 basis of the null space of Λᵀ), so the problem becomes the projection of λ = 0 onto the polytope
-t_min − t_p ≤ N λ ≤ t_max − t_p.  The projection is the least-norm point of the affine subspace
-spanned by its active constraints, of which at most n − 6 are independent; the exact solution
-is found by evaluating every such candidate at once (vectorised over samples) and keeping the
-feasible one of least norm.  Numpy only; the work grows combinatorially with n − 6, which is
-small for real robots (2 for eight cables).
+t_min − t_p ≤ N λ ≤ t_max − t_p; samples whose t_p is within the bounds are done.  The others
+are solved exactly, either way:
+
+* batches: the projection is the least-norm point of the affine subspace spanned by its active
+  constraints, of which at most n − 6 are independent, so every such candidate is evaluated at
+  once (vectorised over samples) and the feasible one of least norm kept; along a trajectory
+  most samples first try the active set of a neighbour and keep it where it passes the KKT test.
+  The work grows combinatorially with n − 6, which is small for real robots (2 for 8 cables);
+* a few samples: the dual active-set method of Goldfarb and Idnani, one sample at a time.
+
+Numpy only.
 """
 
 import math
