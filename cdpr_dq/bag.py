@@ -27,7 +27,7 @@ import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 import yaml
@@ -199,6 +199,53 @@ def _decompressor(name: str):
     return None
 
 
+def _read_errors() -> tuple:
+    from mcap.exceptions import McapError
+    return (McapError, OSError, ValueError, struct.error, IndexError, KeyError, EOFError)
+
+
+def _indexed_plan(path: Path, topic: str) -> Optional[list]:
+    """Return [(file, chunk index, message index offsets)] of a topic, or None if unindexed."""
+    from mcap.reader import make_reader
+    files = _mcap_files(path)
+    if not files:
+        return None
+    plan = []
+    try:
+        for name in files:
+            with open(name, 'rb') as stream:
+                summary = make_reader(stream).get_summary()
+            if summary is None or not summary.chunk_indexes:
+                return None
+            channels = {c.id for c in summary.channels.values() if c.topic == topic}
+            for index in summary.chunk_indexes:
+                wanted = [index.message_index_offsets[c] for c in channels
+                          if c in index.message_index_offsets]
+                if wanted:
+                    plan.append((name, index, wanted))
+    except _read_errors():
+        return None
+    return plan
+
+
+def _sequential(plan: list) -> bool:
+    """Return whether the planned chunks follow each other in time without overlapping."""
+    ends = [index.message_end_time for _, index, _ in plan]
+    starts = [index.message_start_time for _, index, _ in plan]
+    return all(start > end for start, end in zip(starts[1:], ends[:-1]))
+
+
+def _plan_chunks(path: Path, plan: list) -> Iterator[Tuple[List[bytes], np.ndarray]]:
+    """Yield each planned chunk's messages in log-time order (stable)."""
+    for name, index, offsets in plan:
+        with open(name, 'rb') as stream:
+            raws, times = _chunk_messages(stream, index, offsets, path)
+        order = np.argsort(times, kind='stable')
+        if np.any(np.diff(order) != 1):
+            raws = [raws[i] for i in order]
+        yield raws, times[order]
+
+
 def read_indexed_mcap(path: os.PathLike | str,
                       topic: str) -> Optional[Tuple[List[bytes], np.ndarray]]:
     """
@@ -220,37 +267,78 @@ def read_indexed_mcap(path: os.PathLike | str,
         A chunk whose CRC does not match its data.
 
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-    files = _mcap_files(Path(path))
-    if not files:
+    path = Path(path)
+    plan = _indexed_plan(path, topic)
+    if plan is None:
         return None
-    raws: List[bytes] = []
-    times: List[np.ndarray] = []
     try:
-        for name in files:
-            with open(name, 'rb') as stream:
-                summary = make_reader(stream).get_summary()
-                if summary is None or not summary.chunk_indexes:
-                    return None
-                channels = {c.id for c in summary.channels.values() if c.topic == topic}
-                for index in summary.chunk_indexes:
-                    wanted = [index.message_index_offsets[c] for c in channels
-                              if c in index.message_index_offsets]
-                    if wanted:
-                        chunk_raws, chunk_times = _chunk_messages(stream, index, wanted,
-                                                                  Path(path))
-                        raws += chunk_raws
-                        times.append(chunk_times)
-    except (McapError, OSError, ValueError, struct.error, IndexError, KeyError, EOFError):
+        chunks = list(_plan_chunks(path, plan))
+    except _read_errors():
         return None
-    if not times:
+    if not chunks:
         return [], np.zeros(0, dtype=np.int64)
-    log_times = np.concatenate(times)
+    raws = [raw for chunk_raws, _ in chunks for raw in chunk_raws]
+    log_times = np.concatenate([times for _, times in chunks])
     order = np.argsort(log_times, kind='stable')
     if np.any(np.diff(order) != 1):
         raws = [raws[i] for i in order]
     return raws, log_times[order]
+
+
+def iter_raw(path: os.PathLike | str, topic: str, msgtype: str = JOINT_STATE,
+             block: int = 50_000) -> Iterator[Tuple[List[bytes], np.ndarray]]:
+    """
+    Yield the serialized messages of ``topic`` in log-time order, in blocks of >= ``block``.
+
+    Memory stays bounded by the block size (and one MCAP chunk): indexed MCAP whose chunks
+    follow each other in time is read chunk by chunk through its indexes, anything else
+    through rosbags' merged message stream.
+
+    Raises
+    ------
+    BagError
+        As :func:`read_raw`, possibly after some blocks were yielded (corrupt data further on).
+
+    """
+    path = Path(path)
+    with open_reader(path) as reader:
+        conns = topic_connections(reader, path, topic, msgtype)
+        plan = _indexed_plan(path, topic)
+        if plan is not None and _sequential(plan):
+            source = _plan_chunks(path, plan)
+        else:
+            source = _rosbags_groups(reader, conns, block)
+        raws: List[bytes] = []
+        times: List[np.ndarray] = []
+        count = 0
+        try:
+            for chunk_raws, chunk_times in source:
+                raws += chunk_raws
+                times.append(chunk_times)
+                count += len(chunk_raws)
+                if count >= block:
+                    yield raws, np.concatenate(times)
+                    raws, times, count = [], [], 0
+        except BagError:
+            raise
+        except Exception as error:  # truncated chunks, bad CRCs, sqlite corruption
+            raise BagError(f'{path}: truncated or corrupt bag while reading {topic} '
+                           f'({_describe(error)})') from None
+        if count:
+            yield raws, np.concatenate(times)
+
+
+def _rosbags_groups(reader, conns, size: int) -> Iterator[Tuple[List[bytes], np.ndarray]]:
+    raws: List[bytes] = []
+    times: List[int] = []
+    for _, timestamp, data in reader.messages(connections=conns):
+        raws.append(data)
+        times.append(timestamp)
+        if len(raws) >= size:
+            yield raws, np.asarray(times, dtype=np.int64)
+            raws, times = [], []
+    if raws:
+        yield raws, np.asarray(times, dtype=np.int64)
 
 
 def _chunk_messages(stream, index, message_index_offsets, path: Path):
@@ -537,10 +625,12 @@ def read_joint_states(path: os.PathLike | str, topic: str = '/cable_states') -> 
     return decode_joint_states(raws, times, path, topic)
 
 
-def check_cable_names(states: JointStates, cable_names: Sequence[str],
+def check_cable_names(names: Iterable[Sequence[str]], cable_names: Sequence[str],
                       path: os.PathLike | str = '<bag>') -> None:
     """
     Check that the bag's messages name the robot's cables, and no others, between them.
+
+    ``names`` are the messages' ``name`` lists (e.g. :attr:`JointStates.names`).
 
     Single messages may lack cables (the estimator solves without them or drops the message),
     but a cable that no message names, or a name the robot does not have, means the robot
@@ -553,7 +643,7 @@ def check_cable_names(states: JointStates, cable_names: Sequence[str],
 
     """
     expected = set(cable_names)
-    found = set().union(*states.names)
+    found = set().union(*names)
     if found != expected:
         missing = sorted(expected - found)
         extra = sorted(found - expected)

@@ -131,6 +131,8 @@ def solve_chain(solver, lengths: np.ndarray, settings: est.EstimatorSettings,
         rows = firsts + wave
         live = rows < count
         rows, group_starts = rows[live], starts[live]
+        if not len(rows):
+            break
         has_start = np.all(np.isfinite(group_starts), axis=-1)
         result = {}
         if np.any(has_start):

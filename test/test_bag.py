@@ -256,9 +256,9 @@ def test_cable_names_must_match_the_robot(tmp_path):
     messages = [(t, r) for t, r, *_ in sample_messages(5)]
     write_rosbags(tmp_path / 'in', messages)
     states = bag.read_joint_states(tmp_path / 'in')
-    bag.check_cable_names(states, tuple(reversed(NAMES)), tmp_path / 'in')
+    bag.check_cable_names(states.names, tuple(reversed(NAMES)), tmp_path / 'in')
     with pytest.raises(bag.BagError, match='the bag lacks c8; the robot has no cable_7'):
-        bag.check_cable_names(states, NAMES[:7] + ('c8',), tmp_path / 'in')
+        bag.check_cable_names(states.names, NAMES[:7] + ('c8',), tmp_path / 'in')
 
 
 def test_paths_are_not_left_open(tmp_path):

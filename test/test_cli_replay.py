@@ -275,3 +275,45 @@ def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, caps
             np.testing.assert_array_equal(arrays.force[k], estimate.force)
     assert arrays.stamps[rows.index(30)] == states.log_times[30]
     assert dict(arrays.counts) == dict(node.counts)
+
+
+def test_blockwise_replay_equals_the_one_block_replay(files, tmp_path, monkeypatch):
+    """Streaming in blocks (read twice, state carried across blocks) changes nothing."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    from cdpr_dq.cli import replay
+    source = tmp_path / 'sqlite'
+    with Reader(files['sim']) as reader, \
+            Writer(source, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TYPESTORE)
+                 for c in reader.connections}
+        for conn, log_time, raw in reader.messages():
+            writer.write(conns[conn.id], log_time, raw)
+    args = ['--params', str(files['params']), '--twist-source', 'poses']
+    assert main(['replay', str(source), '--output', str(tmp_path / 'one'), *args]) == 0
+    monkeypatch.setattr(replay, 'STREAM_BLOCK', 37)
+    monkeypatch.setattr(replay, 'CACHE_LIMIT', 0)
+    monkeypatch.setattr(replay, 'BATCH_BLOCK', 16)
+    assert main(['replay', str(source), '--output', str(tmp_path / 'blocks'), *args]) == 0
+    for topic in ('/pose', '/twist', '/odom', '/cable_states'):
+        one, blocks = read_topic(tmp_path / 'one', topic), read_topic(tmp_path / 'blocks', topic)
+        assert [t for t, _ in one] == [t for t, _ in blocks] and len(one) >= 200
+    for (_, a), (_, b) in zip(read_topic(tmp_path / 'one', '/pose'),
+                              read_topic(tmp_path / 'blocks', '/pose')):
+        assert stamp(a) == stamp(b)
+        assert abs(a.pose.position.x - b.pose.position.x) < 1e-9
+    for (_, a), (_, b) in zip(read_topic(tmp_path / 'one', '/twist'),
+                              read_topic(tmp_path / 'blocks', '/twist')):
+        assert abs(a.twist.linear.y - b.twist.linear.y) < 1e-9 / 0.01
+
+
+def test_a_bag_shorter_than_a_batch_wave(files, tmp_path):
+    waypoints = tmp_path / 'short.yaml'
+    waypoints.write_text(yaml.safe_dump({'waypoints': [
+        {'time': 0.0, 'position': [0.0, 0.0, 1.2]}, {'time': 0.04, 'position': [0.001, 0, 1.2]}]}))
+    short = tmp_path / 'short'
+    assert main(['simulate', '--params', str(files['params']), '--waypoints', str(waypoints),
+                 '--output', str(short), '--rate', '100']) == 0
+    assert main(['replay', str(short), '--output', str(tmp_path / 'out'), '--params',
+                 str(files['params'])]) == 0
+    assert len(read_topic(tmp_path / 'out', '/pose')) == 5

@@ -22,11 +22,14 @@ import numpy as np
 
 WORLD_FRAME = 'world'
 PLATFORM_FRAME = 'platform'
-OUTPUT_TOPICS = ('/pose', '/twist', '/odom', '/wrench', '/fk_stats')
 STATS_TOPIC = '/fk_stats'
 STATS_NAMES = ('residual_rms', 'iterations', 'solve_time', 'condition')
 BLOCK = 2000
 BATCH_BLOCK = 10000
+STREAM_BLOCK = 50000
+"""Input messages read, estimated and written at a time."""
+CACHE_LIMIT = 200000
+"""Longest input kept decoded in memory between the survey and the estimation."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -117,109 +120,175 @@ def concatenate(parts, counts: Counter) -> EstimateArrays:
     return EstimateArrays(**joined, counts=Counter(counts))
 
 
+class NotReproducible(Exception):
+    """The batched estimation cannot reproduce the live estimator on this stream."""
+
+
+class Estimation:
+    """
+    Estimate consecutive blocks of one stream, carrying the live estimator's state across.
+
+    Parameters
+    ----------
+    robot, settings
+        The robot and the estimator settings.
+    order : ndarray or None
+        Column of each robot cable in the messages of a clean stream (see
+        :func:`cdpr_dq.batch_estimator.clean_order`): estimate in batches; None: message by
+        message with :class:`cdpr_dq.estimator.CableStateEstimator` itself.
+
+    """
+
+    def __init__(self, robot, settings, order: Optional[np.ndarray]) -> None:
+        """Start from the estimator's initial state."""
+        from cdpr_dq.batch_estimator import BatchState
+        from cdpr_dq.estimator import CableStateEstimator
+        from cdpr_dq.fk import ForwardKinematics
+        self.robot, self.settings, self.order = robot, settings, order
+        self.counts = Counter()
+        if order is None:
+            self.estimator = CableStateEstimator(robot, settings)
+            self.counts = self.estimator.counts
+        else:
+            self.solver = ForwardKinematics(robot, tolerance=settings.tolerance,
+                                            max_iterations=settings.max_iterations)
+            self.state = BatchState(warm=settings.initial_pose)
+
+    def block(self, states, progress=None) -> EstimateArrays:
+        """
+        Estimate the next block of messages (JointStates); the rows are local to it.
+
+        Raises
+        ------
+        NotReproducible
+            In batch mode, when a batch cannot reproduce the live estimator.
+
+        """
+        step = BATCH_BLOCK if self.order is not None else BLOCK
+        parts = []
+        for start in range(0, len(states), step):
+            stop = min(start + step, len(states))
+            part = (self._batched(states, start, stop) if self.order is not None
+                    else self._sequential(states, start, stop))
+            part.rows = part.rows + start
+            parts.append(part)
+            if progress is not None:
+                progress.update(stop - start)
+        return concatenate(parts, self.counts)
+
+    def _batched(self, states, start: int, stop: int) -> EstimateArrays:
+        from cdpr_dq.batch_estimator import estimate_clean
+        n, order, rows = self.robot.n, self.order, slice(start, stop)
+        lengths = states.positions[rows, :n][:, order]
+        rates = states.velocities[rows, :n][:, order] if states.velocity_counts[0] else None
+        tensions = states.efforts[rows, :n][:, order] if states.effort_counts[0] else None
+        out = estimate_clean(self.robot, self.settings, self.solver, lengths, rates, tensions,
+                             states.stamps[rows], self.state)
+        if out is None:
+            raise NotReproducible()
+        arrays, counts = out
+        self.counts.update(counts)
+        return EstimateArrays(**arrays)
+
+    def _sequential(self, states, start: int, stop: int) -> EstimateArrays:
+        from cdpr_dq.estimator import estimate_batch
+        messages = [states.message(i) for i in range(start, stop)]
+        results, _ = estimate_batch(
+            self.robot, self.settings, [m[0] for m in messages], [m[1] for m in messages],
+            [m[2] for m in messages], [m[3] for m in messages],
+            states.stamps[start:stop].tolist(), states.log_times[start:stop].tolist(),
+            estimator=self.estimator)
+        return arrays_from_results(results)
+
+
 def estimate(robot, settings, states, progress=None) -> EstimateArrays:
     """
     Estimate every message of ``states`` (a :class:`cdpr_dq.bag.JointStates`) in order.
 
     Clean streams (see :func:`cdpr_dq.batch_estimator.clean_order`) are estimated in batches,
     which reproduces the live estimator's outputs; any other stream, or a batch that cannot
-    reproduce them, goes through the live estimator itself, message by message.
+    reproduce them, goes through the live estimator itself, message by message.  Stamp zero
+    falls back to the bag's log time (the node uses its clock).
     """
     from cdpr_dq.batch_estimator import clean_order
     order = clean_order(states, robot)
     if order is not None:
-        arrays = _estimate_batched(robot, settings, states, order, progress)
-        if arrays is not None:
-            return arrays
-        if progress is not None:
-            progress.done = 0
+        try:
+            return Estimation(robot, settings, order).block(states, progress)
+        except NotReproducible:
+            if progress is not None:
+                progress.done = 0
     return estimate_sequential(robot, settings, states, progress)
 
 
-def _estimate_batched(robot, settings, states, order, progress) -> Optional[EstimateArrays]:
-    from cdpr_dq.batch_estimator import BatchState, estimate_clean
-    from cdpr_dq.fk import ForwardKinematics
-    solver = ForwardKinematics(robot, tolerance=settings.tolerance,
-                               max_iterations=settings.max_iterations)
-    n = robot.n
-    lengths = states.positions[:, :n][:, order]
-    rates = states.velocities[:, :n][:, order] if states.velocity_counts[0] else None
-    tensions = states.efforts[:, :n][:, order] if states.effort_counts[0] else None
-    state = BatchState(warm=settings.initial_pose)
-    parts, counts = [], Counter()
-    for start in range(0, len(states), BATCH_BLOCK):
-        block = slice(start, min(start + BATCH_BLOCK, len(states)))
-        out = estimate_clean(robot, settings, solver, lengths[block],
-                             None if rates is None else rates[block],
-                             None if tensions is None else tensions[block],
-                             states.stamps[block], state)
-        if out is None:
-            return None
-        arrays, block_counts = out
-        arrays['rows'] = arrays['rows'] + start
-        parts.append(EstimateArrays(**arrays))
-        counts.update(block_counts)
-        if progress is not None:
-            progress.update(block.stop - start)
-    return concatenate(parts, counts)
-
-
 def estimate_sequential(robot, settings, states, progress=None) -> EstimateArrays:
-    """
-    Estimate message by message with the live node's estimator (its exact code path).
+    """Estimate message by message with the live node's estimator (its exact code path)."""
+    return Estimation(robot, settings, None).block(states, progress)
 
-    This drives :func:`cdpr_dq.estimator.estimate_batch` block by block with its state
-    carried over.  Stamp zero falls back to the bag's log time (the node uses its clock).
-    """
-    from cdpr_dq.estimator import CableStateEstimator, estimate_batch
-    estimator = CableStateEstimator(robot, settings)
-    parts = []
-    for start in range(0, len(states), BLOCK):
-        stop = min(start + BLOCK, len(states))
-        messages = [states.message(i) for i in range(start, stop)]
-        results, counts = estimate_batch(
-            robot, settings, [m[0] for m in messages], [m[1] for m in messages],
-            [m[2] for m in messages], [m[3] for m in messages],
-            states.stamps[start:stop].tolist(), states.log_times[start:stop].tolist(),
-            estimator=estimator)
-        parts.append(arrays_from_results(results, start))
-        if progress is not None:
-            progress.update(stop - start)
-    return concatenate(parts, estimator.counts)
+
+class Outputs:
+    """The output topics of a replay on a :class:`cdpr_dq.bag.BagWriter`."""
+
+    def __init__(self, writer, input_topic: str, input_msgdef=None,
+                 wrenches: bool = True) -> None:
+        """Register the topics (a copy of the input, /pose, /twist, /odom, /wrench, stats)."""
+        from cdpr_dq import bag
+        self.writer = writer
+        self.input_topic = input_topic
+        self.copy = (writer.add_topic(input_topic, bag.JOINT_STATE, *input_msgdef)
+                     if input_msgdef else writer.add_topic(input_topic, bag.JOINT_STATE))
+        self.channels = {topic: writer.add_topic(topic, msgtype) for topic, msgtype in (
+            ('/pose', bag.POSE_STAMPED), ('/twist', bag.TWIST_STAMPED),
+            ('/odom', bag.ODOMETRY)) + ((('/wrench', bag.WRENCH_STAMPED),) if wrenches else ())}
+        self.channels[STATS_TOPIC] = writer.add_topic(STATS_TOPIC, bag.JOINT_STATE)
+        self.counts = Counter({topic: 0 for topic in (input_topic, *self.channels)})
+
+    def write(self, states, arrays: EstimateArrays) -> None:
+        """Write one block of inputs and their estimates."""
+        blocks = self.blocks(states, arrays)
+        self.writer.write_blocks(blocks)
+
+    def blocks(self, states, arrays: EstimateArrays) -> list:
+        """Return the :class:`cdpr_dq.bag.Block` of every topic for one block of inputs."""
+        from cdpr_dq import bag
+        rows = arrays.rows
+        log_times = states.log_times[rows]
+        pose = np.hstack([arrays.position, arrays.orientation[:, 1:],
+                          arrays.orientation[:, :1]])
+        twist = np.hstack([arrays.linear, arrays.angular])
+        values = {
+            '/pose': ([WORLD_FRAME], pose, None),
+            '/twist': ([PLATFORM_FRAME], twist, arrays.has_twist),
+            '/odom': ([WORLD_FRAME, PLATFORM_FRAME],
+                      np.hstack([pose, arrays.pose_covariance.reshape(-1, 36), twist,
+                                 arrays.twist_covariance.reshape(-1, 36)]), None),
+            '/wrench': ([PLATFORM_FRAME], np.hstack([arrays.force, arrays.torque]),
+                        arrays.has_wrench)}
+        blocks = [bag.Block(self.copy, np.arange(len(states)), states.log_times,
+                            bag.block_data(states.raw))]
+        self.counts[self.input_topic] += len(states)
+        for topic, channel in self.channels.items():
+            if topic == STATS_TOPIC:
+                stats = np.stack([arrays.residual_rms, arrays.iterations.astype(float),
+                                  arrays.solve_time_s, arrays.condition], axis=1)
+                data = bag.serialize_joint_states(STATS_NAMES, arrays.stamps, stats)
+                blocks.append(bag.Block(channel, rows, log_times, data))
+                self.counts[topic] += len(rows)
+                continue
+            strings, value, mask = values[topic]
+            picked = slice(None) if mask is None else mask
+            data = bag.serialize_fixed(bag.fixed_layout(strings, value.shape[1]),
+                                       arrays.stamps[picked], value[picked])
+            blocks.append(bag.Block(channel, rows[picked], log_times[picked], data))
+            self.counts[topic] += len(data)
+        return blocks
 
 
 def output_blocks(writer, states, arrays: EstimateArrays, input_topic: str,
                   input_msgdef=None) -> list:
-    """Register the output topics on ``writer`` and return the blocks to write."""
-    from cdpr_dq import bag
-    rows = arrays.rows
-    log_times = states.log_times[rows]
-    pose = np.hstack([arrays.position, arrays.orientation[:, 1:], arrays.orientation[:, :1]])
-    twist = np.hstack([arrays.linear, arrays.angular])
-    odom = np.hstack([pose, arrays.pose_covariance.reshape(-1, 36), twist,
-                      arrays.twist_covariance.reshape(-1, 36)])
-    wrench = np.hstack([arrays.force, arrays.torque])
-    copy_channel = (writer.add_topic(input_topic, bag.JOINT_STATE, *input_msgdef)
-                    if input_msgdef else writer.add_topic(input_topic, bag.JOINT_STATE))
-    blocks = [bag.Block(copy_channel, np.arange(len(states)), states.log_times,
-                        bag.block_data(states.raw))]
-    for topic, msgtype, strings, values, mask in (
-            ('/pose', bag.POSE_STAMPED, [WORLD_FRAME], pose, None),
-            ('/twist', bag.TWIST_STAMPED, [PLATFORM_FRAME], twist, arrays.has_twist),
-            ('/odom', bag.ODOMETRY, [WORLD_FRAME, PLATFORM_FRAME], odom, None),
-            ('/wrench', bag.WRENCH_STAMPED, [PLATFORM_FRAME], wrench, arrays.has_wrench)):
-        if topic == '/wrench' and not np.any(states.effort_counts):
-            continue
-        channel = writer.add_topic(topic, msgtype)
-        picked = slice(None) if mask is None else mask
-        data = bag.serialize_fixed(bag.fixed_layout(strings, values.shape[1]),
-                                   arrays.stamps[picked], values[picked])
-        blocks.append(bag.Block(channel, rows[picked], log_times[picked], data))
-    stats = np.stack([arrays.residual_rms, arrays.iterations.astype(float),
-                      arrays.solve_time_s, arrays.condition], axis=1)
-    blocks.append(bag.Block(writer.add_topic(STATS_TOPIC, bag.JOINT_STATE), rows, log_times,
-                            bag.serialize_joint_states(STATS_NAMES, arrays.stamps, stats)))
-    return blocks
+    """Register the output topics on ``writer`` and return one block of inputs' blocks."""
+    outputs = Outputs(writer, input_topic, input_msgdef, bool(np.any(states.effort_counts)))
+    return outputs.blocks(states, arrays)
 
 
 @dataclass
@@ -234,7 +303,6 @@ class ReplaySummary:
     residual_max: float
     iterations_mean: float
     seconds: float
-    arrays: Optional[EstimateArrays] = None
 
     @property
     def throughput(self) -> float:
@@ -242,44 +310,116 @@ class ReplaySummary:
         return self.messages_in / self.seconds if self.seconds > 0 else float('inf')
 
 
+@dataclass
+class _Survey:
+    """What the first pass over the input found (decoded blocks kept when there is one)."""
+
+    count: int = 0
+    names: set = field(default_factory=set)
+    efforts: bool = False
+    order: Optional[np.ndarray] = None
+    clean: bool = True
+    last_stamp: int = -1
+    presence: Optional[tuple] = None
+    cached: Optional[list] = None
+
+
+def _survey(blocks, robot) -> _Survey:
+    """Scan decoded blocks for the cable names, efforts and whether the stream is clean."""
+    from cdpr_dq.batch_estimator import clean_order
+    survey = _Survey(cached=[])
+    for states in blocks:
+        survey.count += len(states)
+        survey.names.update(*states.names)
+        survey.efforts |= bool(np.any(states.effort_counts))
+        order = clean_order(states, robot) if survey.clean else None
+        presence = (int(states.velocity_counts[0]), int(states.effort_counts[0]))
+        survey.clean = bool(
+            order is not None and (survey.order is None or np.array_equal(order, survey.order))
+            and (survey.presence is None or presence == survey.presence)
+            and states.stamps[0] > survey.last_stamp)
+        survey.order, survey.presence = order, presence
+        survey.last_stamp = int(states.stamps[-1])
+        if survey.cached is not None:
+            survey.cached.append(states)
+            if survey.count > CACHE_LIMIT:
+                survey.cached = None
+    if not survey.clean:
+        survey.order = None
+    return survey
+
+
 def replay(input_path, output_path, robot, settings, input_topic: str = '/cable_states',
            overwrite: bool = False, progress: bool = True) -> ReplaySummary:
-    """Read, estimate and write; return the summary.  Raises BagError for a bad bag."""
+    """
+    Read, estimate and write; return the summary.
+
+    The input is read in blocks of :data:`STREAM_BLOCK` messages, first for a survey (the
+    cable names, whether the stream is clean), then for the estimation; inputs longer than
+    :data:`CACHE_LIMIT` messages are read twice instead of being kept decoded, so memory does
+    not grow with the length of the bag.
+
+    Raises
+    ------
+    BagError
+        For a bad bag or cable names that do not match the robot's.
+
+    """
     from cdpr_dq import bag
-    from cdpr_dq.cli.progress import Progress
-    from cdpr_dq.estimator import DropReason
     start = time.perf_counter()
     output_path = Path(output_path)
     bag.check_output_path(output_path, overwrite)
-    raws, log_times, connection = bag.read_raw(input_path, input_topic, bag.JOINT_STATE)
-    states = bag.decode_joint_states(raws, log_times, input_path, input_topic)
-    bag.check_cable_names(states, robot.cable_names, input_path)
-    with Progress(len(states), 'replay', None if progress else _Silent()) as bar:
-        arrays = estimate(robot, settings, states, bar)
+    with bag.open_reader(input_path) as reader:
+        connection = bag.topic_connections(reader, Path(input_path), input_topic,
+                                           bag.JOINT_STATE)[0]
+
+    def decoded():
+        for raws, log_times in bag.iter_raw(input_path, input_topic, block=STREAM_BLOCK):
+            yield bag.decode_joint_states(raws, log_times, input_path, input_topic)
+
+    survey = _survey(decoded(), robot)
+    if survey.count == 0:
+        raise bag.BagError(f'{input_path}: empty bag (no messages on {input_topic})')
+    bag.check_cable_names([tuple(survey.names)], robot.cable_names, input_path)
     msgdef = None
     if connection.msgdef.data:
         msgdef = (connection.msgdef.data,
                   'ros2idl' if connection.msgdef.data.startswith('=' * 80 + '\nIDL: ')
                   else 'ros2msg')
-    with bag.BagWriter(output_path, overwrite=overwrite) as writer:
-        blocks = output_blocks(writer, states, arrays, input_topic, msgdef)
-        writer.write_blocks(blocks)
-    out = Counter({input_topic: len(states), '/pose': len(arrays.rows),
-                   '/odom': len(arrays.rows), '/twist': int(arrays.has_twist.sum()),
-                   STATS_TOPIC: len(arrays.rows)})
-    if np.any(states.effort_counts):
-        out['/wrench'] = int(arrays.has_wrench.sum())
+    for order in ([survey.order, None] if survey.order is not None else [None]):
+        try:
+            result = _estimate_and_write(survey, decoded, order, robot, settings, output_path,
+                                         overwrite, input_topic, msgdef, progress)
+            break
+        except NotReproducible:
+            continue
+    return ReplaySummary(survey.count, *result, time.perf_counter() - start)
+
+
+def _estimate_and_write(survey, decoded, order, robot, settings, output_path, overwrite,
+                        input_topic, msgdef, progress) -> tuple:
+    from cdpr_dq import bag
+    from cdpr_dq.cli.progress import Progress
+    from cdpr_dq.estimator import DropReason
+    estimation = Estimation(robot, settings, order)
+    residuals, iterations = [], []
+    with Progress(survey.count, 'replay', None if progress else _Silent()) as bar, \
+            bag.BagWriter(output_path, overwrite=overwrite) as writer:
+        outputs = Outputs(writer, input_topic, msgdef, survey.efforts)
+        for states in (survey.cached if survey.cached is not None else decoded()):
+            arrays = estimation.block(states, bar)
+            outputs.write(states, arrays)
+            residuals.append(arrays.residual_rms)
+            iterations.append(arrays.iterations)
+    residual = np.concatenate(residuals)
     reasons = {r.value for r in DropReason}
-    drops = Counter({k.value: v for k, v in arrays.counts.items() if k.value in reasons and v})
-    events = Counter({k.value: v for k, v in arrays.counts.items()
-                      if k.value not in reasons and v})
-    residual = arrays.residual_rms
-    return ReplaySummary(
-        len(states), out, drops, events,
-        float(np.median(residual)) if residual.size else float('nan'),
-        float(np.max(residual)) if residual.size else float('nan'),
-        float(np.mean(arrays.iterations)) if residual.size else float('nan'),
-        time.perf_counter() - start, arrays)
+    counts = estimation.counts
+    drops = Counter({k.value: v for k, v in counts.items() if k.value in reasons and v})
+    events = Counter({k.value: v for k, v in counts.items() if k.value not in reasons and v})
+    return (outputs.counts, drops, events,
+            float(np.median(residual)) if residual.size else float('nan'),
+            float(np.max(residual)) if residual.size else float('nan'),
+            float(np.mean(np.concatenate(iterations))) if residual.size else float('nan'))
 
 
 class _Silent:
