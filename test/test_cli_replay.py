@@ -122,8 +122,7 @@ def test_replay_equals_the_node_estimator(files, twist_source):
     assert arrays.rows.tolist() == [i for i, e in enumerate(expected) if e in kept]
     assert {k: v for k, v in arrays.counts.items() if v} == \
         {k: v for k, v in node.counts.items() if v}
-    # A pose-difference twist divides the poses' agreement by the 10 ms between messages.
-    twist_tolerance = 1e-9 if twist_source != 'poses' else 1e-9 / 0.01
+    twist_tolerance = 1e-9
     for row, estimate in enumerate(kept):
         assert arrays.stamps[row] == estimate.stamp_ns
         np.testing.assert_allclose(arrays.position[row], estimate.position, atol=1e-9, rtol=0)
@@ -140,6 +139,7 @@ def test_replay_equals_the_node_estimator(files, twist_source):
         np.testing.assert_allclose(arrays.twist_covariance[row], estimate.twist_covariance,
                                    atol=1e-9, rtol=1e-9)
         assert arrays.residual_rms[row] == pytest.approx(estimate.residual_rms, abs=1e-12)
+        assert arrays.iterations[row] == estimate.iterations
     pose = dq.from_quaternion_translation(arrays.orientation, arrays.position)
     assert np.all(np.isfinite(pose))
 
@@ -304,7 +304,7 @@ def test_blockwise_replay_equals_the_one_block_replay(files, tmp_path, monkeypat
         assert abs(a.pose.position.x - b.pose.position.x) < 1e-9
     for (_, a), (_, b) in zip(read_topic(tmp_path / 'one', '/twist'),
                               read_topic(tmp_path / 'blocks', '/twist')):
-        assert abs(a.twist.linear.y - b.twist.linear.y) < 1e-9 / 0.01
+        assert abs(a.twist.linear.y - b.twist.linear.y) < 1e-9
 
 
 def test_a_bag_shorter_than_a_batch_wave(files, tmp_path):
