@@ -34,7 +34,7 @@ from typing import Any, Optional, Tuple
 import numpy as np
 
 from cdpr_dq.dynamics import PlatformModel, inverse_dynamics
-from cdpr_dq.trajectory import TrajectoryError
+from cdpr_dq.trajectory import CHECK_SAMPLES, TrajectoryError, TrajectoryRunner
 
 CHUNK = 2048
 SEED_SPACING = 8
@@ -531,7 +531,7 @@ class TensionError(TrajectoryError):
     """
 
 
-def check_feasible(model: Any, trajectory: Any, samples: int = 2001) -> None:
+def check_feasible(model: Any, trajectory: Any, samples: int = CHECK_SAMPLES) -> None:
     """
     Raise TensionError if the tensions a trajectory needs leave [min_tension, max_tension].
 
@@ -550,6 +550,46 @@ def check_feasible(model: Any, trajectory: Any, samples: int = 2001) -> None:
         raise TensionError(
             f'no cable tensions within [{low:g}, {high:g}] N produce the motion at '
             f't = {times[bad[0]]:.3f} s ({bad.size} of {times.size} sampled times infeasible)')
+
+
+class FeedforwardRunner(TrajectoryRunner):
+    """
+    A :class:`cdpr_dq.trajectory.TrajectoryRunner` that also knows the tensions of the motion.
+
+    Every trajectory it builds must pass :func:`check_feasible` (a :class:`TensionError`,
+    which is a TrajectoryError, rejects it like any other bad trajectory), and
+    :meth:`tensions` gives the feed-forward tensions of a setpoint.
+
+    Parameters
+    ----------
+    model : PlatformModel or CableRobot
+        Mass properties, cables and tension bounds (a robot must carry the dynamics fields).
+    *args, **kwargs
+        As for TrajectoryRunner; its ``robot`` defaults to the model's.
+    check_samples : int
+        Sampled times of the feasibility check.
+
+    """
+
+    def __init__(self, model: Any, *args: Any, check_samples: int = CHECK_SAMPLES,
+                 **kwargs: Any) -> None:
+        """Keep the model; the rest goes to TrajectoryRunner."""
+        self.model = _model(model)
+        kwargs.setdefault('robot', self.model.robot)
+        super().__init__(*args, **kwargs)
+        self.check_samples = check_samples
+
+    def build(self, waypoints: Any) -> Any:
+        """Return the checked trajectory (raises TrajectoryError, TensionError included)."""
+        trajectory = super().build(waypoints)
+        check_feasible(self.model, trajectory, self.check_samples)
+        return trajectory
+
+    def tensions(self, sample: Any) -> np.ndarray:
+        """Return the feed-forward tensions (n,) in N of a setpoint (pose, twist, acceleration)."""
+        tensions, _ = feedforward_tensions(self.model, sample.pose, sample.twist,
+                                           sample.acceleration)
+        return tensions
 
 
 def length_control_tensions(model: Any, pose: np.ndarray, twist: np.ndarray,

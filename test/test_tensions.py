@@ -365,3 +365,31 @@ def test_batches_with_active_bounds_match_single_samples(smooth):
         np.testing.assert_allclose(batch.tensions[k], single.tensions, atol=1e-9)
         if batch.feasible[k]:
             assert kkt_residual(jac[k], wrench[k], batch.tensions[k], low, high, 1e-7) < 1e-6
+
+
+def test_feedforward_runner_rejects_infeasible_trajectories_and_gives_tensions():
+    from cdpr_dq.trajectory import TrajectoryError
+    from cdpr_dq.waypoints import make_waypoints
+    model = cogiro_model()
+    robot = CableRobot.from_parameters({**model.robot.to_parameters(),
+                                        'platform_mass': model.mass,
+                                        'platform_inertia': model.inertia.ravel().tolist(),
+                                        'platform_com': model.com.tolist(),
+                                        'min_tension': 100.0, 'max_tension': 5000.0})
+    runner = ten.FeedforwardRunner(robot, check_samples=101)
+    quaternions = [dq.quaternion_from_rpy(0.0, 0.0, yaw) for yaw in (0.0, 0.15, 0.3)]
+    positions = [[0.0, 0.0, 2.0], [0.75, 0.2, 2.3], [1.5, 0.0, 2.0]]
+    slow = make_waypoints([0.0, 5.0, 10.0], quaternions, positions)
+    fast = make_waypoints([0.0, 0.15, 0.3], quaternions, positions)
+    trajectory = runner.run(slow, origin=0.0, now=0.0)
+    with pytest.raises(TrajectoryError, match='tensions'):
+        runner.run(fast, origin=1.0, now=1.0)
+    assert runner.trajectory is trajectory  # the running one goes on
+    setpoint = runner.setpoint(2.5)
+    tensions = runner.tensions(setpoint)
+    expected, feasible = ten.feedforward_tensions(robot, *setpoint)
+    assert feasible
+    np.testing.assert_array_equal(tensions, expected)
+    wrench = dyn.inverse_dynamics(dyn.PlatformModel.from_robot(robot), *setpoint)
+    np.testing.assert_allclose(ten.cable_wrench(robot.jacobian(setpoint.pose), tensions), wrench,
+                               atol=1e-9)
