@@ -37,8 +37,6 @@ MIN_CABLES = 6
 TWIST_SOURCES = ("auto", "velocity", "poses")
 """Accepted values of :attr:`EstimatorSettings.twist_source`."""
 
-_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
-
 UNKNOWN_VARIANCE = 1.0e6
 """Variance put on the diagonal of a covariance whose quantity is unknown (no twist yet)."""
 
@@ -337,6 +335,10 @@ def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray,
         gram = np.swapaxes(jacobian, -1, -2) @ jacobian
         return np.linalg.solve(gram, projected[..., None])[..., 0]
     return np.einsum('...ij,...j->...i', gram_inverse, projected)
+
+
+# Column permutations that write the cross product b × ũ of length_jacobian componentwise.
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarray,
