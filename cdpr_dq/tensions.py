@@ -586,7 +586,7 @@ class FeedforwardRunner(TrajectoryRunner):
         return trajectory
 
     def tensions(self, sample: Any) -> np.ndarray:
-        """Return the feed-forward tensions (n,) in N of a setpoint (pose, twist, acceleration)."""
+        """Return the feed-forward cable tensions of a setpoint, (n,) N."""
         tensions, _ = feedforward_tensions(self.model, sample.pose, sample.twist,
                                            sample.acceleration)
         return tensions
