@@ -894,8 +894,7 @@ class _VectorizedRun:
         poses = dq.canonical(np.stack([result.pose for result in results]))
         quaternions, positions = dq.to_quaternion_translation(poses)
         rotations = dq.rotation_matrix_from_quaternion(quaternions)
-        covariances = np.stack([np.asarray(result.covariance, dtype=float)
-                                for result in results])
+        covariances, conditions = self._uncertainty(results)
         pose_covariances = pose_covariance_to_ros(covariances, rotations)
         twists = np.zeros((len(items), 6))
         twist_covariances = np.zeros((len(items), 6, 6))
@@ -918,7 +917,7 @@ class _VectorizedRun:
         finite = np.isfinite(
             poses.sum(axis=1) + pose_covariances.sum(axis=(1, 2)) + twists.sum(axis=1)
             + twist_ros.sum(axis=(1, 2)) + torques.sum(axis=1) + forces.sum(axis=1)
-            + np.array([result.residual_rms + result.condition for result in results]))
+            + conditions + np.array([result.residual_rms for result in results]))
         out = []
         for k, (item, result) in enumerate(zip(items, results)):
             has_twist, has_wrench = sources[k] is not None, tensions[k] is not None
@@ -931,7 +930,7 @@ class _VectorizedRun:
                 torque=torques[k] if has_wrench else None,
                 force=forces[k] if has_wrench else None,
                 residual_rms=float(result.residual_rms), iterations=int(result.iterations),
-                condition=float(result.condition), cables_used=item.valid,
+                condition=float(conditions[k]), cables_used=item.valid,
                 degraded=bool(result.degraded), cold_start=bool(result.cold_start),
                 solve_time_s=solved[accepted[k]][1])
             if not finite[k]:
@@ -942,6 +941,20 @@ class _VectorizedRun:
                 est.counts[Event.DEGRADED] += 1
             out.append(estimate)
         return out
+
+    def _uncertainty(self, results: list) -> tuple:
+        """
+        Return σ²(ΛᵀΛ)⁻¹ (A, 6, 6) and cond(Λ) (A,) of the results, as FkResult defines them.
+
+        From their stacked ΛᵀΛ (``FkResult.gram``) in one call each, instead of one inversion
+        and one eigen-decomposition per row.
+        """
+        grams = np.stack([result.gram for result in results])
+        sigma = self.settings.cable_length_stddev
+        eig = np.linalg.eigvalsh(grams)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            conditions = np.where(eig[:, 0] > 0, np.sqrt(eig[:, -1] / eig[:, 0]), np.inf)
+        return sigma * sigma * np.linalg.inv(grams), conditions
 
     def _velocity_twists(self, items, poses, covariances, twists, twist_covariances,
                          sources) -> None:
