@@ -124,7 +124,7 @@ def solve_chain(solver, lengths: np.ndarray, settings: est.EstimatorSettings,
     if groups > 1:
         before = solver.solve_batch(lengths[firsts[1:] - 1], None, stddev=sigma)
         ok = _accepted(before, threshold)
-        starts[1:][ok] = np.asarray(before.pose)[ok]
+        starts[1:][ok] = dq.canonical(np.asarray(before.pose)[ok])
     final = {name: None for name in FIELDS}
     published = np.zeros(count, dtype=bool)
     for wave in range(stride):
@@ -154,7 +154,8 @@ def solve_chain(solver, lengths: np.ndarray, settings: est.EstimatorSettings,
             final[name][rows] = result[name]
         accepted = _accepted_fields(result, threshold)
         published[rows] = accepted
-        starts[np.flatnonzero(live)[accepted]] = result['pose'][accepted]
+        # The live estimator keeps (and starts from) the pose with w >= 0.
+        starts[np.flatnonzero(live)[accepted]] = dq.canonical(result['pose'][accepted])
     return final, published
 
 
@@ -226,7 +227,7 @@ def estimate_clean(robot, settings: est.EstimatorSettings, solver, lengths: np.n
     counts[est.DropReason.SOLVER_FAILED] += int(np.count_nonzero(~converged))
     counts[est.DropReason.RESIDUAL_TOO_HIGH] += int(np.count_nonzero(converged & ~published))
     kept = np.flatnonzero(published)
-    pose = np.asarray(final['pose'])[kept]
+    pose = dq.canonical(np.asarray(final['pose'])[kept])
     quaternion, position = dq.to_quaternion_translation(pose)
     covariance = np.asarray(final['covariance'])[kept]
     kept_stamps = np.asarray(stamps)[kept]

@@ -255,12 +255,17 @@ def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, caps
     rows = [i for i, e in enumerate(expected) if isinstance(e, Estimate)]
     assert 0 < len(rows) < 60
     assert f'dropped:       {60 - len(rows)} (' in summary
-    poses = read_topic(out, '/pose')
-    assert [t for t, _ in poses] == [int(states.log_times[i]) for i in rows]
-    for (_, msg), i in zip(poses, rows):
-        assert stamp(msg) == expected[i].stamp_ns
-        assert [msg.pose.position.x, msg.pose.position.y, msg.pose.position.z] == \
-            expected[i].position.tolist()
+    exact = tmp_path / 'exact'
+    assert main(['replay', str(source), '--output', str(exact), '--params',
+                 str(files['params']), '--exact']) == 0
+    # Default: the node's vectorized solves (within 1e-9); --exact: its per-message path.
+    for bag_path, tolerance in ((out, 1e-9), (exact, 0.0)):
+        poses = read_topic(bag_path, '/pose')
+        assert [t for t, _ in poses] == [int(states.log_times[i]) for i in rows]
+        for (_, msg), i in zip(poses, rows):
+            assert stamp(msg) == expected[i].stamp_ns
+            position = [msg.pose.position.x, msg.pose.position.y, msg.pose.position.z]
+            assert np.max(np.abs(np.subtract(position, expected[i].position))) <= tolerance
     wrenches = read_topic(out, '/wrench')
     assert len(wrenches) == sum(expected[i].force is not None for i in rows) > 0
     from cdpr_dq.cli import replay

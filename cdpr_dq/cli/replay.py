@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--cable-length-stddev', type=float, default=None, metavar='S',
                         help='standard deviation of a measured length, m, for the '
                              'covariances (default: the estimator\'s)')
+    parser.add_argument('--exact', action='store_true',
+                        help='estimate message by message with the node\'s own code path '
+                             '(bit for bit the node\'s outputs; slower)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
     parser.set_defaults(func=run)
 
@@ -139,12 +142,13 @@ class Estimation:
 
     """
 
-    def __init__(self, robot, settings, order: Optional[np.ndarray]) -> None:
+    def __init__(self, robot, settings, order: Optional[np.ndarray],
+                 exact: bool = False) -> None:
         """Start from the estimator's initial state."""
         from cdpr_dq.batch_estimator import BatchState
         from cdpr_dq.estimator import CableStateEstimator
         from cdpr_dq.fk import ForwardKinematics
-        self.robot, self.settings, self.order = robot, settings, order
+        self.robot, self.settings, self.order, self.exact = robot, settings, order, exact
         self.counts = Counter()
         if order is None:
             self.estimator = CableStateEstimator(robot, settings)
@@ -197,7 +201,7 @@ class Estimation:
             self.robot, self.settings, [m[0] for m in messages], [m[1] for m in messages],
             [m[2] for m in messages], [m[3] for m in messages],
             states.stamps[start:stop].tolist(), states.log_times[start:stop].tolist(),
-            estimator=self.estimator)
+            estimator=self.estimator, exact=self.exact)
         return arrays_from_results(results)
 
 
@@ -223,7 +227,7 @@ def estimate(robot, settings, states, progress=None) -> EstimateArrays:
 
 def estimate_sequential(robot, settings, states, progress=None) -> EstimateArrays:
     """Estimate message by message with the live node's estimator (its exact code path)."""
-    return Estimation(robot, settings, None).block(states, progress)
+    return Estimation(robot, settings, None, exact=True).block(states, progress)
 
 
 class Outputs:
@@ -350,9 +354,13 @@ def _survey(blocks, robot) -> _Survey:
 
 
 def replay(input_path, output_path, robot, settings, input_topic: str = '/cable_states',
-           overwrite: bool = False, progress: bool = True) -> ReplaySummary:
+           overwrite: bool = False, progress: bool = True, exact: bool = False) -> ReplaySummary:
     """
     Read, estimate and write; return the summary.
+
+    A clean stream is estimated in batches (:mod:`cdpr_dq.batch_estimator`), any other with
+    the node's vectorized :func:`cdpr_dq.estimator.estimate_batch`; ``exact`` runs the node's
+    per-message path instead (bit for bit the node's outputs, slower).
 
     The input is read in blocks of :data:`STREAM_BLOCK` messages, first for a survey (the
     cable names, whether the stream is clean), then for the estimation; inputs longer than
@@ -386,22 +394,29 @@ def replay(input_path, output_path, robot, settings, input_topic: str = '/cable_
         msgdef = (connection.msgdef.data,
                   'ros2idl' if connection.msgdef.data.startswith('=' * 80 + '\nIDL: ')
                   else 'ros2msg')
-    for order in ([survey.order, None] if survey.order is not None else [None]):
+    if exact:
+        plans = [(None, True)]
+    elif survey.order is not None:
+        # A batch that cannot reproduce the node falls back to the node's own path.
+        plans = [(survey.order, False), (None, True)]
+    else:
+        plans = [(None, False)]
+    for order, exact_path in plans:
         try:
-            result = _estimate_and_write(survey, decoded, order, robot, settings, output_path,
-                                         overwrite, input_topic, msgdef, progress)
+            result = _estimate_and_write(survey, decoded, Estimation(
+                robot, settings, order, exact_path), output_path, overwrite, input_topic,
+                msgdef, progress)
             break
         except NotReproducible:
             continue
     return ReplaySummary(survey.count, *result, time.perf_counter() - start)
 
 
-def _estimate_and_write(survey, decoded, order, robot, settings, output_path, overwrite,
+def _estimate_and_write(survey, decoded, estimation: Estimation, output_path, overwrite,
                         input_topic, msgdef, progress) -> tuple:
     from cdpr_dq import bag
     from cdpr_dq.cli.progress import Progress
     from cdpr_dq.estimator import DropReason
-    estimation = Estimation(robot, settings, order)
     residuals, iterations = [], []
     with Progress(survey.count, 'replay', None if progress else _Silent()) as bar, \
             bag.BagWriter(output_path, overwrite=overwrite) as writer:
@@ -455,7 +470,7 @@ def run(args: argparse.Namespace) -> int:
                        f'{str(error).split(": ", 1)[-1]}') from None
     try:
         summary = replay(args.input, args.output, robot, settings, args.input_topic,
-                         args.overwrite)
+                         args.overwrite, exact=args.exact)
     except BagError as error:
         raise CliError(str(error)) from None
     print(format_summary(summary, args.output))
