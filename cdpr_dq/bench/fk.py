@@ -12,7 +12,8 @@ baseline runs next to the solver under test, so that ratios compare like with li
    against the truth, for :class:`cdpr_dq.fk.ForwardKinematics` and for
    ``scipy.optimize.least_squares(method='lm')`` on (rotation vector, translation) with the
    same warm starts, once with its finite-difference Jacobian and once with the analytic one
-   of :class:`cdpr_dq.bench.fk_baselines.RotationVectorProblem`. The garbage collector is
+   of :class:`cdpr_dq.bench.fk_baselines.RotationVectorProblem`. The three take turns over
+   blocks of 500 samples so that load changes hit all alike; the garbage collector is
    paused while timing.
 2. Robustness, after H. Mahnke and R. J. Caverly, CableCon 2025 (doi
    10.1007/978-3-031-94608-0_1): ``--poses`` (10,000) statically feasible poses with r
@@ -23,8 +24,8 @@ baseline runs next to the solver under test, so that ratios compare like with li
    (one set of uniform draws scaled by every theta); tolerance 1e-9, at most 30 iterations;
    success = within 0.1 m and 1 deg of the truth. Our solver starts from the perturbed
    guess only (no cold start), and a second row reports it with its own cold-start
-   fallback (told the 5 mm noise level in the noisy case); the baseline is a classic Levenberg-Marquardt on (r, Euler angles) with
-   damping 1e-6 (:class:`cdpr_dq.bench.fk_baselines.EulerLM`). Then the same with 5 mm
+   fallback (told the 5 mm noise level in the noisy case); the baseline is a classic
+   Levenberg-Marquardt on (r, Euler angles) with damping 1e-6 (:class:`cdpr_dq.bench.fk_baselines.EulerLM`). Then the same with 5 mm
    Gaussian noise on the lengths plus cable stretch y_i = |l_i| / (1 + T_i / (E A0)),
    E = 35 GPa, A0 = 8.205e-6 m^2, T the minimum-norm tensions within the bounds; success is
    still measured against the truth, so it is bounded by the estimation error itself: the
@@ -280,8 +281,18 @@ def _timing_row(times_ns: np.ndarray, iterations: np.ndarray, position_error: np
             'max_angle_error_deg': float(np.degrees(np.max(angle_error))), **extra}
 
 
+TRACKING_BLOCK = 500
+"""Samples each solver tracks before the next takes its turn (see :func:`tracking`)."""
+
+
 def tracking(robot: Any, duration: float, progress: Progress) -> Dict[str, Any]:
-    """Track the trajectory with warm starts: ours against scipy LM (FD and analytic)."""
+    """
+    Track the trajectory with warm starts: ours against scipy LM (FD and analytic).
+
+    The solvers take turns over blocks of :data:`TRACKING_BLOCK` samples, each continuing
+    from its own last result, so that a change in the load of the machine during the run
+    affects all of them alike and the ratios stay fair.
+    """
     times, position, euler = trajectory(duration)
     if len(times) < 2:
         raise CliError(f'--duration: {duration} s gives fewer than 2 samples at 1 kHz')
@@ -289,13 +300,17 @@ def tracking(robot: Any, duration: float, progress: Progress) -> Dict[str, Any]:
     quaternion = dualquat.rotation(truth)
     lengths = robot.lengths(truth)
     peak_speed, peak_rate = measured_peaks(times, position, euler)
-    rows = {}
-    progress.show(f'tracking: dual-quaternion Newton, {len(times)} solves')
-    rows['dq_newton'] = track_ours(robot, lengths, truth[0], position, quaternion)
     geometry = _geometry(robot)
-    for name, analytic in (('scipy_lm_fd', False), ('scipy_lm_analytic', True)):
-        progress.show(f'tracking: {name}, {len(times)} solves')
-        rows[name] = track_scipy(geometry, lengths, truth[0], position, quaternion, analytic)
+    trackers = {'dq_newton': OursTracker(_solver(robot), lengths, truth[0]),
+                'scipy_lm_fd': ScipyTracker(geometry, lengths, truth[0], analytic=False),
+                'scipy_lm_analytic': ScipyTracker(geometry, lengths, truth[0], analytic=True)}
+    for begin in range(0, len(times), TRACKING_BLOCK):
+        block = range(begin, min(begin + TRACKING_BLOCK, len(times)))
+        progress.show(f'tracking: samples {begin}..{block[-1]} of {len(times)}')
+        for tracker in trackers.values():
+            with _no_gc():
+                tracker.advance(block)
+    rows = {name: tracker.row(position, quaternion) for name, tracker in trackers.items()}
     ours = rows['dq_newton']['median_us']
     return {
         'samples': len(times), 'rate_hz': SAMPLE_RATE,
@@ -306,65 +321,84 @@ def tracking(robot: Any, duration: float, progress: Progress) -> Dict[str, Any]:
     }
 
 
-def track_ours(robot: Any, lengths: np.ndarray, start: np.ndarray, position: np.ndarray,
-               quaternion: np.ndarray) -> Dict[str, Any]:
-    """Solve every sample warm-started from the previous solution; per-solve times in ns."""
-    solver = _solver(robot)
-    count = len(lengths)
-    poses = np.empty((count, 8))
-    times_ns = np.empty(count)
-    iterations = np.empty(count, dtype=int)
-    converged = np.empty(count, dtype=bool)
-    pose = start
-    clock = time.perf_counter_ns
-    with _no_gc():
-        for k in range(count):
+class OursTracker:
+    """Solve samples in order, each warm-started from the previous solution; ns per solve."""
+
+    def __init__(self, solver: Any, lengths: np.ndarray, start: np.ndarray) -> None:
+        """Prepare result arrays for every sample of ``lengths`` (N, n), from pose ``start``."""
+        count = len(lengths)
+        self.solver, self.lengths, self.pose = solver, lengths, start
+        self.poses = np.empty((count, 8))
+        self.times_ns = np.empty(count)
+        self.iterations = np.empty(count, dtype=int)
+        self.converged = np.empty(count, dtype=bool)
+
+    def advance(self, indices: range) -> None:
+        """Solve the samples ``indices`` (consecutive, after those already solved)."""
+        clock, solve = time.perf_counter_ns, self.solver.solve
+        for k in indices:
             begin = clock()
-            result = solver.solve(lengths[k], initial=pose)
-            times_ns[k] = clock() - begin
-            pose = result.pose
-            poses[k] = pose
-            iterations[k] = result.iterations
-            converged[k] = result.converged
-    position_error, angle_error = _pose_errors(poses, position, quaternion)
-    return _timing_row(times_ns, iterations, position_error, angle_error,
-                       converged_pct=100.0 * float(np.mean(converged)))
+            result = solve(self.lengths[k], initial=self.pose)
+            self.times_ns[k] = clock() - begin
+            self.pose = result.pose
+            self.poses[k] = result.pose
+            self.iterations[k] = result.iterations
+            self.converged[k] = result.converged
+
+    def row(self, position: np.ndarray, quaternion: np.ndarray) -> Dict[str, Any]:
+        """Return timing, iterations and worst errors against the true poses."""
+        position_error, angle_error = _pose_errors(self.poses, position, quaternion)
+        return _timing_row(self.times_ns, self.iterations, position_error, angle_error,
+                           converged_pct=100.0 * float(np.mean(self.converged)))
 
 
-def track_scipy(geometry: fk_baselines.CableGeometry, lengths: np.ndarray, start: np.ndarray,
-                position: np.ndarray, quaternion: np.ndarray, analytic: bool) -> Dict[str, Any]:
+class ScipyTracker:
     """
-    Run ``least_squares(method='lm')`` on (rotation vector, t) with warm starts.
+    ``least_squares(method='lm')`` on (rotation vector, t), warm-started like :class:`OursTracker`.
 
     Iterations are scipy's function evaluations (``nfev``); with the analytic Jacobian the
-    row also gives the median number of Jacobian evaluations (``njev``).
+    row also gives the median number of Jacobian evaluations (``njev``). scipy's default
+    tolerances (ftol = xtol = gtol = 1e-8) are kept; the rows report the accuracy reached.
     """
-    from scipy.optimize import least_squares
-    problem = fk_baselines.RotationVectorProblem(geometry)
-    jac = problem.jacobian if analytic else '2-point'
-    count = len(lengths)
-    states = np.empty((count, 6))
-    times_ns = np.empty(count)
-    evaluations = np.empty(count, dtype=int)
-    jacobians = np.zeros(count, dtype=int)
-    state = np.concatenate([fk_baselines.rotation_vector_from_quaternion(
-        dualquat.rotation(start)), dualquat.translation(start)])
-    clock = time.perf_counter_ns
-    with _no_gc():
-        for k in range(count):
-            problem.measured = lengths[k]
+
+    def __init__(self, geometry: fk_baselines.CableGeometry, lengths: np.ndarray,
+                 start: np.ndarray, analytic: bool) -> None:
+        """Prepare result arrays; ``analytic`` selects the Jacobian (else finite differences)."""
+        from scipy.optimize import least_squares
+        self.least_squares = least_squares
+        self.problem = fk_baselines.RotationVectorProblem(geometry)
+        self.jac = self.problem.jacobian if analytic else '2-point'
+        self.analytic = analytic
+        count = len(lengths)
+        self.lengths = lengths
+        self.states = np.empty((count, 6))
+        self.times_ns = np.empty(count)
+        self.evaluations = np.empty(count, dtype=int)
+        self.jacobians = np.zeros(count, dtype=int)
+        self.state = np.concatenate([fk_baselines.rotation_vector_from_quaternion(
+            dualquat.rotation(start)), dualquat.translation(start)])
+
+    def advance(self, indices: range) -> None:
+        """Solve the samples ``indices`` (consecutive, after those already solved)."""
+        clock, problem = time.perf_counter_ns, self.problem
+        for k in indices:
+            problem.measured = self.lengths[k]
             begin = clock()
-            result = least_squares(problem.residuals, state, jac=jac, method='lm')
-            times_ns[k] = clock() - begin
-            state = result.x
-            states[k] = state
-            evaluations[k] = result.nfev
-            jacobians[k] = result.njev or 0
-    position_error, angle_error = fk_protocol.pose_errors(
-        states[:, 3:], fk_baselines.quaternion_from_rotation_vector(states[:, :3]),
-        position, quaternion)
-    extra = {'median_jacobians': float(np.median(jacobians))} if analytic else {}
-    return _timing_row(times_ns, evaluations, position_error, angle_error, **extra)
+            result = self.least_squares(problem.residuals, self.state, jac=self.jac,
+                                        method='lm')
+            self.times_ns[k] = clock() - begin
+            self.state = result.x
+            self.states[k] = result.x
+            self.evaluations[k] = result.nfev
+            self.jacobians[k] = result.njev or 0
+
+    def row(self, position: np.ndarray, quaternion: np.ndarray) -> Dict[str, Any]:
+        """Return timing, evaluations and worst errors against the true poses."""
+        position_error, angle_error = fk_protocol.pose_errors(
+            self.states[:, 3:], fk_baselines.quaternion_from_rotation_vector(self.states[:, :3]),
+            position, quaternion)
+        extra = {'median_jacobians': float(np.median(self.jacobians))} if self.analytic else {}
+        return _timing_row(self.times_ns, self.evaluations, position_error, angle_error, **extra)
 
 
 # ----------------------------------------------------------------------------------------------
