@@ -564,19 +564,23 @@ class FeedforwardRunner(TrajectoryRunner):
     ----------
     model : PlatformModel or CableRobot
         Mass properties, cables and tension bounds (a robot must carry the dynamics fields).
-    *args, **kwargs
-        As for TrajectoryRunner; its ``robot`` defaults to the model's.
+    mode, boundary, ramp, start_from_current, robot, min_cable_length, max_cable_length
+        As for TrajectoryRunner; ``robot`` defaults to the model's.
     check_samples : int
         Sampled times of the feasibility check.
 
     """
 
-    def __init__(self, model: Any, *args: Any, check_samples: int = CHECK_SAMPLES,
-                 **kwargs: Any) -> None:
+    def __init__(self, model: Any, mode: str = 'separate', boundary: str = 'natural',
+                 ramp: bool = True, start_from_current: bool = False, robot: Any = None,
+                 min_cable_length: Optional[float] = None,
+                 max_cable_length: Optional[float] = None,
+                 check_samples: int = CHECK_SAMPLES) -> None:
         """Keep the model; the rest goes to TrajectoryRunner."""
         self.model = _model(model)
-        kwargs.setdefault('robot', self.model.robot)
-        super().__init__(*args, **kwargs)
+        super().__init__(mode, boundary, ramp, start_from_current,
+                         self.model.robot if robot is None else robot, min_cable_length,
+                         max_cable_length)
         self.check_samples = check_samples
 
     def build(self, waypoints: Any) -> Any:
