@@ -25,8 +25,9 @@ baseline runs next to the solver under test, so that ratios compare like with li
    success = within 0.1 m and 1 deg of the truth. Our solver starts from the perturbed
    guess only (no cold start), and a second row reports it with its own cold-start
    fallback (told the 5 mm noise level in the noisy case); the baseline is a classic
-   Levenberg-Marquardt on (r, Euler angles) with damping 1e-6 (:class:`cdpr_dq.bench.fk_baselines.EulerLM`). Then the same with 5 mm
-   Gaussian noise on the lengths plus cable stretch y_i = |l_i| / (1 + T_i / (E A0)),
+   Levenberg-Marquardt on (r, Euler angles) with damping 1e-6
+   (:class:`cdpr_dq.bench.fk_baselines.EulerLM`). Then the same with 5 mm Gaussian noise
+   on the lengths plus cable stretch y_i = |l_i| / (1 + T_i / (E A0)),
    E = 35 GPa, A0 = 8.205e-6 m^2, T the minimum-norm tensions within the bounds; success is
    still measured against the truth, so it is bounded by the estimation error itself: the
    least-squares solution reached from the true pose (``reference_success_pct``) already
