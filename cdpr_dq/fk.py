@@ -19,18 +19,19 @@ Safeguards:
 * the size ‖θ‖ (eq. 11) of a step is limited to ``max_step``;
 * positions are kept inside the robot's workspace bounds (a step is clipped to them).
 
-Iteration stops when the size s_k (eq. 11) of the change η_{k+1} − η_k is below the tolerance;
-or when two successive undamped Newton steps predict it for the next step, s_k³/s_{k−1}² below
-the tolerance (quadratic convergence, s_{k+1} ≈ C s_k² with C ≈ s_k/s_{k−1}²), which saves the
-last iteration, whose only purpose would be to find that the step is tiny; or at the cap.
+Iteration stops when the size (eq. 11) of the change η_{k+1} − η_k is below the tolerance, or
+at the iteration cap. After an undamped Newton step with the full Hessian, the single solve
+first tries the next step with the new gradient and the previous Hessian (equal to the Newton
+step to relative O(step size)); when that is below the tolerance it is the last step, which
+spares assembling a Hessian only to find that the step is tiny. The batch solver computes the
+full step there; both take the same decisions up to rounding.
 
 Cold start (no initial pose; or, with ``fallback``, a warm start that failed or converged to a
 residual above ``residual_limit``): a position estimate from the intersection of the boxes
 |x − a_i| <= ℓ_i + |b_i| (per axis), clipped to the workspace, then several orientations; the
 converged solution with the smallest residual is kept (every solution is inside the bounds).
 
-The batch solver runs the same iteration, decision for decision, vectorized over rows in
-cache-sized chunks.
+The batch solver runs the same iteration vectorized over rows in cache-sized chunks.
 """
 
 from __future__ import annotations
@@ -150,8 +151,7 @@ class FkResult:
     iterations : int
         Steps computed by the local solve that gave the pose.
     converged : bool
-        Its last step (or the next one, predicted by quadratic convergence) was smaller than
-        the tolerance (size, eq. 11) within the iteration cap.
+        Its last step was smaller than the tolerance (size, eq. 11) within the iteration cap.
     residual_rms : float
         RMS of L(η) − ℓ over the cables used, m (at the last evaluated iterate).
     cables_used : ndarray (n,) of bool
@@ -512,6 +512,7 @@ class _Cables:
         self.hess_rows = np.concatenate([self.curvature_w] + pairs + [
             turn[k].reshape(m, 36) for k in range(3)])
         self.grad_rows = np.concatenate([2.0 * jac[:, k] for k in range(3)])
+        self.gram_block = self.hess_rows[m:7 * m].copy()
         self.ax, self.ay, self.az = (self.anchors[:, k].copy() for k in range(3))
         self.bx, self.by, self.bz = (self.attach[:, k].copy() for k in range(3))
 
@@ -570,14 +571,14 @@ class _Cables:
             block *= keep
         return grad, coef @ self.hess_rows
 
-    def gram_rows(self, direction) -> np.ndarray:
-        """Return ΛᵀΛ (k, 6, 6) from the directions ũ."""
+    def gram_rows(self, direction, out: np.ndarray) -> None:
+        """Write ΛᵀΛ (k, 6, 6) from the directions ũ into ``out``."""
         m = self.m
         u = direction
         coef = np.empty((u[0].shape[0], 6 * m))
         for p, (a, b) in enumerate(_PAIRS):
             np.multiply(u[a], u[b], out=coef[:, p * m:(p + 1) * m])
-        return (coef @ self.hess_rows[m:7 * m]).reshape(-1, 6, 6)
+        np.matmul(coef, self.gram_block, out=out.reshape(-1, 36))
 
 
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -768,21 +769,35 @@ class ForwardKinematics:
         rot = _rotation_list(q)
         frame, chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
         mu = mu_start = 0.0
-        fresh, converged, iterations, moved, previous = True, False, 0, math.inf, 0.0
+        fresh, converged, iterations, moved = True, False, 0, math.inf
         lam = grad = hess = None
+        full = settled = False
         while iterations < self.max_iterations:
             iterations += 1
             if fresh:
                 direction = (chord @ frame[:3].T) / geometric[:, None]
                 lam = (direction.ravel() @ jac_flat).reshape(m, 6)
                 grad = residual @ lam
-                if loss > far_loss and moved > _NEAR_STEP:
-                    hess = lam.T @ lam
-                else:
+                if settled:
+                    # After an undamped full Newton step the Hessian has moved by O(step):
+                    # the step with it and the new gradient is the Newton step to relative
+                    # O(step). Below the tolerance, that is the last step: take it, done.
+                    a0, a1, a2, b0, b1, b2 = _solve6(hess, grad).tolist()
+                    qc, tc = _retract(q, t, rot, (-a0, -a1, -a2, -b0, -b1, -b2))
+                    if limits is not None:
+                        tc = _clip(tc, limits)
+                    if _step_size(q, t, qc, tc, inv_l2) < tol:
+                        q, t = qc, tc
+                        converged = True
+                        break
+                full = not (loss > far_loss and moved > _NEAR_STEP)
+                if full:
                     weight = residual / geometric
                     hess = (lam.T * (1.0 - weight)) @ lam + (
                         weight @ curv_w + (residual[:, None] * direction).ravel() @ curv_u
                     ).reshape(6, 6)
+                else:
+                    hess = lam.T @ lam
                 fresh = False
             damped = hess if mu == 0.0 else hess + mu * self._metric
             while not _positive_definite(damped):
@@ -795,13 +810,12 @@ class ForwardKinematics:
             scale = -1.0 if size2 <= max_step2 else -math.sqrt(max_step2 / size2)
             qc, tc = _retract(q, t, rot, (scale * a0, scale * a1, scale * a2,
                                           scale * b0, scale * b1, scale * b2))
-            newton = mu == 0.0 and scale == -1.0
+            newton = full and mu == 0.0 and scale == -1.0
             if limits is not None:
                 clipped = _clip(tc, limits)
                 newton = newton and clipped == tc
                 tc = clipped
-            size = _step_size(q, t, qc, tc, inv_l2)
-            if size < tol:
+            if _step_size(q, t, qc, tc, inv_l2) < tol:
                 q, t = qc, tc
                 converged = True
                 break
@@ -814,19 +828,12 @@ class ForwardKinematics:
                 fresh = True
                 moved = abs(scale) * math.sqrt(size2)
                 mu = 0.0 if mu <= mu_start else mu * _MU_DOWN
-                if newton and size * size * size < tol * previous * previous:
-                    # Quadratic convergence predicts a next step C·s² (C = s / s_prev²)
-                    # below the tolerance: done, with Λ at the final iterate.
-                    converged = True
-                    direction = (chord @ frame[:3].T) / geometric[:, None]
-                    lam = (direction.ravel() @ jac_flat).reshape(m, 6)
-                    break
-                previous = size if newton else 0.0
+                settled = newton
             else:
                 if mu_start == 0.0:
                     mu_start = self._mu_start(hess)
                 mu = max(mu * _MU_UP, mu_start)
-                previous = 0.0
+                settled = False
         return q, t, lam, converged, loss, iterations
 
     def _mu_start(self, hess: np.ndarray) -> float:
@@ -925,15 +932,16 @@ class ForwardKinematics:
                         np.empty(count, dtype=int))
         for k in range(0, count, _CHUNK):
             part = slice(k, k + _CHUNK)
-            for name, value in zip(_Outcomes.FIELDS,
-                                   self._local_chunk(cables, target[part], q[part], t[part])):
-                getattr(out, name)[part] = value
+            self._local_chunk(cables, target[part], q[part], t[part],
+                              tuple(getattr(out, name)[part] for name in _Outcomes.FIELDS))
         return out
 
     def _local_chunk(self, cables: _Cables, target: np.ndarray, q: np.ndarray,
-                     t: np.ndarray) -> tuple:
+                     t: np.ndarray, out: tuple) -> None:
         """
-        Vectorized :meth:`_local`: the same decisions row by row, numpy over the rows.
+        Vectorized :meth:`_local`, numpy over the rows; results into ``out`` (views).
+
+        ``out`` holds Q, t, ΛᵀΛ, converged, loss and iterations of the chunk's rows.
 
         Rows leave the working set when they converge; while every row is still in it, whole
         arrays are used instead of gathering rows.
@@ -952,7 +960,6 @@ class ForwardKinematics:
         grad, hess = np.zeros((count, 6)), np.zeros((count, 36))
         mu, mu_start = np.zeros(count), np.zeros(count)
         moved = np.full(count, np.inf)
-        previous = np.zeros(count)
         fresh = np.ones(count, dtype=bool)
         converged = np.zeros(count, dtype=bool)
         iterations = np.zeros(count, dtype=int)
@@ -992,34 +999,26 @@ class ForwardKinematics:
             step = np.abs(scale) * np.sqrt(size2)
             q_a, t_a = q[rows], t[rows]
             qc, tc = _retract_rows(q_a, t_a, rot[rows], theta)
-            newton = (mu[rows] == 0.0) & (scale == -1.0)
             if cables.bounds is not None:
-                clipped = np.clip(tc, *cables.bounds)
-                newton &= (clipped == tc).all(axis=1)
-                tc = clipped
-            size = _step_size_rows(q_a, t_a, qc, tc, inv_l2)
-            small = size < tol
+                tc = np.clip(tc, *cables.bounds)
+            small = _step_size_rows(q_a, t_a, qc, tc, inv_l2) < tol
             if small.any():
                 done = active[small]
                 q[done], t[done] = qc[small], tc[small]
                 converged[done] = True
                 keep = ~small
-                active, qc, tc = active[keep], qc[keep], tc[keep]
-                step, newton, size = step[keep], newton[keep], size[keep]
+                active, qc, tc, step = active[keep], qc[keep], tc[keep], step[keep]
                 whole = False
             rest = slice(None) if whole else active
             rot_c = _rotation_rows(qc)
             chord_c, geometric_c, residual_c, loss_c = cables.evaluate_rows(rot_c, tc,
                                                                             target[rest])
             accept = loss_c < loss[rest] * _NOT_WORSE
-            # Quadratic convergence predicts a next step C·s² (C = s / s_prev²) below tol.
-            finish = accept & newton & (size ** 3 < tol * previous[rest] ** 2)
             if whole and accept.all():
                 q, t, rot, chord = qc, tc, rot_c, np.stack(chord_c)
                 geometric, residual, loss, moved = geometric_c, residual_c, loss_c, step
                 fresh[:] = True
                 mu = np.where(mu <= mu_start, 0.0, mu * _MU_DOWN)
-                previous = np.where(newton, size, 0.0)
             else:
                 up = active[accept]
                 q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
@@ -1029,19 +1028,16 @@ class ForwardKinematics:
                 moved[up] = step[accept]
                 fresh[up] = True
                 mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
-                previous[up] = np.where(newton[accept], size[accept], 0.0)
                 down = active[~accept]
                 unset = down[mu_start[down] == 0.0]
                 if unset.size:
                     mu_start[unset] = _MU_START * np.maximum(
                         np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
                 mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
-                previous[down] = 0.0
-            if finish.any():
-                converged[active[finish]] = True
-                active = active[~finish]
-        direction = cables.directions_rows(rot, chord, geometric)
-        return q, t, cables.gram_rows(direction), converged, loss, iterations
+        q_out, t_out, gram_out, converged_out, loss_out, iterations_out = out
+        q_out[...], t_out[...], converged_out[...] = q, t, converged
+        loss_out[...], iterations_out[...] = loss, iterations
+        cables.gram_rows(cables.directions_rows(rot, chord, geometric), gram_out)
 
 
 def _better(a: tuple, b: tuple) -> bool:

@@ -217,7 +217,9 @@ def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
     np.testing.assert_allclose(hess[0].reshape(6, 6), robot.loss_hessian(pose, measured),
                                atol=1e-9)
     jac = robot.jacobian(pose)
-    np.testing.assert_allclose(cables.gram_rows(direction)[0], jac.T @ jac, atol=1e-9)
+    gram = np.empty((1, 6, 6))
+    cables.gram_rows(direction, gram)
+    np.testing.assert_allclose(gram[0], jac.T @ jac, atol=1e-9)
     _, far_hess = cables.derivatives_rows(direction, geometric, residual, np.array([True]))
     np.testing.assert_allclose(far_hess[0].reshape(6, 6), jac.T @ jac, atol=1e-9)
 
