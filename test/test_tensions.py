@@ -393,3 +393,26 @@ def test_feedforward_runner_rejects_infeasible_trajectories_and_gives_tensions()
     wrench = dyn.inverse_dynamics(dyn.PlatformModel.from_robot(robot), *setpoint)
     np.testing.assert_allclose(ten.cable_wrench(robot.jacobian(setpoint.pose), tensions), wrench,
                                atol=1e-9)
+
+
+@settings(max_examples=10)
+@given(seed=st.integers(0, 2 ** 32 - 1), n=st.sampled_from([7, 9, 10]))
+def test_batch_enumeration_and_single_active_set_method_agree(seed, n):
+    """The batch solver (enumeration) and the single-sample one (dual active set) agree."""
+    rng = np.random.default_rng(seed)
+    robot = lab_frame(n)
+    count = 24
+    poses = np.stack([random_pose(rng, centre=(0, 0, 1.5), spread=0.3, angle=0.3)
+                      for _ in range(count)])
+    jac = robot.jacobian(poses)
+    low, high = 45.0, 300.0
+    # wrenches of tensions partly outside the bounds: most samples need the search, some have
+    # no solution
+    wrench = ten.cable_wrench(jac, rng.uniform(0.0, 380.0, (count, n)))
+    batch = ten.distribute(jac, wrench, low, high)
+    assert batch.feasible.any()
+    for k in range(count):
+        single = ten.distribute(jac[k], wrench[k], low, high)
+        assert single.feasible == batch.feasible[k]
+        if single.feasible:
+            np.testing.assert_allclose(batch.tensions[k], single.tensions, atol=1e-8)
