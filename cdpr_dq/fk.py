@@ -308,9 +308,10 @@ def _evaluate(augmented: np.ndarray, anchors: np.ndarray, target: np.ndarray, ro
     One product of the augmented attachment points [b_i, 1] with the 4×3 matrix [Rᵀ; tᵀ].
     """
     r0, r1, r2 = rot
-    frame = np.array(((r0[0], r1[0], r2[0]), (r0[1], r1[1], r2[1]), (r0[2], r1[2], r2[2]), t))
+    frame = np.array((r0[0], r1[0], r2[0], r0[1], r1[1], r2[1], r0[2], r1[2], r2[2],
+                      t[0], t[1], t[2])).reshape(4, 3)
     chord = augmented @ frame - anchors
-    geometric = np.sqrt(np.einsum('ij,ij->i', chord, chord))
+    geometric = np.sqrt((chord * chord) @ _ONES3)
     residual = geometric - target
     return frame, chord, geometric, residual, 0.5 * float(residual @ residual)
 
@@ -469,6 +470,7 @@ class _Cables:
         self.anchors = robot.frame_anchors[index]
         self.attach = robot.platform_anchors[index]
         self.offsets = robot.length_offsets[index]
+        self.offset = bool(np.any(self.offsets))
         self.reach = np.linalg.norm(self.attach, axis=-1)
         self.limits = (None if robot.workspace_min is None
                        else (robot.workspace_min.tolist(), robot.workspace_max.tolist()))
@@ -493,13 +495,14 @@ class _Cables:
             skew = np.cross(eye[k], -eye)
             turn[k, :, :3, 3:] = -2.0 * skew
             turn[k, :, 3:, :3] = 2.0 * skew
-        # Single solve: Λ.ravel() = ũ.ravel() @ jac_flat, H = Λᵀ diag(1 − w) Λ + w @ curvature_w
-        # + (r ũ).ravel() @ curvature_u.
+        # Single solve: Λ.ravel() = ũ.ravel() @ jac_flat, H = Λᵀ diag(1 − w) Λ
+        # + [w, (r ũ).ravel()] @ curvature.
         self.jac_flat = np.zeros((3 * m, 6 * m))
         for i in range(m):
             self.jac_flat[3 * i:3 * i + 3, 6 * i:6 * i + 6] = 2.0 * jac[i]
         self.curvature_w = gram.reshape(m, 36)
-        self.curvature_u = np.swapaxes(turn, 0, 1).reshape(3 * m, 36).copy()
+        self.curvature_u = np.swapaxes(turn, 0, 1).reshape(3 * m, 36)
+        self.curvature = np.concatenate([self.curvature_w, self.curvature_u])
         self.augmented = np.hstack([self.attach, np.ones((m, 1))])
         # Batch: H = coef @ hess_rows with coef = [w | (1 − w) ũ_a ũ_b for a <= b | r ũ_k],
         # blocks of m columns; Λ_iᵀΛ_i = 4 Σ_ab ũ_a ũ_b J_i[a]ᵀ J_i[b]; δ = (r ũ) @ grad_rows.
@@ -582,6 +585,7 @@ class _Cables:
 
 
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_ONES3 = np.ones(3)
 _DIAGONAL = np.arange(6) * 7
 
 
@@ -719,8 +723,13 @@ class ForwardKinematics:
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=False)
         stddev, limit = self._limit(stddev)
-        cables = self._full if mask.all() else self._cables_for(mask)
-        target = lengths[cables.mask] - cables.offsets
+        if mask.all():
+            cables = self._full
+            used = lengths
+        else:
+            cables = self._cables_for(mask)
+            used = lengths[mask]
+        target = used - cables.offsets if cables.offset else used
         cold = initial is None
         start = None if cold else _quaternion_translation_list(initial)
         with np.errstate(invalid='ignore'):
@@ -728,7 +737,7 @@ class ForwardKinematics:
                 best = self._local(cables, target, *start)
                 cold = self.fallback and not self._good(best, cables, limit)
             if cold:
-                candidate = self._cold(cables, target, lengths[cables.mask], limit)
+                candidate = self._cold(cables, target, used, limit)
                 if initial is None or _better(candidate, best):
                     best = candidate
         q, t, lam, converged, loss, iterations = best
@@ -764,7 +773,7 @@ class ForwardKinematics:
             t = _clip(t, limits)
         inv_l2, tol, max_step2 = self._inv_l2, self.tolerance, self.max_step ** 2
         augmented, anchors, jac_flat = cables.augmented, cables.anchors, cables.jac_flat
-        curv_w, curv_u, m = cables.curvature_w, cables.curvature_u, cables.m
+        curvature, m = cables.curvature, cables.m
         far_loss = 0.5 * m * self.far_residual ** 2
         rot = _rotation_list(q)
         frame, chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
@@ -793,8 +802,8 @@ class ForwardKinematics:
                 full = not (loss > far_loss and moved > _NEAR_STEP)
                 if full:
                     weight = residual / geometric
-                    hess = (lam.T * (1.0 - weight)) @ lam + (
-                        weight @ curv_w + (residual[:, None] * direction).ravel() @ curv_u
+                    hess = (lam.T * (1.0 - weight)) @ lam + (np.concatenate(
+                        (weight, (residual[:, None] * direction).ravel())) @ curvature
                     ).reshape(6, 6)
                 else:
                     hess = lam.T @ lam

@@ -309,3 +309,16 @@ def test_bad_input(lab):
                    {'residual_limit': -1.0}, {'far_residual': 'x'}, {'rotations': []}):
         with pytest.raises(ValueError):
             ForwardKinematics(lab, **option)
+
+
+def test_length_offsets_round_trip(lab):
+    rng = np.random.default_rng(22)
+    robot = CableRobot.from_parameters(dict(lab.to_parameters(),
+                                            length_offsets=rng.uniform(0, 0.5, 8).tolist()))
+    truth = workspace_poses(robot, rng, 10)
+    solver = ForwardKinematics(robot)
+    warm = solver.solve_batch(robot.lengths(truth), perturb(truth, rng, 0.05, 0.05))
+    cold = solver.solve_batch(robot.lengths(truth))
+    for result in (warm, cold, solver.solve(robot.lengths(truth[3]), truth[3])):
+        position, angle = pose_errors(result.pose, truth[3] if result.pose.ndim == 1 else truth)
+        assert np.max(position) <= 1e-9 and np.max(angle) <= 1e-9
