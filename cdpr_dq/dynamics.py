@@ -209,8 +209,9 @@ def length_accelerations(robot: Any, pose: np.ndarray, twist: np.ndarray,
     anchors = np.asarray(robot.platform_anchors, dtype=float)
     offset = np.asarray(robot.frame_anchors, dtype=float) - dq.translation(pose)[..., None, :]
     # frame anchors relative to the platform anchors, platform frame: (..., n, 3)
-    d = dq.rotate(dq.quaternion_conjugate(pose[..., None, :4]), offset) - anchors
-    length = np.linalg.norm(d, axis=-1)
+    rot = dq.rotation_matrix_from_quaternion(pose[..., :4])
+    d = offset @ rot - anchors  # rows Rᵀ(a_i − t) − b_i
+    length = np.sqrt(np.sum(d * d, axis=-1))
     u = d / length[..., None]
     w = w[..., None, :]
     s = v[..., None, :] + _cross(w, anchors)
