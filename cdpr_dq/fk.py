@@ -415,45 +415,60 @@ def _step_size_rows(q0, t0, q1, t1, inv_l2: float) -> np.ndarray:
     return np.sqrt(diff[:, :4].sum(axis=1) + inv_l2 * diff[:, 4:].sum(axis=1))
 
 
-def _cholesky_solve(h: np.ndarray, g: np.ndarray,
-                    shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cholesky_factor(h: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
-    Solve (h + diag(shift)) x = g for rows h (k, 36), g (k, 6), shift (k, 6); flag PD rows.
+    Factor h + diag(shift) = L Lᵀ for rows h (k, 36), shift (k, 6); flag PD rows.
 
+    Returns L packed row by row, L[i, j] (j <= i) at i(i+1)/2 + j, as (21, k), and the flags.
     A Cholesky factorization written over the row axis: numpy's batched LAPACK calls cost
     about a microsecond per matrix, this a few tens of nanoseconds.
     """
     a = np.ascontiguousarray(h.T)
     a[_DIAGONAL] += shift.T
-    b = np.ascontiguousarray(g.T)
+    low = np.empty((21, a.shape[1]))
     ok = np.ones(a.shape[1], dtype=bool)
-    low = [[None] * 6 for _ in range(6)]
     for j in range(6):
         s = a[7 * j].copy()
         for k in range(j):
-            s -= low[j][k] * low[j][k]
+            s -= low[_TRI[j][k]] ** 2
         ok &= s > 0.0
         root = np.sqrt(np.where(s > 0.0, s, 1.0))
-        low[j][j] = root
+        low[_TRI[j][j]] = root
         inv = 1.0 / root
         for i in range(j + 1, 6):
             v = a[6 * i + j].copy()
             for k in range(j):
-                v -= low[i][k] * low[j][k]
-            low[i][j] = v * inv
+                v -= low[_TRI[i][k]] * low[_TRI[j][k]]
+            low[_TRI[i][j]] = v * inv
+    return low, ok
+
+
+def _cholesky_substitute(low: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Solve L Lᵀ x = g for packed factors ``low`` (21, k) and rows g (k, 6)."""
+    b = np.ascontiguousarray(g.T)
     y = [None] * 6
     for i in range(6):
         v = b[i].copy()
         for k in range(i):
-            v -= low[i][k] * y[k]
-        y[i] = v / low[i][i]
+            v -= low[_TRI[i][k]] * y[k]
+        y[i] = v / low[_TRI[i][i]]
     x = [None] * 6
     for i in range(5, -1, -1):
         v = y[i].copy()
         for k in range(i + 1, 6):
-            v -= low[k][i] * x[k]
-        x[i] = v / low[i][i]
-    return np.stack(x, axis=1), ok
+            v -= low[_TRI[k][i]] * x[k]
+        x[i] = v / low[_TRI[i][i]]
+    return np.stack(x, axis=1)
+
+
+def _cholesky_solve(h: np.ndarray, g: np.ndarray,
+                    shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve (h + diag(shift)) x = g for rows h (k, 36), g (k, 6), shift (k, 6); flag PD rows."""
+    low, ok = _cholesky_factor(h, shift)
+    return _cholesky_substitute(low, g), ok
+
+
+_TRI = [[i * (i + 1) // 2 + j for j in range(6)] for i in range(6)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -554,15 +569,22 @@ class _Cables:
                 (cx * r[1] + cy * r[4] + cz * r[7]) * inv,
                 (cx * r[2] + cy * r[5] + cz * r[8]) * inv)
 
-    def derivatives_rows(self, direction, geometric, residual, far):
-        """Return δ (k, 6) and H (k, 36) (eq. 80-81; Gauss-Newton ΛᵀΛ in ``far`` rows)."""
+    def gradient_rows(self, direction, residual) -> np.ndarray:
+        """Return δ = Λᵀr (k, 6) (eq. 80) from the directions ũ and the residuals."""
+        m = self.m
+        coef = np.empty((residual.shape[0], 3 * m))
+        for k in range(3):
+            np.multiply(residual, direction[k], out=coef[:, k * m:(k + 1) * m])
+        return coef @ self.grad_rows
+
+    def hessian_rows(self, direction, geometric, residual, far) -> np.ndarray:
+        """Return H (k, 36) (eq. 81; Gauss-Newton ΛᵀΛ in ``far`` rows)."""
         m = self.m
         u = direction
         coef = np.empty((residual.shape[0], 10 * m))
+        weight = residual / geometric
         for k in range(3):
             np.multiply(residual, u[k], out=coef[:, (7 + k) * m:(8 + k) * m])
-        grad = coef[:, 7 * m:] @ self.grad_rows
-        weight = residual / geometric
         if far.any():
             weight[far] = 0.0
             coef[far, 7 * m:] = 0.0
@@ -572,7 +594,12 @@ class _Cables:
             block = coef[:, (1 + p) * m:(2 + p) * m]
             np.multiply(u[a], u[b], out=block)
             block *= keep
-        return grad, coef @ self.hess_rows
+        return coef @ self.hess_rows
+
+    def derivatives_rows(self, direction, geometric, residual, far):
+        """Return δ (k, 6) and H (k, 36) (eq. 80-81; Gauss-Newton ΛᵀΛ in ``far`` rows)."""
+        return (self.gradient_rows(direction, residual),
+                self.hessian_rows(direction, geometric, residual, far))
 
     def gram_rows(self, direction, out: np.ndarray) -> None:
         """Write ΛᵀΛ (k, 6, 6) from the directions ũ into ``out``."""
@@ -967,29 +994,53 @@ class ForwardKinematics:
         chord, geometric, residual, loss = cables.evaluate_rows(rot, t, target)
         chord = np.stack(chord)
         grad, hess = np.zeros((count, 6)), np.zeros((count, 36))
+        factor = np.zeros((21, count))
         mu, mu_start = np.zeros(count), np.zeros(count)
         moved = np.full(count, np.inf)
+        full = np.zeros(count, dtype=bool)
+        settled = np.zeros(count, dtype=bool)
         fresh = np.ones(count, dtype=bool)
         converged = np.zeros(count, dtype=bool)
         iterations = np.zeros(count, dtype=int)
-        everything = np.arange(count)
-        active = everything
+        active = np.arange(count)
         for _ in range(self.max_iterations):
             if active.size == 0:
                 break
-            whole = active.size == count
-            rows = slice(None) if whole else active
+            rows = slice(None) if active.size == count else active
             iterations[rows] += 1
             new = active[fresh[rows]]
             if new.size:
                 pick = slice(None) if new.size == count else new
                 u = cables.directions_rows(rot[pick], chord[:, pick], geometric[pick])
+                grad[pick] = cables.gradient_rows(u, residual[pick])
+                check = settled[pick]
+                if check.any():
+                    # The single solve's last-step check: the previous Hessian's factor and
+                    # the new gradient; rows whose step is below the tolerance are done.
+                    sub = new[check]
+                    qc, tc = _retract_rows(q[sub], t[sub], rot[sub],
+                                           -_cholesky_substitute(factor[:, sub], grad[sub]))
+                    if cables.bounds is not None:
+                        tc = np.clip(tc, *cables.bounds)
+                    small = _step_size_rows(q[sub], t[sub], qc, tc, inv_l2) < tol
+                    if small.any():
+                        done = sub[small]
+                        q[done], t[done] = qc[small], tc[small]
+                        converged[done] = True
+                        left = ~converged[new]
+                        keep = ~converged[active]
+                        active, new = active[keep], new[left]
+                        u = tuple(c[left] for c in u)
+                        pick = slice(None) if new.size == count else new
+                        rows = slice(None) if active.size == count else active
+                        if active.size == 0:
+                            break
                 far = (loss[pick] > far_loss) & (moved[pick] > _NEAR_STEP)
-                grad[pick], hess[pick] = cables.derivatives_rows(u, geometric[pick],
-                                                                 residual[pick], far)
+                full[pick] = ~far
+                hess[pick] = cables.hessian_rows(u, geometric[pick], residual[pick], far)
                 fresh[pick] = False
-            shift = mu[rows, None] * metric
-            theta, ok = _cholesky_solve(hess[rows], grad[rows], shift)
+            low, ok = _cholesky_factor(hess[rows], mu[rows, None] * metric)
+            theta = _cholesky_substitute(low, grad[rows])
             while not ok.all():
                 bad = np.flatnonzero(~ok)
                 sick = active[bad]
@@ -998,8 +1049,10 @@ class ForwardKinematics:
                     mu_start[unset] = _MU_START * np.maximum(
                         np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
                 mu[sick] = np.maximum(mu[sick] * _MU_UP, mu_start[sick])
-                theta[bad], ok[bad] = _cholesky_solve(hess[sick], grad[sick],
-                                                      mu[sick, None] * metric)
+                low[:, bad], ok[bad] = _cholesky_factor(hess[sick], mu[sick, None] * metric)
+                theta[bad] = _cholesky_substitute(low[:, bad], grad[sick])
+            factor[:, rows] = low
+            whole = active.size == count
             squares = theta * theta
             size2 = squares[:, :3].sum(axis=1) + inv_l2 * squares[:, 3:].sum(axis=1)
             scale = np.where(size2 <= max_step2, -1.0,
@@ -1008,8 +1061,11 @@ class ForwardKinematics:
             step = np.abs(scale) * np.sqrt(size2)
             q_a, t_a = q[rows], t[rows]
             qc, tc = _retract_rows(q_a, t_a, rot[rows], theta)
+            newton = full[rows] & (mu[rows] == 0.0) & (scale == -1.0)
             if cables.bounds is not None:
-                tc = np.clip(tc, *cables.bounds)
+                clipped = np.clip(tc, *cables.bounds)
+                newton &= (clipped == tc).all(axis=1)
+                tc = clipped
             small = _step_size_rows(q_a, t_a, qc, tc, inv_l2) < tol
             if small.any():
                 done = active[small]
@@ -1017,6 +1073,7 @@ class ForwardKinematics:
                 converged[done] = True
                 keep = ~small
                 active, qc, tc, step = active[keep], qc[keep], tc[keep], step[keep]
+                newton = newton[keep]
                 whole = False
             rest = slice(None) if whole else active
             rot_c = _rotation_rows(qc)
@@ -1028,6 +1085,7 @@ class ForwardKinematics:
                 geometric, residual, loss, moved = geometric_c, residual_c, loss_c, step
                 fresh[:] = True
                 mu = np.where(mu <= mu_start, 0.0, mu * _MU_DOWN)
+                settled = newton
             else:
                 up = active[accept]
                 q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
@@ -1037,12 +1095,14 @@ class ForwardKinematics:
                 moved[up] = step[accept]
                 fresh[up] = True
                 mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
+                settled[up] = newton[accept]
                 down = active[~accept]
                 unset = down[mu_start[down] == 0.0]
                 if unset.size:
                     mu_start[unset] = _MU_START * np.maximum(
                         np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
                 mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
+                settled[down] = False
         q_out, t_out, gram_out, converged_out, loss_out, iterations_out = out
         q_out[...], t_out[...], converged_out[...] = q, t, converged
         loss_out[...], iterations_out[...] = loss, iterations
