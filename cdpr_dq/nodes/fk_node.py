@@ -21,6 +21,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -35,7 +36,8 @@ from cdpr_dq.robot import CableRobot, RobotConfigError
 NODE_NAME = "cdpr_fk"
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
-DRAIN_LIMIT = 50
+FAST_WINDOW_S = 0.05
+FAST_WAIT_S = 0.005
 
 ROBOT_PARAMETERS = (
     ParameterSpec("cable_names", None, "Cable names as in JointState.name, n >= 6.",
@@ -148,12 +150,14 @@ def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
 class FkNode(Node):
     """The forward-kinematics node; see the module docstring and README "fk_node"."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, own_executor: bool = False, **kwargs: Any) -> None:
         """
         Declare the parameters, build the estimator, publishers and subscription.
 
-        ``kwargs`` go to rclpy.node.Node (e.g. ``parameter_overrides``); raises
-        ParameterError naming a bad parameter.
+        ``own_executor``: the node is alone in its executor (as :func:`main` runs it), so
+        its cable_states callback may wait for the next message itself. ``kwargs`` go to
+        rclpy.node.Node (e.g. ``parameter_overrides``). Raises ParameterError naming a bad
+        parameter.
         """
         super().__init__(NODE_NAME, **kwargs)
         try:
@@ -182,6 +186,8 @@ class FkNode(Node):
         input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, input_qos)
+        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle) \
+            if own_executor else None
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.add_on_set_parameters_callback(
             on_set_callback(SOLVER_PARAMETERS, self._apply_settings))
@@ -202,20 +208,36 @@ class FkNode(Node):
 
     def _on_cable_states(self, message: JointState) -> None:
         """
-        Handle ``message``, then the ones already queued behind it (up to DRAIN_LIMIT).
+        Handle ``message`` and those queued behind it; with ``own_executor``, also wait.
 
-        Taking queued messages here instead of returning to the executor saves its
-        per-message wait-set rebuild, about a third of the cost of a message in Python,
-        exactly when the node has fallen behind.
+        rclpy's executor rebuilds its wait set over every entity of the node (six parameter
+        services, QoS event handlers, the timer) for each message, which costs about as much
+        as a solve. So queued messages are taken here directly and, when the node has its
+        executor to itself, the next one is waited for on the subscription alone (up to
+        FAST_WAIT_S). After FAST_WINDOW_S at most this returns, so the timer and the
+        parameter services wait no longer than that. Sharing an executor it must not wait:
+        the other nodes could not run meanwhile.
         """
         self._handle(message)
-        handle = self.subscription.handle
-        for _ in range(DRAIN_LIMIT):
+        handle, wait_set = self.subscription.handle, self._wait_set
+        deadline = time.monotonic() + FAST_WINDOW_S
+        while True:
             with handle:
                 taken = handle.take_message(JointState, False)
-            if taken is None:
+            remaining = deadline - time.monotonic()
+            if taken is not None:
+                self._handle(taken[0])
+                if remaining > 0.0:
+                    continue
                 return
-            self._handle(taken[0])
+            if wait_set is None or remaining <= 0.0:
+                return
+            with handle, self.context.handle:
+                wait_set.clear_entities()
+                wait_set.add_subscription(handle)
+                wait_set.wait(int(min(remaining, FAST_WAIT_S) * 1e9))
+            if not wait_set.get_ready_entities("subscription"):
+                return
 
     def _handle(self, message: JointState) -> None:
         self.messages_received += 1
@@ -255,7 +277,7 @@ def main(args: Optional[list] = None) -> int:
     rclpy.init(args=args)
     node = None
     try:
-        node = FkNode()
+        node = FkNode(own_executor=True)
         # Start-up objects (modules, messages, the robot) never die: keeping them out of the
         # collector's generations shortens the pauses it adds to the per-message latency.
         gc.freeze()
