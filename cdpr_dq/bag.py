@@ -1,17 +1,13 @@
 """
-Reading and writing rosbag2 bags without rosbag2: JointState in bulk, outputs as MCAP.
+Reading rosbag2 bags without rosbag2: opening, checking, JointState topics in bulk.
 
 Input bags are rosbag2 directories (``metadata.yaml`` plus MCAP or SQLite3 storage) or bare
-``.mcap`` files, opened with ``rosbags``.  JointState messages are decoded in bulk: messages
-sharing one CDR layout (same names, same array lengths) are stacked into one ``uint8`` matrix and
-their stamps and arrays read as strided numpy views, which is far faster than deserializing each
-message; any other message falls back to ``rosbags``' deserializer.
-
-Output bags are always rosbag2 directories with MCAP storage, written by :class:`BagWriter`:
-messages of fixed layout (stamped poses, twists, odometry, wrenches with constant frame ids) are
-serialized to CDR as numpy matrices and written chunk by chunk with their message indexes, so
-that ``rosbags``, the ``mcap`` library and ``ros2 bag`` read them.  The bag is assembled in a
-temporary directory next to the target and moved into place only when complete.
+``.mcap`` files, opened with ``rosbags``.  Indexed MCAP topics are read through their chunk
+and message indexes (:func:`read_indexed_mcap`, :func:`iter_raw`); JointState messages are
+decoded in bulk (:func:`decode_joint_states`): messages sharing one CDR layout are stacked
+into one ``uint8`` matrix and their stamps and arrays read as numpy columns
+(:mod:`cdpr_dq.cdr`), any other message is deserialized by ``rosbags``.  Writing is
+:mod:`cdpr_dq.mcap_writer`.
 
 Every failure that is the input's fault raises :class:`BagError` with a one-line message naming
 the path and what is wrong with it.
@@ -19,9 +15,7 @@ the path and what is wrong with it.
 
 from __future__ import annotations
 
-import functools
 import os
-import shutil
 import struct
 import zlib
 from contextlib import contextmanager
@@ -32,22 +26,14 @@ from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
-JOINT_STATE = 'sensor_msgs/msg/JointState'
+from cdpr_dq.cdr import (JOINT_STATE, NS, decode_joint_state_rows, joint_state_layout,
+                         row_matrix, typestore)
+
 MCAP_MAGIC = b'\x89MCAP0\r\n'
-CDR_LE = b'\x00\x01\x00\x00'
-NS = 1_000_000_000
-_CHUNK_BYTES = 1 << 21
 
 
 class BagError(ValueError):
     """A bag that cannot be used, with a one-line message naming the path and the problem."""
-
-
-@functools.lru_cache(maxsize=1)
-def _typestore():
-    """Return the ROS 2 Jazzy message types of rosbags (built once, on first use)."""
-    from rosbags.typesys import Stores, get_typestore
-    return get_typestore(Stores.ROS2_JAZZY)
 
 
 # --------------------------------------------------------------------------------------------
@@ -439,95 +425,9 @@ class JointStates:
                 self.efforts[i, :self.effort_counts[i]])
 
 
-@dataclass(frozen=True)
-class _JointStateLayout:
-    """Where one JointState CDR layout keeps its fields (offsets into the serialized bytes)."""
-
-    size: int
-    frame_id: str
-    names: Tuple[str, ...]
-    arrays: Tuple[Tuple[int, int], ...]  # (offset, count) of position, velocity, effort
-    frame_span: Tuple[int, int]          # frame_id characters, which may differ between rows
-
-
-def _align(offset: int, size: int) -> int:
-    """Align a payload offset (counted after the 4-byte encapsulation header) to ``size``."""
-    return offset + (-(offset - 4)) % size
-
-
-def _parse_layout(raw: bytes) -> _JointStateLayout:
-    """
-    Walk one little-endian CDR JointState and record its layout.
-
-    Raises ValueError (or struct.error) for bytes that are not such a message.
-    """
-    if raw[:4] != CDR_LE:
-        raise ValueError('not little-endian CDR')
-    size = len(raw)
-
-    def u32(offset: int) -> int:
-        if offset + 4 > size:
-            raise ValueError('message ends inside a length field')
-        return struct.unpack_from('<I', raw, offset)[0]
-
-    def string(offset: int) -> Tuple[str, int, int]:
-        offset = _align(offset, 4)
-        length = u32(offset)
-        start, end = offset + 4, offset + 4 + length
-        if length == 0 or end > size or raw[end - 1] != 0:
-            raise ValueError('malformed string')
-        return raw[start:end - 1].decode('utf-8'), start, end
-
-    frame_id, frame_start, offset = string(12)
-    count = u32(_align(offset, 4))
-    offset = _align(offset, 4) + 4
-    names = []
-    for _ in range(count):
-        name, _, offset = string(offset)
-        names.append(name)
-    arrays = []
-    for _ in range(3):
-        offset = _align(offset, 4)
-        count = u32(offset)
-        offset += 4
-        if count:
-            offset = _align(offset, 8)
-        arrays.append((offset, count))
-        offset += 8 * count
-        if offset > size:
-            raise ValueError('message ends inside an array')
-    if offset != size and size - offset >= 4:
-        raise ValueError('trailing bytes after the message')
-    return _JointStateLayout(size, frame_id, tuple(names), tuple(arrays),
-                             (frame_start, frame_start + len(frame_id.encode('utf-8'))))
-
-
-def _row_matrix(raws: Sequence[bytes], size: int) -> np.ndarray:
-    return np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
-
-
-def _decode_group(matrix: np.ndarray, layout: _JointStateLayout) -> Tuple[np.ndarray, ...]:
-    """Decode rows sharing ``layout``; return (matches, stamps, arrays...) for the rows."""
-    template = matrix[0]
-    fixed = np.ones(layout.size, dtype=bool)
-    fixed[4:12] = False  # stamp
-    fixed[layout.frame_span[0]:layout.frame_span[1]] = False
-    for offset, count in layout.arrays:
-        fixed[offset:offset + 8 * count] = False
-    if layout.size - sum(8 * c for _, c in layout.arrays) > 0:
-        matches = np.all(matrix[:, fixed] == template[fixed], axis=1)
-    else:
-        matches = np.ones(len(matrix), dtype=bool)
-    sec = np.ascontiguousarray(matrix[:, 4:8]).view('<i4')[:, 0].astype(np.int64)
-    nsec = np.ascontiguousarray(matrix[:, 8:12]).view('<u4')[:, 0].astype(np.int64)
-    arrays = [np.ascontiguousarray(matrix[:, off:off + 8 * count]).view('<f8')
-              for off, count in layout.arrays]
-    return (matches, sec * NS + nsec, *arrays)
-
-
 def _deserialize_one(raw: bytes, index: int, path: Path, topic: str):
     try:
-        msg = _typestore().deserialize_cdr(raw, JOINT_STATE)
+        msg = typestore().deserialize_cdr(raw, JOINT_STATE)
     except Exception as error:
         raise BagError(f'{path}: corrupt message {index} on {topic} '
                        f'({_describe(error)})') from None
@@ -562,15 +462,15 @@ def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
     for size in np.unique(sizes):
         rows = np.flatnonzero(sizes == size)
         try:
-            layout = _parse_layout(raws[rows[0]])
+            layout = joint_state_layout(raws[rows[0]])
         except (ValueError, struct.error, UnicodeDecodeError):
             layout = None
         if layout is None:
             for row in rows:
                 per_row[row] = ()
             continue
-        matches, group_stamps, *arrays = _decode_group(
-            _row_matrix([raws[r] for r in rows], int(size)), layout)
+        matches, group_stamps, *arrays = decode_joint_state_rows(
+            row_matrix([raws[r] for r in rows], int(size)), layout)
         good = rows[matches]
         stamps[good] = group_stamps[matches]
         name_index[good] = name_ids.setdefault(layout.names, len(name_ids))
@@ -655,484 +555,5 @@ def check_cable_names(names: Iterable[Sequence[str]], cable_names: Sequence[str]
 
 
 # --------------------------------------------------------------------------------------------
-# Bulk CDR serialization of fixed-layout messages
-
-
-@dataclass(frozen=True)
-class FixedLayout:
-    """
-    A message made of a header stamp, constant strings and float64 values.
-
-    Stamped poses, twists and wrenches and odometry all have this shape when their frame ids
-    are constant, so whole batches of them serialize as one ``uint8`` matrix.
-    """
-
-    template: np.ndarray   # (size,) uint8: encapsulation, zero stamp, strings, zero values
-    value_offset: int      # byte offset of the first float64
-    value_count: int
-
-    @property
-    def size(self) -> int:
-        """Return the serialized size, bytes."""
-        return self.template.size
-
-
-def fixed_layout(strings: Sequence[str], value_count: int) -> FixedLayout:
-    """Return the CDR layout of a stamp, ``strings`` and ``value_count`` float64 values."""
-    body = bytearray(CDR_LE) + bytearray(8)
-    for text in strings:
-        body += bytearray(_align(len(body), 4) - len(body))
-        encoded = text.encode('utf-8') + b'\x00'
-        body += struct.pack('<I', len(encoded)) + encoded
-    body += bytearray(_align(len(body), 8) - len(body))
-    offset = len(body)
-    body += bytearray(8 * value_count)
-    return FixedLayout(np.frombuffer(bytes(body), dtype=np.uint8), offset, value_count)
-
-
-def serialize_fixed(layout: FixedLayout, stamps: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """
-    Serialize ``len(stamps)`` messages of ``layout`` into an ``(N, size)`` uint8 matrix.
-
-    Parameters
-    ----------
-    layout : FixedLayout
-        From :func:`fixed_layout`.
-    stamps : ndarray (N,) int
-        Header stamps, ns since the epoch (non-negative).
-    values : ndarray (N, value_count) float
-        The float64 fields in message order.
-
-    """
-    stamps = np.asarray(stamps, dtype=np.int64)
-    values = np.asarray(values, dtype='<f8').reshape(len(stamps), layout.value_count)
-    out = np.tile(layout.template, (len(stamps), 1))
-    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
-    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
-    end = layout.value_offset + 8 * layout.value_count
-    out[:, layout.value_offset:end] = np.ascontiguousarray(values).view(np.uint8)
-    return out
-
-
-# Field orders of the output messages (values after the header and the strings).
-POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'        # position xyz, orientation xyzw
-TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'      # linear xyz, angular xyz
-WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'    # force xyz, torque xyz
-ODOMETRY = 'nav_msgs/msg/Odometry'                    # pose 7, cov 36, twist 6, cov 36
-VALUE_COUNTS = {POSE_STAMPED: 7, TWIST_STAMPED: 6, WRENCH_STAMPED: 6, ODOMETRY: 85}
-
 
 # --------------------------------------------------------------------------------------------
-# MCAP writing
-
-
-def _u16(v: int) -> bytes:
-    return struct.pack('<H', v)
-
-
-def _u32(v: int) -> bytes:
-    return struct.pack('<I', v)
-
-
-def _u64(v: int) -> bytes:
-    return struct.pack('<Q', v)
-
-
-def _string(text: str) -> bytes:
-    data = text.encode('utf-8')
-    return _u32(len(data)) + data
-
-
-def _record(opcode: int, body: bytes) -> bytes:
-    return bytes([opcode]) + _u64(len(body)) + body
-
-
-@dataclass
-class Block:
-    """
-    Messages of one channel for :meth:`BagWriter.write_blocks`.
-
-    ``rows`` (M,) orders messages across blocks (equal rows keep block order); ``log_times``
-    (M,) ns; ``data`` is either an ``(M, size)`` uint8 matrix or a sequence of ``bytes``.
-    """
-
-    channel: int
-    rows: np.ndarray
-    log_times: np.ndarray
-    data: object
-
-
-class BagWriter:
-    """
-    Write a rosbag2 bag directory with one MCAP file, atomically.
-
-    Use as a context manager: the bag is built in a hidden temporary directory beside ``path``
-    and moved to ``path`` when the ``with`` block ends without an exception; on an exception
-    (including KeyboardInterrupt) the temporary directory is removed and ``path`` is untouched.
-
-    Raises
-    ------
-    BagError
-        ``path`` exists and ``overwrite`` is false, or it exists and is not a bag or a file.
-
-    """
-
-    def __init__(self, path: os.PathLike | str, overwrite: bool = False,
-                 chunk_bytes: int = _CHUNK_BYTES) -> None:
-        """Check ``path`` (see :func:`check_output_path`); nothing is written before ``with``."""
-        self.path = Path(path)
-        self.chunk_bytes = int(chunk_bytes)
-        check_output_path(self.path, overwrite)
-        self.overwrite = overwrite
-        self._tmp = self.path.parent / f'.{self.path.name}.partial-{os.getpid()}'
-        self._file = None
-        self._schemas: Dict[str, Tuple[int, str, str]] = {}
-        self._channels: List[Tuple[int, int, str, str, str]] = []
-        self._counts: Dict[int, int] = {}
-        self._chunk_indexes: List[bytes] = []
-        self._start = 2 ** 63 - 1
-        self._end = 0
-        self._data_crc = 0
-
-    # context management ---------------------------------------------------------------------
-
-    def __enter__(self) -> 'BagWriter':
-        """Create the temporary directory and start the MCAP file."""
-        if self._tmp.exists():
-            shutil.rmtree(self._tmp)
-        self._tmp.mkdir(parents=False)
-        self.storage_name = f'{self.path.name}_0.mcap'
-        self._file = open(self._tmp / self.storage_name, 'wb')
-        self._write(MCAP_MAGIC)
-        self._write(_record(0x01, _string('ros2') + _string('cdpr_dq')))
-        return self
-
-    def __exit__(self, exc_type, exc, traceback) -> None:
-        """Finish and move the bag into place, or remove it after an exception."""
-        try:
-            if exc_type is None:
-                self._finish()
-                _replace(self._tmp, self.path)
-        finally:
-            if self._file is not None and not self._file.closed:
-                self._file.close()
-            if self._tmp.exists():
-                shutil.rmtree(self._tmp, ignore_errors=True)
-
-    # topics --------------------------------------------------------------------------------
-
-    def add_topic(self, topic: str, msgtype: str, msgdef: Optional[str] = None,
-                  encoding: str = 'ros2msg') -> int:
-        """
-        Register a topic; return its channel id.
-
-        The message definition comes from the Jazzy typestore unless ``msgdef`` is given
-        (e.g. the one stored in an input bag).
-        """
-        if msgtype not in self._schemas:
-            if msgdef is None:
-                msgdef, _ = _typestore().generate_msgdef(msgtype, ros_version=2)
-                encoding = 'ros2msg'
-            schema_id = len(self._schemas) + 1
-            self._schemas[msgtype] = (schema_id, encoding, msgdef)
-            self._write(self._schema_record(msgtype))
-        channel_id = len(self._channels) + 1
-        self._channels.append((channel_id, self._schemas[msgtype][0], topic, msgtype, '[]'))
-        self._counts[channel_id] = 0
-        self._write(self._channel_record(self._channels[-1]))
-        return channel_id
-
-    def _schema_record(self, msgtype: str) -> bytes:
-        schema_id, encoding, msgdef = self._schemas[msgtype]
-        data = msgdef.encode('utf-8')
-        return _record(0x03, _u16(schema_id) + _string(msgtype) + _string(encoding)
-                       + _u32(len(data)) + data)
-
-    @staticmethod
-    def _channel_record(channel: Tuple[int, int, str, str, str]) -> bytes:
-        channel_id, schema_id, topic, _, qos = channel
-        metadata = _string('offered_qos_profiles') + _string(qos)
-        return _record(0x04, _u16(channel_id) + _u16(schema_id) + _string(topic) + _string('cdr')
-                       + _u32(len(metadata)) + metadata)
-
-    # messages ------------------------------------------------------------------------------
-
-    def write_blocks(self, blocks: Sequence[Block]) -> None:
-        """Write the messages of ``blocks`` (one per channel) merged by row, in chunks."""
-        blocks = [b for b in blocks if len(b.rows)]
-        if not blocks:
-            return
-        rows = np.concatenate([b.rows for b in blocks])
-        rank = np.concatenate([np.full(len(b.rows), i) for i, b in enumerate(blocks)])
-        order = np.lexsort((rank, rows))
-        sizes = np.concatenate([_sizes(b.data, len(b.rows)) for b in blocks]) + 31
-        ends = np.cumsum(sizes[order])
-        sorted_rows = rows[order]
-        start = 0
-        while start < len(order):
-            base = ends[start - 1] if start else 0
-            stop = int(np.searchsorted(ends, base + self.chunk_bytes, side='right'))
-            stop = max(stop, start + 1)
-            # End chunks between rows, so that a row's records share one chunk.
-            stop = int(np.searchsorted(sorted_rows, sorted_rows[stop - 1], side='right'))
-            self._write_chunk(blocks, order[start:stop], sizes, rank)
-            start = stop
-
-    def _write_chunk(self, blocks: Sequence[Block], order: np.ndarray, sizes: np.ndarray,
-                     rank: np.ndarray) -> None:
-        firsts = np.cumsum([0] + [len(b.rows) for b in blocks])
-        offsets = np.zeros(len(order), dtype=np.int64)
-        offsets[1:] = np.cumsum(sizes[order])[:-1]
-        ranks = rank[order]
-        index_records, times_all, parts = [], [], []
-        for i, block in enumerate(blocks):
-            picked = order[ranks == i]
-            if not len(picked):
-                continue
-            local = picked - firsts[i]
-            dest = offsets[ranks == i]
-            times = np.asarray(block.log_times, dtype=np.int64)[local]
-            times_all.append(times)
-            parts.append((np.asarray(block.rows)[local], dest,
-                          _message_records(block, local, times)))
-            pairs = np.empty((len(local), 2), dtype='<u8')
-            pairs[:, 0] = times
-            pairs[:, 1] = dest
-            entries = pairs.tobytes()
-            index_records.append((block.channel, _record(
-                0x07, _u16(block.channel) + _u32(len(entries)) + entries)))
-            self._counts[block.channel] += len(local)
-        size = int(offsets[-1] + sizes[order[-1]])
-        if _regular(parts):
-            # Every row has one record of every block: the chunk is the rows side by side.
-            buffer = np.hstack([records for _, _, records in parts]).ravel()
-        else:
-            buffer = np.zeros(size, dtype=np.uint8)
-            for _, dest, records in parts:
-                _scatter(buffer, dest, records)
-        times = np.concatenate(times_all)
-        first, last = int(times.min()), int(times.max())
-        self._start, self._end = min(self._start, first), max(self._end, last)
-        data = memoryview(buffer)
-        chunk_start = self._file.tell()
-        body = (_u64(first) + _u64(last) + _u64(len(data)) + _u32(zlib.crc32(data))
-                + _string('') + _u64(len(data)))
-        self._write(bytes([0x06]) + _u64(len(body) + len(data)) + body)
-        self._write(data)
-        chunk_end = self._file.tell()
-        index_offsets = b''
-        for channel, record in index_records:
-            index_offsets += _u16(channel) + _u64(self._file.tell())
-            self._write(record)
-        index_length = self._file.tell() - chunk_end
-        self._chunk_indexes.append(
-            _u64(first) + _u64(last) + _u64(chunk_start) + _u64(chunk_end - chunk_start)
-            + _u32(len(index_offsets)) + index_offsets + _u64(index_length) + _string('')
-            + _u64(len(data)) + _u64(len(data)))
-
-    def _write(self, data: bytes) -> None:
-        self._file.write(data)
-        self._data_crc = zlib.crc32(data, self._data_crc)
-
-    # summary -------------------------------------------------------------------------------
-
-    def _finish(self) -> None:
-        metadata = self._metadata()
-        rosbag2 = _string('serialized_metadata') + _string(yaml.safe_dump(
-            metadata['rosbag2_bagfile_information'], sort_keys=False))
-        metadata_start = self._file.tell()
-        self._write(_record(0x0C, _string('rosbag2') + _u32(len(rosbag2)) + rosbag2))
-        metadata_end = self._file.tell()
-        self._file.write(_record(0x0F, _u32(self._data_crc)))
-        groups = []
-        summary_start = self._file.tell()
-        for opcode, records in (
-                (0x03, [self._schema_record(t) for t in self._schemas]),
-                (0x04, [self._channel_record(c) for c in self._channels]),
-                (0x08, [_record(0x08, c) for c in self._chunk_indexes]),
-                (0x0D, [_record(0x0D, _u64(metadata_start) + _u64(metadata_end - metadata_start)
-                                + _string('rosbag2'))]),
-                (0x0B, [self._statistics()])):
-            if records:
-                start = self._file.tell()
-                self._file.write(b''.join(records))
-                groups.append(_record(0x0E, bytes([opcode]) + _u64(start)
-                                      + _u64(self._file.tell() - start)))
-        offset_start = self._file.tell()
-        self._file.write(b''.join(groups))
-        self._file.write(_record(0x02, _u64(summary_start) + _u64(offset_start) + _u32(0)))
-        self._file.write(MCAP_MAGIC)
-        self._file.close()
-        text = yaml.safe_dump(metadata, sort_keys=False)
-        (self._tmp / 'metadata.yaml').write_text(text, encoding='utf-8')
-
-    def _statistics(self) -> bytes:
-        total = sum(self._counts.values())
-        start, end = (self._start, self._end) if total else (0, 0)
-        counts = b''.join(_u16(c) + _u64(n) for c, n in sorted(self._counts.items()))
-        return _record(0x0B, _u64(total) + _u16(len(self._schemas)) + _u32(len(self._channels))
-                       + _u32(0) + _u32(1) + _u32(len(self._chunk_indexes)) + _u64(start)
-                       + _u64(end) + _u32(len(counts)) + counts)
-
-    def _metadata(self) -> dict:
-        total = sum(self._counts.values())
-        start = self._start if total else 0
-        duration = self._end - self._start if total else 0
-        return {'rosbag2_bagfile_information': {
-            'version': 9,
-            'storage_identifier': 'mcap',
-            'duration': {'nanoseconds': int(duration)},
-            'starting_time': {'nanoseconds_since_epoch': int(start)},
-            'message_count': int(total),
-            'topics_with_message_count': [
-                {'topic_metadata': {'name': topic, 'type': msgtype,
-                                    'serialization_format': 'cdr',
-                                    'offered_qos_profiles': [],
-                                    'type_description_hash': _typehash(msgtype)},
-                 'message_count': int(self._counts[channel_id])}
-                for channel_id, _, topic, msgtype, _ in self._channels],
-            'compression_format': '',
-            'compression_mode': '',
-            'relative_file_paths': [self.storage_name],
-            'files': [{'path': self.storage_name,
-                       'starting_time': {'nanoseconds_since_epoch': int(start)},
-                       'duration': {'nanoseconds': int(duration)},
-                       'message_count': int(total)}],
-            'custom_data': {'writer': 'cdpr_dq'},
-            'ros_distro': 'jazzy',
-        }}
-
-
-def _typehash(msgtype: str) -> str:
-    try:
-        return _typestore().hash_rihs01(msgtype)
-    except Exception:  # a type copied from an input bag that the typestore does not know
-        return ''
-
-
-def block_data(raws: Sequence[bytes]) -> object:
-    """Return serialized messages as a matrix when they all have one size, else as they are."""
-    sizes = {len(r) for r in raws}
-    if len(sizes) == 1:
-        return _row_matrix(raws, sizes.pop())
-    return raws
-
-
-def _sizes(data: object, count: int) -> np.ndarray:
-    if isinstance(data, np.ndarray):
-        return np.full(count, data.shape[1], dtype=np.int64)
-    return np.fromiter((len(d) for d in data), dtype=np.int64, count=count)
-
-
-def _message_records(block: Block, local: np.ndarray, times: np.ndarray):
-    """Return the MCAP message records (opcode, length, header, data) of ``local`` rows."""
-    count = len(local)
-    if isinstance(block.data, np.ndarray):
-        payload = block.data[local]
-        size = payload.shape[1]
-        head = np.zeros((count, 31), dtype=np.uint8)
-        head[:, 0] = 0x05
-        head[:, 1:9] = np.full(count, 22 + size, dtype='<u8').view(np.uint8).reshape(-1, 8)
-        head[:, 9:11] = np.full(count, block.channel, dtype='<u2').view(np.uint8).reshape(-1, 2)
-        stamps = times.astype('<u8').view(np.uint8).reshape(-1, 8)
-        head[:, 15:23] = stamps
-        head[:, 23:31] = stamps
-        return np.hstack([head, payload])
-    return [_record(0x05, _u16(block.channel) + _u32(0) + _u64(int(t)) + _u64(int(t))
-                    + bytes(block.data[i])) for i, t in zip(local, times)]
-
-
-def _regular(parts: list) -> bool:
-    """Return whether every part is a matrix over the same strictly increasing rows."""
-    rows = parts[0][0]
-    return (all(isinstance(records, np.ndarray) for _, _, records in parts)
-            and bool(np.all(np.diff(rows) > 0))
-            and all(len(r) == len(rows) and np.array_equal(r, rows) for r, _, _ in parts))
-
-
-def _scatter(buffer: np.ndarray, dest: np.ndarray, records) -> None:
-    """Copy records (matrix rows or a list of bytes) to ``buffer`` at byte offsets ``dest``."""
-    if isinstance(records, np.ndarray):
-        size = records.shape[1]
-        if len(dest) > 1 and np.all(np.diff(dest) == size):
-            buffer[dest[0]:dest[0] + size * len(dest)] = records.ravel()
-        else:
-            buffer[(dest[:, None] + np.arange(size)).ravel()] = records.ravel()
-        return
-    view = memoryview(buffer)
-    for offset, record in zip(dest, records):
-        view[offset:offset + len(record)] = record
-
-
-def check_output_path(path: Path, overwrite: bool) -> None:
-    """
-    Refuse an existing output unless ``overwrite``, and refuse to replace a non-bag directory.
-
-    Raises
-    ------
-    BagError
-        Naming the path and why it cannot be written.
-
-    """
-    if not path.parent.is_dir():
-        raise BagError(f'{path}: parent directory {path.parent} does not exist')
-    if os.path.lexists(path):
-        if not overwrite:
-            raise BagError(f'{path}: output exists (use --overwrite to replace it)')
-        if path.is_dir() and not (path / 'metadata.yaml').is_file():
-            raise BagError(f'{path}: exists and is a directory that is not a bag; '
-                           'refusing to replace it')
-
-
-def _replace(source: Path, target: Path) -> None:
-    """Move ``source`` to ``target``, replacing an existing bag or file only at the last step."""
-    if os.path.lexists(target):
-        trash = target.parent / f'.{target.name}.old-{os.getpid()}'
-        os.replace(target, trash)
-        os.replace(source, target)
-        if trash.is_dir() and not trash.is_symlink():
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            trash.unlink()
-    else:
-        os.replace(source, target)
-
-
-def serialize_joint_states(names: Sequence[str], stamps: np.ndarray, positions: np.ndarray,
-                           velocities: Optional[np.ndarray] = None,
-                           efforts: Optional[np.ndarray] = None,
-                           frame_id: str = '') -> np.ndarray:
-    """
-    Serialize JointState messages sharing ``names`` into an ``(N, size)`` uint8 matrix.
-
-    Parameters
-    ----------
-    names : sequence of str
-        The ``name`` field of every message.
-    stamps : ndarray (N,) int
-        Header stamps, ns.
-    positions, velocities, efforts : ndarray (N, n) float or None
-        The arrays; None for an empty ``velocity`` or ``effort``.
-    frame_id : str
-        Header frame id of every message.
-
-    """
-    stamps = np.asarray(stamps, dtype=np.int64)
-    arrays = [np.asarray(a, dtype='<f8').reshape(len(stamps), -1) if a is not None
-              else np.zeros((len(stamps), 0)) for a in (positions, velocities, efforts)]
-    store = _typestore()
-    msgtypes = store.types
-    template = msgtypes[JOINT_STATE](
-        header=msgtypes['std_msgs/msg/Header'](
-            stamp=msgtypes['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=frame_id),
-        name=list(names), position=np.zeros(arrays[0].shape[1]),
-        velocity=np.zeros(arrays[1].shape[1]), effort=np.zeros(arrays[2].shape[1]))
-    raw = bytes(store.serialize_cdr(template, JOINT_STATE))
-    layout = _parse_layout(raw)
-    out = np.tile(np.frombuffer(raw, dtype=np.uint8), (len(stamps), 1))
-    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
-    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
-    for (offset, count), values in zip(layout.arrays, arrays):
-        if count:
-            out[:, offset:offset + 8 * count] = np.ascontiguousarray(values).view(np.uint8)
-    return out

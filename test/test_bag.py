@@ -11,7 +11,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from cdpr_dq import bag
+from cdpr_dq import bag, cdr, mcap_writer
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 JointState = TYPESTORE.types['sensor_msgs/msg/JointState']
@@ -24,14 +24,14 @@ def joint_state(stamp_ns, names=NAMES, position=None, velocity=(), effort=(), fr
     """Return serialized JointState bytes."""
     position = np.arange(len(names), dtype=float) if position is None else position
     msg = JointState(
-        header=Header(stamp=Time(sec=int(stamp_ns // bag.NS), nanosec=int(stamp_ns % bag.NS)),
+        header=Header(stamp=Time(sec=int(stamp_ns // cdr.NS), nanosec=int(stamp_ns % cdr.NS)),
                       frame_id=frame_id),
         name=list(names), position=np.asarray(position, dtype=float),
         velocity=np.asarray(velocity, dtype=float), effort=np.asarray(effort, dtype=float))
-    return bytes(TYPESTORE.serialize_cdr(msg, bag.JOINT_STATE))
+    return bytes(TYPESTORE.serialize_cdr(msg, cdr.JOINT_STATE))
 
 
-def write_rosbags(path, messages, topic='/cable_states', msgtype=bag.JOINT_STATE,
+def write_rosbags(path, messages, topic='/cable_states', msgtype=cdr.JOINT_STATE,
                   storage=StoragePlugin.MCAP):
     """Write ``(log_time, raw)`` pairs with the rosbags writer (an independent writer)."""
     with Writer(path, version=9, storage_plugin=storage) as writer:
@@ -45,7 +45,7 @@ def sample_messages(count=50, velocity=True, effort=False):
     rng = np.random.default_rng(1)
     out = []
     for i in range(count):
-        stamp = 1_700_000_000 * bag.NS + i * 1_000_000
+        stamp = 1_700_000_000 * cdr.NS + i * 1_000_000
         position = rng.uniform(0.5, 3.0, len(NAMES))
         vel = rng.normal(size=len(NAMES)) if velocity else np.zeros(0)
         eff = rng.uniform(10, 50, len(NAMES)) if effort else np.zeros(0)
@@ -61,13 +61,13 @@ def test_bulk_decode_matches_rosbags_on_uniform_stream(tmp_path):
     assert states.names == (NAMES,)
     assert len(states) == len(messages)
     for i, (log_time, raw, position, velocity) in enumerate(messages):
-        msg = TYPESTORE.deserialize_cdr(raw, bag.JOINT_STATE)
+        msg = TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE)
         names, pos, vel, eff = states.message(i)
         assert names == tuple(msg.name)
         np.testing.assert_array_equal(pos, msg.position)
         np.testing.assert_array_equal(vel, msg.velocity)
         assert len(eff) == 0
-        assert states.stamps[i] == msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec
+        assert states.stamps[i] == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
         assert states.log_times[i] == log_time
         assert states.raw[i] == raw
 
@@ -79,7 +79,7 @@ names_strategy = st.lists(st.sampled_from(NAMES + ('x', 'longer_cable_name')),
 @settings(max_examples=40)
 @given(st.lists(st.tuples(names_strategy, st.integers(0, 9), st.integers(0, 9),
                           st.integers(0, 9), st.text(max_size=5),
-                          st.integers(0, 2 ** 31 * bag.NS - 1)),
+                          st.integers(0, 2 ** 31 * cdr.NS - 1)),
                 min_size=1, max_size=12))
 def test_decode_heterogeneous_messages_equals_deserialization(specs):
     rng = np.random.default_rng(len(specs))
@@ -88,32 +88,32 @@ def test_decode_heterogeneous_messages_equals_deserialization(specs):
             for names, npos, nvel, neff, frame, stamp in specs]
     states = bag.decode_joint_states(raws, np.arange(len(raws)))
     for i, raw in enumerate(raws):
-        msg = TYPESTORE.deserialize_cdr(raw, bag.JOINT_STATE)
+        msg = TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE)
         names, pos, vel, eff = states.message(i)
         assert names == tuple(msg.name)
         np.testing.assert_array_equal(pos, msg.position)
         np.testing.assert_array_equal(vel, msg.velocity)
         np.testing.assert_array_equal(eff, msg.effort)
         assert states.frame_ids[i] == msg.header.frame_id
-        assert states.stamps[i] == msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec
+        assert states.stamps[i] == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
 
 
 @settings(max_examples=25)
-@given(st.text(max_size=12), st.text(max_size=12), st.integers(0, 2 ** 31 * bag.NS - 1))
+@given(st.text(max_size=12), st.text(max_size=12), st.integers(0, 2 ** 31 * cdr.NS - 1))
 def test_bulk_serialization_round_trips_through_rosbags(frame, child, stamp):
     rng = np.random.default_rng(3)
-    cases = {bag.POSE_STAMPED: [frame], bag.TWIST_STAMPED: [frame],
-             bag.WRENCH_STAMPED: [frame], bag.ODOMETRY: [frame, child]}
+    cases = {cdr.POSE_STAMPED: [frame], cdr.TWIST_STAMPED: [frame],
+             cdr.WRENCH_STAMPED: [frame], cdr.ODOMETRY: [frame, child]}
     for msgtype, strings in cases.items():
-        layout = bag.fixed_layout(strings, bag.VALUE_COUNTS[msgtype])
+        layout = cdr.fixed_layout(strings, cdr.VALUE_COUNTS[msgtype])
         values = rng.normal(size=(3, layout.value_count))
-        matrix = bag.serialize_fixed(layout, np.full(3, stamp), values)
+        matrix = cdr.serialize_fixed(layout, np.full(3, stamp), values)
         for row, value in zip(matrix, values):
             msg = TYPESTORE.deserialize_cdr(row.tobytes(), msgtype)
             assert msg.header.frame_id == frame
-            assert msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec == stamp
+            assert msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec == stamp
             assert bytes(TYPESTORE.serialize_cdr(msg, msgtype)) == row.tobytes()
-            if msgtype == bag.ODOMETRY:
+            if msgtype == cdr.ODOMETRY:
                 assert msg.child_frame_id == child
                 pose = msg.pose.pose
                 got = [pose.position.x, pose.position.y, pose.position.z, pose.orientation.x,
@@ -121,9 +121,9 @@ def test_bulk_serialization_round_trips_through_rosbags(frame, child, stamp):
                 assert got == list(value[:7])
                 np.testing.assert_array_equal(msg.pose.covariance, value[7:43])
                 np.testing.assert_array_equal(msg.twist.covariance, value[49:85])
-            elif msgtype == bag.POSE_STAMPED:
+            elif msgtype == cdr.POSE_STAMPED:
                 assert msg.pose.orientation.w == value[6]
-            elif msgtype == bag.WRENCH_STAMPED:
+            elif msgtype == cdr.WRENCH_STAMPED:
                 assert msg.wrench.torque.z == value[5]
 
 
@@ -132,16 +132,16 @@ def written_bag(tmp_path, count=3000):
     messages = sample_messages(count)
     times = np.array([t for t, *_ in messages])
     out = tmp_path / 'out'
-    layout = bag.fixed_layout(['world'], 7)
+    layout = cdr.fixed_layout(['world'], 7)
     values = np.random.default_rng(2).normal(size=(count, 7))
-    with bag.BagWriter(out, chunk_bytes=1 << 16) as writer:
-        states = writer.add_topic('/cable_states', bag.JOINT_STATE)
-        poses = writer.add_topic('/pose', bag.POSE_STAMPED)
+    with mcap_writer.BagWriter(out, chunk_bytes=1 << 16) as writer:
+        states = writer.add_topic('/cable_states', cdr.JOINT_STATE)
+        poses = writer.add_topic('/pose', cdr.POSE_STAMPED)
         writer.write_blocks([
-            bag.Block(states, np.arange(count), times,
-                      bag.block_data([raw for _, raw, *_ in messages])),
-            bag.Block(poses, np.arange(0, count, 2), times[::2],
-                      bag.serialize_fixed(layout, times[::2] - 17, values[::2]))])
+            mcap_writer.Block(states, np.arange(count), times,
+                              mcap_writer.block_data([raw for _, raw, *_ in messages])),
+            mcap_writer.Block(poses, np.arange(0, count, 2), times[::2],
+                              cdr.serialize_fixed(layout, times[::2] - 17, values[::2]))])
     return out, messages, values
 
 
@@ -159,7 +159,7 @@ def test_written_bag_is_read_by_rosbags_and_mcap(tmp_path):
     assert len(seen['/pose']) == len(messages[::2])
     for (log_time, msg), value in zip(seen['/pose'], values[::2]):
         assert msg.pose.position.x == value[0]
-        assert msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec == log_time - 17
+        assert msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec == log_time - 17
     mcap_files = list(out.glob('*.mcap'))
     with open(mcap_files[0], 'rb') as stream:
         reader = make_reader(stream, validate_crcs=True)
@@ -186,21 +186,21 @@ def test_reads_sqlite3_bag_and_bare_mcap(tmp_path):
 def test_writer_leaves_nothing_behind_on_error_and_refuses_existing(tmp_path):
     out = tmp_path / 'out'
     with pytest.raises(RuntimeError):
-        with bag.BagWriter(out) as writer:
-            writer.add_topic('/pose', bag.POSE_STAMPED)
+        with mcap_writer.BagWriter(out) as writer:
+            writer.add_topic('/pose', cdr.POSE_STAMPED)
             raise RuntimeError('interrupted')
     assert list(tmp_path.iterdir()) == []
     written_bag(tmp_path, 10)
     with pytest.raises(bag.BagError, match='exists'):
-        bag.BagWriter(out)
+        mcap_writer.BagWriter(out)
     before = (out / 'metadata.yaml').read_text()
-    with bag.BagWriter(out, overwrite=True) as writer:
-        writer.add_topic('/pose', bag.POSE_STAMPED)
+    with mcap_writer.BagWriter(out, overwrite=True) as writer:
+        writer.add_topic('/pose', cdr.POSE_STAMPED)
     assert (out / 'metadata.yaml').read_text() != before
     assert sorted(p.name for p in tmp_path.iterdir()) == ['out']
     (tmp_path / 'notabag').mkdir()
     with pytest.raises(bag.BagError, match='not a bag'):
-        bag.BagWriter(tmp_path / 'notabag', overwrite=True)
+        mcap_writer.BagWriter(tmp_path / 'notabag', overwrite=True)
 
 
 def test_bad_inputs_give_one_line_errors(tmp_path):
@@ -281,8 +281,8 @@ def test_indexed_mcap_reading_equals_rosbags(tmp_path):
         if mode is not None:
             writer.set_compression(mode, CompressionFormat.ZSTD)
         with writer:
-            states = writer.add_connection('/cable_states', bag.JOINT_STATE, typestore=TYPESTORE)
-            extra = writer.add_connection('/other', bag.JOINT_STATE, typestore=TYPESTORE)
+            states = writer.add_connection('/cable_states', cdr.JOINT_STATE, typestore=TYPESTORE)
+            extra = writer.add_connection('/other', cdr.JOINT_STATE, typestore=TYPESTORE)
             merged = sorted([(t, 0, r) for t, r in messages] + [(t, 1, r) for t, r in other])
             for log_time, which, raw in merged:
                 writer.write(extra if which else states, log_time, raw)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_dq import bag
+from cdpr_dq import bag, cdr
 from cdpr_dq.cli import main
 
 WAYPOINTS = {'waypoints': [{'time': 0.0, 'position': [0.0, 0.0, 1.2]},
@@ -56,7 +56,7 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         clock = []
         listener.create_subscription(
-            Clock, '/clock', lambda m: clock.append(m.clock.sec * bag.NS + m.clock.nanosec),
+            Clock, '/clock', lambda m: clock.append(m.clock.sec * cdr.NS + m.clock.nanosec),
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(fk)
@@ -82,12 +82,12 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
     assert process.returncode == 0, stderr
     assert 'published 101 messages' in stdout
     assert len(received) >= 95, (messages_received, stdout)
-    truth = bag.read_raw(path, '/true_pose', bag.POSE_STAMPED)
+    truth = bag.read_raw(path, '/true_pose', cdr.POSE_STAMPED)
     from cdpr_dq.cli.report import read_poses
     true_poses = read_poses(path, '/true_pose')
     by_stamp = dict(zip(true_poses.stamps.tolist(), true_poses.positions))
     errors = [np.linalg.norm([m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                             - by_stamp[m.header.stamp.sec * bag.NS + m.header.stamp.nanosec])
+                             - by_stamp[m.header.stamp.sec * cdr.NS + m.header.stamp.nanosec])
               for m in received]
     assert len(truth[0]) == 101
     # /clock runs in bag time, never backwards, over the bag's span.

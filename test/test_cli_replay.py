@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from cdpr_dq import bag, dualquat as dq
+from cdpr_dq import bag, cdr, dualquat as dq, mcap_writer
 from cdpr_dq.cli import main
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -46,7 +46,7 @@ def read_topic(path, topic):
 
 def stamp(msg):
     """Return a header stamp in ns."""
-    return msg.header.stamp.sec * bag.NS + msg.header.stamp.nanosec
+    return msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
 
 
 def test_simulate_then_replay_recovers_the_truth(files, capsys):
@@ -164,8 +164,8 @@ def test_bad_inputs_exit_non_zero_with_one_line(files, subprocess_env, capsys):
     section['cable_names'] = [f'w{i}' for i in range(8)]
     other.write_text(yaml.safe_dump(document))
     empty = bad / 'empty'
-    with bag.BagWriter(empty) as writer:
-        writer.add_topic('/cable_states', bag.JOINT_STATE)
+    with mcap_writer.BagWriter(empty) as writer:
+        writer.add_topic('/cable_states', cdr.JOINT_STATE)
     params = str(files['params'])
     cases = {
         'missing': ([str(bad / 'nothing')], 'no such file'),
@@ -235,13 +235,13 @@ def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, caps
         if i == 30:
             stamp_ns = 0
         raw = bytes(TYPESTORE.serialize_cdr(JointState(
-            header=Header(stamp=Time(sec=stamp_ns // bag.NS, nanosec=stamp_ns % bag.NS),
+            header=Header(stamp=Time(sec=stamp_ns // cdr.NS, nanosec=stamp_ns % cdr.NS),
                           frame_id=''),
-            name=names, position=lengths, velocity=rates, effort=efforts), bag.JOINT_STATE))
+            name=names, position=lengths, velocity=rates, effort=efforts), cdr.JOINT_STATE))
         messages.append((int(clean.log_times[i]) + 5, raw))
     source = tmp_path / 'irregular'
     with Writer(source, version=9) as writer:
-        conn = writer.add_connection('/cable_states', bag.JOINT_STATE, typestore=TYPESTORE)
+        conn = writer.add_connection('/cable_states', cdr.JOINT_STATE, typestore=TYPESTORE)
         for log_time, raw in messages:
             writer.write(conn, log_time, raw)
     out = tmp_path / 'out'

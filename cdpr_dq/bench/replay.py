@@ -79,7 +79,7 @@ def _rosbags_baselines(path: Path) -> dict:
 
 
 def _stages(path: Path, output: Path, robot, settings) -> dict:
-    from cdpr_dq import bag
+    from cdpr_dq import bag, mcap_writer
     from cdpr_dq.cli import replay
     start = time.perf_counter()
     raws, times, _ = bag.read_raw(path, '/cable_states')
@@ -88,7 +88,7 @@ def _stages(path: Path, output: Path, robot, settings) -> dict:
     decoded = time.perf_counter()
     arrays = replay.estimate(robot, settings, states)
     estimated = time.perf_counter()
-    with bag.BagWriter(output, overwrite=True) as writer:
+    with mcap_writer.BagWriter(output, overwrite=True) as writer:
         writer.write_blocks(replay.output_blocks(writer, states, arrays, '/cable_states'))
     written = time.perf_counter()
     return {'read_s': read - start, 'decode_s': decoded - read,

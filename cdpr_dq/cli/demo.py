@@ -159,21 +159,21 @@ def write_recording(path: Path, recorder: _Recorder, solves: _Solves, cable_name
     """Write the recorded topics (names without the namespace) and /fk_stats to a bag."""
     import numpy as np
 
-    from cdpr_dq import bag
+    from cdpr_dq import cdr, mcap_writer
     from cdpr_dq.cli.replay import STATS_NAMES, STATS_TOPIC
-    with bag.BagWriter(path) as writer:
+    with mcap_writer.BagWriter(path) as writer:
         blocks = []
         for topic, msgtype in RECORDED:
             messages = recorder.messages.get(topic, [])
             channel = writer.add_topic(f'/{topic}', msgtype)
             times = np.array([t for t, _ in messages], dtype=np.int64)
-            blocks.append(bag.Block(channel, times, times, [raw for _, raw in messages]))
+            blocks.append(mcap_writer.Block(channel, times, times, [raw for _, raw in messages]))
         if solves.rows:
             rows = np.array(solves.rows, dtype=float)
             stamps = rows[:, 0].astype(np.int64)
-            data = bag.serialize_joint_states(STATS_NAMES, stamps, rows[:, 1:])
-            blocks.append(bag.Block(writer.add_topic(STATS_TOPIC, bag.JOINT_STATE),
-                                    stamps, stamps, data))
+            data = cdr.serialize_joint_states(STATS_NAMES, stamps, rows[:, 1:])
+            channel = writer.add_topic(STATS_TOPIC, cdr.JOINT_STATE)
+            blocks.append(mcap_writer.Block(channel, stamps, stamps, data))
         writer.write_blocks(blocks)
 
 

@@ -120,7 +120,7 @@ def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from cdpr_dq import bag
+    from cdpr_dq import bag, cdr
     from cdpr_dq.cli.errors import CliError
     context = Context()
     rclpy.init(args=[], context=context)
@@ -144,7 +144,7 @@ def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
         while True:
             with bag.open_reader(path) as reader:
                 conns = [c for c in reader.connections if c.topic in types]
-                start = reader.start_time + int(args.start_offset * bag.NS)
+                start = reader.start_time + int(args.start_offset * cdr.NS)
                 try:
                     count += _play_once(reader.messages(conns, start=start), publishers,
                                         clock, args.rate, start)

@@ -231,20 +231,20 @@ def estimate_sequential(robot, settings, states, progress=None) -> EstimateArray
 
 
 class Outputs:
-    """The output topics of a replay on a :class:`cdpr_dq.bag.BagWriter`."""
+    """The output topics of a replay on a :class:`cdpr_dq.mcap_writer.BagWriter`."""
 
     def __init__(self, writer, input_topic: str, input_msgdef=None,
                  wrenches: bool = True) -> None:
         """Register the topics (a copy of the input, /pose, /twist, /odom, /wrench, stats)."""
-        from cdpr_dq import bag
+        from cdpr_dq import cdr
         self.writer = writer
         self.input_topic = input_topic
-        self.copy = (writer.add_topic(input_topic, bag.JOINT_STATE, *input_msgdef)
-                     if input_msgdef else writer.add_topic(input_topic, bag.JOINT_STATE))
+        self.copy = (writer.add_topic(input_topic, cdr.JOINT_STATE, *input_msgdef)
+                     if input_msgdef else writer.add_topic(input_topic, cdr.JOINT_STATE))
         self.channels = {topic: writer.add_topic(topic, msgtype) for topic, msgtype in (
-            ('/pose', bag.POSE_STAMPED), ('/twist', bag.TWIST_STAMPED),
-            ('/odom', bag.ODOMETRY)) + ((('/wrench', bag.WRENCH_STAMPED),) if wrenches else ())}
-        self.channels[STATS_TOPIC] = writer.add_topic(STATS_TOPIC, bag.JOINT_STATE)
+            ('/pose', cdr.POSE_STAMPED), ('/twist', cdr.TWIST_STAMPED),
+            ('/odom', cdr.ODOMETRY)) + ((('/wrench', cdr.WRENCH_STAMPED),) if wrenches else ())}
+        self.channels[STATS_TOPIC] = writer.add_topic(STATS_TOPIC, cdr.JOINT_STATE)
         self.counts = Counter({topic: 0 for topic in (input_topic, *self.channels)})
 
     def write(self, states, arrays: EstimateArrays) -> None:
@@ -253,8 +253,8 @@ class Outputs:
         self.writer.write_blocks(blocks)
 
     def blocks(self, states, arrays: EstimateArrays) -> list:
-        """Return the :class:`cdpr_dq.bag.Block` of every topic for one block of inputs."""
-        from cdpr_dq import bag
+        """Return the :class:`cdpr_dq.mcap_writer.Block` of every topic for one block of inputs."""
+        from cdpr_dq import cdr, mcap_writer
         rows = arrays.rows
         log_times = states.log_times[rows]
         pose = np.hstack([arrays.position, arrays.orientation[:, 1:],
@@ -268,22 +268,22 @@ class Outputs:
                                  arrays.twist_covariance.reshape(-1, 36)]), None),
             '/wrench': ([PLATFORM_FRAME], np.hstack([arrays.force, arrays.torque]),
                         arrays.has_wrench)}
-        blocks = [bag.Block(self.copy, np.arange(len(states)), states.log_times,
-                            bag.block_data(states.raw))]
+        blocks = [mcap_writer.Block(self.copy, np.arange(len(states)), states.log_times,
+                                    mcap_writer.block_data(states.raw))]
         self.counts[self.input_topic] += len(states)
         for topic, channel in self.channels.items():
             if topic == STATS_TOPIC:
                 stats = np.stack([arrays.residual_rms, arrays.iterations.astype(float),
                                   arrays.solve_time_s, arrays.condition], axis=1)
-                data = bag.serialize_joint_states(STATS_NAMES, arrays.stamps, stats)
-                blocks.append(bag.Block(channel, rows, log_times, data))
+                data = cdr.serialize_joint_states(STATS_NAMES, arrays.stamps, stats)
+                blocks.append(mcap_writer.Block(channel, rows, log_times, data))
                 self.counts[topic] += len(rows)
                 continue
             strings, value, mask = values[topic]
             picked = slice(None) if mask is None else mask
-            data = bag.serialize_fixed(bag.fixed_layout(strings, value.shape[1]),
+            data = cdr.serialize_fixed(cdr.fixed_layout(strings, value.shape[1]),
                                        arrays.stamps[picked], value[picked])
-            blocks.append(bag.Block(channel, rows[picked], log_times[picked], data))
+            blocks.append(mcap_writer.Block(channel, rows[picked], log_times[picked], data))
             self.counts[topic] += len(data)
         return blocks
 
@@ -373,13 +373,13 @@ def replay(input_path, output_path, robot, settings, input_topic: str = '/cable_
         For a bad bag or cable names that do not match the robot's.
 
     """
-    from cdpr_dq import bag
+    from cdpr_dq import bag, cdr, mcap_writer
     start = time.perf_counter()
     output_path = Path(output_path)
-    bag.check_output_path(output_path, overwrite)
+    mcap_writer.check_output_path(output_path, overwrite)
     with bag.open_reader(input_path) as reader:
         connection = bag.topic_connections(reader, Path(input_path), input_topic,
-                                           bag.JOINT_STATE)[0]
+                                           cdr.JOINT_STATE)[0]
 
     def decoded():
         for raws, log_times in bag.iter_raw(input_path, input_topic, block=STREAM_BLOCK):
@@ -414,12 +414,12 @@ def replay(input_path, output_path, robot, settings, input_topic: str = '/cable_
 
 def _estimate_and_write(survey, decoded, estimation: Estimation, output_path, overwrite,
                         input_topic, msgdef, progress) -> tuple:
-    from cdpr_dq import bag
+    from cdpr_dq import mcap_writer
     from cdpr_dq.cli.progress import Progress
     from cdpr_dq.estimator import DropReason
     residuals, iterations = [], []
     with Progress(survey.count, 'replay', None if progress else _Silent()) as bar, \
-            bag.BagWriter(output_path, overwrite=overwrite) as writer:
+            mcap_writer.BagWriter(output_path, overwrite=overwrite) as writer:
         outputs = Outputs(writer, input_topic, msgdef, survey.efforts)
         for states in (survey.cached if survey.cached is not None else decoded()):
             arrays = estimation.block(states, bar)

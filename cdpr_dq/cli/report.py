@@ -44,19 +44,19 @@ class Poses:
 
 def read_poses(path, topic: str) -> Poses:
     """Read the geometry_msgs/PoseStamped messages of ``topic``; raise BagError if unusable."""
-    from cdpr_dq import bag
-    raws, _, _ = bag.read_raw(path, topic, bag.POSE_STAMPED)
+    from cdpr_dq import bag, cdr
+    raws, _, _ = bag.read_raw(path, topic, cdr.POSE_STAMPED)
     sizes = {len(r) for r in raws}
     if len(sizes) == 1:
         size = sizes.pop()
         matrix = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
-        stamps = (matrix[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64) * bag.NS
+        stamps = (matrix[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64) * cdr.NS
                   + matrix[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64))
         values = matrix[:, size - 56:].copy().view('<f8')
     else:
-        store = bag._typestore()
-        messages = [store.deserialize_cdr(r, bag.POSE_STAMPED) for r in raws]
-        stamps = np.array([m.header.stamp.sec * bag.NS + m.header.stamp.nanosec
+        store = cdr.typestore()
+        messages = [store.deserialize_cdr(r, cdr.POSE_STAMPED) for r in raws]
+        stamps = np.array([m.header.stamp.sec * cdr.NS + m.header.stamp.nanosec
                            for m in messages], dtype=np.int64)
         values = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z,
                             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,

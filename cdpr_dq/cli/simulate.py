@@ -71,30 +71,31 @@ def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: st
     """Write simulated measurements and their truth to a bag; return the message count."""
     import numpy as np
 
-    from cdpr_dq import bag, dualquat as dq
+    from cdpr_dq import cdr, dualquat as dq, mcap_writer
     stamps = measurements.stamps_ns
     rows = np.arange(len(stamps))
     quaternion, position = dq.to_quaternion_translation(measurements.poses)
     pose_values = np.hstack([position, quaternion[:, 1:], quaternion[:, :1]])
     angular, linear = dq.velocities_from_twist(measurements.twists)
-    with bag.BagWriter(path, overwrite=overwrite) as writer:
+    with mcap_writer.BagWriter(path, overwrite=overwrite) as writer:
         blocks = []
         for topic, msgtype, data in (
-                (CABLE_STATES, bag.JOINT_STATE, bag.serialize_joint_states(
+                (CABLE_STATES, cdr.JOINT_STATE, cdr.serialize_joint_states(
                     cable_names, stamps, measurements.lengths,
                     measurements.velocities if with_velocities else None)),
-                (TRUE_POSE, bag.POSE_STAMPED, bag.serialize_fixed(
-                    bag.fixed_layout([frame_id], 7), stamps, pose_values)),
-                (TRUE_TWIST, bag.TWIST_STAMPED, bag.serialize_fixed(
-                    bag.fixed_layout([PLATFORM_FRAME], 6), stamps, np.hstack([linear, angular])))):
-            blocks.append(bag.Block(writer.add_topic(topic, msgtype), rows, stamps, data))
+                (TRUE_POSE, cdr.POSE_STAMPED, cdr.serialize_fixed(
+                    cdr.fixed_layout([frame_id], 7), stamps, pose_values)),
+                (TRUE_TWIST, cdr.TWIST_STAMPED, cdr.serialize_fixed(
+                    cdr.fixed_layout([PLATFORM_FRAME], 6), stamps, np.hstack([linear, angular])))):
+            blocks.append(mcap_writer.Block(writer.add_topic(topic, msgtype), rows, stamps, data))
         writer.write_blocks(blocks)
     return 3 * len(stamps)
 
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and write the bag; print one summary line."""
-    from cdpr_dq.bag import BagError, check_output_path
+    from cdpr_dq.bag import BagError
+    from cdpr_dq.mcap_writer import check_output_path
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.simulation import simulate_trajectory
     for key in ('rate', 'noise', 'velocity_noise'):

@@ -1,0 +1,231 @@
+"""
+Little-endian CDR of the few ROS 2 message layouts a replay needs, in bulk with numpy.
+
+JointState messages that share one layout (same names, same array lengths) differ only in
+their stamps, frame id characters and float arrays, so a batch of them is an ``(N, size)``
+``uint8`` matrix whose fields are strided columns; :func:`joint_state_layout` finds where the
+fields are.  Stamped poses, twists, wrenches and odometry with constant frame ids are a stamp,
+constant strings and float64 values (:class:`FixedLayout`), serialized the same way.  Offsets
+are counted from the start of the message, alignment from the end of the 4-byte encapsulation
+header, as CDR does.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from dataclasses import dataclass
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'        # position xyz, orientation xyzw
+TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'      # linear xyz, angular xyz
+WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'    # force xyz, torque xyz
+ODOMETRY = 'nav_msgs/msg/Odometry'                    # pose 7, cov 36, twist 6, cov 36
+VALUE_COUNTS = {POSE_STAMPED: 7, TWIST_STAMPED: 6, WRENCH_STAMPED: 6, ODOMETRY: 85}
+"""Float64 values after the header and strings of each fixed-layout message type."""
+CDR_LE = b'\x00\x01\x00\x00'
+NS = 1_000_000_000
+
+
+@functools.lru_cache(maxsize=1)
+def typestore():
+    """Return the ROS 2 Jazzy message types of rosbags (built once, on first use)."""
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+@dataclass(frozen=True)
+class JointStateLayout:
+    """Where one JointState CDR layout keeps its fields (offsets into the serialized bytes)."""
+
+    size: int
+    frame_id: str
+    names: Tuple[str, ...]
+    arrays: Tuple[Tuple[int, int], ...]  # (offset, count) of position, velocity, effort
+    frame_span: Tuple[int, int]          # frame_id characters, which may differ between rows
+
+
+def align(offset: int, size: int) -> int:
+    """Align a payload offset (counted after the 4-byte encapsulation header) to ``size``."""
+    return offset + (-(offset - 4)) % size
+
+
+def joint_state_layout(raw: bytes) -> JointStateLayout:
+    """
+    Walk one little-endian CDR JointState and record its layout.
+
+    Raises ValueError (or struct.error) for bytes that are not such a message.
+    """
+    if raw[:4] != CDR_LE:
+        raise ValueError('not little-endian CDR')
+    size = len(raw)
+
+    def u32(offset: int) -> int:
+        if offset + 4 > size:
+            raise ValueError('message ends inside a length field')
+        return struct.unpack_from('<I', raw, offset)[0]
+
+    def string(offset: int) -> Tuple[str, int, int]:
+        offset = align(offset, 4)
+        length = u32(offset)
+        start, end = offset + 4, offset + 4 + length
+        if length == 0 or end > size or raw[end - 1] != 0:
+            raise ValueError('malformed string')
+        return raw[start:end - 1].decode('utf-8'), start, end
+
+    frame_id, frame_start, offset = string(12)
+    count = u32(align(offset, 4))
+    offset = align(offset, 4) + 4
+    names = []
+    for _ in range(count):
+        name, _, offset = string(offset)
+        names.append(name)
+    arrays = []
+    for _ in range(3):
+        offset = align(offset, 4)
+        count = u32(offset)
+        offset += 4
+        if count:
+            offset = align(offset, 8)
+        arrays.append((offset, count))
+        offset += 8 * count
+        if offset > size:
+            raise ValueError('message ends inside an array')
+    if offset != size and size - offset >= 4:
+        raise ValueError('trailing bytes after the message')
+    return JointStateLayout(size, frame_id, tuple(names), tuple(arrays),
+                            (frame_start, frame_start + len(frame_id.encode('utf-8'))))
+
+
+def row_matrix(raws: Sequence[bytes], size: int) -> np.ndarray:
+    """Return messages of one serialized size as the rows of a ``uint8`` matrix."""
+    return np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
+
+
+def decode_joint_state_rows(matrix: np.ndarray,
+                            layout: JointStateLayout) -> Tuple[np.ndarray, ...]:
+    """
+    Decode JointState rows of one size with the layout of their first row.
+
+    Returns
+    -------
+    tuple
+        (matches, stamps ns, positions, velocities, efforts): ``matches`` (N,) tells the rows
+        whose bytes outside the stamp, the frame id characters and the arrays equal the first
+        row's, so that the decoded fields are theirs.
+
+    """
+    template = matrix[0]
+    fixed = np.ones(layout.size, dtype=bool)
+    fixed[4:12] = False  # stamp
+    fixed[layout.frame_span[0]:layout.frame_span[1]] = False
+    for offset, count in layout.arrays:
+        fixed[offset:offset + 8 * count] = False
+    if layout.size - sum(8 * c for _, c in layout.arrays) > 0:
+        matches = np.all(matrix[:, fixed] == template[fixed], axis=1)
+    else:
+        matches = np.ones(len(matrix), dtype=bool)
+    sec = np.ascontiguousarray(matrix[:, 4:8]).view('<i4')[:, 0].astype(np.int64)
+    nsec = np.ascontiguousarray(matrix[:, 8:12]).view('<u4')[:, 0].astype(np.int64)
+    arrays = [np.ascontiguousarray(matrix[:, off:off + 8 * count]).view('<f8')
+              for off, count in layout.arrays]
+    return (matches, sec * NS + nsec, *arrays)
+
+
+@dataclass(frozen=True)
+class FixedLayout:
+    """
+    A message made of a header stamp, constant strings and float64 values.
+
+    Stamped poses, twists and wrenches and odometry all have this shape when their frame ids
+    are constant, so whole batches of them serialize as one ``uint8`` matrix.
+    """
+
+    template: np.ndarray   # (size,) uint8: encapsulation, zero stamp, strings, zero values
+    value_offset: int      # byte offset of the first float64
+    value_count: int
+
+    @property
+    def size(self) -> int:
+        """Return the serialized size, bytes."""
+        return self.template.size
+
+
+def fixed_layout(strings: Sequence[str], value_count: int) -> FixedLayout:
+    """Return the CDR layout of a stamp, ``strings`` and ``value_count`` float64 values."""
+    body = bytearray(CDR_LE) + bytearray(8)
+    for text in strings:
+        body += bytearray(align(len(body), 4) - len(body))
+        encoded = text.encode('utf-8') + b'\x00'
+        body += struct.pack('<I', len(encoded)) + encoded
+    body += bytearray(align(len(body), 8) - len(body))
+    offset = len(body)
+    body += bytearray(8 * value_count)
+    return FixedLayout(np.frombuffer(bytes(body), dtype=np.uint8), offset, value_count)
+
+
+def serialize_fixed(layout: FixedLayout, stamps: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """
+    Serialize ``len(stamps)`` messages of ``layout`` into an ``(N, size)`` uint8 matrix.
+
+    Parameters
+    ----------
+    layout : FixedLayout
+        From :func:`fixed_layout`.
+    stamps : ndarray (N,) int
+        Header stamps, ns since the epoch (non-negative).
+    values : ndarray (N, value_count) float
+        The float64 fields in message order.
+
+    """
+    stamps = np.asarray(stamps, dtype=np.int64)
+    values = np.asarray(values, dtype='<f8').reshape(len(stamps), layout.value_count)
+    out = np.tile(layout.template, (len(stamps), 1))
+    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
+    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
+    end = layout.value_offset + 8 * layout.value_count
+    out[:, layout.value_offset:end] = np.ascontiguousarray(values).view(np.uint8)
+    return out
+
+
+def serialize_joint_states(names: Sequence[str], stamps: np.ndarray, positions: np.ndarray,
+                           velocities: Optional[np.ndarray] = None,
+                           efforts: Optional[np.ndarray] = None,
+                           frame_id: str = '') -> np.ndarray:
+    """
+    Serialize JointState messages sharing ``names`` into an ``(N, size)`` uint8 matrix.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The ``name`` field of every message.
+    stamps : ndarray (N,) int
+        Header stamps, ns.
+    positions, velocities, efforts : ndarray (N, n) float or None
+        The arrays; None for an empty ``velocity`` or ``effort``.
+    frame_id : str
+        Header frame id of every message.
+
+    """
+    stamps = np.asarray(stamps, dtype=np.int64)
+    arrays = [np.asarray(a, dtype='<f8').reshape(len(stamps), -1) if a is not None
+              else np.zeros((len(stamps), 0)) for a in (positions, velocities, efforts)]
+    store = typestore()
+    msgtypes = store.types
+    template = msgtypes[JOINT_STATE](
+        header=msgtypes['std_msgs/msg/Header'](
+            stamp=msgtypes['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=frame_id),
+        name=list(names), position=np.zeros(arrays[0].shape[1]),
+        velocity=np.zeros(arrays[1].shape[1]), effort=np.zeros(arrays[2].shape[1]))
+    raw = bytes(store.serialize_cdr(template, JOINT_STATE))
+    layout = joint_state_layout(raw)
+    out = np.tile(np.frombuffer(raw, dtype=np.uint8), (len(stamps), 1))
+    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
+    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
+    for (offset, count), values in zip(layout.arrays, arrays):
+        if count:
+            out[:, offset:offset + 8 * count] = np.ascontiguousarray(values).view(np.uint8)
+    return out
