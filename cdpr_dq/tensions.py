@@ -366,6 +366,26 @@ def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,
     return tensions, found & regular
 
 
+def _distribute_one(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray, tolerance: float, bound_scale: float
+                    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # the same as _distribute_chunk for one sample, with fewer array operations
+    try:
+        particular = jacobian @ np.linalg.solve(jacobian.T @ jacobian, target)
+    except np.linalg.LinAlgError:
+        particular = jacobian @ (np.linalg.pinv(jacobian.T @ jacobian) @ target)
+    slack = tolerance * max(bound_scale, float(np.abs(particular).max()))
+    result, feasible = particular, bool(_inside(particular, lower, upper, slack))
+    if not feasible and jacobian.shape[0] > 6:
+        basis, regular = _null_space(jacobian[None])
+        result, feasible = _projection_single(basis[0], particular, lower, upper, slack)
+        feasible = feasible and bool(regular[0])
+    if not feasible:
+        result = np.clip(np.nan_to_num(particular), lower, upper)
+    residual = np.abs(jacobian.T @ result - target).max()
+    return result, np.array(feasible and residual <= slack), residual
+
+
 def _distribute_chunk(jacobian: np.ndarray, target: np.ndarray, lower: np.ndarray,
                       upper: np.ndarray, tolerance: float, bound_scale: float
                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -463,7 +483,10 @@ def distribute(jacobian: np.ndarray, wrench: np.ndarray, min_tension: Any = 0.0,
     flat_target = -wrench.reshape(-1, 6)
     count = flat_jac.shape[0]
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-        if count <= CHUNK:
+        if count == 1:
+            tensions, feasible, residual = _distribute_one(
+                flat_jac[0], flat_target[0], lower[0], upper[0], tolerance, bound_scale)
+        elif count <= CHUNK:
             tensions, feasible, residual = _distribute_chunk(
                 flat_jac, flat_target, lower, upper, tolerance, bound_scale)
         else:
