@@ -608,7 +608,8 @@ class _Cables:
         coef = np.empty((u[0].shape[0], 6 * m))
         for p, (a, b) in enumerate(_PAIRS):
             np.multiply(u[a], u[b], out=coef[:, p * m:(p + 1) * m])
-        np.matmul(coef, self.gram_block, out=out.reshape(-1, 36))
+        # (np.matmul with out= skips BLAS: ten times slower here.)
+        out.reshape(-1, 36)[...] = coef @ self.gram_block
 
 
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
