@@ -596,11 +596,6 @@ class _Cables:
             block *= keep
         return coef @ self.hess_rows
 
-    def derivatives_rows(self, direction, geometric, residual, far):
-        """Return δ (k, 6) and H (k, 36) (eq. 80-81; Gauss-Newton ΛᵀΛ in ``far`` rows)."""
-        return (self.gradient_rows(direction, residual),
-                self.hessian_rows(direction, geometric, residual, far))
-
     def gram_rows(self, direction, out: np.ndarray) -> None:
         """Write ΛᵀΛ (k, 6, 6) from the directions ũ into ``out``."""
         m = self.m
@@ -1046,9 +1041,7 @@ class ForwardKinematics:
                 bad = np.flatnonzero(~ok)
                 sick = active[bad]
                 unset = sick[mu_start[sick] == 0.0]
-                if unset.size:
-                    mu_start[unset] = _MU_START * np.maximum(
-                        np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
+                mu_start[unset] = _mu_start_rows(hess[unset], metric)
                 mu[sick] = np.maximum(mu[sick] * _MU_UP, mu_start[sick])
                 low[:, bad], ok[bad] = _cholesky_factor(hess[sick], mu[sick, None] * metric)
                 theta[bad] = _cholesky_substitute(low[:, bad], grad[sick])
@@ -1099,15 +1092,19 @@ class ForwardKinematics:
                 settled[up] = newton[accept]
                 down = active[~accept]
                 unset = down[mu_start[down] == 0.0]
-                if unset.size:
-                    mu_start[unset] = _MU_START * np.maximum(
-                        np.max(np.abs(hess[unset][:, _DIAGONAL]) / metric, axis=1), 1e-300)
+                mu_start[unset] = _mu_start_rows(hess[unset], metric)
                 mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
                 settled[down] = False
         q_out, t_out, gram_out, converged_out, loss_out, iterations_out = out
         q_out[...], t_out[...], converged_out[...] = q, t, converged
         loss_out[...], iterations_out[...] = loss, iterations
         cables.gram_rows(cables.directions_rows(rot, chord, geometric), gram_out)
+
+
+def _mu_start_rows(hess: np.ndarray, metric: np.ndarray) -> np.ndarray:
+    """Vectorized :meth:`ForwardKinematics._mu_start` for rows of Hessians (k, 36)."""
+    diagonal = np.abs(hess[:, _DIAGONAL]) / metric
+    return _MU_START * np.maximum(diagonal.max(axis=1, initial=0.0), 1e-300)
 
 
 def _better(a: tuple, b: tuple) -> bool:

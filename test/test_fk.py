@@ -211,7 +211,8 @@ def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
     chord, geometric, residual, loss = cables.evaluate_rows(rot, np.array([t]),
                                                             measured[None] - cables.offsets)
     direction = cables.directions_rows(rot, chord, geometric)
-    grad, hess = cables.derivatives_rows(direction, geometric, residual, np.array([False]))
+    grad = cables.gradient_rows(direction, residual)
+    hess = cables.hessian_rows(direction, geometric, residual, np.array([False]))
     np.testing.assert_allclose(loss[0], robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
     np.testing.assert_allclose(grad[0], robot.loss_gradient(pose, measured), atol=1e-10)
     np.testing.assert_allclose(hess[0].reshape(6, 6), robot.loss_hessian(pose, measured),
@@ -220,7 +221,7 @@ def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
     gram = np.empty((1, 6, 6))
     cables.gram_rows(direction, gram)
     np.testing.assert_allclose(gram[0], jac.T @ jac, atol=1e-9)
-    _, far_hess = cables.derivatives_rows(direction, geometric, residual, np.array([True]))
+    far_hess = cables.hessian_rows(direction, geometric, residual, np.array([True]))
     np.testing.assert_allclose(far_hess[0].reshape(6, 6), jac.T @ jac, atol=1e-9)
 
 
