@@ -41,6 +41,7 @@ import ctypes
 import dataclasses
 import functools
 import math
+import numbers
 
 import numpy as np
 
@@ -647,12 +648,13 @@ class ForwardKinematics:
         for name, value in (('tolerance', tolerance), ('max_step', max_step),
                             ('far_residual', far_residual),
                             ('residual_limit', residual_limit)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) \
                     or not math.isfinite(value) or value <= 0:
                 raise ValueError(f'{name} must be a finite number > 0, got {value!r}')
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) \
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, numbers.Integral) \
                 or max_iterations < 1:
             raise ValueError(f'max_iterations must be an integer >= 1, got {max_iterations!r}')
+        max_iterations = int(max_iterations)
         self.robot = robot
         self.tolerance = float(tolerance)
         self.max_iterations = max_iterations
