@@ -273,20 +273,21 @@ def _actuator_wrench(model: PlatformModel, jac: np.ndarray, lengths: np.ndarray)
 
 
 def inverse_dynamics(model: PlatformModel, pose: np.ndarray, twist: np.ndarray,
-                     acceleration: np.ndarray, jacobian: Optional[np.ndarray] = None
-                     ) -> np.ndarray:
+                     acceleration: np.ndarray, jacobian: Optional[np.ndarray] = None,
+                     actuators: bool = True) -> np.ndarray:
     """
     Return the wrench τ = μ + Mα (eq. 87) that produces ``acceleration``, ``(..., 6)``.
 
     With actuator inertia, τ = Λᵀ f is the wrench of the actuator forces f (eq. 68-69), which
-    includes the no-load forces of eq. (92); without it, τ is the wrench the cables must apply.
+    includes the no-load forces of eq. (92); with ``actuators=False`` (or no actuator inertia)
+    it is the platform's own part, the wrench the cables must apply to the platform.
     ``jacobian`` is Λ at ``pose`` if the caller has it already.
     """
     pose = np.asarray(pose, dtype=float)
     twist = np.asarray(twist, dtype=float)
     acceleration = np.asarray(acceleration, dtype=float)
     tau = _platform_bias(model, pose, twist) + acceleration @ model.platform_matrix.T
-    if model.actuator_inertia is None:
+    if model.actuator_inertia is None or not actuators:
         return tau
     jac = _jacobian(model, pose) if jacobian is None else jacobian
     lengths = length_accelerations(model.robot, pose, twist, acceleration, jacobian=jac)
@@ -405,14 +406,17 @@ class Simulator:
         self.time = 0.0
 
     def cable_wrench(self, pose: np.ndarray, tensions: np.ndarray) -> np.ndarray:
-        """Return the wrench −Λᵀ t of cable tensions t ≥ 0 (pulling) on the platform."""
+        """Return the wrench −Λᵀ t of pulling forces t ≥ 0 (f = −t of eq. 64-69)."""
         jac = np.asarray(self.model.robot.jacobian(pose), dtype=float)
         return -np.einsum('...nj,...n->...j', jac, tensions)
 
     def step(self, tensions: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
         """
-        Advance by ``dt`` seconds with the cable tensions (N, pulling) held constant.
+        Advance by ``dt`` seconds with the pulling forces ``tensions`` (N) held constant.
 
+        They are the actuators' forces with the sign of a tension, −f of eq. (64); with
+        actuator inertia the cables' own tensions differ from them by the no-load forces
+        (``cdpr_dq.tensions.actuator_forces``), without it they are the cable tensions.
         Returns the new pose; ``self.twist`` and ``self.time`` are updated too.
         """
         tensions = np.asarray(tensions, dtype=float)

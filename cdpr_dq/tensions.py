@@ -33,7 +33,7 @@ from typing import Any, Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq.dynamics import PlatformModel, inverse_dynamics
+from cdpr_dq.dynamics import PlatformModel, inverse_dynamics, no_load_forces
 from cdpr_dq.trajectory import CHECK_SAMPLES, TrajectoryError, TrajectoryRunner
 
 CHUNK = 2048
@@ -515,10 +515,12 @@ def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndar
                          min_tension: Optional[Any] = None, max_tension: Optional[Any] = None
                          ) -> Tuple[np.ndarray, np.ndarray]:
     """
-    Return (tensions (..., n) in N, feasible (...,) bool) along sampled motion.
+    Return (cable tensions (..., n) in N, feasible (...,) bool) along sampled motion.
 
-    The wrench the cables must apply is the inverse dynamics τ = μ + Mα (eq. 87); the tensions
-    are its minimum-norm distribution within the robot's ``min_tension``/``max_tension``.
+    The wrench the cables must apply to the platform is its inverse dynamics τ = μ + Mα
+    (eq. 87, platform part); the tensions are its minimum-norm distribution within the robot's
+    ``min_tension``/``max_tension``.  With actuator inertia the drives must also accelerate
+    the winches: :func:`actuator_forces` gives what they apply.
 
     Parameters
     ----------
@@ -538,11 +540,29 @@ def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndar
     twists = zero if twists is None else np.asarray(twists, dtype=float)
     accelerations = zero if accelerations is None else np.asarray(accelerations, dtype=float)
     jac = model.robot.jacobian(poses)
-    wrench = inverse_dynamics(model, poses, twists, accelerations, jacobian=jac)
+    wrench = inverse_dynamics(model, poses, twists, accelerations, jacobian=jac,
+                              actuators=False)
     low, high = tension_bounds(model.robot)
     result = distribute(jac, wrench, low if min_tension is None else min_tension,
                         high if max_tension is None else max_tension)
     return result.tensions, result.feasible
+
+
+def actuator_forces(model: Any, poses: np.ndarray, twists: np.ndarray,
+                    accelerations: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+    """
+    Return the actuator forces f = f_0 − t (eq. 64, N, power f·ℓ̇) that move the cables.
+
+    Each winch of no-load mass M_0 (eq. 83) is pulled out by its cable's tension t and driven
+    by f: M_0 ℓ̈ = f + t, so f = f_0 − t with the no-load forces f_0 = M_0 ℓ̈ of eq. (92);
+    then Λᵀ f = μ + Mα, the whole equation of motion of Theorem 1.  Without actuator inertia
+    f = −t.  Shapes: poses (..., 8), twists and accelerations (..., 6), tensions (..., n).
+    """
+    model = _model(model)
+    tensions = np.asarray(tensions, dtype=float)
+    if model.actuator_inertia is None:
+        return -tensions
+    return no_load_forces(model, poses, twists, accelerations) - tensions
 
 
 class TensionError(TrajectoryError):

@@ -416,3 +416,30 @@ def test_batch_enumeration_and_single_active_set_method_agree(seed, n):
         assert single.feasible == batch.feasible[k]
         if single.feasible:
             np.testing.assert_allclose(batch.tensions[k], single.tensions, atol=1e-8)
+
+
+def test_with_actuator_inertia_cables_move_the_platform_and_drives_the_whole_robot(config_dir):
+    rng = np.random.default_rng(40)
+    robot = CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
+    model = dyn.PlatformModel.from_robot(robot)
+    assert model.actuator_inertia is not None
+    poses = np.stack([random_pose(rng, centre=(0, 0, 1.2), spread=0.2, angle=0.2)
+                      for _ in range(6)])
+    twists, accelerations = rng.normal(size=(2, 6, 6)) * 0.5
+    tensions, feasible = ten.feedforward_tensions(model, poses, twists, accelerations)
+    assert feasible.all() and tensions.min() >= robot.min_tension - 1e-9
+    jac = robot.jacobian(poses)
+    platform_only = dyn.PlatformModel(model.mass, model.inertia, model.com, model.gravity, robot)
+    np.testing.assert_allclose(ten.cable_wrench(jac, tensions),
+                               dyn.inverse_dynamics(platform_only, poses, twists, accelerations),
+                               atol=1e-9)
+    forces = ten.actuator_forces(model, poses, twists, accelerations, tensions)
+    np.testing.assert_allclose(np.einsum('snj,sn->sj', jac, forces),
+                               dyn.inverse_dynamics(model, poses, twists, accelerations),
+                               atol=1e-9)
+    # the winches' own inertia makes the difference
+    winch = np.einsum('nk,sk->sn', model.actuator_inertia,
+                      dyn.length_accelerations(robot, poses, twists, accelerations))
+    np.testing.assert_allclose(forces + tensions, winch, atol=1e-12)
+    np.testing.assert_array_equal(ten.actuator_forces(platform_only, poses, twists,
+                                                      accelerations, tensions), -tensions)
