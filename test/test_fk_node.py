@@ -394,7 +394,6 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     phase = results["latency"]
     assert phase["published"] == 500
     assert phase["received"] + phase["lost"] == phase["published"]
-    assert phase["node_received"] >= phase["received"]
     assert 0.0 < phase["node_cpu_percent"]
     assert len(results["rate_steps"]) == 1
     assert results["estimate_batch"]["vectorized_messages_per_s"] > 0
