@@ -105,7 +105,8 @@ def _baseline(model, poses, twists, accelerations, low, high):
     upper = high if np.isfinite(high) else np.inf
     for k in range(poses.shape[0]):
         jac = model.robot.jacobian(poses[k])
-        tau = dyn.inverse_dynamics(model, poses[k], twists[k], accelerations[k], jacobian=jac)
+        tau = dyn.inverse_dynamics(model, poses[k], twists[k], accelerations[k], jacobian=jac,
+                                   actuators=False)
         matrix = np.vstack([BALANCE_WEIGHT * jac.T, eye])
         rhs = np.r_[-BALANCE_WEIGHT * tau, np.zeros(model.robot.n)]
         out[k] = lsq_linear(matrix, rhs, bounds=(low, upper), method='bvls').x
@@ -122,12 +123,14 @@ def _case(model, sample, args, low, high) -> dict:
 
     single_s = _median_seconds(loop, args.repeat) / calls
     jac = model.robot.jacobian(poses)
-    wrench = dyn.inverse_dynamics(model, poses, twists, accelerations, jacobian=jac)
+    wrench = dyn.inverse_dynamics(model, poses, twists, accelerations, jacobian=jac,
+                                  actuators=False)
     result = ten.distribute(jac, wrench, low, high)
     stages = {
         'jacobian': _median_seconds(lambda: model.robot.jacobian(poses), args.repeat),
         'inverse_dynamics': _median_seconds(
-            lambda: dyn.inverse_dynamics(model, poses, twists, accelerations, jacobian=jac),
+            lambda: dyn.inverse_dynamics(model, poses, twists, accelerations, jacobian=jac,
+                                         actuators=False),
             args.repeat),
         'distribute': _median_seconds(lambda: ten.distribute(jac, wrench, low, high),
                                       args.repeat),
@@ -163,7 +166,8 @@ def run(args: argparse.Namespace) -> dict:
     cases['robot bounds'], results['robot bounds'] = _case(model, sample, args, low, high)
     # a minimum tension above a fifth of the unbounded least-norm tensions t_p = (Λᵀ)⁺(−τ)
     jac = model.robot.jacobian(sample.pose)
-    wrench = dyn.inverse_dynamics(model, sample.pose, sample.twist, sample.acceleration)
+    wrench = dyn.inverse_dynamics(model, sample.pose, sample.twist, sample.acceleration,
+                                  actuators=False)
     free = (np.linalg.pinv(np.swapaxes(jac, -1, -2)) @ -wrench[..., None])[..., 0]
     raised = max(low, float(np.percentile(free, RAISED_PERCENTILE)))
     cases['raised min tension'], results['raised min tension'] = _case(
