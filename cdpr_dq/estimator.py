@@ -596,7 +596,7 @@ class CableStateEstimator:
         pose = dq.canonical(result.pose)
         quaternion, position = dq.to_quaternion_translation(pose)
         rotation = dq.rotation_matrix_from_quaternion(quaternion)
-        covariance = np.asarray(result.covariance, dtype=float)
+        covariance, condition = self._uncertainty(result.gram)
         twist, twist_cov, source = self._twist(admitted, pose, rotation, position, covariance)
         torque, force = self._wrench(admitted, pose)
         if twist is None:
@@ -611,7 +611,7 @@ class CableStateEstimator:
             twist_source=source, pose_covariance=pose_covariance_to_ros(covariance, rotation),
             twist_covariance=twist_ros, torque=torque, force=force,
             residual_rms=float(result.residual_rms), iterations=int(result.iterations),
-            condition=float(result.condition), cables_used=admitted.valid,
+            condition=condition, cables_used=admitted.valid,
             degraded=bool(result.degraded), cold_start=bool(result.cold_start),
             solve_time_s=elapsed)
         if not _all_finite(estimate):
@@ -622,6 +622,20 @@ class CableStateEstimator:
         self._warm = pose
         self._previous = (pose, admitted.stamp_ns, covariance)
         return estimate
+
+    def _uncertainty(self, gram: np.ndarray) -> tuple:
+        """
+        Return σ²(ΛᵀΛ)⁻¹ and cond(Λ), as FkResult defines them, from one eigen-decomposition.
+
+        ΛᵀΛ = V diag(λ) Vᵀ gives (ΛᵀΛ)⁻¹ = V diag(1/λ) Vᵀ and cond(Λ) = (λ_max/λ_min)^½: one
+        LAPACK call instead of the inversion and the eigenvalues apart.
+        """
+        values, vectors = np.linalg.eigh(gram)
+        sigma = self.settings.cable_length_stddev
+        if not values[0] > 0.0:
+            return np.full((6, 6), math.inf), math.inf
+        return ((sigma * sigma) * (vectors / values) @ vectors.T,
+                math.sqrt(values[-1] / values[0]))
 
     def _rates(self, admitted: _Admitted) -> Optional[np.ndarray]:
         """Return the usable length rates per cable, or None (counted when present)."""
