@@ -960,15 +960,19 @@ class _VectorizedRun:
         """
         Return σ²(ΛᵀΛ)⁻¹ (A, 6, 6) and cond(Λ) (A,) of the results, as FkResult defines them.
 
-        From their stacked ΛᵀΛ (``FkResult.gram``) in one call each, instead of one inversion
-        and one eigen-decomposition per row.
+        From one batched eigen-decomposition of their stacked ΛᵀΛ (``FkResult.gram``), as
+        the per-message path does for one: infinite for a singular Λ (then dropped as
+        non-finite).
         """
-        grams = np.stack([result.gram for result in results])
+        values, vectors = np.linalg.eigh(np.stack([result.gram for result in results]))
         sigma = self.settings.cable_length_stddev
-        eig = np.linalg.eigvalsh(grams)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            conditions = np.where(eig[:, 0] > 0, np.sqrt(eig[:, -1] / eig[:, 0]), np.inf)
-        return sigma * sigma * np.linalg.inv(grams), conditions
+        regular = values[:, 0] > 0.0
+        safe = np.where(regular[:, None], values, 1.0)
+        transposed = np.swapaxes(vectors, -1, -2)
+        covariances = (sigma * sigma) * (vectors / safe[:, None, :]) @ transposed
+        covariances[~regular] = math.inf
+        conditions = np.where(regular, np.sqrt(values[:, -1] / safe[:, 0]), math.inf)
+        return covariances, conditions
 
     def _velocity_twists(self, items, poses, covariances, twists, twist_covariances,
                          sources) -> None:
