@@ -70,7 +70,7 @@ def cable_wrench(jacobian: np.ndarray, tensions: np.ndarray) -> np.ndarray:
 
 
 @lru_cache(maxsize=32)
-def _active_sets(n: int, redundancy: int, k: int) -> Tuple[np.ndarray, np.ndarray]:
+def _active_sets(n: int, k: int) -> Tuple[np.ndarray, np.ndarray]:
     # cable index sets of size k and, for each, every choice of lower (0) / upper (1) bound
     cables = np.array(list(combinations(range(n), k)), dtype=int).reshape(-1, k)
     sides = np.array(list(product((0, 1), repeat=k)), dtype=int).reshape(-1, k)
@@ -132,7 +132,7 @@ def _candidates(basis: np.ndarray, lower: np.ndarray, upper: np.ndarray
     defined = [np.ones((samples, 1), dtype=bool)]
     bounds = np.stack([lower, upper], axis=-1)  # (S, n, 2), already shifted by t_p
     for k in range(1, redundancy + 1):
-        cables, sides = _active_sets(n, redundancy, k)
+        cables, sides = _active_sets(n, k)
         rows = basis[:, cables, :]  # (S, C, k, r)
         # right-hand sides (S, C, P, k): the chosen bound of each active cable
         rhs = bounds[:, cables[:, None, :], sides[None, :, :]]
@@ -173,7 +173,7 @@ def _set_table(n: int, redundancy: int) -> Tuple[np.ndarray, np.ndarray, np.ndar
     sizes, cables, sides = [0], [np.zeros(redundancy, dtype=int)], [np.zeros(redundancy,
                                                                              dtype=int)]
     for k in range(1, redundancy + 1):
-        sets, choices = _active_sets(n, redundancy, k)
+        sets, choices = _active_sets(n, k)
         for chosen in sets:
             for side in choices:
                 sizes.append(k)
