@@ -597,6 +597,9 @@ class CableStateEstimator:
         quaternion, position = dq.to_quaternion_translation(pose)
         rotation = dq.rotation_matrix_from_quaternion(quaternion)
         covariance, condition = self._uncertainty(result.gram)
+        if not math.isfinite(condition):
+            return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
+                              "Λ is singular: the covariance is infinite", elapsed)
         twist, twist_cov, source = self._twist(admitted, pose, rotation, position, covariance)
         torque, force = self._wrench(admitted, pose)
         if twist is None:
@@ -688,6 +691,14 @@ class CableStateEstimator:
         self.counts[reason] += 1
         return Drop(reason=reason, stamp_ns=int(stamp_ns), detail=detail,
                     solve_time_s=solve_time_s)
+
+
+def _regular(results: list) -> np.ndarray:
+    """Return, per FkResult (or None), whether its ΛᵀΛ is positive definite."""
+    grams = [result.gram for result in results if result is not None]
+    positive = iter(np.linalg.eigvalsh(np.stack(grams))[:, 0] > 0.0 if grams else ())
+    return np.array([result is not None and bool(next(positive)) for result in results],
+                    dtype=bool)
 
 
 def _converged(converged, pose: np.ndarray) -> bool:
@@ -813,7 +824,8 @@ class _VectorizedRun:
                 where.append(i)
                 segments.append(len(self.start_warm) - 1)
         solved = self._solve(admitted, segments)
-        accepted, previous = self._accept(admitted, segments, solved, results, where)
+        regular = _regular([entry[0] for entry in solved])
+        accepted, previous = self._accept(admitted, segments, solved, regular, results, where)
         for row, result in zip(accepted, self._estimates(admitted, accepted, previous, solved)):
             results[where[row]] = result
         return results
@@ -858,8 +870,13 @@ class _VectorizedRun:
                 solved[row] = (result if good else None, elapsed, ("batch", None))
         return solved
 
-    def _accept(self, admitted, segments, solved, results, where) -> tuple:
-        """Walk the rows in order: re-solve failures from the last output; apply drops."""
+    def _accept(self, admitted, segments, solved, regular, results, where) -> tuple:
+        """
+        Walk the rows in order: re-solve failures from the last output; apply drops.
+
+        A singular Λ (``regular`` false) is dropped here as non-finite, as the per-message
+        path drops it, so that it becomes neither warm start nor previous output.
+        """
         est, threshold = self.est, self.settings.residual_threshold
         accepted, previous = [], {}
         last_row, segment, warm = None, -1, None
@@ -873,7 +890,11 @@ class _VectorizedRun:
                 est._warm = warm
                 result, elapsed = est._solve(item.lengths, item.valid)
                 solved[row] = (result, elapsed, ("anchor", warm))
+                regular[row] = _regular([result])[0]
             rejection = est._rejection(item, result, elapsed)
+            if rejection is None and not regular[row]:
+                rejection = est._drop(DropReason.NON_FINITE_OUTPUT, item.stamp_ns,
+                                      "Λ is singular: the covariance is infinite", elapsed)
             if rejection is not None:
                 results[where[row]] = rejection
                 continue
@@ -893,7 +914,7 @@ class _VectorizedRun:
             pose = dq.canonical(solved[row][0].pose)
             est._warm = pose
             est._previous = (pose, admitted[row].stamp_ns,
-                             np.asarray(solved[row][0].covariance, dtype=float))
+                             self._uncertainty([solved[row][0]])[0][0])
         else:
             est._warm = self.start_warm[last]
             est._previous = self.start_previous[last]

@@ -372,6 +372,20 @@ def test_batch_equals_per_message_path(exact):
     assert sum(isinstance(r, Drop) for r in results) >= 4
 
 
+@pytest.mark.parametrize("exact", [True, False])
+def test_singular_jacobian_is_dropped_not_published(exact):
+    """Collinear platform anchors leave the roll about them unobservable: ΛᵀΛ is singular."""
+    line = np.array([[x, 0.0, 0.0] for x in (-0.15, -0.1, -0.05, 0.05, 0.1, 0.15, 0.12, -0.12)])
+    robot = CableRobot(cable_names=NAMES, frame_anchors=ROBOT.frame_anchors,
+                       platform_anchors=line)
+    assert np.linalg.matrix_rank(robot.jacobian(_pose(roll=0, pitch=0, yaw=0))) == 5
+    lengths = robot.lengths(_pose(roll=0, pitch=0, yaw=0))
+    results, counts = estimate_batch(robot, _settings(), [NAMES] * 3, [lengths] * 3,
+                                     stamps_ns=[STAMP0, STAMP0 + 1, STAMP0 + 2], exact=exact)
+    assert [r.reason for r in results] == [DropReason.NON_FINITE_OUTPUT] * 3
+    assert counts[DropReason.NON_FINITE_OUTPUT] == 3
+
+
 def test_length_jacobian_equals_robot_jacobian():
     pose = _pose(roll=0.3, yaw=-0.4)
     q, t = dq.to_quaternion_translation(pose)
