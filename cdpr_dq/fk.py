@@ -301,20 +301,24 @@ def _clip(t: list, limits: tuple[list, list]) -> list:
             min(max(t[2], lo[2]), hi[2])]
 
 
-def _evaluate(augmented: np.ndarray, anchors: np.ndarray, target: np.ndarray, rot: list,
+def _evaluate(anchors: np.ndarray, attach: np.ndarray, target: np.ndarray, rot: list,
               t: list):
     """
-    Return [Rᵀ; tᵀ] (4, 3), chords d_i = R b_i + t − a_i, lengths, residuals and loss (eq. 77).
+    Return chords in the platform frame, their lengths, the residuals and the loss (eq. 77).
 
-    One product of the augmented attachment points [b_i, 1] with the 4×3 matrix [Rᵀ; tᵀ].
+    Rᵀ(t + R b_i − a_i) = b_i + Rᵀt − Rᵀa_i: one product of the augmented frame anchors
+    [a_i, 1] with the 4×3 matrix [−R; (Rᵀt)ᵀ], and the directions need no rotation.
     """
     r0, r1, r2 = rot
-    frame = np.array((r0[0], r1[0], r2[0], r0[1], r1[1], r2[1], r0[2], r1[2], r2[2],
-                      t[0], t[1], t[2])).reshape(4, 3)
-    chord = augmented @ frame - anchors
+    t0, t1, t2 = t
+    frame = np.array((-r0[0], -r0[1], -r0[2], -r1[0], -r1[1], -r1[2], -r2[0], -r2[1], -r2[2],
+                      r0[0] * t0 + r1[0] * t1 + r2[0] * t2,
+                      r0[1] * t0 + r1[1] * t1 + r2[1] * t2,
+                      r0[2] * t0 + r1[2] * t1 + r2[2] * t2)).reshape(4, 3)
+    chord = anchors @ frame + attach
     geometric = np.sqrt((chord * chord) @ _ONES3)
     residual = geometric - target
-    return frame, chord, geometric, residual, 0.5 * float(residual @ residual)
+    return chord, geometric, residual, 0.5 * float(residual @ residual)
 
 
 def _quaternion_translation_list(pose: np.ndarray) -> tuple[list, list]:
@@ -519,7 +523,7 @@ class _Cables:
         self.curvature_w = gram.reshape(m, 36)
         self.curvature_u = np.swapaxes(turn, 0, 1).reshape(3 * m, 36)
         self.curvature = np.concatenate([self.curvature_w, self.curvature_u])
-        self.augmented = np.hstack([self.attach, np.ones((m, 1))])
+        self.anchors_augmented = np.hstack([self.anchors, np.ones((m, 1))])
         # Batch: H = coef @ hess_rows with coef = [w | (1 − w) ũ_a ũ_b for a <= b | r ũ_k],
         # blocks of m columns; Λ_iᵀΛ_i = 4 Σ_ab ũ_a ũ_b J_i[a]ᵀ J_i[b]; δ = (r ũ) @ grad_rows.
         pairs = []
@@ -797,11 +801,11 @@ class ForwardKinematics:
         if limits is not None:
             t = _clip(t, limits)
         inv_l2, tol, max_step2 = self._inv_l2, self.tolerance, self.max_step ** 2
-        augmented, anchors, jac_flat = cables.augmented, cables.anchors, cables.jac_flat
+        anchors, attach, jac_flat = cables.anchors_augmented, cables.attach, cables.jac_flat
         curvature, m = cables.curvature, cables.m
         far_loss = 0.5 * m * self.far_residual ** 2
         rot = _rotation_list(q)
-        frame, chord, geometric, residual, loss = _evaluate(augmented, anchors, target, rot, t)
+        chord, geometric, residual, loss = _evaluate(anchors, attach, target, rot, t)
         mu = mu_start = 0.0
         fresh, converged, iterations, moved = True, False, 0, math.inf
         lam = grad = hess = None
@@ -809,7 +813,7 @@ class ForwardKinematics:
         while iterations < self.max_iterations:
             iterations += 1
             if fresh:
-                direction = (chord @ frame[:3].T) / geometric[:, None]
+                direction = chord / geometric[:, None]
                 lam = (direction.ravel() @ jac_flat).reshape(m, 6)
                 grad = residual @ lam
                 if settled:
@@ -854,10 +858,10 @@ class ForwardKinematics:
                 converged = True
                 break
             rot_c = _rotation_list(qc)
-            frame_c, chord_c, geometric_c, residual_c, loss_c = _evaluate(
-                augmented, anchors, target, rot_c, tc)
+            chord_c, geometric_c, residual_c, loss_c = _evaluate(anchors, attach, target,
+                                                                 rot_c, tc)
             if loss_c < loss * _NOT_WORSE:
-                q, t, rot, frame = qc, tc, rot_c, frame_c
+                q, t, rot = qc, tc, rot_c
                 chord, geometric, residual, loss = chord_c, geometric_c, residual_c, loss_c
                 fresh = True
                 moved = abs(scale) * math.sqrt(size2)
