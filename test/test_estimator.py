@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
+from cdpr_dq.estimator import (TWIST_SOURCES, CableStateEstimator, Drop, DropReason, Estimate,
                                EstimatorSettings, Event, estimate_batch, length_jacobian,
                                twist_from_poses)
 from cdpr_dq.resources import config_path
@@ -353,13 +353,14 @@ def _assert_same(results, expected, exact):
             np.testing.assert_allclose(a, b, rtol=0, atol=bound, err_msg=field)
 
 
+@pytest.mark.parametrize("source", TWIST_SOURCES)
 @pytest.mark.parametrize("exact", [True, False])
-def test_batch_equals_per_message_path(exact):
+def test_batch_equals_per_message_path(exact, source):
     """estimate_batch gives the node's outputs, also when called in chunks."""
     messages = _replay_messages()
-    single = CableStateEstimator(ROBOT, _settings())
+    single = CableStateEstimator(ROBOT, _settings(twist_source=source))
     expected = [single.process(*message) for message in messages]
-    estimator = CableStateEstimator(ROBOT, _settings())
+    estimator = CableStateEstimator(ROBOT, _settings(twist_source=source))
     results = []
     for chunk in (messages[:70], messages[70:]):
         part, counts = estimate_batch(ROBOT, None, *zip(*chunk), estimator=estimator,
