@@ -199,7 +199,12 @@ class FkResult:
 
 @dataclasses.dataclass(frozen=True)
 class FkBatchResult:
-    """The fields of :class:`FkResult` stacked over N measurements (leading axis N)."""
+    """
+    The fields of :class:`FkResult` stacked over N measurements (leading axis N).
+
+    ``gram`` (ΛᵀΛ at each pose), ``condition`` and ``covariance`` are computed from the poses
+    when first read: 36 numbers per row that a replay may not need.
+    """
 
     pose: np.ndarray
     iterations: np.ndarray
@@ -208,8 +213,22 @@ class FkBatchResult:
     cables_used: np.ndarray
     degraded: np.ndarray
     cold_start: np.ndarray
-    gram: np.ndarray
     stddev: float | None = None
+    robot: CableRobot | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @functools.cached_property
+    def gram(self) -> np.ndarray:
+        """Return ΛᵀΛ (N, 6, 6) over the cables used, at each pose."""
+        if self.cables_used.all():
+            jac = self.robot.jacobian(self.pose)
+            return np.einsum('kni,knj->kij', jac, jac, optimize=True)
+        gram = np.empty((len(self.pose), 6, 6))
+        patterns, groups = np.unique(self.cables_used, axis=0, return_inverse=True)
+        for g, pattern in enumerate(patterns):
+            rows = np.flatnonzero(groups.ravel() == g)
+            jac = self.robot.subset(pattern).jacobian(self.pose[rows])
+            gram[rows] = np.einsum('kni,knj->kij', jac, jac, optimize=True)
+        return gram
 
     @functools.cached_property
     def condition(self) -> np.ndarray:
@@ -535,7 +554,6 @@ class _Cables:
         self.hess_rows = np.concatenate([self.curvature_w] + pairs + [
             turn[k].reshape(m, 36) for k in range(3)])
         self.grad_rows = np.concatenate([2.0 * jac[:, k] for k in range(3)])
-        self.gram_block = self.hess_rows[m:7 * m].copy()
         self.ax, self.ay, self.az = (self.anchors[:, k].copy() for k in range(3))
         self.bx, self.by, self.bz = (self.attach[:, k].copy() for k in range(3))
 
@@ -600,16 +618,6 @@ class _Cables:
             np.multiply(u[a], u[b], out=block)
             block *= keep
         return coef @ self.hess_rows
-
-    def gram_rows(self, direction, out: np.ndarray) -> None:
-        """Write ΛᵀΛ (k, 6, 6) from the directions ũ into ``out``."""
-        m = self.m
-        u = direction
-        coef = np.empty((u[0].shape[0], 6 * m))
-        for p, (a, b) in enumerate(_PAIRS):
-            np.multiply(u[a], u[b], out=coef[:, p * m:(p + 1) * m])
-        # (np.matmul with out= skips BLAS: ten times slower here.)
-        out.reshape(-1, 36)[...] = coef @ self.gram_block
 
 
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -903,9 +911,7 @@ class ForwardKinematics:
         stddev, limit = self._limit(stddev)
         count, n = lengths.shape
         cold = np.zeros(count, dtype=bool)
-        out = _Outcomes(np.empty((count, 4)), np.empty((count, 3)), np.empty((count, 6, 6)),
-                        np.empty(count, dtype=bool), np.empty(count),
-                        np.empty(count, dtype=int))
+        out = _Outcomes.empty(count)
         used_cables = np.empty(count)
         if mask.all():
             patterns, groups = mask[:1], None
@@ -942,7 +948,7 @@ class ForwardKinematics:
         return FkBatchResult(
             pose=_pose_rows(out.q, out.t), iterations=out.iterations, converged=out.converged,
             residual_rms=np.sqrt(2.0 * out.loss / used_cables), cables_used=mask,
-            degraded=used_cables < n, cold_start=cold, gram=out.gram, stddev=stddev)
+            degraded=used_cables < n, cold_start=cold, stddev=stddev, robot=self.robot)
 
     def _cold_rows(self, cables: _Cables, target: np.ndarray, lengths: np.ndarray,
                    limit: float) -> '_Outcomes':
@@ -965,9 +971,7 @@ class ForwardKinematics:
                     t: np.ndarray) -> '_Outcomes':
         """Run :meth:`_local` on every row, in chunks of rows that stay in cache."""
         count = target.shape[0]
-        out = _Outcomes(np.empty((count, 4)), np.empty((count, 3)), np.empty((count, 6, 6)),
-                        np.empty(count, dtype=bool), np.empty(count),
-                        np.empty(count, dtype=int))
+        out = _Outcomes.empty(count)
         for k in range(0, count, _CHUNK):
             part = slice(k, k + _CHUNK)
             self._local_chunk(cables, target[part], q[part], t[part],
@@ -979,7 +983,7 @@ class ForwardKinematics:
         """
         Vectorized :meth:`_local`, numpy over the rows; results into ``out`` (views).
 
-        ``out`` holds Q, t, ΛᵀΛ, converged, loss and iterations of the chunk's rows.
+        ``out`` holds Q, t, converged, loss and iterations of the chunk's rows.
 
         Rows leave the working set when they converge; while every row is still in it, whole
         arrays are used instead of gathering rows.
@@ -1101,10 +1105,8 @@ class ForwardKinematics:
                 mu_start[unset] = _mu_start_rows(hess[unset], metric)
                 mu[down] = np.maximum(mu[down] * _MU_UP, mu_start[down])
                 settled[down] = False
-        q_out, t_out, gram_out, converged_out, loss_out, iterations_out = out
-        q_out[...], t_out[...], converged_out[...] = q, t, converged
-        loss_out[...], iterations_out[...] = loss, iterations
-        cables.gram_rows(cables.directions_rows(rot, chord, geometric), gram_out)
+        for view, value in zip(out, (q, t, converged, loss, iterations)):
+            view[...] = value
 
 
 def _mu_start_rows(hess: np.ndarray, metric: np.ndarray) -> np.ndarray:
@@ -1121,13 +1123,18 @@ def _better(a: tuple, b: tuple) -> bool:
 
 
 class _Outcomes:
-    """Outcomes of local solves over rows: Q, t, ΛᵀΛ, converged, loss, iterations."""
+    """Outcomes of local solves over rows: Q, t, converged, loss, iterations."""
 
-    FIELDS = ('q', 't', 'gram', 'converged', 'loss', 'iterations')
+    FIELDS = ('q', 't', 'converged', 'loss', 'iterations')
 
-    def __init__(self, q, t, gram, converged, loss, iterations) -> None:
-        self.q, self.t, self.gram = q, t, gram
+    def __init__(self, q, t, converged, loss, iterations) -> None:
+        self.q, self.t = q, t
         self.converged, self.loss, self.iterations = converged, loss, iterations
+
+    @classmethod
+    def empty(cls, count: int) -> '_Outcomes':
+        return cls(np.empty((count, 4)), np.empty((count, 3)), np.empty(count, dtype=bool),
+                   np.empty(count), np.empty(count, dtype=int))
 
     def good(self, cables: _Cables, limit: float) -> np.ndarray:
         return self.converged & (2.0 * self.loss <= cables.m * limit * limit)

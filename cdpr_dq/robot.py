@@ -462,9 +462,9 @@ class CableRobot:
     def _chords(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return R, d_i = t + R b_i − a_i (..., n, 3) and |d_i| (..., n)."""
         rot, trans = rotation_translation(pose)
-        chord = (np.einsum('...ij,nj->...ni', rot, self.platform_anchors)
-                 + trans[..., None, :] - self.frame_anchors)
-        return rot, chord, np.linalg.norm(chord, axis=-1)
+        chord = (self.platform_anchors @ np.swapaxes(rot, -1, -2)
+                 + (trans[..., None, :] - self.frame_anchors))
+        return rot, chord, np.sqrt(np.einsum('...i,...i->...', chord, chord))
 
     def lengths(self, pose: np.ndarray) -> np.ndarray:
         """Return the cable lengths ℓ_i = |t + R b_i − a_i| + offset_i (..., n), m."""
@@ -482,9 +482,11 @@ class CableRobot:
 
     def _body_directions(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return ũ_i = Rᵀ d_i / |d_i| (..., n, 3), platform frame, and |d_i| (..., n)."""
-        rot, chord, geometric = self._chords(pose)
-        direction = np.einsum('...ni,...ij->...nj', chord / geometric[..., None], rot)
-        return direction, geometric
+        rot, trans = rotation_translation(pose)
+        # Rᵀ d_i = b_i + Rᵀ(t − a_i): one product, and the same length as d_i.
+        body = (trans[..., None, :] - self.frame_anchors) @ rot + self.platform_anchors
+        geometric = np.sqrt(np.einsum('...i,...i->...', body, body))
+        return body / geometric[..., None], geometric
 
     def jacobian(self, pose: np.ndarray) -> np.ndarray:
         """
@@ -494,10 +496,13 @@ class CableRobot:
         / |t + R b_i − a_i|; in the components (θ_1..θ_6) = (a/2, b/2) (eq. 57-58) row i is
         Λ_i = 2 (b_i × ũ_i, ũ_i), platform frame.
         """
-        direction, _ = self._body_directions(pose)
-        out = np.empty(direction.shape[:-1] + (6,))
-        out[..., :3] = 2.0 * np.cross(self.platform_anchors, direction)
-        out[..., 3:] = 2.0 * direction
+        u, _ = self._body_directions(pose)
+        b = 2.0 * self.platform_anchors
+        out = np.empty(u.shape[:-1] + (6,))
+        out[..., 0] = b[:, 1] * u[..., 2] - b[:, 2] * u[..., 1]
+        out[..., 1] = b[:, 2] * u[..., 0] - b[:, 0] * u[..., 2]
+        out[..., 2] = b[:, 0] * u[..., 1] - b[:, 1] * u[..., 0]
+        out[..., 3:] = 2.0 * u
         return out
 
     def length_hessians(self, pose: np.ndarray) -> np.ndarray:

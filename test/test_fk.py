@@ -218,9 +218,14 @@ def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
     np.testing.assert_allclose(hess[0].reshape(6, 6), robot.loss_hessian(pose, measured),
                                atol=1e-9)
     jac = robot.jacobian(pose)
-    gram = np.empty((1, 6, 6))
-    cables.gram_rows(direction, gram)
-    np.testing.assert_allclose(gram[0], jac.T @ jac, atol=1e-9)
+    # The single solve's arrays: Λ from the stacked directions, H from Λ and the curvature.
+    u = np.stack([c[0] for c in direction], axis=1)
+    lam = (u.ravel() @ cables.jac_flat).reshape(robot.n, 6)
+    np.testing.assert_allclose(lam, jac, atol=1e-12)
+    weight = residual[0] / geometric[0]
+    single = (lam.T * (1.0 - weight)) @ lam + (np.concatenate(
+        (weight, (residual[0][:, None] * u).ravel())) @ cables.curvature).reshape(6, 6)
+    np.testing.assert_allclose(single, robot.loss_hessian(pose, measured), atol=1e-9)
     far_hess = cables.hessian_rows(direction, geometric, residual, np.array([True]))
     np.testing.assert_allclose(far_hess[0].reshape(6, 6), jac.T @ jac, atol=1e-9)
 
