@@ -328,3 +328,17 @@ def test_length_offsets_round_trip(lab):
     for result in (warm, cold, solver.solve(robot.lengths(truth[3]), truth[3])):
         position, angle = pose_errors(result.pose, truth[3] if result.pose.ndim == 1 else truth)
         assert np.max(position) <= 1e-9 and np.max(angle) <= 1e-9
+
+
+@settings(max_examples=25)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(ROBOTS),
+       offset=st.floats(0.0, 0.3), angle=st.floats(0.0, 0.5))
+def test_round_trip_property(config_dir, seed, name, offset, angle):
+    """From any pose of the workspace and any start within 0.3 m / 0.5 rad: back to the pose."""
+    robot = CableRobot.from_yaml(config_dir / f'{name}.yaml')
+    rng = np.random.default_rng(seed)
+    truth = workspace_poses(robot, rng, 1)[0]
+    start = perturb(truth, rng, max(offset, 1e-12), max(angle, 1e-12))
+    result = ForwardKinematics(robot).solve(robot.lengths(truth), initial=start)
+    position, rotation = pose_errors(result.pose, truth)
+    assert result.converged and position <= 1e-9 and rotation <= 1e-9
