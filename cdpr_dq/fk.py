@@ -178,6 +178,14 @@ class FkResult:
     gram: np.ndarray
     stddev: float | None = None
 
+    @classmethod
+    def _fast(cls, **fields) -> 'FkResult':
+        # The 1 kHz path: a frozen dataclass's __init__ spends a microsecond in
+        # object.__setattr__; the fields are the solver's own, already checked.
+        result = object.__new__(cls)
+        result.__dict__.update(fields)
+        return result
+
     @functools.cached_property
     def condition(self) -> float:
         """Return the condition number of Λ (cables used) at the solution."""
@@ -316,8 +324,10 @@ def _step_size(q0: list, t0: list, q1: list, t1: list, inv_l2: float) -> float:
 
 def _clip(t: list, limits: tuple[list, list]) -> list:
     lo, hi = limits
-    return [min(max(t[0], lo[0]), hi[0]), min(max(t[1], lo[1]), hi[1]),
-            min(max(t[2], lo[2]), hi[2])]
+    x, y, z = t
+    if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]:
+        return t
+    return [min(max(x, lo[0]), hi[0]), min(max(y, lo[1]), hi[1]), min(max(z, lo[2]), hi[2])]
 
 
 def _evaluate(anchors: np.ndarray, attach: np.ndarray, target: np.ndarray, rot: list,
@@ -668,6 +678,7 @@ class ForwardKinematics:
             raise ValueError(f'max_iterations must be an integer >= 1, got {max_iterations!r}')
         max_iterations = int(max_iterations)
         self.robot = robot
+        self._n = robot.n
         self.tolerance = float(tolerance)
         self.max_iterations = max_iterations
         self.max_step = float(max_step)
@@ -698,7 +709,7 @@ class ForwardKinematics:
     # -- validation ------------------------------------------------------------------------------
 
     def _check(self, lengths, mask, initial, batch: bool):
-        n = self.robot.n
+        n = self._n
         lengths = np.asarray(lengths, dtype=float)
         if batch:
             if lengths.ndim != 2 or lengths.shape[1] != n:
@@ -778,11 +789,10 @@ class ForwardKinematics:
                 if initial is None or _better(candidate, best):
                     best = candidate
         q, t, lam, converged, loss, iterations = best
-        return FkResult(
+        return FkResult._fast(
             pose=np.array(q + _dual_part(q, t)), iterations=iterations, converged=converged,
             residual_rms=math.sqrt(2.0 * loss / cables.m), cables_used=cables.mask,
-            degraded=cables.m < self.robot.n, cold_start=cold, gram=lam.T @ lam,
-            stddev=stddev)
+            degraded=cables.m < self._n, cold_start=cold, gram=lam.T @ lam, stddev=stddev)
 
     @staticmethod
     def _good(outcome, cables: _Cables, limit: float) -> bool:
@@ -859,7 +869,7 @@ class ForwardKinematics:
             newton = full and mu == 0.0 and scale == -1.0
             if limits is not None:
                 clipped = _clip(tc, limits)
-                newton = newton and clipped == tc
+                newton = newton and clipped is tc
                 tc = clipped
             if _step_size(q, t, qc, tc, inv_l2) < tol:
                 q, t = qc, tc
