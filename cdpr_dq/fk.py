@@ -312,9 +312,9 @@ def _retract(q: list, t: list, rot: list, theta: tuple) -> tuple[list, list]:
         t[2] + r2[0] * d0 + r2[1] * d1 + r2[2] * d2]
 
 
-def _step_size(q0: list, t0: list, q1: list, t1: list, inv_l2: float) -> float:
-    """Return ‖η₁ − η₀‖ = (|ΔQ|² + l⁻²|ΔB|²)^½ (eq. 11)."""
-    e0, e1, e2, e3 = _dual_part(q0, t0)
+def _step_size(q0: list, b0: list, q1: list, t1: list, inv_l2: float) -> float:
+    """Return ‖η₁ − η₀‖ = (|ΔQ|² + l⁻²|ΔB|²)^½ (eq. 11); b0 = B of η₀ (``_dual_part``)."""
+    e0, e1, e2, e3 = b0
     f0, f1, f2, f3 = _dual_part(q1, t1)
     d0, d1, d2, d3 = q1[0] - q0[0], q1[1] - q0[1], q1[2] - q0[2], q1[3] - q0[3]
     f0, f1, f2, f3 = f0 - e0, f1 - e1, f2 - e2, f3 - e3
@@ -716,7 +716,10 @@ class ForwardKinematics:
                 raise ValueError(f'lengths must have shape (N, {n}), got {lengths.shape}')
         elif lengths.shape != (n,):
             raise ValueError(f'lengths must have shape ({n},), got {lengths.shape}')
-        mask_valid = np.isfinite(lengths)
+        if not batch and mask is None and math.isfinite(sum(lengths.tolist())):
+            mask_valid = None  # every cable: the common case, without a mask array
+        else:
+            mask_valid = np.isfinite(lengths)
         if mask is not None:
             mask = np.asarray(mask)
             if mask.shape != lengths.shape or mask.dtype != bool:
@@ -771,7 +774,7 @@ class ForwardKinematics:
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=False)
         stddev, limit = self._limit(stddev)
-        if mask.all():
+        if mask is None or mask.all():
             cables = self._full
             used = lengths
         else:
@@ -824,6 +827,7 @@ class ForwardKinematics:
         far_loss = 0.5 * m * self.far_residual ** 2
         rot = _rotation_list(q)
         chord, geometric, residual, loss = _evaluate(anchors, attach, target, rot, t)
+        dual = _dual_part(q, t)
         mu = mu_start = 0.0
         fresh, converged, iterations, moved = True, False, 0, math.inf
         lam = grad = hess = None
@@ -842,7 +846,7 @@ class ForwardKinematics:
                     qc, tc = _retract(q, t, rot, (-a0, -a1, -a2, -b0, -b1, -b2))
                     if limits is not None:
                         tc = _clip(tc, limits)
-                    if _step_size(q, t, qc, tc, inv_l2) < tol:
+                    if _step_size(q, dual, qc, tc, inv_l2) < tol:
                         q, t = qc, tc
                         converged = True
                         break
@@ -871,7 +875,7 @@ class ForwardKinematics:
                 clipped = _clip(tc, limits)
                 newton = newton and clipped is tc
                 tc = clipped
-            if _step_size(q, t, qc, tc, inv_l2) < tol:
+            if _step_size(q, dual, qc, tc, inv_l2) < tol:
                 q, t = qc, tc
                 converged = True
                 break
@@ -879,7 +883,7 @@ class ForwardKinematics:
             chord_c, geometric_c, residual_c, loss_c = _evaluate(anchors, attach, target,
                                                                  rot_c, tc)
             if loss_c < loss * _NOT_WORSE:
-                q, t, rot = qc, tc, rot_c
+                q, t, rot, dual = qc, tc, rot_c, _dual_part(qc, tc)
                 chord, geometric, residual, loss = chord_c, geometric_c, residual_c, loss_c
                 fresh = True
                 moved = abs(scale) * math.sqrt(size2)
