@@ -388,7 +388,7 @@ def _pose_rows(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     out = np.empty(np.broadcast_shapes(q.shape[:-1], t.shape[:-1]) + (8,))
     w, v = q[..., 0], q[..., 1:]
     out[..., :4] = q
-    out[..., 4] = -0.5 * np.sum(t * v, axis=-1)
+    out[..., 4] = -0.5 * np.einsum('...i,...i->...', t, v)
     out[..., 5:] = 0.5 * (w[..., None] * t + _cross(t, v))
     return out
 
@@ -427,7 +427,7 @@ def _rotation_rows(q: np.ndarray) -> np.ndarray:
 def _retract_rows(q: np.ndarray, t: np.ndarray, rot: np.ndarray, theta: np.ndarray):
     """Vectorized :func:`_retract`."""
     a, b = theta[:, :3], theta[:, 3:]
-    s2 = 1.0 + np.sum(a * a, axis=1)
+    s2 = 1.0 + np.einsum('ki,ki->k', a, a)
     s = 1.0 / np.sqrt(s2)
     d = (2.0 / s2)[:, None] * (b + _cross(a, b))
     c0, c1, c2 = a[:, 0] * s, a[:, 1] * s, a[:, 2] * s
@@ -437,16 +437,17 @@ def _retract_rows(q: np.ndarray, t: np.ndarray, rot: np.ndarray, theta: np.ndarr
     qn[:, 1] = w * c0 + x * s + y * c2 - z * c1
     qn[:, 2] = w * c1 - x * c2 + y * s + z * c0
     qn[:, 3] = w * c2 + x * c1 - y * c0 + z * s
-    qn /= np.sqrt(np.sum(qn * qn, axis=1))[:, None]
+    qn /= np.sqrt(np.einsum('ki,ki->k', qn, qn))[:, None]
     tn = t + np.einsum('kij,kj->ki', rot.reshape(-1, 3, 3), d)
     return qn, tn
 
 
-def _step_size_rows(q0, t0, q1, t1, inv_l2: float) -> np.ndarray:
-    """Vectorized :func:`_step_size`."""
-    diff = _pose_rows(q1, t1) - _pose_rows(q0, t0)
+def _step_size_rows(pose0: np.ndarray, q1: np.ndarray, t1: np.ndarray,
+                    weights: np.ndarray) -> np.ndarray:
+    """Vectorized :func:`_step_size` from poses (k, 8); weights (1,)*4 + (l⁻²,)*4."""
+    diff = _pose_rows(q1, t1) - pose0
     diff *= diff
-    return np.sqrt(diff[:, :4].sum(axis=1) + inv_l2 * diff[:, 4:].sum(axis=1))
+    return np.sqrt(diff @ weights)
 
 
 def _cholesky_factor(h: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -564,8 +565,6 @@ class _Cables:
         self.hess_rows = np.concatenate([self.curvature_w] + pairs + [
             turn[k].reshape(m, 36) for k in range(3)])
         self.grad_rows = np.concatenate([2.0 * jac[:, k] for k in range(3)])
-        self.ax, self.ay, self.az = (self.anchors[:, k].copy() for k in range(3))
-        self.bx, self.by, self.bz = (self.attach[:, k].copy() for k in range(3))
 
     def box_center(self, lengths: np.ndarray) -> np.ndarray:
         """
@@ -583,24 +582,30 @@ class _Cables:
         return center
 
     def evaluate_rows(self, rot: np.ndarray, t: np.ndarray, target: np.ndarray):
-        """Return chords (3 arrays (k, m)), lengths, residuals and losses of rows of poses."""
-        r = [rot[:, j:j + 1] for j in range(9)]
-        cx = r[0] * self.bx + r[1] * self.by + r[2] * self.bz + (t[:, 0:1] - self.ax)
-        cy = r[3] * self.bx + r[4] * self.by + r[5] * self.bz + (t[:, 1:2] - self.ay)
-        cz = r[6] * self.bx + r[7] * self.by + r[8] * self.bz + (t[:, 2:3] - self.az)
-        geometric = np.sqrt(cx * cx + cy * cy + cz * cz)
+        """
+        Return chords (3, k, m), lengths, residuals and losses of rows of poses.
+
+        The chords are in the platform frame, Rᵀ(t + R b_i − a_i) = b_i + Rᵀ(t − a_i), so the
+        directions need no rotation.
+        """
+        count = t.shape[0]
+        rel = [t[:, j:j + 1] - self.anchors[:, j] for j in range(3)]
+        chord = np.empty((3, count, self.m))
+        for k in range(3):
+            out = chord[k]
+            np.multiply(rel[0], rot[:, k:k + 1], out=out)
+            out += rel[1] * rot[:, 3 + k:4 + k]
+            out += rel[2] * rot[:, 6 + k:7 + k]
+            out += self.attach[:, k]
+        geometric = np.sqrt(np.einsum('jkm,jkm->km', chord, chord))
         residual = geometric - target
         loss = 0.5 * np.einsum('ki,ki->k', residual, residual)
-        return (cx, cy, cz), geometric, residual, loss
+        return chord, geometric, residual, loss
 
-    def directions_rows(self, rot: np.ndarray, chord, geometric: np.ndarray):
-        """Return ũ = Rᵀ d / |d| (platform frame) as 3 arrays (k, m)."""
-        cx, cy, cz = chord
-        r = [rot[:, j:j + 1] for j in range(9)]
-        inv = 1.0 / geometric
-        return ((cx * r[0] + cy * r[3] + cz * r[6]) * inv,
-                (cx * r[1] + cy * r[4] + cz * r[7]) * inv,
-                (cx * r[2] + cy * r[5] + cz * r[8]) * inv)
+    @staticmethod
+    def directions_rows(chord: np.ndarray, geometric: np.ndarray) -> np.ndarray:
+        """Return ũ = Rᵀ d / |d| (3, k, m), platform frame, from platform-frame chords."""
+        return chord / geometric
 
     def gradient_rows(self, direction, residual) -> np.ndarray:
         """Return δ = Λᵀr (k, 6) (eq. 80) from the directions ũ and the residuals."""
@@ -1011,8 +1016,9 @@ class ForwardKinematics:
         far_loss = 0.5 * cables.m * self.far_residual ** 2
         metric = self._metric_diag
         rot = _rotation_rows(q)
+        pose = _pose_rows(q, t)
+        weights = np.array([1.0] * 4 + [inv_l2] * 4)
         chord, geometric, residual, loss = cables.evaluate_rows(rot, t, target)
-        chord = np.stack(chord)
         grad, hess = np.zeros((count, 6)), np.zeros((count, 36))
         factor = np.zeros((21, count))
         mu, mu_start = np.zeros(count), np.zeros(count)
@@ -1031,7 +1037,7 @@ class ForwardKinematics:
             new = active[fresh[rows]]
             if new.size:
                 pick = slice(None) if new.size == count else new
-                u = cables.directions_rows(rot[pick], chord[:, pick], geometric[pick])
+                u = cables.directions_rows(chord[:, pick], geometric[pick])
                 grad[pick] = cables.gradient_rows(u, residual[pick])
                 check = settled[pick]
                 if check.any():
@@ -1042,7 +1048,7 @@ class ForwardKinematics:
                                            -_cholesky_substitute(factor[:, sub], grad[sub]))
                     if cables.bounds is not None:
                         tc = np.clip(tc, *cables.bounds)
-                    small = _step_size_rows(q[sub], t[sub], qc, tc, inv_l2) < tol
+                    small = _step_size_rows(pose[sub], qc, tc, weights) < tol
                     if small.any():
                         done = sub[small]
                         q[done], t[done] = qc[small], tc[small]
@@ -1050,7 +1056,7 @@ class ForwardKinematics:
                         left = ~converged[new]
                         keep = ~converged[active]
                         active, new = active[keep], new[left]
-                        u = tuple(c[left] for c in u)
+                        u = u[:, left]
                         pick = slice(None) if new.size == count else new
                         rows = slice(None) if active.size == count else active
                         if active.size == 0:
@@ -1071,8 +1077,7 @@ class ForwardKinematics:
                 theta[bad] = _cholesky_substitute(low[:, bad], grad[sick])
             factor[:, rows] = low
             whole = active.size == count
-            squares = theta * theta
-            size2 = squares[:, :3].sum(axis=1) + inv_l2 * squares[:, 3:].sum(axis=1)
+            size2 = (theta * theta) @ metric
             scale = np.where(size2 <= max_step2, -1.0,
                              -np.sqrt(max_step2 / np.maximum(size2, max_step2)))
             theta *= scale[:, None]
@@ -1084,7 +1089,7 @@ class ForwardKinematics:
                 clipped = np.clip(tc, *cables.bounds)
                 newton &= (clipped == tc).all(axis=1)
                 tc = clipped
-            small = _step_size_rows(q_a, t_a, qc, tc, inv_l2) < tol
+            small = _step_size_rows(pose[rows], qc, tc, weights) < tol
             if small.any():
                 done = active[small]
                 q[done], t[done] = qc[small], tc[small]
@@ -1099,7 +1104,8 @@ class ForwardKinematics:
                                                                             target[rest])
             accept = loss_c < loss[rest] * _NOT_WORSE
             if whole and accept.all():
-                q, t, rot, chord = qc, tc, rot_c, np.stack(chord_c)
+                q, t, rot, chord = qc, tc, rot_c, chord_c
+                pose = _pose_rows(q, t)
                 geometric, residual, loss, moved = geometric_c, residual_c, loss_c, step
                 fresh[:] = True
                 mu = np.where(mu <= mu_start, 0.0, mu * _MU_DOWN)
@@ -1107,7 +1113,8 @@ class ForwardKinematics:
             else:
                 up = active[accept]
                 q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
-                chord[:, up] = np.stack(chord_c)[:, accept]
+                pose[up] = _pose_rows(q[up], t[up])
+                chord[:, up] = chord_c[:, accept]
                 geometric[up], residual[up] = geometric_c[accept], residual_c[accept]
                 loss[up] = loss_c[accept]
                 moved[up] = step[accept]

@@ -210,7 +210,7 @@ def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
     rot = fk_module._rotation_rows(np.array([q]))
     chord, geometric, residual, loss = cables.evaluate_rows(rot, np.array([t]),
                                                             measured[None] - cables.offsets)
-    direction = cables.directions_rows(rot, chord, geometric)
+    direction = cables.directions_rows(chord, geometric)
     grad = cables.gradient_rows(direction, residual)
     hess = cables.hessian_rows(direction, geometric, residual, np.array([False]))
     np.testing.assert_allclose(loss[0], robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
