@@ -222,20 +222,27 @@ class FkBatchResult:
     degraded: np.ndarray
     cold_start: np.ndarray
     stddev: float | None = None
-    robot: CableRobot | None = dataclasses.field(default=None, repr=False, compare=False)
+    solver: 'ForwardKinematics | None' = dataclasses.field(
+        default=None, repr=False, compare=False)
 
     @functools.cached_property
     def gram(self) -> np.ndarray:
         """Return ΛᵀΛ (N, 6, 6) over the cables used, at each pose."""
-        if self.cables_used.all():
-            jac = self.robot.jacobian(self.pose)
-            return np.einsum('kni,knj->kij', jac, jac, optimize=True)
         gram = np.empty((len(self.pose), 6, 6))
-        patterns, groups = np.unique(self.cables_used, axis=0, return_inverse=True)
-        for g, pattern in enumerate(patterns):
-            rows = np.flatnonzero(groups.ravel() == g)
-            jac = self.robot.subset(pattern).jacobian(self.pose[rows])
-            gram[rows] = np.einsum('kni,knj->kij', jac, jac, optimize=True)
+        if self.cables_used.all():
+            patterns, groups = self.cables_used[:1], np.zeros(len(self.pose), dtype=int)
+        else:
+            patterns, groups = np.unique(self.cables_used, axis=0, return_inverse=True)
+        with _one_blas_thread():
+            for g, pattern in enumerate(patterns):
+                rows = np.flatnonzero(groups.ravel() == g)
+                cables = self.solver._cables_for(pattern)
+                for k in range(0, rows.size, _CHUNK):
+                    part = rows[k:k + _CHUNK]
+                    q, t = _quaternion_translation_rows(self.pose[part])
+                    chord, geometric, _, _ = cables.evaluate_rows(
+                        _rotation_rows(q), t, np.zeros((part.size, cables.m)))
+                    gram[part] = cables.gram_rows(cables.directions_rows(chord, geometric))
         return gram
 
     @functools.cached_property
@@ -565,6 +572,14 @@ class _Cables:
         self.hess_rows = np.concatenate([self.curvature_w] + pairs + [
             turn[k].reshape(m, 36) for k in range(3)])
         self.grad_rows = np.concatenate([2.0 * jac[:, k] for k in range(3)])
+
+    def gram_rows(self, direction: np.ndarray) -> np.ndarray:
+        """Return ΛᵀΛ (k, 6, 6) = 4 Σ_i J_iᵀ ũ_i ũ_iᵀ J_i from the directions ũ (3, k, m)."""
+        m = self.m
+        coef = np.empty((direction.shape[1], 6 * m))
+        for p, (a, b) in enumerate(_PAIRS):
+            np.multiply(direction[a], direction[b], out=coef[:, p * m:(p + 1) * m])
+        return (coef @ self.hess_rows[m:7 * m]).reshape(-1, 6, 6)
 
     def box_center(self, lengths: np.ndarray) -> np.ndarray:
         """
@@ -967,7 +982,7 @@ class ForwardKinematics:
         return FkBatchResult(
             pose=_pose_rows(out.q, out.t), iterations=out.iterations, converged=out.converged,
             residual_rms=np.sqrt(2.0 * out.loss / used_cables), cables_used=mask,
-            degraded=used_cables < n, cold_start=cold, stddev=stddev, robot=self.robot)
+            degraded=used_cables < n, cold_start=cold, stddev=stddev, solver=self)
 
     def _cold_rows(self, cables: _Cables, target: np.ndarray, lengths: np.ndarray,
                    limit: float) -> '_Outcomes':
