@@ -254,6 +254,10 @@ def _solve_small(gram: list, rhs: list) -> list:
     return out
 
 
+class _Stalled(Exception):
+    """The active-set iterations did not settle (rounding); the caller enumerates instead."""
+
+
 def _dual_active_set(normals: np.ndarray, offsets: np.ndarray,
                      tolerance: float) -> Optional[list]:
     """
@@ -308,7 +312,7 @@ def _dual_active_set(normals: np.ndarray, offsets: np.ndarray,
                 multipliers.append(added)
                 break
             del active[drop], multipliers[drop]
-    return None
+    raise _Stalled
 
 
 def _projection_single(basis: np.ndarray, particular: np.ndarray, lower: np.ndarray,
@@ -316,11 +320,19 @@ def _projection_single(basis: np.ndarray, particular: np.ndarray, lower: np.ndar
     # one sample by the dual active-set method: constraints N_i λ ≥ lo_i − t_i, −N_i λ ≥ t_i − hi_i
     normals = np.concatenate([basis, -basis])
     offsets = np.concatenate([lower - particular, particular - upper])
-    lam = _dual_active_set(normals, offsets, float(slack))
+    try:
+        lam = _dual_active_set(normals, offsets, float(slack))
+    except _Stalled:
+        lam = []
     if lam is None:
         return particular, False
-    tensions = particular + basis @ np.array(lam)
-    return tensions, bool(_inside(tensions, lower, upper, slack))
+    tensions = particular + basis @ np.array(lam) if lam else particular
+    if lam and _inside(tensions, lower, upper, slack):
+        return tensions, True
+    # not settled, or off the bounds by rounding: the enumeration decides
+    tensions, found, _ = _enumerate(basis[None], particular[None], lower[None], upper[None],
+                                    np.array([slack]))
+    return tensions[0], bool(found[0])
 
 
 def _projection(jacobian: np.ndarray, particular: np.ndarray, lower: np.ndarray,

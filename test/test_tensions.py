@@ -443,3 +443,21 @@ def test_with_actuator_inertia_cables_move_the_platform_and_drives_the_whole_rob
     np.testing.assert_allclose(forces + tensions, winch, atol=1e-12)
     np.testing.assert_array_equal(ten.actuator_forces(platform_only, poses, twists,
                                                       accelerations, tensions), -tensions)
+
+
+def test_single_sample_falls_back_to_enumeration_when_the_active_set_method_stalls(
+        monkeypatch):
+    robot = lab_frame(8)
+    jac = robot.jacobian(dq.from_translation([0.1, 0.0, 1.5]))
+    wrench = ten.cable_wrench(jac, 100.0 + 50.0 * np.sin(np.arange(8)))
+    expected = ten.distribute(jac, wrench, 70.0, 400.0)  # two bounds active
+
+    def stalled(*args):
+        raise ten._Stalled
+
+    monkeypatch.setattr(ten, '_dual_active_set', stalled)
+    again = ten.distribute(jac, wrench, 70.0, 400.0)
+    assert expected.feasible and again.feasible
+    assert np.sum(np.isclose(again.tensions, 70.0)) == 2
+    np.testing.assert_allclose(again.tensions, expected.tensions, atol=1e-9)
+    assert kkt_residual(jac, wrench, again.tensions, 70.0, 400.0, 1e-7) < 1e-6
