@@ -243,6 +243,17 @@ def test_cholesky_solve_flags_indefinite_rows():
         assert [fk_module._positive_definite(m) for m in h] == ok.tolist()
 
 
+def test_spd_inverse_rows():
+    rng = np.random.default_rng(23)
+    a = rng.normal(size=(7, 8, 6))
+    h = np.einsum('kni,knj->kij', a, a)
+    h[4] = -np.eye(6)
+    inverse = fk_module._spd_inverse(h.reshape(7, 36)).reshape(7, 6, 6)
+    good = np.arange(7) != 4
+    np.testing.assert_allclose(inverse[good], np.linalg.inv(h[good]), rtol=1e-9, atol=1e-12)
+    assert np.isnan(inverse[4]).all()
+
+
 # -- uncertainty ----------------------------------------------------------------------------------
 
 
