@@ -69,6 +69,9 @@ _MU_START = 1e-4  # relative to the largest scaled diagonal entry of H
 # Gauss-Newton far from a solution ends once an accepted step is smaller than this (size,
 # eq. 11): at a minimum with a large residual (stretched cables) it would converge slowly.
 _NEAR_STEP = 0.01
+# The last-step check is tried after steps s with s² below this many tolerances (quadratic
+# convergence, next step ~ C s²): after larger ones it would only fail.
+_CHECK_RATIO = 100.0
 # A step "lowers the loss" unless it raises it by more than rounding: next to a noisy minimum
 # the loss (residuals ~1 mm of ~10 m lengths, so ~1e-12 relative rounding) cannot resolve the
 # changes of steps near the tolerance.
@@ -877,6 +880,7 @@ class ForwardKinematics:
         anchors, attach, jac_flat = cables.anchors_augmented, cables.attach, cables.jac_flat
         curvature, m = cables.curvature, cables.m
         far_loss = 0.5 * m * self.far_residual ** 2
+        settle = _CHECK_RATIO * tol
         rot = _rotation_list(q)
         chord, geometric, residual, loss = _evaluate(anchors, attach, target, rot, t)
         dual = _dual_part(q, t)
@@ -940,7 +944,7 @@ class ForwardKinematics:
                 fresh = True
                 moved = abs(scale) * math.sqrt(size2)
                 mu = 0.0 if mu <= mu_start else mu * _MU_DOWN
-                settled = newton
+                settled = newton and moved * moved < settle
             else:
                 if mu_start == 0.0:
                     mu_start = self._mu_start(hess)
@@ -1061,6 +1065,7 @@ class ForwardKinematics:
             t = np.clip(t, *cables.bounds)
         inv_l2, tol, max_step2 = self._inv_l2, self.tolerance, self.max_step ** 2
         far_loss = 0.5 * cables.m * self.far_residual ** 2
+        settle = _CHECK_RATIO * tol
         metric = self._metric_diag
         rot = _rotation_rows(q)
         pose = _pose_rows(q, t)
@@ -1156,7 +1161,7 @@ class ForwardKinematics:
                 geometric, residual, loss, moved = geometric_c, residual_c, loss_c, step
                 fresh[:] = True
                 mu = np.where(mu <= mu_start, 0.0, mu * _MU_DOWN)
-                settled = newton
+                settled = newton & (step * step < settle)
             else:
                 up = active[accept]
                 q[up], t[up], rot[up] = qc[accept], tc[accept], rot_c[accept]
@@ -1167,7 +1172,7 @@ class ForwardKinematics:
                 moved[up] = step[accept]
                 fresh[up] = True
                 mu[up] = np.where(mu[up] <= mu_start[up], 0.0, mu[up] * _MU_DOWN)
-                settled[up] = newton[accept]
+                settled[up] = newton[accept] & (step[accept] ** 2 < settle)
                 down = active[~accept]
                 unset = down[mu_start[down] == 0.0]
                 mu_start[unset] = _mu_start_rows(hess[unset], metric)
