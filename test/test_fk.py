@@ -353,3 +353,23 @@ def test_round_trip_property(config_dir, seed, name, offset, angle):
     result = ForwardKinematics(robot).solve(robot.lengths(truth), initial=start)
     position, rotation = pose_errors(result.pose, truth)
     assert result.converged and position <= 1e-9 and rotation <= 1e-9
+
+
+def test_robot_without_bounds_and_six_cables(lab):
+    """No workspace bounds (nothing clipped) and exactly 6 cables (n = 6, eq. 82 still)."""
+    params = lab.to_parameters()
+    params.pop('workspace_min')
+    params.pop('workspace_max')
+    six = CableRobot.from_parameters(params).subset(np.arange(8) < 6)
+    assert six.workspace_min is None and six.n == 6
+    rng = np.random.default_rng(24)
+    truth = workspace_poses(lab, rng, 10)
+    start = perturb(truth, rng, 0.05, 0.05)
+    solver = ForwardKinematics(six)
+    batch = solver.solve_batch(six.lengths(truth), start)
+    for k in range(len(truth)):
+        single = solver.solve(six.lengths(truth[k]), start[k])
+        position, angle = pose_errors(single.pose, truth[k])
+        assert single.converged and not single.degraded
+        assert position <= 1e-9 and angle <= 1e-9
+        np.testing.assert_allclose(batch.pose[k], single.pose, atol=1e-9)
