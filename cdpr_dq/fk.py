@@ -104,7 +104,7 @@ def _one_blas_thread():
     """
     Run the block with numpy's OpenBLAS limited to one thread (process-wide, then restored).
 
-    The batch solver's products are small (1024 × 80 by 80 × 36): OpenBLAS splits them over
+    The batch solver's products are small (2048 × 80 by 80 × 36): OpenBLAS splits them over
     threads that then spin-wait, 10 to 20 times slower than one thread on a busy machine.
     """
     controls = _openblas_threads()
