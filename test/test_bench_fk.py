@@ -280,6 +280,8 @@ def test_tiny_run_has_every_part_and_recovers_the_truth(tmp_path):
         for solver in ('dq_newton', 'dq_newton+cold_start', 'euler_lm')}
     for row in rows:
         assert 0.0 <= row['success_pct'] <= 100.0
+        inside = row['success_start_in_bounds_pct']
+        assert math.isnan(inside) or 0.0 <= inside <= 100.0
         assert 1 <= row['mean_iterations'] <= row['p99_iterations'] <= 30
     assert results['robustness']['reference_success_pct']['noise-free'] == 100.0
     for row in rows:

@@ -32,7 +32,9 @@ baseline runs next to the solver under test, so that ratios compare like with li
    still measured against the truth, so it is bounded by the estimation error itself: the
    least-squares solution reached from the true pose (``reference_success_pct``) already
    misses 0.1 m or 1 deg for about half of the noisy poses, and ``at_reference_pct`` tells
-   how often a run ends at that solution. Per theta: success rate, mean and p99
+   how often a run ends at that solution; ``success_start_in_bounds_pct`` counts only the
+   starts whose position lies inside the workspace bounds of the robot file (the others
+   begin clipped onto a bound). Per theta: success rate, mean and p99
    iterations, amortized µs per pose of the vectorized run, and median and p99 µs of
    single solves on a subset of ``--timing-subset`` poses.
 3. Batch. ``--batch`` (100,000) measurements along the same trajectory (continued past
@@ -436,6 +438,8 @@ def robustness(robot: Any, count: int, seed: int, timing_subset: int,
         'euler_lm': _lm_runner(fk_baselines.EulerLM(_geometry(robot), tolerance=1e-9,
                                                     max_iterations=30, damping=1e-6)),
     }
+    start_position = sample.position + fk_protocol.POSITION_PERTURBATION * unit_position
+    inside = _inside(robot, start_position)
     # The fallback's residual test needs to know the noise level of the noisy case (5 sigma).
     stddevs = {'noise-free': None, 'noisy': fk_protocol.NOISE_STDDEV}
     truth = _poses(sample.position, sample.euler)
@@ -450,7 +454,6 @@ def robustness(robot: Any, count: int, seed: int, timing_subset: int,
             *fk_protocol.pose_errors(ref_position, ref_quaternion, sample.position,
                                      sample.quaternion))))
         for theta in fk_protocol.THETA_MAX_DEG:
-            start_position = sample.position + fk_protocol.POSITION_PERTURBATION * unit_position
             start_euler = sample.euler + np.radians(theta) * unit_euler
             for name, runner in solvers.items():
                 progress.show(f'robustness: {case}, theta {theta} deg, {name}')
@@ -463,13 +466,25 @@ def robustness(robot: Any, count: int, seed: int, timing_subset: int,
                 at_reference = (distance <= 1e-4) & (angle <= np.radians(0.01))
                 rows.append({'case': case, 'theta_deg': theta, 'solver': name,
                              'success_pct': 100.0 * float(np.mean(success)),
+                             'success_start_in_bounds_pct': _percent(success, inside),
                              'at_reference_pct': 100.0 * float(np.mean(at_reference)), **row})
                 if name == 'dq_newton' and not np.all(success):
                     failures[f'{case} {theta} deg'] = np.flatnonzero(~success)[:20].tolist()
     return {'poses': count, 'drawn_for_feasibility': sample.drawn,
             'feasible_fraction': count / sample.drawn, 'sampling_s': sampling_s,
+            'starts_in_bounds_pct': 100.0 * float(np.mean(inside)),
             'reference_success_pct': references,
             'rows': rows, 'dq_newton_failures_first_20': failures}
+
+
+def _inside(robot: Any, position: np.ndarray) -> np.ndarray:
+    if robot.workspace_min is None:
+        return np.ones(len(position), dtype=bool)
+    return np.all((position >= robot.workspace_min) & (position <= robot.workspace_max), axis=1)
+
+
+def _percent(flags: np.ndarray, where: np.ndarray) -> float:
+    return 100.0 * float(np.mean(flags[where])) if np.any(where) else float('nan')
 
 
 def _summary(iterations: np.ndarray, elapsed: float, single_ns: np.ndarray,
