@@ -30,7 +30,8 @@ from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
                                EstimatorSettings)
 from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
 from cdpr_dq.nodes.diagnostics import SolveStatistics, level_and_message
-from cdpr_dq.nodes.fk_node import ROBOT_PARAMETERS, FkNode
+from cdpr_dq.nodes.fk_node import (ROBOT_PARAMETERS, TRANSPORT_DEFAULT, TRANSPORT_VARIABLE,
+                                   FkNode, configure_transport)
 from cdpr_dq.nodes.params import ParameterError
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
@@ -396,4 +397,22 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert phase["received"] + phase["lost"] == phase["published"]
     assert 0.0 < phase["node_cpu_percent"]
     assert len(results["rate_steps"]) == 1
+    echo = results["echo_baseline"]["latency"]
+    assert echo["published"] == 500
+    assert echo["received"] + echo["lost"] == echo["published"]
+    assert 0.0 < echo["node_cpu_us_per_message"]
+    assert len(results["echo_baseline"]["rate_steps"]) == 1
     assert results["estimate_batch"]["vectorized_messages_per_s"] > 0
+
+
+def test_configure_transport_only_without_user_configuration():
+    """The node's Fast DDS transport setting never overrides one the user gave."""
+    environ = {}
+    assert configure_transport(environ)
+    assert environ == {TRANSPORT_VARIABLE: TRANSPORT_DEFAULT}
+    for user in ({TRANSPORT_VARIABLE: "UDPv4"}, {"FASTDDS_DEFAULT_PROFILES_FILE": "/x.xml"},
+                 {"FASTRTPS_DEFAULT_PROFILES_FILE": "/x.xml"},
+                 {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}):
+        environ = dict(user)
+        assert not configure_transport(environ)
+        assert environ == user

@@ -3,13 +3,19 @@ fk_node end to end over loopback DDS: latency, loss, CPU and the highest lossles
 
 Three processes: ``fk_node`` (default parameters: sensor-data QoS on ``cable_states``), a
 publisher of JointState messages (8 lab_frame cables, lengths and length rates along a circle,
-header stamp = wall clock at publish) and this process, which receives ``pose`` and takes
-latency = receive time − header stamp (one clock, one machine). Phase 1: ``--rate`` Hz for
-``--duration`` s: latency p50/p99/max, messages lost, CPU use of the node process (utime+stime
-from /proc/<pid>/stat over wall time). Phase 2: the rate stepped up 1, 2, 3, ... kHz for
-``--step-duration`` s each until messages are lost; the highest rate without loss is reported.
-Also, in this process, the cost of :meth:`CableStateEstimator.process` per message and the
-throughput of ``estimate_batch`` (exact and vectorized, the offline replay's bound).
+pre-built, header stamp = wall clock at publish) and this process, which receives ``pose``
+(serialized, only the header stamp read, no executor) and takes latency = receive time −
+header stamp (one clock, one machine), split at the node's publish (the DDS source
+timestamp) into time to the node's publish and transport to this process. Phase 1:
+``--rate`` Hz for ``--duration`` s: latency p50/p99/max, messages lost, CPU of the node
+process (utime+stime from /proc/<pid>/stat over the publishing time, and per message), of
+the publisher and of this receiver. Phase 2: the rate stepped up 1, 2, 3, ... kHz for
+``--step-duration`` s each until messages are lost; the highest rate without loss is
+reported. Both phases are then run the same way against :mod:`cdpr_dq.bench.echo_node` (one
+PoseStamped per JointState, nothing else): rclpy's floor on this machine, to which fk_node's
+figures compare. Also, in this process, the cost of :meth:`CableStateEstimator.process` per
+message and the throughput of ``estimate_batch`` (exact and vectorized, the offline
+replay's bound).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import argparse
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -50,6 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reliable", action="store_true",
                         help="reliable QoS on cable_states (fk_node input_reliable:=true) "
                              "instead of the default best effort")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="skip the echo-node baseline (same phases, no estimation)")
+    parser.add_argument("--pin", action="store_true",
+                        help="pin the node under test to the last core, the publisher and "
+                             "the receiver to the others")
 
 
 def trajectory_messages(robot: CableRobot, count: int = MESSAGES_PER_CIRCLE) -> tuple:
@@ -124,141 +136,230 @@ def _child_env() -> dict:
 
 
 class _Receiver:
-    """Subscription to ``pose`` in this process, recording (stamp, receive time)."""
+    """
+    Raw subscription to ``pose`` in this process, recording (header stamp, receive time).
+
+    Kept as light as a receiver can be in Python, so that the figure is the node's: no
+    executor (one wait set over its two subscriptions), the pose taken serialized and only
+    its header stamp read from the CDR bytes, ``/diagnostics`` (once a second) deserialized
+    for the node's own message count.
+    """
 
     def __init__(self, context) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         self.node = Node("bench_node_receiver", context=context)
-        self._message_type = PoseStamped
+        self._context = context
+        self._pose_type, self._diagnostics_type = PoseStamped, DiagnosticArray
         self.stamps: List[int] = []
-        self.latencies_ns: List[int] = []
+        self.sent_ns: List[int] = []
+        self.received_ns: List[int] = []
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.subscription = self.node.create_subscription(PoseStamped, "pose", self._on_pose,
-                                                          qos)
+        self.subscription = self.node.create_subscription(PoseStamped, "pose", _unused, qos,
+                                                          raw=True)
+        self.diagnostics = self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                                         _unused, qos)
+        self._wait_set = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, context.handle)
         self.node_messages = 0
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics,
-                                      qos)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
 
-    def _on_pose(self, message) -> None:
-        """Record ``message`` and those queued behind it (skipping the executor's overhead)."""
-        handle = self.subscription.handle
-        while message is not None:
-            now = time.time_ns()
-            stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-            self.stamps.append(stamp)
-            self.latencies_ns.append(now - stamp)
+    def _take_poses(self) -> None:
+        handle, stamps, received = self.subscription.handle, self.stamps, self.received_ns
+        while True:
             with handle:
-                taken = handle.take_message(self._message_type, False)
-            message = None if taken is None else taken[0]
+                taken = handle.take_message(self._pose_type, True)
+            if taken is None:
+                return
+            received.append(time.time_ns())
+            # The writer's source timestamp: when the node published (same clock).
+            self.sent_ns.append(taken[1]["source_timestamp"])
+            data = taken[0]
+            # CDR: 4 bytes of encapsulation (byte 1 odd: little endian), then header.stamp.
+            sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+            stamps.append(sec * 1_000_000_000 + nanosec)
 
-    def _on_diagnostics(self, message) -> None:
-        for status in message.status:
-            for item in status.values:
-                if item.key == "messages":
-                    self.node_messages += int(item.value)
+    def _take_diagnostics(self) -> None:
+        handle = self.diagnostics.handle
+        while True:
+            with handle:
+                taken = handle.take_message(self._diagnostics_type, False)
+            if taken is None:
+                return
+            for status in taken[0].status:
+                for item in status.values:
+                    if item.key == "messages":
+                        self.node_messages += int(item.value)
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
+            self._wait(0.01)
 
     def spin_while(self, process: subprocess.Popen) -> None:
         while process.poll() is None:
-            self.executor.spin_once(timeout_sec=0.01)
+            self._wait(0.01)
         self.spin_for(SETTLE_S)
 
+    def _wait(self, timeout_s: float) -> None:
+        wait_set = self._wait_set
+        pose, diagnostics = self.subscription.handle, self.diagnostics.handle
+        with pose, diagnostics, self._context.handle:
+            wait_set.clear_entities()
+            wait_set.add_subscription(pose)
+            wait_set.add_subscription(diagnostics)
+            wait_set.wait(int(timeout_s * 1e9))
+        self._take_poses()
+        self._take_diagnostics()
+
     def close(self) -> None:
-        self.executor.shutdown()
         self.node.destroy_node()
 
     def take(self) -> tuple:
-        stamps, latencies = self.stamps, self.latencies_ns
-        self.stamps, self.latencies_ns = [], []
-        return stamps, latencies
+        stamps, sent, received = self.stamps, self.sent_ns, self.received_ns
+        self.stamps, self.sent_ns, self.received_ns = [], [], []
+        return stamps, sent, received
 
 
-def _publish_phase(receiver: _Receiver, params: str, rate: float, duration: float,
-                   reliable: bool) -> dict:
-    """Run one publisher process at ``rate`` for ``duration``; return its loss and latency."""
+def _unused(message) -> None:
+    """Ignore ``message``: no executor spins the receiver, it takes messages itself."""
+
+
+def _publish_phase(receiver: _Receiver, target: subprocess.Popen, params: str, rate: float,
+                   duration: float, reliable: bool, cpus: Optional[set]) -> dict:
+    """Run one publisher process at ``rate`` for ``duration``; return loss, latency, CPU."""
     publisher = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.bench.node", "--publish", "--rate", str(rate),
          "--duration", str(duration), "--params", params] + (["--reliable"] if reliable else []),
         env=_child_env(), stdout=subprocess.PIPE, text=True)
+    if cpus is not None:
+        os.sched_setaffinity(publisher.pid, cpus)
     receiver.take()
     before = receiver.node_messages
+    cpu_target, cpu_self = _cpu_seconds(target.pid), _cpu_seconds(os.getpid())
     receiver.spin_while(publisher)
+    cpu_target = _cpu_seconds(target.pid) - cpu_target
+    cpu_self = _cpu_seconds(os.getpid()) - cpu_self
     receiver.spin_for(DIAGNOSTICS_WAIT_S)
     report = json.loads(publisher.stdout.read().strip().splitlines()[-1])
-    stamps, latencies = receiver.take()
+    stamps, sent_ns, received_ns = receiver.take()
     received = len(set(stamps))
-    latencies_ms = np.array(latencies) / 1e6
+    stamps = np.array(stamps)
+    latencies_ms = (np.array(received_ns) - stamps) / 1e6
+    in_node_ms = (np.array(sent_ns) - stamps) / 1e6
+    published = report["published"]
     return {
         "rate_hz": rate,
-        "achieved_rate_hz": report["published"] / max(report["elapsed_s"], 1e-9),
-        "published": report["published"],
+        "achieved_rate_hz": published / max(report["elapsed_s"], 1e-9),
+        "published": published,
         "received": received,
-        "lost": report["published"] - received,
+        "lost": published - received,
         "node_received": receiver.node_messages - before,
         "latency_p50_ms": float(np.percentile(latencies_ms, 50)) if received else float("nan"),
         "latency_p99_ms": float(np.percentile(latencies_ms, 99)) if received else float("nan"),
         "latency_max_ms": float(latencies_ms.max()) if received else float("nan"),
+        "stamp_to_publish_p99_ms":
+            float(np.percentile(in_node_ms, 99)) if received else float("nan"),
+        "publish_to_receive_p99_ms":
+            float(np.percentile(latencies_ms - in_node_ms, 99)) if received else float("nan"),
+        "node_cpu_percent": 100.0 * cpu_target / max(report["elapsed_s"], 1e-9),
+        "node_cpu_us_per_message": 1e6 * cpu_target / max(published, 1),
+        "publisher_cpu_percent": 100.0 * report["cpu_s"] / max(report["elapsed_s"], 1e-9),
+        "receiver_cpu_percent": 100.0 * cpu_self / max(report["elapsed_s"], 1e-9),
     }
 
 
+def _start(command: list, receiver: _Receiver, cpus: Optional[set]) -> subprocess.Popen:
+    """Start the node under test once the previous one has left; wait until it publishes."""
+    deadline = time.monotonic() + 30.0
+    while receiver.subscription.get_publisher_count() > 0:
+        if time.monotonic() > deadline:
+            raise RuntimeError("the previous node under test did not leave the graph")
+        receiver.spin_for(0.1)
+    process = subprocess.Popen(command, env=_child_env())
+    if cpus is not None:
+        os.sched_setaffinity(process.pid, cpus)
+    deadline = time.monotonic() + 30.0
+    while receiver.subscription.get_publisher_count() == 0:
+        if process.poll() is not None or time.monotonic() > deadline:
+            _stop(process)
+            raise RuntimeError(f"{command[2]} did not start")
+        receiver.spin_for(0.1)
+    return process
+
+
+def _stop(process: subprocess.Popen) -> None:
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def _measure(receiver: _Receiver, command: list, params: str, args: argparse.Namespace,
+             node_cpus: Optional[set], other_cpus: Optional[set]) -> dict:
+    """Phase 1 and the rate steps of phase 2 against one fresh node process."""
+    process = _start(command, receiver, node_cpus)
+    try:
+        results = {"latency": _publish_phase(receiver, process, params, args.rate,
+                                             args.duration, args.reliable, other_cpus)}
+        steps = []
+        rate = 1000.0
+        while rate <= args.max_rate:
+            step = _publish_phase(receiver, process, params, rate, args.step_duration,
+                                  args.reliable, other_cpus)
+            steps.append({key: step[key] for key in (
+                "rate_hz", "achieved_rate_hz", "lost", "latency_p50_ms", "latency_p99_ms",
+                "node_cpu_percent")})
+            if step["lost"] > 0:
+                break
+            rate += 1000.0
+    finally:
+        _stop(process)
+    lossless = [step["achieved_rate_hz"] for step in steps if step["lost"] == 0]
+    results["rate_steps"] = steps
+    results["max_lossless_rate_hz"] = max(lossless) if lossless else 0.0
+    return results
+
+
 def run(args: argparse.Namespace) -> dict:
-    """Run both phases against a fresh fk_node process; return the figures."""
+    """Run both phases against fk_node, then against the echo baseline; return the figures."""
     import rclpy
     params = args.params or str(config_path("lab_frame.yaml"))
     robot = CableRobot.from_yaml(params)
     results = {"estimator_in_process": estimator_cost_us(robot),
                "estimate_batch": batch_throughput(robot)}
-    node = subprocess.Popen(
-        [sys.executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file", params,
-         "-p", f"input_reliable:={'true' if args.reliable else 'false'}",
-         "--log-level", "error"], env=_child_env())
+    node_cpus = other_cpus = None
+    if args.pin:
+        cores = sorted(os.sched_getaffinity(0))
+        if len(cores) < 2:
+            raise RuntimeError("--pin needs at least two cores")
+        node_cpus, other_cpus = {cores[-1]}, set(cores[:-1])
+        os.sched_setaffinity(0, other_cpus)
+    fk_command = [sys.executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args",
+                  "--params-file", params,
+                  "-p", f"input_reliable:={'true' if args.reliable else 'false'}",
+                  "--log-level", "error"]
+    echo_command = [sys.executable, "-m", "cdpr_dq.bench.echo_node"]
+    from cdpr_dq.nodes.fk_node import configure_transport
+    configure_transport(os.environ)
     context = rclpy.Context()
     rclpy.init(context=context)
     receiver = None
     try:
         receiver = _Receiver(context)
-        deadline = time.monotonic() + 30.0
-        while receiver.subscription.get_publisher_count() == 0:
-            if node.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("fk_node did not start")
-            receiver.spin_for(0.1)
-        cpu_before, wall_before = _cpu_seconds(node.pid), time.monotonic()
-        phase = _publish_phase(receiver, params, args.rate, args.duration, args.reliable)
-        wall = time.monotonic() - wall_before
-        phase["node_cpu_percent"] = 100.0 * (_cpu_seconds(node.pid) - cpu_before) / wall
-        results["latency"] = phase
-        steps = []
-        rate = 1000.0
-        while rate <= args.max_rate:
-            step = _publish_phase(receiver, params, rate, args.step_duration, args.reliable)
-            steps.append({key: step[key] for key in (
-                "rate_hz", "achieved_rate_hz", "lost", "latency_p50_ms", "latency_p99_ms")})
-            if step["lost"] > 0:
-                break
-            rate += 1000.0
-        lossless = [step["achieved_rate_hz"] for step in steps if step["lost"] == 0]
-        results["rate_steps"] = steps
-        results["max_lossless_rate_hz"] = max(lossless) if lossless else 0.0
+        results.update(_measure(receiver, fk_command, params, args, node_cpus, other_cpus))
+        if not args.no_baseline:
+            echo = _measure(receiver, echo_command, params, args, node_cpus, other_cpus)
+            del echo["latency"]["node_received"]  # the echo node publishes no diagnostics
+            results["echo_baseline"] = echo
     finally:
         if receiver is not None:
             receiver.close()
-        node.send_signal(signal.SIGINT)
-        try:
-            node.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            node.wait()
         rclpy.try_shutdown(context=context)
+    results["pinned"] = bool(args.pin)
     results["targets"] = {"p99_ms_at_1khz": 1.0, "loss_at_1khz": 0, "sustained_hz": 3000}
     return results
 
@@ -267,12 +368,16 @@ def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
     """
     Publish JointState at ``rate`` Hz for ``duration`` s once fk_node listens.
 
-    Runs in its own process (``--publish``); stamps each message with the wall clock just
-    before publishing and returns the count and elapsed time.
+    Runs in its own process (``--publish``) with fk_node's Fast DDS transport setting (see
+    :func:`cdpr_dq.nodes.fk_node.configure_transport`); stamps each message with the wall clock
+    just before publishing and returns the count, elapsed time and CPU time.
     """
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import JointState
+
+    from cdpr_dq.nodes.fk_node import configure_transport
+    configure_transport(os.environ)
     robot = CableRobot.from_yaml(params)
     lengths, rates = trajectory_messages(robot)
     rclpy.init()
@@ -293,7 +398,7 @@ def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
     time.sleep(0.2)
     period = 1.0 / rate
     count = int(round(rate * duration))
-    start = time.monotonic()
+    start, cpu = time.monotonic(), time.process_time()
     for k in range(count):
         target = start + k * period
         wait = target - time.monotonic()
@@ -303,10 +408,10 @@ def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
         now = time.time_ns()
         message.header.stamp.sec, message.header.stamp.nanosec = divmod(now, 1_000_000_000)
         publisher.publish(message)
-    elapsed = time.monotonic() - start
+    elapsed, cpu = time.monotonic() - start, time.process_time() - cpu
     node.destroy_node()
     rclpy.try_shutdown()
-    return {"published": count, "elapsed_s": elapsed}
+    return {"published": count, "elapsed_s": elapsed, "cpu_s": cpu}
 
 
 def main(argv: Optional[list] = None) -> int:

@@ -12,9 +12,10 @@ with the offline replay. Run::
 from __future__ import annotations
 
 import gc
+import os
 import sys
 import time
-from typing import Any, Mapping, Optional
+from typing import Any, Callable, Mapping, MutableMapping, Optional
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -94,6 +95,17 @@ INTERFACE_PARAMETERS = (
 
 ALL_PARAMETERS = ROBOT_PARAMETERS + SOLVER_PARAMETERS + INTERFACE_PARAMETERS
 
+TRANSPORT_VARIABLE = "FASTDDS_BUILTIN_TRANSPORTS"
+TRANSPORT_DEFAULT = "DEFAULT?sockets_size=4MB"
+"""Fast DDS builtin transports (shared memory and UDP) with 4 MB socket buffers, from which
+Fast DDS also sizes the shared-memory segment (8 MB instead of 512 KB): with the default a
+1 kHz stream loses samples on the shared-memory path, which the reliable protocol repairs only
+after 100-300 ms (README "Benchmarks → node")."""
+
+USER_TRANSPORT_VARIABLES = (TRANSPORT_VARIABLE, "FASTDDS_DEFAULT_PROFILES_FILE",
+                            "FASTRTPS_DEFAULT_PROFILES_FILE")
+"""Any of these set means the user configures Fast DDS: :func:`configure_transport` keeps out."""
+
 QUEUE_DEPTH = 100
 """History depth of every topic: 0.1 s at 1 kHz, so a stream survives scheduling hiccups."""
 
@@ -103,6 +115,22 @@ INPUT_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.BEST_EFF
 
 INPUT_RELIABLE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 OUTPUT_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def configure_transport(environ: MutableMapping[str, str]) -> bool:
+    """
+    Set :data:`TRANSPORT_DEFAULT` in ``environ`` unless the user configures Fast DDS.
+
+    Must run before the process's first rclpy context starts (Fast DDS reads the variable
+    when it creates the participant). Only for rmw_fastrtps (the Jazzy default); returns
+    whether it set the variable.
+    """
+    rmw = environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if not rmw.startswith("rmw_fastrtps") or any(
+            environ.get(name) for name in USER_TRANSPORT_VARIABLES):
+        return False
+    environ[TRANSPORT_VARIABLE] = TRANSPORT_DEFAULT
+    return True
 
 
 def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
@@ -145,6 +173,40 @@ def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
     except ValueError as error:
         name, _, problem = str(error).partition(": ")
         raise ParameterError(name, problem) from None
+
+
+def take_queued(subscription, message_type, on_message: Callable[[Any], None],
+                wait_set, context_handle) -> None:
+    """
+    Pass each message queued on ``subscription`` to ``on_message``; with ``wait_set``, wait too.
+
+    rclpy's executor rebuilds its wait set over every entity of the node (six parameter
+    services, QoS event handlers, the timer) for each message, which costs about as much
+    as a solve. So a subscription callback takes the messages queued behind its own here
+    and, given a wait set (the node has its executor to itself), waits for the next one on
+    the subscription alone (up to FAST_WAIT_S). After FAST_WINDOW_S at most this returns,
+    so the timer and the parameter services wait no longer than that. Sharing an executor
+    it must not wait (``wait_set`` None): the other nodes could not run meanwhile.
+    """
+    handle = subscription.handle
+    deadline = time.monotonic() + FAST_WINDOW_S
+    while True:
+        with handle:
+            taken = handle.take_message(message_type, False)
+        remaining = deadline - time.monotonic()
+        if taken is not None:
+            on_message(taken[0])
+            if remaining > 0.0:
+                continue
+            return
+        if wait_set is None or remaining <= 0.0:
+            return
+        with handle, context_handle:
+            wait_set.clear_entities()
+            wait_set.add_subscription(handle)
+            wait_set.wait(int(min(remaining, FAST_WAIT_S) * 1e9))
+        if not wait_set.get_ready_entities("subscription"):
+            return
 
 
 class FkNode(Node):
@@ -207,37 +269,10 @@ class FkNode(Node):
         return None
 
     def _on_cable_states(self, message: JointState) -> None:
-        """
-        Handle ``message`` and those queued behind it; with ``own_executor``, also wait.
-
-        rclpy's executor rebuilds its wait set over every entity of the node (six parameter
-        services, QoS event handlers, the timer) for each message, which costs about as much
-        as a solve. So queued messages are taken here directly and, when the node has its
-        executor to itself, the next one is waited for on the subscription alone (up to
-        FAST_WAIT_S). After FAST_WINDOW_S at most this returns, so the timer and the
-        parameter services wait no longer than that. Sharing an executor it must not wait:
-        the other nodes could not run meanwhile.
-        """
+        """Handle ``message`` and those queued behind it (see :func:`take_queued`)."""
         self._handle(message)
-        handle, wait_set = self.subscription.handle, self._wait_set
-        deadline = time.monotonic() + FAST_WINDOW_S
-        while True:
-            with handle:
-                taken = handle.take_message(JointState, False)
-            remaining = deadline - time.monotonic()
-            if taken is not None:
-                self._handle(taken[0])
-                if remaining > 0.0:
-                    continue
-                return
-            if wait_set is None or remaining <= 0.0:
-                return
-            with handle, self.context.handle:
-                wait_set.clear_entities()
-                wait_set.add_subscription(handle)
-                wait_set.wait(int(min(remaining, FAST_WAIT_S) * 1e9))
-            if not wait_set.get_ready_entities("subscription"):
-                return
+        take_queued(self.subscription, JointState, self._handle, self._wait_set,
+                    self.context.handle)
 
     def _handle(self, message: JointState) -> None:
         self.messages_received += 1
@@ -274,6 +309,7 @@ class FkNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run the node until Ctrl-C; exit code 0 on a clean stop, 1 on bad parameters."""
+    configure_transport(os.environ)
     rclpy.init(args=args)
     node = None
     try:

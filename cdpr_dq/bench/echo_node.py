@@ -1,0 +1,76 @@
+"""
+Baseline for ``cdpr-dq bench node``: a node that does nothing but rclpy's per-message work.
+
+``EchoNode`` subscribes ``cable_states`` with fk_node's input QoS, takes messages the way
+fk_node does (:func:`cdpr_dq.nodes.fk_node.take_queued`, its own wait set between messages)
+and publishes, for every JointState, one PoseStamped on ``pose`` with fk_node's output QoS and
+the input's header stamp. Measured by the same publisher and receiver as fk_node, its latency,
+CPU and highest lossless rate are the floor of any rclpy node on this machine: what fk_node
+adds above them is its own work (estimation, two more outputs, diagnostics). Run as
+``python -m cdpr_dq.bench.echo_node`` (by the benchmark only).
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import sys
+from typing import Optional
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS, configure_transport, take_queued
+
+
+class EchoNode(Node):
+    """One PoseStamped (stamp of the input, identity pose) per JointState received."""
+
+    def __init__(self) -> None:
+        """Create the subscription, the publisher and the node's own wait set."""
+        super().__init__("bench_node_echo")
+        self.messages_received = 0
+        self._pose = PoseStamped()
+        self._pose.header.frame_id = "world"
+        self._pose.pose.orientation.w = 1.0
+        self.publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
+        self.subscription = self.create_subscription(
+            JointState, "cable_states", self._on_cable_states, INPUT_QOS)
+        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+
+    def _on_cable_states(self, message: JointState) -> None:
+        self._echo(message)
+        take_queued(self.subscription, JointState, self._echo, self._wait_set,
+                    self.context.handle)
+
+    def _echo(self, message: JointState) -> None:
+        self.messages_received += 1
+        stamp = self._pose.header.stamp
+        stamp.sec, stamp.nanosec = message.header.stamp.sec, message.header.stamp.nanosec
+        self.publisher.publish(self._pose)
+
+
+def main(args: Optional[list] = None) -> int:
+    """Run the echo node until Ctrl-C (exit code 0), with fk_node's transport setting."""
+    configure_transport(os.environ)
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = EchoNode()
+        gc.freeze()  # as fk_node's main does
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
