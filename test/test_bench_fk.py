@@ -174,6 +174,14 @@ def test_sampled_poses_follow_the_protocol(cogiro):
                                atol=1e-6)
 
 
+def test_sampling_stops_when_nothing_is_feasible(cogiro):
+    # Frame anchors below the whole box: the cables cannot hold the payload up.
+    low_anchors = np.asarray(cogiro.frame_anchors) - [0.0, 0.0, 20.0]
+    with pytest.raises(RuntimeError, match='no statically feasible pose'):
+        fk_protocol.sample_feasible_poses(low_anchors, np.asarray(cogiro.platform_anchors),
+                                          np.zeros(8), 5, np.random.default_rng(0), chunk=32)
+
+
 def test_noisy_lengths_are_stretched_and_noisy():
     rng = np.random.default_rng(8)
     count = 4000
@@ -303,8 +311,8 @@ def test_tiny_run_has_every_part_and_recovers_the_truth(tmp_path):
 def test_bad_options_are_one_line_errors(tmp_path):
     with pytest.raises(CliError, match='--plot'):
         bench_fk.run(_arguments(plot=str(tmp_path / 'x.pdf')))
-    with pytest.raises(CliError, match='--robot'):
-        bench_fk.run(_arguments(robot=str(tmp_path / 'missing.yaml')))
+    with pytest.raises(CliError, match='--plot'):
+        bench_fk.run(_arguments(plot=str(tmp_path / 'x.png'), skip_robustness=True))
     parser = argparse.ArgumentParser()
     bench_fk.add_arguments(parser)
     with pytest.raises(SystemExit):

@@ -122,8 +122,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='poses per theta timed one solve at a time (default: 200)')
     parser.add_argument('--skip-robustness', action='store_true',
                         help='leave out the robustness protocol')
-    parser.add_argument('--robot', metavar='FILE', default=None,
-                        help='robot parameter file (default: the shipped cogiro.yaml)')
     parser.add_argument('--plot', metavar='FILE.png', default=None,
                         help='write success rate against theta_max to this PNG file')
 
@@ -135,11 +133,9 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
     if args.plot is not None and args.skip_robustness:
         raise CliError('--plot needs the robustness part; drop --skip-robustness')
     started = time.perf_counter()
-    robot = _load_robot(args.robot)
-    if robot.n != 8:
-        raise CliError(f'--robot: the robustness protocol needs 8 cables, got {robot.n}')
+    robot = _load_robot()
     progress = Progress(sys.stderr)
-    results: Dict[str, Any] = {'robot': args.robot or ROBOT_FILE, 'seed': args.seed}
+    results: Dict[str, Any] = {'robot': ROBOT_FILE, 'seed': args.seed}
     results['tracking'] = tracking(robot, args.duration, progress)
     if not args.skip_robustness:
         results['robustness'] = robustness(robot, args.poses, args.seed, args.timing_subset,
@@ -154,13 +150,14 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
     return results
 
 
-def _load_robot(path: Any) -> Any:
+def _load_robot() -> Any:
+    # The trajectory and the protocol's pose box are CoGiRo's, so no other robot is offered.
     from cdpr_dq.robot import CableRobot, RobotConfigError
     from cdpr_dq.resources import config_path
     try:
-        return CableRobot.from_yaml(config_path(ROBOT_FILE) if path is None else path)
+        return CableRobot.from_yaml(config_path(ROBOT_FILE))
     except (RobotConfigError, FileNotFoundError) as error:
-        raise CliError(f'--robot: {error}') from None
+        raise CliError(f'{ROBOT_FILE}: {error}') from None
 
 
 def _solver(robot: Any, **options: Any) -> Any:
@@ -422,9 +419,12 @@ def robustness(robot: Any, count: int, seed: int, timing_subset: int,
     offsets = np.asarray(robot.length_offsets)
     progress.show(f'robustness: drawing {count} statically feasible poses')
     began = time.perf_counter()
-    sample = fk_protocol.sample_feasible_poses(np.asarray(robot.frame_anchors),
-                                               np.asarray(robot.platform_anchors),
-                                               offsets, count, rng)
+    try:
+        sample = fk_protocol.sample_feasible_poses(np.asarray(robot.frame_anchors),
+                                                   np.asarray(robot.platform_anchors),
+                                                   offsets, count, rng)
+    except RuntimeError as error:
+        raise CliError(f'{ROBOT_FILE}: {error}') from None
     sampling_s = time.perf_counter() - began
     unit_position, unit_euler = fk_protocol.unit_perturbations(count, rng)
     cases = {'noise-free': sample.lengths,

@@ -307,8 +307,9 @@ def sample_feasible_poses(frame_anchors: np.ndarray, platform_anchors: np.ndarra
         # drawn counts the draws up to the last pose kept, not the rest of the last chunk.
         drawn = total + (int(found[needed - 1]) + 1 if found.size >= needed else chunk)
         total += chunk
-        if total > 1000 * max(count, 100) and kept_count == 0:
-            raise RuntimeError('no statically feasible pose found in the sampled box')
+        if kept_count + found.size == 0 and total >= 50 * chunk:
+            raise RuntimeError(f'no statically feasible pose among {total} drawn in the '
+                               'protocol box (is this the CoGiRo geometry?)')
         kept['position'].append(position[feasible])
         kept['euler'].append(euler[feasible])
         kept['tensions'].append(tensions[feasible])
