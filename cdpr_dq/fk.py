@@ -76,6 +76,12 @@ _CHECK_RATIO = 100.0
 # the loss (residuals ~1 mm of ~10 m lengths, so ~1e-12 relative rounding) cannot resolve the
 # changes of steps near the tolerance.
 _NOT_WORSE = 1.0 + 1e-9
+# A warm start that stalls on a workspace bound is retried from this fraction of the
+# workspace extent inside the bounds.
+_INWARD = 0.05
+# Distance (m) from a bound within which a position counts as on it: a bounded step aims at
+# the bound to first order only.
+_ON_BOUND = 1e-6
 _CHUNK = 2048  # rows per vectorized block: its arrays stay in cache
 
 
@@ -336,6 +342,55 @@ def _step_size(q0: list, b0: list, q1: list, t1: list, inv_l2: float) -> float:
                      + inv_l2 * (f0 * f0 + f1 * f1 + f2 * f2 + f3 * f3))
 
 
+def _bounded_step(damped: np.ndarray, theta: np.ndarray, q: list, t: list, rot: list,
+                  limits: tuple[list, list], max_step2: float,
+                  inv_l2: float) -> tuple[list, list, float]:
+    """
+    Return (Q, t) after the step and its size: the step of the quadratic model with bounds.
+
+    ``theta`` = −(H + μD)⁻¹δ is the unconstrained step, whose position leaves the bounds.
+    For every coordinate j it leaves them at, the world-frame translation change
+    Δt_j ≈ 2 R_j·β (first order in θ = α + εβ) is held to s_j = bound_j − t_j, 0 on the bound:
+    the minimizer of ½θᵀ(H + μD)θ + δᵀθ under Cᵀθ = s is θ − W(CᵀW)⁻¹(Cᵀθ − s), W =
+    (H + μD)⁻¹C (a projected Newton/Levenberg-Marquardt step with that active set). Clipping
+    the unconstrained step instead stalls on the bound while the loss still falls along it.
+    """
+    lo, hi = limits
+    active: dict[int, float] = {}
+    step = theta
+    for _ in range(4):  # at most one pass per coordinate, then the last retraction
+        qc, tc = _retract(q, t, rot, tuple(step.tolist()))
+        added = False
+        for j in range(3):
+            if j in active:
+                continue
+            if tc[j] > hi[j]:
+                active[j], added = hi[j] - t[j], True
+            elif tc[j] < lo[j]:
+                active[j], added = lo[j] - t[j], True
+        if not added:
+            break
+        coords = list(active)
+        c = np.zeros((6, len(coords)))
+        for col, j in enumerate(coords):
+            c[3:, col] = rot[j]
+        c[3:] *= 2.0
+        w = np.linalg.solve(damped, c)
+        gap = c.T @ theta - np.array([active[j] for j in coords])
+        step = theta - w @ np.linalg.solve(c.T @ w, gap)
+        a0, a1, a2, b0, b1, b2 = step.tolist()
+        size2 = a0 * a0 + a1 * a1 + a2 * a2 + inv_l2 * (b0 * b0 + b1 * b1 + b2 * b2)
+        if size2 > max_step2:
+            step = step * math.sqrt(max_step2 / size2)
+    return qc, _clip(tc, limits)
+
+
+def _on_bound(t: list, limits: tuple[list, list]) -> bool:
+    """Return whether t is within ``_ON_BOUND`` of a bound (held there by bounded steps)."""
+    lo, hi = limits
+    return any(x - a < _ON_BOUND or b - x < _ON_BOUND for x, a, b in zip(t, lo, hi))
+
+
 def _clip(t: list, limits: tuple[list, list]) -> list:
     lo, hi = limits
     x, y, z = t
@@ -568,6 +623,11 @@ class _Cables:
                        else (robot.workspace_min.tolist(), robot.workspace_max.tolist()))
         self.bounds = (None if robot.workspace_min is None
                        else (robot.workspace_min, robot.workspace_max))
+        self.inner_bounds = self.inner = None
+        if self.bounds is not None:
+            margin = _INWARD * (robot.workspace_max - robot.workspace_min)
+            self.inner_bounds = (robot.workspace_min + margin, robot.workspace_max - margin)
+            self.inner = tuple(bound.tolist() for bound in self.inner_bounds)
         # Λ_i = 2 ũ_iᵀ J_i with J_i = [−[b_i]×, I] (see CableRobot.length_hessians).
         jac = np.zeros((m, 3, 6))
         bx, by, bz = self.attach.T
@@ -840,7 +900,7 @@ class ForwardKinematics:
         start = None if cold else _quaternion_translation_list(initial)
         with np.errstate(invalid='ignore'):
             if not cold:
-                best = self._local(cables, target, *start)
+                best = self._warm(cables, target, *start)
                 cold = self.fallback and not self._good(best, cables, limit)
             if cold:
                 candidate = self._cold(cables, target, used, limit)
@@ -866,6 +926,34 @@ class ForwardKinematics:
             if self._good(best, cables, limit):
                 break
         return best
+
+    def _warm(self, cables: _Cables, target: np.ndarray, q: list, t: list):
+        """
+        Run :meth:`_local` from a warm start; once more from inside if it stalls on a bound.
+
+        A local solve that ends held on a workspace bound (not converged) started in the
+        basin of a minimum outside the workspace; the retry starts from the same orientation
+        with the position at least ``_INWARD`` of the workspace extent inside every bound.
+        """
+        outcome = self._local(cables, target, q, t)
+        if outcome[3] or cables.inner is None or not _on_bound(outcome[1], cables.limits):
+            return outcome
+        retry = self._local(cables, target, q, _clip(t, cables.inner))
+        return retry if _better(retry, outcome) else outcome
+
+    def _warm_rows(self, cables: _Cables, target: np.ndarray, q: np.ndarray,
+                   t: np.ndarray) -> '_Outcomes':
+        """Vectorized :meth:`_warm`."""
+        state = self._local_rows(cables, target, q, t)
+        if cables.inner is None:
+            return state
+        lo, hi = cables.bounds
+        stalled = np.flatnonzero(~state.converged & (
+            (state.t - lo < _ON_BOUND) | (hi - state.t < _ON_BOUND)).any(axis=1))
+        if stalled.size:
+            state.merge(stalled, self._local_rows(cables, target[stalled], q[stalled],
+                                                  np.clip(t[stalled], *cables.inner_bounds)))
+        return state
 
     def _local(self, cables: _Cables, target: np.ndarray, q: list, t: list):
         """
@@ -900,9 +988,8 @@ class ForwardKinematics:
                     # O(step). Below the tolerance, that is the last step: take it, done.
                     a0, a1, a2, b0, b1, b2 = _solve6(hess, grad).tolist()
                     qc, tc = _retract(q, t, rot, (-a0, -a1, -a2, -b0, -b1, -b2))
-                    if limits is not None:
-                        tc = _clip(tc, limits)
-                    if _step_size(q, dual, qc, tc, inv_l2) < tol:
+                    inside = limits is None or _clip(tc, limits) is tc
+                    if inside and _step_size(q, dual, qc, tc, inv_l2) < tol:
                         q, t = qc, tc
                         converged = True
                         break
@@ -927,13 +1014,16 @@ class ForwardKinematics:
             qc, tc = _retract(q, t, rot, (scale * a0, scale * a1, scale * a2,
                                           scale * b0, scale * b1, scale * b2))
             newton = full and mu == 0.0 and scale == -1.0
-            if limits is not None:
-                clipped = _clip(tc, limits)
-                newton = newton and clipped is tc
-                tc = clipped
+            pressed = limits is not None and _clip(tc, limits) is not tc
+            if pressed:
+                qc, tc = _bounded_step(damped, np.array((-a0, -a1, -a2, -b0, -b1, -b2)),
+                                       q, t, rot, limits, max_step2, inv_l2)
+                newton = False
             if _step_size(q, dual, qc, tc, inv_l2) < tol:
+                # Held on a bound, the loss still falls outward: a minimum outside the
+                # workspace (for CoGiRo, toward the mirror image), not a solution.
                 q, t = qc, tc
-                converged = True
+                converged = not pressed
                 break
             rot_c = _rotation_list(qc)
             chord_c, geometric_c, residual_c, loss_c = _evaluate(anchors, attach, target,
@@ -1001,8 +1091,8 @@ class ForwardKinematics:
                     state = self._cold_rows(cables, target, used, limit)
                     cold[rows] = True
                 else:
-                    state = self._local_rows(cables, target,
-                                             *_quaternion_translation_rows(initial[rows]))
+                    state = self._warm_rows(cables, target,
+                                            *_quaternion_translation_rows(initial[rows]))
                     if self.fallback:
                         bad = np.flatnonzero(~state.good(cables, limit))
                         if bad.size:
@@ -1098,9 +1188,9 @@ class ForwardKinematics:
                     sub = new[check]
                     qc, tc = _retract_rows(q[sub], t[sub], rot[sub],
                                            -_cholesky_substitute(factor[:, sub], grad[sub]))
-                    if cables.bounds is not None:
-                        tc = np.clip(tc, *cables.bounds)
                     small = _step_size_rows(pose[sub], qc, tc, weights) < tol
+                    if cables.bounds is not None:
+                        small &= (np.clip(tc, *cables.bounds) == tc).all(axis=1)
                     if small.any():
                         done = sub[small]
                         q[done], t[done] = qc[small], tc[small]
@@ -1132,20 +1222,29 @@ class ForwardKinematics:
             size2 = (theta * theta) @ metric
             scale = np.where(size2 <= max_step2, -1.0,
                              -np.sqrt(max_step2 / np.maximum(size2, max_step2)))
-            theta *= scale[:, None]
+            solution = theta
+            theta = theta * scale[:, None]
             step = np.abs(scale) * np.sqrt(size2)
             q_a, t_a = q[rows], t[rows]
             qc, tc = _retract_rows(q_a, t_a, rot[rows], theta)
             newton = full[rows] & (mu[rows] == 0.0) & (scale == -1.0)
+            pressed = np.zeros(newton.size, dtype=bool)
             if cables.bounds is not None:
-                clipped = np.clip(tc, *cables.bounds)
-                newton &= (clipped == tc).all(axis=1)
-                tc = clipped
+                pressed = (np.clip(tc, *cables.bounds) != tc).any(axis=1)
+                out_of = np.flatnonzero(pressed)
+                newton[out_of] = False
+                for k in out_of.tolist():
+                    row = active[k]
+                    damped = hess[row].reshape(6, 6) + mu[row] * self._metric
+                    qk, tk = _bounded_step(damped, -solution[k], q[row].tolist(),
+                                           t[row].tolist(), rot[row].reshape(3, 3).tolist(),
+                                           cables.limits, max_step2, inv_l2)
+                    qc[k], tc[k] = qk, tk
             small = _step_size_rows(pose[rows], qc, tc, weights) < tol
             if small.any():
                 done = active[small]
                 q[done], t[done] = qc[small], tc[small]
-                converged[done] = True
+                converged[done] = ~pressed[small]
                 keep = ~small
                 active, qc, tc, step = active[keep], qc[keep], tc[keep], step[keep]
                 newton = newton[keep]

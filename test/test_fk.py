@@ -130,6 +130,64 @@ def test_solutions_stay_in_workspace_bounds(config_dir):
     assert position.max() <= 1e-9 and angle.max() <= 1e-9
 
 
+def starts_above_the_bound(robot, rng, count):
+    """CoGiRo poses 0.3-2 m below its z bound, starts within 0.5 m but 0.05-0.6 m above it."""
+    lo, hi = robot.workspace_min, robot.workspace_max
+    t = rng.uniform([0.7 * lo[0], 0.7 * lo[1], hi[2] - 2.0],
+                    [0.7 * hi[0], 0.7 * hi[1], hi[2] - 0.3], (count, 3))
+    q = dq.quaternion_from_euler_zyx(*rng.uniform(-0.3, 0.3, (3, count)))
+    start_t = t + rng.uniform(-0.5, 0.5, (count, 3))
+    start_t[:, 2] = rng.uniform(hi[2] + 0.05, hi[2] + 0.6, count)
+    return (dq.from_quaternion_translation(q, t),
+            dq.from_quaternion_translation(q, start_t))
+
+
+def test_warm_start_above_the_bound_does_not_stall_on_it(config_dir):
+    """
+    Starts above CoGiRo's z bound are clipped onto it, where the loss falls outward.
+
+    Plain clipping stalled there with a tiny clipped step reported as converged; the bounded
+    steps slide along the bound, and a solve still held on it is retried from inside.
+    """
+    robot = CableRobot.from_yaml(config_dir / 'cogiro.yaml')
+    truth, start = starts_above_the_bound(robot, np.random.default_rng(7), 40)
+    lengths = robot.lengths(truth)
+    solver = ForwardKinematics(robot, tolerance=1e-9, fallback=False)
+    batch = solver.solve_batch(lengths, start)
+    for k in range(len(truth)):
+        result = solver.solve(lengths[k], initial=start[k])
+        assert not result.cold_start
+        np.testing.assert_allclose(result.pose, batch.pose[k], atol=1e-9)
+        assert result.converged == batch.converged[k]
+        position, angle = pose_errors(result.pose, truth[k])
+        assert result.converged and position <= 1e-9 and angle <= 1e-9
+
+
+def test_solve_held_on_a_bound_is_not_converged(config_dir):
+    """
+    The local iteration alone, held on a bound by a minimum outside it, reports no convergence.
+
+    With the retry from inside left out, starts above the z bound end on it; none of those
+    may claim convergence (the loss still falls through the bound), every one inside may.
+    """
+    robot = CableRobot.from_yaml(config_dir / 'cogiro.yaml')
+    truth, start = starts_above_the_bound(robot, np.random.default_rng(8), 40)
+    lengths = robot.lengths(truth)
+    solver = ForwardKinematics(robot, tolerance=1e-9, fallback=False)
+    cables = solver._full
+    held = 0
+    for k in range(len(truth)):
+        q, t = fk_module._quaternion_translation_list(start[k])
+        with np.errstate(invalid='ignore'):
+            q, t, _, converged, loss, _ = solver._local(cables, lengths[k], q, t)
+        on_bound = abs(t[2] - robot.workspace_max[2]) < 1e-6
+        held += on_bound
+        assert not (on_bound and converged)
+        if converged:
+            assert loss < 1e-18
+    assert held > 0
+
+
 # -- subsets --------------------------------------------------------------------------------------
 
 
