@@ -40,6 +40,7 @@ from cdpr_dq.robot import CableRobot
 MESSAGES_PER_CIRCLE = 2000
 SETTLE_S = 1.0
 DIAGNOSTICS_WAIT_S = 1.1
+PACED_SLEEP_S = 0.0005
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,21 +82,37 @@ def trajectory_messages(robot: CableRobot, count: int = MESSAGES_PER_CIRCLE) -> 
 
 
 def estimator_cost_us(robot: CableRobot, count: int = 2000) -> dict:
-    """Return the median and p99 µs per message of CableStateEstimator.process in-process."""
+    """
+    Return µs per message of CableStateEstimator.process in-process: back to back and paced.
+
+    Back to back: median and p99 wall time of a tight loop. Paced: median thread CPU time
+    when the thread sleeps ``PACED_SLEEP_S`` before each call, as the node sleeps between
+    messages at 1 kHz; on this machine (a virtual one) the first microseconds after a sleep
+    run much slower, so the ratio is what the live node pays for waking up.
+    """
     from cdpr_dq.estimator import CableStateEstimator
     lengths, rates = trajectory_messages(robot, count)
-    estimator = CableStateEstimator(robot)
     names = list(robot.cable_names)
-    times = []
+    lengths, rates = lengths.tolist(), rates.tolist()
+    times, paced = [], []
+    estimator = CableStateEstimator(robot)
     for k in range(count):
         start = time.perf_counter()
-        estimator.process(names, lengths[k].tolist(), rates[k].tolist(), (),
-                          1_000_000 * (k + 1))
+        estimator.process(names, lengths[k], rates[k], (), 1_000_000 * (k + 1))
         times.append(time.perf_counter() - start)
+    estimator = CableStateEstimator(robot)
+    for k in range(count):
+        time.sleep(PACED_SLEEP_S)
+        start = time.thread_time_ns()
+        estimator.process(names, lengths[k], rates[k], (), 1_000_000 * (k + 1))
+        paced.append(time.thread_time_ns() - start)
     times_us = np.array(times[10:]) * 1e6
+    paced_us = np.array(paced[10:]) / 1e3
     return {"median_us": float(np.median(times_us)),
             "p99_us": float(np.percentile(times_us, 99)),
-            "messages_per_s": float(1e6 / np.median(times_us))}
+            "messages_per_s": float(1e6 / np.median(times_us)),
+            "paced_cpu_median_us": float(np.median(paced_us)),
+            "paced_over_back_to_back": float(np.median(paced_us) / np.median(times_us))}
 
 
 def batch_throughput(robot: CableRobot, count: int = 4000) -> dict:
