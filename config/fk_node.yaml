@@ -43,4 +43,5 @@ cdpr_fk:
     input_reliable: false       # true: reliable QoS on cable_states instead of sensor data
     world_frame: world
     platform_frame: platform
+    spin_wait_s: 0.0            # s, poll cable_states this long before sleeping (costs a core)
     # initial_pose: [x, y, z, qx, qy, qz, qw] starts the first solve there (unset: cold start)

@@ -337,11 +337,13 @@ def test_fk_node_yaml_holds_the_lab_robot():
         assert parameters.get(spec.name) == GEOMETRY.get(spec.name), spec.name
 
 
+@pytest.mark.parametrize("spin_wait", ["0.0", "0.002"])
 def test_process_runs_and_stops_cleanly_on_sigint(context, repo_root, subprocess_env,
-                                                  python_executable):
+                                                  python_executable, spin_wait):
+    """As its own process (own wait set; with spin_wait_s > 0 polling too) it publishes."""
     process = subprocess.Popen(
         [python_executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file",
-         str(repo_root / "config" / "lab_frame.yaml")],
+         str(repo_root / "config" / "lab_frame.yaml"), "-p", f"spin_wait_s:={spin_wait}"],
         cwd=repo_root, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         text=True)
     tester = Node("fk_process_tester", context=context)

@@ -58,6 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reliable", action="store_true",
                         help="reliable QoS on cable_states (fk_node input_reliable:=true) "
                              "instead of the default best effort")
+    parser.add_argument("--spin-wait", type=float, default=0.0,
+                        help="fk_node spin_wait_s: poll this long before sleeping (default 0)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the echo-node baseline (same phases, no estimation)")
     parser.add_argument("--pin", action="store_true",
@@ -358,7 +360,7 @@ def run(args: argparse.Namespace) -> dict:
     fk_command = [sys.executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args",
                   "--params-file", params,
                   "-p", f"input_reliable:={'true' if args.reliable else 'false'}",
-                  "--log-level", "error"]
+                  "-p", f"spin_wait_s:={float(args.spin_wait)!r}", "--log-level", "error"]
     echo_command = [sys.executable, "-m", "cdpr_dq.bench.echo_node"]
     from cdpr_dq.nodes.fk_node import configure_transport
     configure_transport(os.environ)
@@ -377,6 +379,7 @@ def run(args: argparse.Namespace) -> dict:
             receiver.close()
         rclpy.try_shutdown(context=context)
     results["pinned"] = bool(args.pin)
+    results["spin_wait_s"] = float(args.spin_wait)
     results["targets"] = {"p99_ms_at_1khz": 1.0, "loss_at_1khz": 0, "sustained_hz": 3000}
     return results
 

@@ -88,6 +88,10 @@ INTERFACE_PARAMETERS = (
     ParameterSpec("world_frame", "world", "frame_id of pose and odom.", read_only=True),
     ParameterSpec("platform_frame", "platform",
                   "frame_id of twist and wrench, child_frame_id of odom.", read_only=True),
+    ParameterSpec("spin_wait_s", 0.0,
+                  "Poll cable_states this long (s) for the next message before sleeping; "
+                  "spends a core while messages flow, saves the per-message wake-up cost.",
+                  low=0.0, high=FAST_WINDOW_S, read_only=True),
     ParameterSpec("initial_pose", None,
                   "Optional start of the first solve: x, y, z (m, world frame), qx, qy, qz, qw;"
                   " unset for a cold start.", read_only=True),
@@ -176,7 +180,7 @@ def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
 
 
 def take_queued(subscription, message_type, on_message: Callable[[Any], None],
-                wait_set, context_handle) -> None:
+                wait_set, context_handle, poll_s: float = 0.0) -> None:
     """
     Pass each message queued on ``subscription`` to ``on_message``; with ``wait_set``, wait too.
 
@@ -184,16 +188,26 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
     services, QoS event handlers, the timer) for each message, which costs about as much
     as a solve. So a subscription callback takes the messages queued behind its own here
     and, given a wait set (the node has its executor to itself), waits for the next one on
-    the subscription alone (up to FAST_WAIT_S). After FAST_WINDOW_S at most this returns,
-    so the timer and the parameter services wait no longer than that. Sharing an executor
-    it must not wait (``wait_set`` None): the other nodes could not run meanwhile.
+    the subscription alone (up to FAST_WAIT_S), after polling for it ``poll_s`` s first
+    (``spin_wait_s``). After FAST_WINDOW_S at most this returns, so the timer and the
+    parameter services wait no longer than that. Sharing an executor it must not wait
+    (``wait_set`` None): the other nodes could not run meanwhile.
     """
     handle = subscription.handle
     deadline = time.monotonic() + FAST_WINDOW_S
     while True:
         with handle:
             taken = handle.take_message(message_type, False)
-        remaining = deadline - time.monotonic()
+        now = time.monotonic()
+        if taken is None and wait_set is not None and poll_s > 0.0:
+            # A thread that sleeps runs its next message up to twice as slowly here (README
+            # "Benchmarks → node"), so optionally poll instead of sleeping.
+            poll_end = min(deadline, now + poll_s)
+            while taken is None and now < poll_end:
+                with handle:
+                    taken = handle.take_message(message_type, False)
+                now = time.monotonic()
+        remaining = deadline - now
         if taken is not None:
             on_message(taken[0])
             if remaining > 0.0:
@@ -272,7 +286,7 @@ class FkNode(Node):
         """Handle ``message`` and those queued behind it (see :func:`take_queued`)."""
         self._handle(message)
         take_queued(self.subscription, JointState, self._handle, self._wait_set,
-                    self.context.handle)
+                    self.context.handle, self._values["spin_wait_s"])
 
     def _handle(self, message: JointState) -> None:
         self.messages_received += 1
