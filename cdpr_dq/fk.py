@@ -413,10 +413,10 @@ def _evaluate(anchors: np.ndarray, attach: np.ndarray, target: np.ndarray, rot: 
                       r0[0] * t0 + r1[0] * t1 + r2[0] * t2,
                       r0[1] * t0 + r1[1] * t1 + r2[1] * t2,
                       r0[2] * t0 + r1[2] * t1 + r2[2] * t2)).reshape(4, 3)
-    chord = anchors @ frame + attach
-    geometric = np.sqrt((chord * chord) @ _ONES3)
+    chord = anchors.dot(frame) + attach
+    geometric = np.sqrt((chord * chord).dot(_ONES3))
     residual = geometric - target
-    return chord, geometric, residual, 0.5 * float(residual @ residual)
+    return chord, geometric, residual, 0.5 * float(residual.dot(residual))
 
 
 def _quaternion_translation_list(pose: np.ndarray) -> tuple[list, list]:
@@ -910,7 +910,7 @@ class ForwardKinematics:
         return FkResult._fast(
             pose=np.array(q + _dual_part(q, t)), iterations=iterations, converged=converged,
             residual_rms=math.sqrt(2.0 * loss / cables.m), cables_used=cables.mask,
-            degraded=cables.m < self._n, cold_start=cold, gram=lam.T @ lam, stddev=stddev)
+            degraded=cables.m < self._n, cold_start=cold, gram=lam.T.dot(lam), stddev=stddev)
 
     @staticmethod
     def _good(outcome, cables: _Cables, limit: float) -> bool:
@@ -960,6 +960,8 @@ class ForwardKinematics:
         Run the safeguarded Newton iteration; return (Q, t, Λ, converged, loss, iterations).
 
         The hot path of tracking: Python floats for the pose, one numpy call per array step.
+        Small products use ``ndarray.dot`` (BLAS): ``@`` (the matmul ufunc) costs 0.3 µs more
+        per call here, and 2 µs for the transposed ΛᵀΛ.
         """
         limits = cables.limits
         if limits is not None:
@@ -980,8 +982,8 @@ class ForwardKinematics:
             iterations += 1
             if fresh:
                 direction = chord / geometric[:, None]
-                lam = (direction.ravel() @ jac_flat).reshape(m, 6)
-                grad = residual @ lam
+                lam = direction.ravel().dot(jac_flat).reshape(m, 6)
+                grad = residual.dot(lam)
                 if settled:
                     # After an undamped full Newton step the Hessian has moved by O(step):
                     # the step with it and the new gradient is the Newton step to relative
@@ -996,11 +998,10 @@ class ForwardKinematics:
                 full = not (loss > far_loss and moved > _NEAR_STEP)
                 if full:
                     weight = residual / geometric
-                    hess = (lam.T * (1.0 - weight)) @ lam + (np.concatenate(
-                        (weight, (residual[:, None] * direction).ravel())) @ curvature
-                    ).reshape(6, 6)
+                    coef = np.concatenate((weight, (residual[:, None] * direction).ravel()))
+                    hess = (lam.T * (1.0 - weight)).dot(lam) + coef.dot(curvature).reshape(6, 6)
                 else:
-                    hess = lam.T @ lam
+                    hess = lam.T.dot(lam)
                 fresh = False
             damped = hess if mu == 0.0 else hess + mu * self._metric
             while not _positive_definite(damped):
