@@ -332,10 +332,10 @@ def _retract(q: list, t: list, rot: list, theta: tuple) -> tuple[list, list]:
         t[2] + r2[0] * d0 + r2[1] * d1 + r2[2] * d2]
 
 
-def _step_size(q0: list, b0: list, q1: list, t1: list, inv_l2: float) -> float:
-    """Return ‖η₁ − η₀‖ = (|ΔQ|² + l⁻²|ΔB|²)^½ (eq. 11); b0 = B of η₀ (``_dual_part``)."""
+def _step_size(q0: list, b0: list, q1: list, b1: list, inv_l2: float) -> float:
+    """Return ‖η₁ − η₀‖ = (|ΔQ|² + l⁻²|ΔB|²)^½ (eq. 11); b = B of η (``_dual_part``)."""
     e0, e1, e2, e3 = b0
-    f0, f1, f2, f3 = _dual_part(q1, t1)
+    f0, f1, f2, f3 = b1
     d0, d1, d2, d3 = q1[0] - q0[0], q1[1] - q0[1], q1[2] - q0[2], q1[3] - q0[3]
     f0, f1, f2, f3 = f0 - e0, f1 - e1, f2 - e2, f3 - e3
     return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
@@ -991,7 +991,7 @@ class ForwardKinematics:
                     a0, a1, a2, b0, b1, b2 = _solve6(hess, grad).tolist()
                     qc, tc = _retract(q, t, rot, (-a0, -a1, -a2, -b0, -b1, -b2))
                     inside = limits is None or _clip(tc, limits) is tc
-                    if inside and _step_size(q, dual, qc, tc, inv_l2) < tol:
+                    if inside and _step_size(q, dual, qc, _dual_part(qc, tc), inv_l2) < tol:
                         q, t = qc, tc
                         converged = True
                         break
@@ -1020,7 +1020,8 @@ class ForwardKinematics:
                 qc, tc = _bounded_step(damped, np.array((-a0, -a1, -a2, -b0, -b1, -b2)),
                                        q, t, rot, limits, max_step2, inv_l2)
                 newton = False
-            if _step_size(q, dual, qc, tc, inv_l2) < tol:
+            dual_c = _dual_part(qc, tc)
+            if _step_size(q, dual, qc, dual_c, inv_l2) < tol:
                 # Held on a bound, the loss still falls outward: a minimum outside the
                 # workspace (for CoGiRo, toward the mirror image), not a solution.
                 q, t = qc, tc
@@ -1030,7 +1031,7 @@ class ForwardKinematics:
             chord_c, geometric_c, residual_c, loss_c = _evaluate(anchors, attach, target,
                                                                  rot_c, tc)
             if loss_c < loss * _NOT_WORSE:
-                q, t, rot, dual = qc, tc, rot_c, _dual_part(qc, tc)
+                q, t, rot, dual = qc, tc, rot_c, dual_c
                 chord, geometric, residual, loss = chord_c, geometric_c, residual_c, loss_c
                 fresh = True
                 moved = abs(scale) * math.sqrt(size2)
