@@ -17,7 +17,12 @@ Safeguards:
   parameterization, l the characteristic length), μ growing until the loss decreases; only
   steps that lower the loss are accepted;
 * the size ‖θ‖ (eq. 11) of a step is limited to ``max_step``;
-* positions are kept inside the robot's workspace bounds (a step is clipped to them).
+* positions are kept inside the robot's workspace bounds: a step that would leave them holds
+  each coordinate it leaves at to the bound (to first order) and minimizes the quadratic
+  model under that (projected Newton / Levenberg-Marquardt step with that active set); a
+  solve that stops while held on a bound is not converged (the loss still falls outward: a
+  minimum outside the workspace), and a warm start that ends so is retried once from the
+  same orientation with the position ``_INWARD`` (5 %) of the workspace extent inside.
 
 Iteration stops when the size (eq. 11) of the change η_{k+1} − η_k is below the tolerance, or
 at the iteration cap. After an undamped Newton step with the full Hessian, the single solve
@@ -517,6 +522,42 @@ def _step_size_rows(pose0: np.ndarray, q1: np.ndarray, t1: np.ndarray,
     diff = _pose_rows(q1, t1) - pose0
     diff *= diff
     return np.sqrt(diff @ weights)
+
+
+def _bounded_step_rows(damped: np.ndarray, theta: np.ndarray, q: np.ndarray, t: np.ndarray,
+                       rot: np.ndarray, bounds: tuple[np.ndarray, np.ndarray],
+                       max_step2: float, metric: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Vectorized :func:`_bounded_step` for rows: damped (k, 6, 6), theta (k, 6), rot (k, 9).
+
+    Coordinates not (yet) held get an identity row in CᵀW and a zero gap, so their
+    multiplier is 0 and every row solves one 3×3 system.
+    """
+    lo, hi = bounds
+    count = theta.shape[0]
+    held = np.zeros((count, 3), dtype=bool)
+    aim = np.zeros((count, 3))
+    c = np.zeros((count, 6, 3))
+    c[:, 3:, :] = 2.0 * rot.reshape(-1, 3, 3).transpose(0, 2, 1)
+    w = np.linalg.solve(damped, c)
+    eye = np.eye(3)
+    step = theta
+    for _ in range(4):  # at most one pass per coordinate, then the last retraction
+        qc, tc = _retract_rows(q, t, rot, step)
+        above, below = (tc > hi) & ~held, (tc < lo) & ~held
+        added = above | below
+        if not added.any():
+            break
+        aim = np.where(above, hi - t, np.where(below, lo - t, aim))
+        held |= added
+        mask = held[:, :, None] & held[:, None, :]
+        system = np.where(mask, np.einsum('kia,kib->kab', c, w), eye)
+        gap = np.where(held, np.einsum('kia,ki->ka', c, theta) - aim, 0.0)
+        step = theta - np.einsum('kia,ka->ki', w, np.linalg.solve(system, gap[..., None])[..., 0])
+        size2 = (step * step) @ metric
+        step = step * np.where(size2 > max_step2, np.sqrt(max_step2 / np.maximum(
+            size2, max_step2)), 1.0)[:, None]
+    return qc, np.clip(tc, lo, hi)
 
 
 def _cholesky_factor(h: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1234,14 +1275,13 @@ class ForwardKinematics:
             if cables.bounds is not None:
                 pressed = (np.clip(tc, *cables.bounds) != tc).any(axis=1)
                 out_of = np.flatnonzero(pressed)
-                newton[out_of] = False
-                for k in out_of.tolist():
-                    row = active[k]
-                    damped = hess[row].reshape(6, 6) + mu[row] * self._metric
-                    qk, tk = _bounded_step(damped, -solution[k], q[row].tolist(),
-                                           t[row].tolist(), rot[row].reshape(3, 3).tolist(),
-                                           cables.limits, max_step2, inv_l2)
-                    qc[k], tc[k] = qk, tk
+                if out_of.size:
+                    newton[out_of] = False
+                    held = active[out_of]
+                    damped = hess[held].reshape(-1, 6, 6) + mu[held, None, None] * self._metric
+                    qc[out_of], tc[out_of] = _bounded_step_rows(
+                        damped, -solution[out_of], q[held], t[held], rot[held], cables.bounds,
+                        max_step2, metric)
             small = _step_size_rows(pose[rows], qc, tc, weights) < tol
             if small.any():
                 done = active[small]
@@ -1290,10 +1330,16 @@ def _mu_start_rows(hess: np.ndarray, metric: np.ndarray) -> np.ndarray:
 
 
 def _better(a: tuple, b: tuple) -> bool:
-    """Return whether local outcome a beats b: converged first, then the smaller loss."""
+    """
+    Return whether local outcome a beats b: converged first, then the smaller loss.
+
+    Losses within rounding (``_NOT_WORSE``) tie and keep b, the earlier: several cold-start
+    orientations reach the same minimum (also as −η), and the batch must pick as the single
+    solve does.
+    """
     if a[3] != b[3]:
         return a[3]
-    return a[4] < b[4]
+    return a[4] * _NOT_WORSE < b[4]
 
 
 class _Outcomes:
@@ -1316,6 +1362,7 @@ class _Outcomes:
     def merge(self, rows: np.ndarray, other: '_Outcomes') -> None:
         """Take the rows of ``other`` (standing for ``rows`` of self) that beat self's."""
         mine, loss = self.converged[rows], self.loss[rows]
-        better = np.where(other.converged != mine, other.converged, other.loss < loss)
+        better = np.where(other.converged != mine, other.converged,
+                          other.loss * _NOT_WORSE < loss)
         for name in self.FIELDS:
             getattr(self, name)[rows[better]] = getattr(other, name)[better]
