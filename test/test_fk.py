@@ -251,6 +251,27 @@ def test_batch_equals_single(robot):
         np.testing.assert_allclose(cold.pose[k], solver.solve(lengths[k]).pose, atol=1e-9)
 
 
+def test_batch_equals_single_when_every_cold_start_orientation_runs(config_dir):
+    """
+    5 mm noise on CoGiRo: residuals above ``residual_limit``, so every cold-start orientation
+    runs and several reach the same minimum (also as −η); ties within rounding must resolve
+    alike. Half of the starts lie above the z bound (bounded steps in single and batch).
+    """
+    robot = CableRobot.from_yaml(config_dir / 'cogiro.yaml')
+    rng = np.random.default_rng(21)
+    truth, start = starts_above_the_bound(robot, rng, 16)
+    start[::2] = perturb(truth[::2], rng, 1.0, 0.5)
+    lengths = robot.lengths(truth) + rng.normal(scale=5e-3, size=(16, robot.n))
+    solver = ForwardKinematics(robot, tolerance=1e-9)
+    batch = solver.solve_batch(lengths, start)
+    assert batch.cold_start.any()
+    for k in range(len(truth)):
+        single = solver.solve(lengths[k], initial=start[k])
+        np.testing.assert_allclose(batch.pose[k], single.pose, atol=1e-9)
+        assert batch.converged[k] == single.converged
+        assert batch.cold_start[k] == single.cold_start
+
+
 # -- derivatives used by the solver ---------------------------------------------------------------
 
 
