@@ -101,10 +101,11 @@ ALL_PARAMETERS = ROBOT_PARAMETERS + SOLVER_PARAMETERS + INTERFACE_PARAMETERS
 
 TRANSPORT_VARIABLE = "FASTDDS_BUILTIN_TRANSPORTS"
 TRANSPORT_DEFAULT = "DEFAULT?sockets_size=4MB"
-"""Fast DDS builtin transports (shared memory and UDP) with 4 MB socket buffers, from which
-Fast DDS also sizes the shared-memory segment (8 MB instead of 512 KB): with the default a
-1 kHz stream loses samples on the shared-memory path, which the reliable protocol repairs only
-after 100-300 ms (README "Benchmarks → node")."""
+"""Fast DDS builtin transports (shared memory and UDP) with 4 MB socket buffers. With the
+defaults a 1 kHz stream here loses samples on the shared-memory path, which the reliable
+protocol repairs only after 100-340 ms; with this setting that became rare, not impossible
+(README "Benchmarks → node"). UDP alone avoided it too but the echo baseline then lost
+messages from 3 kHz on."""
 
 USER_TRANSPORT_VARIABLES = (TRANSPORT_VARIABLE, "FASTDDS_DEFAULT_PROFILES_FILE",
                             "FASTRTPS_DEFAULT_PROFILES_FILE")
