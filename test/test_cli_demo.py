@@ -91,7 +91,7 @@ def test_sim_node_follows_the_setpoint_and_reports_lengths(request):
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from cdpr_dq.nodes.fk_node import ROBOT_PARAMETERS
+    from cdpr_dq.nodes.params import ROBOT_PARAMETERS
     from cdpr_dq.nodes.params import ParameterError
     from cdpr_dq.nodes.sim_node import SimNode
     from cdpr_dq.robot import CableRobot

@@ -38,7 +38,8 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from cdpr_dq.nodes.fk_node import FkNode, ROBOT_PARAMETERS
+    from cdpr_dq.nodes.fk_node import FkNode
+    from cdpr_dq.nodes.params import ROBOT_PARAMETERS
     from cdpr_dq.robot import CableRobot
     path, params = simulated
     capsys.readouterr()

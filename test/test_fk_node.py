@@ -30,9 +30,9 @@ from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
                                EstimatorSettings)
 from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
 from cdpr_dq.nodes.diagnostics import SolveStatistics, level_and_message
-from cdpr_dq.nodes.fk_node import (ROBOT_PARAMETERS, TRANSPORT_DEFAULT, TRANSPORT_VARIABLE,
-                                   FkNode, configure_transport)
-from cdpr_dq.nodes.params import ParameterError
+from cdpr_dq.nodes.fk_node import (TRANSPORT_DEFAULT, TRANSPORT_VARIABLE, FkNode,
+                                   configure_transport)
+from cdpr_dq.nodes.params import ROBOT_PARAMETERS, ParameterError
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
 

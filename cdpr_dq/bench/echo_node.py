@@ -12,19 +12,17 @@ adds above them is its own work (estimation, two more outputs, diagnostics). Run
 
 from __future__ import annotations
 
-import gc
 import os
 import sys
 from typing import Optional
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS, configure_transport, take_queued
+from cdpr_dq.nodes.spin import run_node
 
 
 class EchoNode(Node):
@@ -57,19 +55,7 @@ class EchoNode(Node):
 def main(args: Optional[list] = None) -> int:
     """Run the echo node until Ctrl-C (exit code 0), with fk_node's transport setting."""
     configure_transport(os.environ)
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = EchoNode()
-        gc.freeze()  # as fk_node's main does
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(EchoNode, 'cdpr_echo', args)
 
 
 if __name__ == "__main__":

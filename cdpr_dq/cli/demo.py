@@ -114,7 +114,8 @@ def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: 
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    from cdpr_dq.nodes.fk_node import FkNode, ROBOT_PARAMETERS
+    from cdpr_dq.nodes.fk_node import FkNode
+    from cdpr_dq.nodes.params import ROBOT_PARAMETERS
     from cdpr_dq.nodes.sim_node import SimNode
     from cdpr_dq.nodes.trajectory_node import TrajectoryNode
     geometry = {k: v for k, v in robot.to_parameters().items()

@@ -11,17 +11,14 @@ with the offline replay. Run::
 
 from __future__ import annotations
 
-import gc
 import os
 import sys
 import time
 from typing import Any, Callable, Mapping, MutableMapping, Optional
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -31,35 +28,15 @@ from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings
 from cdpr_dq.estimator import TWIST_SOURCES
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, status_message
-from cdpr_dq.nodes.params import ParameterError, ParameterSpec, declare, on_set_callback
-from cdpr_dq.robot import CableRobot, RobotConfigError
+from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
+from cdpr_dq.nodes.params import on_set_callback, robot_from_values
+from cdpr_dq.nodes.spin import run_node
 
 NODE_NAME = "cdpr_fk"
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
 FAST_WINDOW_S = 0.05
 FAST_WAIT_S = 0.005
-
-ROBOT_PARAMETERS = (
-    ParameterSpec("cable_names", None, "Cable names as in JointState.name, n >= 6.",
-                  read_only=True),
-    ParameterSpec("frame_anchors", None,
-                  "3n doubles: where each cable leaves the frame, m, world frame.",
-                  read_only=True),
-    ParameterSpec("platform_anchors", None,
-                  "3n doubles: where each cable attaches, m, platform frame.", read_only=True),
-    ParameterSpec("length_offsets", None,
-                  "Optional n doubles added to each geometric length, m.", read_only=True),
-    ParameterSpec("characteristic_length", 1.0,
-                  "Length that weighs rotation against translation in the size of eq. 11, m.",
-                  low=1e-6, high=1e3, read_only=True),
-    ParameterSpec("workspace_min", None,
-                  "Optional lower bounds (x, y, z) of the platform position, m, world frame.",
-                  read_only=True),
-    ParameterSpec("workspace_max", None,
-                  "Optional upper bounds (x, y, z) of the platform position, m, world frame.",
-                  read_only=True),
-)
 
 SOLVER_PARAMETERS = (
     ParameterSpec("tolerance", 1e-10, "Newton-Raphson stop: size (eq. 11) of the step.",
@@ -136,24 +113,6 @@ def configure_transport(environ: MutableMapping[str, str]) -> bool:
         return False
     environ[TRANSPORT_VARIABLE] = TRANSPORT_DEFAULT
     return True
-
-
-def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
-    """
-    Return the CableRobot of the geometry parameters (unset optional ones left out).
-
-    Raises
-    ------
-    ParameterError
-        Naming the geometry parameter that is missing or wrong.
-
-    """
-    mapping = {spec.name: values[spec.name] for spec in ROBOT_PARAMETERS
-               if values.get(spec.name) is not None}
-    try:
-        return CableRobot.from_parameters(mapping)
-    except RobotConfigError as error:
-        raise ParameterError(error.key, error.problem) from None
 
 
 def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
@@ -325,24 +284,7 @@ class FkNode(Node):
 def main(args: Optional[list] = None) -> int:
     """Run the node until Ctrl-C; exit code 0 on a clean stop, 1 on bad parameters."""
     configure_transport(os.environ)
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FkNode(own_executor=True)
-        # Start-up objects (modules, messages, the robot) never die: keeping them out of the
-        # collector's generations shortens the pauses it adds to the per-message latency.
-        gc.freeze()
-        rclpy.spin(node)
-    except ParameterError as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {error}")
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(lambda: FkNode(own_executor=True), NODE_NAME, args)
 
 
 if __name__ == "__main__":

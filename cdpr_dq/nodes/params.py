@@ -6,7 +6,9 @@ range, choices, read-only). :func:`declare` declares them all with ParameterDesc
 (FloatingPointRange / IntegerRange where a range is given) and returns their values, raising
 :class:`ParameterError` naming the first bad parameter; :func:`on_set_callback` builds the
 callback for ``add_on_set_parameters_callback`` that rejects bad run-time changes with a
-reason. Shared by every cdpr_dq node.
+reason. :data:`ROBOT_PARAMETERS` are the robot geometry parameters every node reads (the one
+robot file format) and :func:`robot_from_values` turns them into a :class:`CableRobot`.
+Shared by every cdpr_dq node.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from cdpr_dq.robot import CableRobot, RobotConfigError
 
 
 class ParameterError(ValueError):
@@ -164,3 +168,43 @@ def on_set_callback(specs: Sequence[ParameterSpec],
         return SetParametersResult(successful=True)
 
     return callback
+
+
+ROBOT_PARAMETERS = (
+    ParameterSpec('cable_names', None, 'Cable names as in JointState.name, n >= 6.',
+                  read_only=True),
+    ParameterSpec('frame_anchors', None,
+                  '3n doubles: where each cable leaves the frame, m, world frame.',
+                  read_only=True),
+    ParameterSpec('platform_anchors', None,
+                  '3n doubles: where each cable attaches, m, platform frame.', read_only=True),
+    ParameterSpec('length_offsets', None,
+                  'Optional n doubles added to each geometric length, m.', read_only=True),
+    ParameterSpec('characteristic_length', 1.0,
+                  'Length that weighs rotation against translation in the size of eq. 11, m.',
+                  low=1e-6, high=1e3, read_only=True),
+    ParameterSpec('workspace_min', None,
+                  'Optional lower bounds (x, y, z) of the platform position, m, world frame.',
+                  read_only=True),
+    ParameterSpec('workspace_max', None,
+                  'Optional upper bounds (x, y, z) of the platform position, m, world frame.',
+                  read_only=True),
+)
+
+
+def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
+    """
+    Return the CableRobot of the geometry parameters (unset optional ones left out).
+
+    Raises
+    ------
+    ParameterError
+        Naming the geometry parameter that is missing or wrong.
+
+    """
+    mapping = {spec.name: values[spec.name] for spec in ROBOT_PARAMETERS
+               if values.get(spec.name) is not None}
+    try:
+        return CableRobot.from_parameters(mapping)
+    except RobotConfigError as error:
+        raise ParameterError(error.key, error.problem) from None

@@ -17,9 +17,7 @@ from __future__ import annotations
 import sys
 from typing import Any, Mapping, Optional
 
-import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -27,8 +25,9 @@ from sensor_msgs.msg import JointState
 from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import EstimatorSettings
 from cdpr_dq.nodes import conversions
-from cdpr_dq.nodes.fk_node import ROBOT_PARAMETERS, robot_from_values
-from cdpr_dq.nodes.params import ParameterError, ParameterSpec, declare
+from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
+from cdpr_dq.nodes.params import robot_from_values
+from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.simulation import KinematicFollower, SimulatedRobot
 
 NODE_NAME = 'cdpr_sim'
@@ -149,21 +148,7 @@ class SimNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run the node until Ctrl-C; exit code 0 on a clean stop, 1 on bad parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except ParameterError as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {error}')
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -18,10 +18,8 @@ import sys
 from typing import Any, Mapping, Optional
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -31,32 +29,15 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from cdpr_dq import dualquat
 from cdpr_dq import waypoints as wp
 from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
-from cdpr_dq.nodes.params import ParameterError, ParameterSpec, declare
+from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
+from cdpr_dq.nodes.params import robot_from_values
+from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot, RobotConfigError
+from cdpr_dq.robot import CableRobot
 from cdpr_dq.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
 
 NODE_NAME = 'cdpr_trajectory'
 NS_PER_S = 1_000_000_000
-
-ROBOT_PARAMETERS = (
-    ParameterSpec('cable_names', None, 'Cable names for cable_setpoints, n >= 6.',
-                  read_only=True),
-    ParameterSpec('frame_anchors', None,
-                  '3n doubles: where each cable leaves the frame, m, world frame.',
-                  read_only=True),
-    ParameterSpec('platform_anchors', None,
-                  '3n doubles: where each cable attaches, m, platform frame.', read_only=True),
-    ParameterSpec('length_offsets', None,
-                  'Optional n doubles added to each geometric length, m.', read_only=True),
-    ParameterSpec('characteristic_length', 1.0,
-                  'Length that weighs rotation against translation (eq. 11), m.',
-                  low=1e-6, high=1e3, read_only=True),
-    ParameterSpec('workspace_min', None, 'Optional lower bounds (x, y, z), m, world frame.',
-                  read_only=True),
-    ParameterSpec('workspace_max', None, 'Optional upper bounds (x, y, z), m, world frame.',
-                  read_only=True),
-)
 
 PARAMETERS = (
     ParameterSpec('waypoints_file', '', 'Waypoint YAML file loaded at start-up (README '
@@ -96,21 +77,16 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def robot_from_values(values: Mapping[str, Any]) -> Optional[CableRobot]:
+def optional_robot(values: Mapping[str, Any]) -> Optional[CableRobot]:
     """Return the robot of the geometry parameters, None if ``cable_names`` is unset."""
     if values.get('cable_names') is None:
         return None
-    mapping = {spec.name: values[spec.name] for spec in ROBOT_PARAMETERS
-               if values.get(spec.name) is not None}
-    try:
-        return CableRobot.from_parameters(mapping)
-    except RobotConfigError as error:
-        raise ParameterError(error.key, error.problem) from None
+    return robot_from_values(values)
 
 
 def runner_from_values(values: Mapping[str, Any]) -> TrajectoryRunner:
     """Return the TrajectoryRunner of the parameters (raises ParameterError naming one)."""
-    robot = robot_from_values(values)
+    robot = optional_robot(values)
     limits = [values[name] or None for name in ('min_cable_length', 'max_cable_length')]
     needs_robot = [name for name, wanted in (
         ('publish_cable_setpoints', values['publish_cable_setpoints']),
@@ -321,21 +297,7 @@ class TrajectoryNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run the node until Ctrl-C; exit code 0 on a clean stop, 1 on bad parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrajectoryNode()
-        rclpy.spin(node)
-    except ParameterError as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {error}')
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(TrajectoryNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':
