@@ -131,7 +131,7 @@ def test_solutions_stay_in_workspace_bounds(config_dir):
 
 
 def starts_above_the_bound(robot, rng, count):
-    """CoGiRo poses 0.3-2 m below its z bound, starts within 0.5 m but 0.05-0.6 m above it."""
+    """Return CoGiRo poses 0.3-2 m below its z bound and starts 0.05-0.6 m above it."""
     lo, hi = robot.workspace_min, robot.workspace_max
     t = rng.uniform([0.7 * lo[0], 0.7 * lo[1], hi[2] - 2.0],
                     [0.7 * hi[0], 0.7 * hi[1], hi[2] - 0.3], (count, 3))
@@ -253,9 +253,12 @@ def test_batch_equals_single(robot):
 
 def test_batch_equals_single_when_every_cold_start_orientation_runs(config_dir):
     """
+    Batch and single solves pick the same minimum when cold-start candidates tie.
+
     5 mm noise on CoGiRo: residuals above ``residual_limit``, so every cold-start orientation
     runs and several reach the same minimum (also as −η); ties within rounding must resolve
     alike. Half of the starts lie above the z bound (bounded steps in single and batch).
+
     """
     robot = CableRobot.from_yaml(config_dir / 'cogiro.yaml')
     rng = np.random.default_rng(21)
