@@ -12,13 +12,12 @@ Issue targets: at least 5 million batched products/s, at most 10 µs per single-
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from typing import Callable
 
 import numpy as np
 
 from cdpr_dq import dualquat as dq
+from cdpr_dq.bench.timing import median_seconds
 
 BATCH_PRODUCTS_PER_S_TARGET = 5e6
 SINGLE_PRODUCT_US_TARGET = 10.0
@@ -40,15 +39,6 @@ def _random_poses(rng: np.random.Generator, count: int) -> np.ndarray:
     q = rng.normal(size=(count, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return dq.from_quaternion_translation(q, rng.uniform(-5.0, 5.0, size=(count, 3)))
-
-
-def _median_seconds(call: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _loop(func: Callable, args: tuple, calls: int) -> Callable[[], None]:
@@ -84,9 +74,9 @@ def run(args: argparse.Namespace) -> dict:
     for name, (func, arrays) in operations.items():
         first = tuple(x[0] for x in arrays)
         func(*first)
-        seconds = _median_seconds(_loop(func, first, args.calls), args.repeat) / args.calls
+        seconds = median_seconds(_loop(func, first, args.calls), args.repeat) / args.calls
         single[name] = {'calls_per_s': 1.0 / seconds, 'us_per_call': 1e6 * seconds}
-        seconds = _median_seconds(lambda: func(*arrays), args.repeat)
+        seconds = median_seconds(lambda: func(*arrays), args.repeat)
         batched[name] = {'poses_per_s': args.batch / seconds,
                          'ns_per_pose': 1e9 * seconds / args.batch}
     base_single = single['matmul_4x4 (baseline)']['calls_per_s']

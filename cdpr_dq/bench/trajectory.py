@@ -12,8 +12,6 @@ times, 20 waypoints).
 """
 
 import argparse
-import statistics
-import time
 from typing import Any, Callable, Dict
 
 import numpy as np
@@ -21,6 +19,7 @@ import numpy as np
 from cdpr_dq import dualquat
 from cdpr_dq import trajectory as tr
 from cdpr_dq.waypoints import make_waypoints
+from cdpr_dq.bench.timing import median_seconds
 
 TARGET_SAMPLES_PER_S = 1e6
 
@@ -38,15 +37,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='timings to take the median of (default: %(default)s)')
     parser.add_argument('--seed', type=int, default=0,
                         help='random seed of the waypoints (default: %(default)s)')
-
-
-def _median_seconds(call: Callable[[], Any], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -84,20 +74,20 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
     times = np.linspace(waypoints.times[0], waypoints.times[-1], args.samples)
     modes = {}
     for mode in tr.MODES:
-        construct = _median_seconds(lambda: tr.Trajectory(waypoints, mode), args.repeat)
+        construct = median_seconds(lambda: tr.Trajectory(waypoints, mode), args.repeat)
         trajectory = tr.Trajectory(waypoints, mode)
         modes[mode] = {
-            'pose_per_s': args.samples / _median_seconds(lambda: trajectory.pose(times),
-                                                         args.repeat),
-            'sample_per_s': args.samples / _median_seconds(lambda: trajectory.sample(times),
-                                                           args.repeat),
+            'pose_per_s': args.samples / median_seconds(lambda: trajectory.pose(times),
+                                                        args.repeat),
+            'sample_per_s': args.samples / median_seconds(lambda: trajectory.sample(times),
+                                                          args.repeat),
             'construct_us': construct * 1e6,
         }
     default = tr.Trajectory(waypoints)
     few = times[np.linspace(0, args.samples - 1, args.loop_samples).astype(int)]
-    loop_pose = args.loop_samples / _median_seconds(
+    loop_pose = args.loop_samples / median_seconds(
         lambda: [default.pose(t) for t in few.tolist()], args.repeat)
-    loop_sample = args.loop_samples / _median_seconds(
+    loop_sample = args.loop_samples / median_seconds(
         lambda: [default.sample(t) for t in few.tolist()], args.repeat)
     baselines: Dict[str, Any] = {'python_loop_pose_per_s': loop_pose,
                                  'python_loop_sample_per_s': loop_sample}
@@ -106,7 +96,7 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
               'sample_vs_python_loop': separate['sample_per_s'] / loop_sample}
     scipy_poses = _scipy_poses(waypoints, times)
     if scipy_poses is not None:
-        baselines['scipy_cubicspline_pose_per_s'] = args.samples / _median_seconds(
+        baselines['scipy_cubicspline_pose_per_s'] = args.samples / median_seconds(
             scipy_poses, args.repeat)
         baselines['scipy_max_pose_difference'] = float(
             np.abs(scipy_poses() - default.pose(times)).max())
