@@ -49,22 +49,6 @@ def test_missing_or_bad_parameters_are_named(config_dir):
 # -- end to end: trajectory_node publish_tensions, sim_node dynamics ---------------------------
 
 
-def _has_parameter(module_name, table, name):
-    import importlib
-    module = importlib.import_module(module_name)
-    return name in {spec.name for spec in getattr(module, table)}
-
-
-# These need the node options added by the node owners (trajectory_node publish_tensions,
-# sim_node dynamics with the mass parameters); until then they are skipped, saying so.
-needs_publish_tensions = pytest.mark.skipif(
-    not _has_parameter('cdpr_dq.nodes.trajectory_node', 'PARAMETERS', 'publish_tensions'),
-    reason='trajectory_node has no publish_tensions option yet')
-needs_sim_dynamics = pytest.mark.skipif(
-    not _has_parameter('cdpr_dq.nodes.sim_node', 'ALL_PARAMETERS', 'platform_mass'),
-    reason='sim_node does not declare the dynamics parameters yet')
-
-
 def _spin_until(executor, condition, timeout=10.0):
     import time
     deadline = time.monotonic() + timeout
@@ -107,7 +91,6 @@ def _overrides(parameters):
     return [Parameter(name, value=value) for name, value in parameters.items()]
 
 
-@needs_publish_tensions
 def test_trajectory_node_publishes_feedforward_tensions_and_rejects_infeasible_motion(
         ros_context, config_dir):
     from rclpy.executors import SingleThreadedExecutor
@@ -157,7 +140,6 @@ def test_trajectory_node_publishes_feedforward_tensions_and_rejects_infeasible_m
         tester.destroy_node()
 
 
-@needs_publish_tensions
 def test_trajectory_node_publish_tensions_needs_the_mass(ros_context, config_dir):
     from cdpr_dq.nodes.trajectory_node import TrajectoryNode
     robot = CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
@@ -167,7 +149,6 @@ def test_trajectory_node_publish_tensions_needs_the_mass(ros_context, config_dir
             **geometry.to_parameters(), 'publish_tensions': True}))
 
 
-@needs_sim_dynamics
 def test_sim_node_with_dynamics_moves_the_platform_to_the_setpoint(ros_context, config_dir):
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.executors import SingleThreadedExecutor

@@ -6,7 +6,9 @@ Subscribes ``pose_setpoint`` (geometry_msgs/PoseStamped, world frame); publishes
 ``length_noise`` m and rates with ``velocity_noise`` m/s of Gaussian noise), and the ground
 truth ``true_pose`` (geometry_msgs/PoseStamped) and ``true_twist`` (geometry_msgs/TwistStamped,
 platform frame).  The simulation is :class:`cdpr_dq.simulation.SimulatedRobot`; its motion
-model is chosen by :func:`motion_model` (kinematic, first-order lag ``time_constant``).
+model is chosen by :func:`motion_model` (kinematic, first-order lag ``time_constant``; or,
+with ``dynamics: true``, the platform dynamics under cable-length-controlled tensions,
+:class:`cdpr_dq.tensions.DynamicFollower`, which needs the mass parameters).
 Run::
 
     ros2 run cdpr_dq sim_node --ros-args --params-file config/lab_frame.yaml
@@ -25,10 +27,12 @@ from sensor_msgs.msg import JointState
 from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import EstimatorSettings
 from cdpr_dq.nodes import conversions
+from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import robot_from_values
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.simulation import KinematicFollower, SimulatedRobot
+from cdpr_dq.tensions import DynamicFollower
 
 NODE_NAME = 'cdpr_sim'
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -53,22 +57,23 @@ SIM_PARAMETERS = (
     ParameterSpec('world_frame', 'world', 'frame_id of true_pose.', read_only=True),
     ParameterSpec('platform_frame', 'platform', 'frame_id of true_twist.', read_only=True),
 )
-ALL_PARAMETERS = ROBOT_PARAMETERS + SIM_PARAMETERS
+ALL_PARAMETERS = ROBOT_PARAMETERS + SIM_PARAMETERS + DYNAMICS_PARAMETERS
 
 
-def motion_model(values: Mapping[str, Any]) -> object:
+def motion_model(values: Mapping[str, Any], robot: Any = None) -> object:
     """
     Return the platform motion model the parameters ask for.
 
     Raises
     ------
     ParameterError
-        ``dynamics: true`` while no dynamic platform model is available.
+        ``dynamics: true`` without the robot or its mass parameters.
 
     """
     if values['dynamics']:
-        raise ParameterError('dynamics', 'no dynamic platform model is available yet; '
-                                         'set it to false')
+        if robot is None:
+            raise ParameterError('dynamics', 'needs the robot geometry')
+        return DynamicFollower(model_from_values(values, robot))
     return KinematicFollower(values['time_constant'])
 
 
@@ -96,7 +101,7 @@ class SimNode(Node):
         self.robot = robot_from_values(values)
         seed = values['seed']
         self.simulation = SimulatedRobot(
-            self.robot, initial_pose(values, self.robot), motion_model(values),
+            self.robot, initial_pose(values, self.robot), motion_model(values, self.robot),
             values['length_noise'], values['velocity_noise'], None if seed < 0 else seed)
         self.world_frame = values['world_frame']
         self.platform_frame = values['platform_frame']

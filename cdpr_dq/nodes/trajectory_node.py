@@ -6,9 +6,11 @@ Waypoints come from the YAML file of parameter ``waypoints_file`` (loaded at sta
 (nav_msgs/Path).  Publishes ``pose_setpoint`` (PoseStamped), ``twist_setpoint``
 (TwistStamped, platform frame) at ``rate`` Hz, ``planned_path`` (nav_msgs/Path, transient
 local) and, with ``publish_cable_setpoints``, ``cable_setpoints`` (JointState: lengths and
-rates).  Services ``start`` and ``stop`` (std_srvs/Trigger).  A thin layer: parameters, QoS and
-messages; the trajectories, their checks and the run state are in :mod:`cdpr_dq.trajectory`
-and :mod:`cdpr_dq.waypoints`.  Run::
+rates; with ``publish_tensions`` also the feed-forward cable tensions in ``effort``, N, and
+trajectories no admissible tensions can drive are rejected).  Services ``start`` and ``stop``
+(std_srvs/Trigger).  A thin layer: parameters, QoS and messages; the trajectories, their checks
+and the run state are in :mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in
+:mod:`cdpr_dq.tensions`).  Run::
 
     ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
 """
@@ -29,11 +31,13 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from cdpr_dq import dualquat
 from cdpr_dq import waypoints as wp
 from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
+from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import robot_from_values
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
+from cdpr_dq.tensions import FeedforwardRunner
 from cdpr_dq.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
 
 NODE_NAME = 'cdpr_trajectory'
@@ -66,11 +70,15 @@ PARAMETERS = (
                   low=2, high=100000, read_only=True),
     ParameterSpec('publish_cable_setpoints', False, 'Publish cable_setpoints (needs the robot '
                   'geometry parameters).', read_only=True),
+    ParameterSpec('publish_tensions', False, 'Publish cable_setpoints with the feed-forward '
+                  'cable tensions of the motion in effort, N, and reject trajectories no '
+                  'tensions within min_tension..max_tension can drive (needs the robot '
+                  'geometry and platform_mass, platform_inertia).', read_only=True),
     ParameterSpec('min_cable_length', 0.0, 'Reject trajectories with a shorter cable, m; 0: '
                   'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
     ParameterSpec('max_cable_length', 0.0, 'Reject trajectories with a longer cable, m; 0: '
                   'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
-) + ROBOT_PARAMETERS
+) + ROBOT_PARAMETERS + DYNAMICS_PARAMETERS
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -90,6 +98,7 @@ def runner_from_values(values: Mapping[str, Any]) -> TrajectoryRunner:
     limits = [values[name] or None for name in ('min_cable_length', 'max_cable_length')]
     needs_robot = [name for name, wanted in (
         ('publish_cable_setpoints', values['publish_cable_setpoints']),
+        ('publish_tensions', values['publish_tensions']),
         ('min_cable_length', limits[0] is not None),
         ('max_cable_length', limits[1] is not None)) if wanted]
     if robot is None and needs_robot:
@@ -97,8 +106,11 @@ def runner_from_values(values: Mapping[str, Any]) -> TrajectoryRunner:
                              'frame_anchors, platform_anchors)')
     if None not in limits and limits[0] >= limits[1]:
         raise ParameterError('max_cable_length', f'must exceed min_cable_length {limits[0]}')
-    return TrajectoryRunner(values['mode'], values['boundary'], values['ramp'],
-                            values['start_from_current'], robot, *limits)
+    settings = (values['mode'], values['boundary'], values['ramp'], values['start_from_current'],
+                robot, *limits)
+    if values['publish_tensions']:
+        return FeedforwardRunner(model_from_values(values, robot), *settings)
+    return TrajectoryRunner(*settings)
 
 
 def waypoint_file_path(name: str) -> str:
@@ -168,7 +180,8 @@ class TrajectoryNode(Node):
         self.twist_publisher = self.create_publisher(TwistStamped, 'twist_setpoint', RELIABLE)
         self.path_publisher = self.create_publisher(Path, 'planned_path', LATCHED)
         self.cable_publisher = None
-        if values['publish_cable_setpoints']:
+        self.publish_tensions = values['publish_tensions']
+        if values['publish_cable_setpoints'] or self.publish_tensions:
             self.cable_publisher = self.create_publisher(JointState, 'cable_setpoints', RELIABLE)
         if values['waypoints_file']:
             self._load_file(waypoint_file_path(values['waypoints_file']), values['autostart'])
@@ -274,6 +287,8 @@ class TrajectoryNode(Node):
         cables = None
         if self.cable_publisher is not None:
             cables = self.runner.cable_setpoints(setpoint)
+            efforts = self.runner.tensions(setpoint) if self.publish_tensions else ()
+            cables = (*cables, efforts)
         values = [setpoint.pose, setpoint.twist] + ([] if cables is None else list(cables))
         if not all(np.all(np.isfinite(value)) for value in values):
             self.get_logger().error('setpoint is not finite; not published',
@@ -292,7 +307,7 @@ class TrajectoryNode(Node):
         self.twist_publisher.publish(twist)
         if cables is not None:
             self.cable_publisher.publish(joint_state(self.runner.robot.cable_names, cables[0],
-                                                     cables[1], stamp_ns=now))
+                                                     cables[1], cables[2], stamp_ns=now))
 
 
 def main(args: Optional[list] = None) -> int:
