@@ -17,15 +17,14 @@ Issue targets: at most 200 µs per single sample, at least 50,000 samples/s batc
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
-from typing import Callable
 
 import numpy as np
 
 from cdpr_dq import dynamics as dyn
 from cdpr_dq import dualquat as dq
 from cdpr_dq import tensions as ten
+from cdpr_dq.bench.timing import median_seconds
 
 SINGLE_US_TARGET = 200.0
 BATCHED_PER_S_TARGET = 50_000.0
@@ -88,15 +87,6 @@ def _trajectory(model: dyn.PlatformModel):
     return Trajectory(make_waypoints(times, quaternions, positions))
 
 
-def _median_seconds(call: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def _baseline(model, poses, twists, accelerations, low, high):
     # inverse dynamics as ours, then bounded least squares on [W Λᵀ; I] t ≈ [−W τ; 0]
     from scipy.optimize import lsq_linear
@@ -121,21 +111,21 @@ def _case(model, sample, args, low, high) -> dict:
         for k in range(calls):
             ten.feedforward_tensions(model, poses[k], twists[k], accelerations[k], low, high)
 
-    single_s = _median_seconds(loop, args.repeat) / calls
+    single_s = median_seconds(loop, args.repeat) / calls
     jac = model.robot.jacobian(poses)
     wrench = dyn.inverse_dynamics(model, poses, twists, accelerations, jacobian=jac,
                                   actuators=False)
     result = ten.distribute(jac, wrench, low, high)
     stages = {
-        'jacobian': _median_seconds(lambda: model.robot.jacobian(poses), args.repeat),
-        'inverse_dynamics': _median_seconds(
+        'jacobian': median_seconds(lambda: model.robot.jacobian(poses), args.repeat),
+        'inverse_dynamics': median_seconds(
             lambda: dyn.inverse_dynamics(model, poses, twists, accelerations, jacobian=jac,
                                          actuators=False),
             args.repeat),
-        'distribute': _median_seconds(lambda: ten.distribute(jac, wrench, low, high),
-                                      args.repeat),
+        'distribute': median_seconds(lambda: ten.distribute(jac, wrench, low, high),
+                                     args.repeat),
     }
-    batched_s = _median_seconds(
+    batched_s = median_seconds(
         lambda: ten.feedforward_tensions(model, poses, twists, accelerations, low, high),
         args.repeat)
     free = (np.linalg.pinv(np.swapaxes(jac, -1, -2)) @ -wrench[..., None])[..., 0]
