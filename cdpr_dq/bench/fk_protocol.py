@@ -14,13 +14,16 @@ CoGiRo:
   A0 = 8.205e-6 m^2 and T the minimum-norm tension distribution within the bounds;
 - success: final pose within 0.1 m and 1 deg of the truth.
 
-Everything here is plain numpy on the robot's anchors, so that the baselines and the
-feasibility test share no code with the solver being measured.
+Everything here is plain numpy on the robot's anchors (the Euler-angle quaternion comes from
+the algebra module), so that the baselines and the feasibility test share no code with the
+solver being measured.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from cdpr_dq import dualquat
 
 GRAVITY = 9.81
 """Gravitational acceleration, m/s^2, along -z of the world frame."""
@@ -106,15 +109,8 @@ def quaternion_from_euler_zyx(euler: np.ndarray) -> np.ndarray:
         Scalar-first unit quaternion with w >= 0 for angles within +-90 deg.
 
     """
-    half = 0.5 * np.asarray(euler, dtype=float)
-    cy, cp, cr = np.cos(half[..., 0]), np.cos(half[..., 1]), np.cos(half[..., 2])
-    sy, sp, sr = np.sin(half[..., 0]), np.sin(half[..., 1]), np.sin(half[..., 2])
-    return np.stack([
-        cy * cp * cr + sy * sp * sr,
-        cy * cp * sr - sy * sp * cr,
-        cy * sp * cr + sy * cp * sr,
-        sy * cp * cr - cy * sp * sr,
-    ], axis=-1)
+    yaw, pitch, roll = np.moveaxis(np.asarray(euler, dtype=float), -1, 0)
+    return dualquat.quaternion_from_euler_zyx(yaw, pitch, roll)
 
 
 def quaternion_angle(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
