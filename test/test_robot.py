@@ -6,6 +6,7 @@ import yaml
 from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
+from cdpr_dq import lie
 from cdpr_dq.robot import (CableRobot, pose_from_rotation_translation, RobotConfigError,
                            rotation_translation)
 
@@ -261,7 +262,6 @@ def test_length_hessians_against_central_differences(robot):
 
 def test_length_hessians_against_second_lie_derivatives(robot):
     """Eq. 72-75 with the 8×8 Euclidean Hessian of the lengths extended off the unit poses."""
-    lie = pytest.importorskip('cdpr_dq.lie')
     pose = random_poses(robot, np.random.default_rng(7), 1, max_angle=2.0)[0]
     second = lie.second_numeric(robot.lengths, pose)
     np.testing.assert_allclose(robot.length_hessians(pose), lie.hessian_from_second(second),
