@@ -65,43 +65,6 @@ def rotation_translation(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rot, trans
 
 
-def pose_from_rotation_translation(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
-    """
-    Return the unit pose (..., 8) of rotation matrices (..., 3, 3) and translations (..., 3).
-
-    η = Q + ½ ε t Q (eq. 21); the quaternion is taken with w >= 0.
-    """
-    rot = np.asarray(rot, dtype=float)
-    trans = np.asarray(trans, dtype=float)
-    shape = np.broadcast_shapes(rot.shape[:-2], trans.shape[:-1])
-    rot = np.broadcast_to(rot, shape + (3, 3))
-    trans = np.broadcast_to(trans, shape + (3,))
-    # Shepperd-style: build 4 candidate quaternions and keep the best-conditioned per element.
-    m = rot
-    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cand = np.stack([
-        np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                  m[..., 1, 0] - m[..., 0, 1]], -1),
-        np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr,
-                  m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-        np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
-                  1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1]], -1),
-        np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                  m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr], -1),
-    ], -2)
-    best = np.argmax(np.stack([tr, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1), axis=-1)
-    q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    q = np.where(q[..., :1] < 0, -q, q)
-    pose = np.empty(shape + (8,))
-    pose[..., :4] = q
-    # ½ t Q with t pure: (−t·v, w t + t × v) / 2
-    w, v = q[..., 0], q[..., 1:]
-    pose[..., 4] = -0.5 * np.sum(trans * v, axis=-1)
-    pose[..., 5:] = 0.5 * (w[..., None] * trans + np.cross(trans, v))
-    return pose
-
-
 def _skew(v: np.ndarray) -> np.ndarray:
     """Return the cross-product matrices [v]× (..., 3, 3) of vectors (..., 3) (eq. 27)."""
     out = np.zeros(v.shape[:-1] + (3, 3))

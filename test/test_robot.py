@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq import lie
-from cdpr_dq.robot import (CableRobot, pose_from_rotation_translation, RobotConfigError,
+from cdpr_dq.robot import (CableRobot, RobotConfigError,
                            rotation_translation)
 
 ROBOTS = ('lab_frame', 'cogiro')
@@ -172,9 +172,6 @@ def test_pose_helpers_match_algebra(robot):
     rot, trans = rotation_translation(pose)
     np.testing.assert_allclose(rot, dq.to_matrix(pose)[..., :3, :3], atol=1e-14)
     np.testing.assert_allclose(trans, dq.translation(pose), atol=1e-14)
-    again = pose_from_rotation_translation(rot, trans)
-    sign = np.sign(np.sum(again * pose, axis=-1, keepdims=True))
-    np.testing.assert_allclose(again * sign, pose, atol=1e-14)
 
 
 def test_lengths_against_matrices(robot):
