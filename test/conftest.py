@@ -70,3 +70,13 @@ def subprocess_env(repo_root: Path) -> dict:
 def python_executable() -> str:
     """Return the interpreter running the tests, for launching child Python processes."""
     return sys.executable
+
+
+@pytest.fixture(scope='module')
+def ros_context():
+    """Return an rclpy context of its own for one test module (the nodes and testers share it)."""
+    import rclpy
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    yield context
+    rclpy.try_shutdown(context=context)

@@ -57,16 +57,6 @@ def _spin_until(executor, condition, timeout=10.0):
         executor.spin_once(timeout_sec=0.01)
 
 
-@pytest.fixture
-def ros_context():
-    import rclpy
-    from rclpy.context import Context
-    context = Context()
-    rclpy.init(args=[], context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 def _multi_dof(times, positions):
     """Return a MultiDOFJointTrajectory through level poses at ``positions`` (m)."""
     from geometry_msgs.msg import Transform

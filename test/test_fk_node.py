@@ -14,7 +14,6 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
@@ -60,21 +59,13 @@ def _overrides(**changes) -> list:
     return [Parameter(name, value=value) for name, value in values.items() if value is not None]
 
 
-@pytest.fixture(scope="module")
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 class Harness:
     """fk_node plus a tester node that publishes cable_states and records every output."""
 
-    def __init__(self, context, **parameters):
-        self.fk = FkNode(context=context, parameter_overrides=_overrides(**parameters))
-        self.tester = Node("fk_node_tester", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+    def __init__(self, ros_context, **parameters):
+        self.fk = FkNode(context=ros_context, parameter_overrides=_overrides(**parameters))
+        self.tester = Node("fk_node_tester", context=ros_context)
+        self.executor = SingleThreadedExecutor(context=ros_context)
         self.executor.add_node(self.fk)
         self.executor.add_node(self.tester)
         self.received = defaultdict(list)
@@ -114,9 +105,9 @@ class Harness:
 
 
 @pytest.fixture
-def harness(context, request):
+def harness(ros_context, request):
     parameters = getattr(request, "param", {})
-    instance = Harness(context, **parameters)
+    instance = Harness(ros_context, **parameters)
     yield instance
     instance.close()
 
@@ -287,14 +278,14 @@ def test_run_time_parameter_changes(harness):
     ({"initial_pose": [0.0, 0.0, 1.0]}, "initial_pose"),
     ({"cable_velocity_stddev": 0.0}, "cable_velocity_stddev"),
 ])
-def test_bad_parameters_stop_start_up_naming_the_parameter(context, changes, name):
+def test_bad_parameters_stop_start_up_naming_the_parameter(ros_context, changes, name):
     with pytest.raises(ParameterError, match=name):
-        FkNode(context=context, parameter_overrides=_overrides(**changes))
+        FkNode(context=ros_context, parameter_overrides=_overrides(**changes))
 
 
-def test_initial_pose_parameter_avoids_a_cold_start(context):
+def test_initial_pose_parameter_avoids_a_cold_start(ros_context):
     t, q = [0.2, -0.1, 1.2], [0.0, 0.0, 0.0, 1.0]
-    node = FkNode(context=context, parameter_overrides=_overrides(initial_pose=t + q))
+    node = FkNode(context=ros_context, parameter_overrides=_overrides(initial_pose=t + q))
     try:
         pose = dq.from_quaternion_translation(np.array([1.0, 0, 0, 0]), np.array(t))
         result = node.estimator.process(NAMES, ROBOT.lengths(pose), stamp_ns=STAMP0)
@@ -338,7 +329,7 @@ def test_fk_node_yaml_holds_the_lab_robot():
 
 
 @pytest.mark.parametrize("spin_wait", ["0.0", "0.002"])
-def test_process_runs_and_stops_cleanly_on_sigint(context, repo_root, subprocess_env,
+def test_process_runs_and_stops_cleanly_on_sigint(ros_context, repo_root, subprocess_env,
                                                   python_executable, spin_wait):
     """As its own process (own wait set; with spin_wait_s > 0 polling too) it publishes."""
     process = subprocess.Popen(
@@ -346,11 +337,11 @@ def test_process_runs_and_stops_cleanly_on_sigint(context, repo_root, subprocess
          str(repo_root / "config" / "lab_frame.yaml"), "-p", f"spin_wait_s:={spin_wait}"],
         cwd=repo_root, env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         text=True)
-    tester = Node("fk_process_tester", context=context)
+    tester = Node("fk_process_tester", context=ros_context)
     poses = []
     tester.create_subscription(PoseStamped, "pose", poses.append, RELIABLE)
     publisher = tester.create_publisher(JointState, "cable_states", RELIABLE)
-    executor = SingleThreadedExecutor(context=context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(tester)
     try:
         deadline = time.monotonic() + 30.0

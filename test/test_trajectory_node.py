@@ -17,7 +17,6 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped, Transform, TwistStamped
 from nav_msgs.msg import Path
@@ -53,23 +52,15 @@ POSITIONS = [[0.0, 0.0, 1.2], [0.2, 0.1, 1.3], [0.1, -0.1, 1.25]]
 QUATERNIONS = dq.quaternion_from_rpy(*np.radians([[0, 0, 0], [5, -5, 10], [0, 5, -10]]).T)
 
 
-@pytest.fixture(scope='module')
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 class Harness:
     """trajectory_node plus a tester node that feeds it and records what it publishes."""
 
-    def __init__(self, context, **parameters):
+    def __init__(self, ros_context, **parameters):
         values = {'rate': 100.0, **parameters}
-        self.node = TrajectoryNode(context=context, parameter_overrides=[
+        self.node = TrajectoryNode(context=ros_context, parameter_overrides=[
             Parameter(name, value=value) for name, value in values.items()])
-        self.tester = Node('trajectory_node_tester', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+        self.tester = Node('trajectory_node_tester', context=ros_context)
+        self.executor = SingleThreadedExecutor(context=ros_context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.tester)
         self.received = defaultdict(list)
@@ -131,8 +122,8 @@ class Harness:
 
 
 @pytest.fixture
-def harness(context, request):
-    instance = Harness(context, **getattr(request, 'param', {}))
+def harness(ros_context, request):
+    instance = Harness(ros_context, **getattr(request, 'param', {}))
     yield instance
     instance.close()
 
@@ -333,11 +324,11 @@ def test_cable_length_limits_reject_trajectories(harness, reason):
                             count=2)
 
 
-def test_shipped_parameter_file_starts_the_demo(context):
+def test_shipped_parameter_file_starts_the_demo(ros_context):
     shipped = yaml.safe_load(config_path('trajectory_node.yaml').read_text())
     parameters = {**GEOMETRY, **shipped['cdpr_trajectory']['ros__parameters']}
     assert parameters['waypoints_file'] == 'waypoints/demo.yaml'
-    instance = Harness(context, **parameters)
+    instance = Harness(ros_context, **parameters)
     try:
         instance.spin_until(lambda: instance.count('planned_path') >= 1)
         planned = instance.received['planned_path'][0]
@@ -349,8 +340,8 @@ def test_shipped_parameter_file_starts_the_demo(context):
         instance.close()
 
 
-def test_file_that_is_not_started_until_the_start_service(context):
-    instance = Harness(context, waypoints_file=DEMO, autostart=False)
+def test_file_that_is_not_started_until_the_start_service(ros_context):
+    instance = Harness(ros_context, waypoints_file=DEMO, autostart=False)
     try:
         instance.spin_for(0.1)
         assert instance.count('pose_setpoint') == 0
@@ -374,19 +365,19 @@ def test_file_that_is_not_started_until_the_start_service(context):
      'frame_anchors'),
     ({'waypoints_file': '/nonexistent/waypoints.yaml'}, 'waypoints_file'),
 ])
-def test_bad_parameters_stop_start_up_naming_the_parameter(context, parameters, name):
+def test_bad_parameters_stop_start_up_naming_the_parameter(ros_context, parameters, name):
     with pytest.raises(ParameterError) as caught:
-        TrajectoryNode(context=context, parameter_overrides=[
+        TrajectoryNode(context=ros_context, parameter_overrides=[
             Parameter(key, value=value) for key, value in parameters.items()])
     assert caught.value.name == name and f"'{name}'" in str(caught.value)
 
 
-def test_unknown_orientation_key_in_the_file_stops_start_up(context, tmp_path):
+def test_unknown_orientation_key_in_the_file_stops_start_up(ros_context, tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('waypoints:\n  - {time: 0, position: [0, 0, 1]}\n'
                    '  - {time: 1, position: [0, 0, 1], orientation: {heading: 3}}\n')
     with pytest.raises(ParameterError, match='waypoint 1: orientation.heading: unknown'):
-        TrajectoryNode(context=context,
+        TrajectoryNode(context=ros_context,
                        parameter_overrides=[Parameter('waypoints_file', value=str(bad))])
 
 
