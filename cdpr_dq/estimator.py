@@ -342,7 +342,7 @@ _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarray,
-                    rows: np.ndarray) -> np.ndarray:
+                    rows: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return the rows ``rows`` of Λ (eq. 66) at the pose (R, t), as CableRobot.jacobian does.
 
@@ -358,8 +358,8 @@ def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarra
         R (3, 3), platform to world.
     position : numpy.ndarray
         t (3,), m, world frame.
-    rows : numpy.ndarray
-        (n,) bool: the cables wanted.
+    rows : numpy.ndarray, optional
+        (n,) bool: the cables wanted; every cable when None.
 
     Returns
     -------
@@ -368,7 +368,7 @@ def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarra
 
     """
     attach, anchors = robot.platform_anchors, robot.frame_anchors
-    if not rows.all():
+    if rows is not None and not rows.all():
         attach, anchors = attach[rows], anchors[rows]
     chord = attach @ rotation.T + (position - anchors)
     direction = (chord / np.sqrt(np.einsum('ij,ij->i', chord, chord))[:, None]) @ rotation
@@ -600,8 +600,16 @@ class CableStateEstimator:
         if not math.isfinite(condition):
             return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
                               "Λ is singular: the covariance is infinite", elapsed)
-        twist, twist_cov, source = self._twist(admitted, pose, rotation, position, covariance)
-        torque, force = self._wrench(admitted, pose)
+        rates, tensions = self._rates(admitted), self._tensions(admitted)
+        # One Λ over every cable serves both the length-rate twist and the wrench.
+        jacobian = None if rates is None and tensions is None else length_jacobian(
+            self.robot, rotation, position)
+        twist, twist_cov, source = self._twist(admitted, pose, rates, jacobian, covariance)
+        torque = force = None
+        if tensions is not None:
+            # τ = −Λᵀt (eq. 68-69), as CableRobot.wrench; (q, p) = ½τ (eq. 33).
+            wrench = tensions @ jacobian
+            torque, force = -0.5 * wrench[:3], -0.5 * wrench[3:]
         if twist is None:
             angular = linear = None
             twist_ros = np.diag(np.full(6, UNKNOWN_VARIANCE))
@@ -649,16 +657,16 @@ class CableStateEstimator:
             self.counts[Event.VELOCITY_IGNORED] += 1
         return rates
 
-    def _twist(self, admitted, pose, rotation, position, covariance):
+    def _twist(self, admitted, pose, rates, jacobian, covariance):
         """Return (φ, covariance of φ, source) or (None, None, None) when unknown."""
-        rates = self._rates(admitted)
         if rates is not None:
             valid = admitted.valid
-            jacobian = length_jacobian(self.robot, rotation, position, valid)
+            if not valid.all():
+                jacobian, rates = jacobian[valid], rates[valid]
             length_sigma = self.settings.cable_length_stddev
             gram_inverse = covariance / (length_sigma * length_sigma)
             sigma = self.settings.cable_velocity_stddev
-            return (twist_from_length_rates(jacobian, rates[valid], gram_inverse),
+            return (twist_from_length_rates(jacobian, rates, gram_inverse),
                     sigma * sigma * gram_inverse, "velocity")
         if self.settings.twist_source == "velocity" or self._previous is None:
             return None, None, None
@@ -678,13 +686,6 @@ class CableStateEstimator:
         if tensions is None:
             self.counts[Event.EFFORT_IGNORED] += 1
         return tensions
-
-    def _wrench(self, admitted: _Admitted, pose: np.ndarray) -> tuple:
-        """Return (torque, force) in the platform frame, or (None, None) without efforts."""
-        tensions = self._tensions(admitted)
-        if tensions is None:
-            return None, None
-        return dq.torque_force_from_wrench(self.robot.wrench(pose, tensions))
 
     def _drop(self, reason: DropReason, stamp_ns: int, detail: str,
               solve_time_s: float = 0.0) -> Drop:
