@@ -228,6 +228,14 @@ class Estimate:
     cold_start: bool
     solve_time_s: float
 
+    @classmethod
+    def _fast(cls, **fields) -> 'Estimate':
+        # The per-message path: a frozen dataclass's __init__ spends microseconds in
+        # object.__setattr__ for fields that are already checked.
+        estimate = object.__new__(cls)
+        estimate.__dict__.update(fields)
+        return estimate
+
 
 @dataclasses.dataclass(frozen=True)
 class Drop:
@@ -303,8 +311,11 @@ def twist_covariance_to_ros(covariance: np.ndarray) -> np.ndarray:
         (..., 6, 6), (m/s)², m/s·rad/s, (rad/s)².
 
     """
-    order = np.array([3, 4, 5, 0, 1, 2])
-    return 4.0 * covariance[..., order, :][..., :, order]
+    return 4.0 * covariance[..., _ROS_ORDER[:, None], _ROS_ORDER]
+
+
+_ROS_ORDER = np.array([3, 4, 5, 0, 1, 2])
+"""nav_msgs twist order (v, w) as indices into the twist basis (i, j, k, εi, εj, εk)."""
 
 
 def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray,
@@ -432,10 +443,10 @@ class _Layout:
 class _Admitted:
     """A measurement past the input checks, ready to solve."""
 
-    __slots__ = ("layout", "lengths", "valid", "stamp_ns", "velocities", "efforts")
+    __slots__ = ("layout", "lengths", "valid", "full", "stamp_ns", "velocities", "efforts")
 
-    def __init__(self, layout, lengths, valid, stamp_ns, velocities, efforts) -> None:
-        self.layout, self.lengths, self.valid = layout, lengths, valid
+    def __init__(self, layout, lengths, valid, full, stamp_ns, velocities, efforts) -> None:
+        self.layout, self.lengths, self.valid, self.full = layout, lengths, valid, full
         self.stamp_ns, self.velocities, self.efforts = stamp_ns, velocities, efforts
 
 
@@ -549,8 +560,8 @@ class CableStateEstimator:
                 self.reset()
         self._last_stamp = stamp_ns
         lengths = layout.gather(positions)
-        with np.errstate(invalid="ignore"):
-            valid = layout.present & (lengths > 0.0) & (lengths < math.inf)
+        # Comparisons with NaN are False without a floating-point warning.
+        valid = layout.present & (lengths > 0.0) & (lengths < math.inf)
         usable = int(np.count_nonzero(valid))
         if not layout.complete:
             self.counts[Event.MISSING_CABLE] += self.robot.n - int(
@@ -561,7 +572,8 @@ class CableStateEstimator:
                 return self._drop(DropReason.TOO_FEW_CABLES, stamp_ns,
                                   f"{usable} usable cables, need {MIN_CABLES}")
             lengths[~valid] = 0.0
-        return _Admitted(layout, lengths, valid, stamp_ns, velocities, efforts)
+        return _Admitted(layout, lengths, valid, usable == self.robot.n, stamp_ns, velocities,
+                         efforts)
 
     def _solve(self, lengths: np.ndarray, valid: np.ndarray):
         """Return (accepted FkResult or None, elapsed s): warm start, then one cold start."""
@@ -593,7 +605,8 @@ class CableStateEstimator:
         rejection = self._rejection(admitted, result, elapsed)
         if rejection is not None:
             return rejection
-        pose = dq.canonical(result.pose)
+        # dq.canonical for one pose: the sign with w >= 0.
+        pose = -result.pose if result.pose[0] < 0.0 else result.pose
         quaternion, position = dq.to_quaternion_translation(pose)
         rotation = dq.rotation_matrix_from_quaternion(quaternion)
         covariance, condition = self._uncertainty(result.gram)
@@ -605,29 +618,35 @@ class CableStateEstimator:
         jacobian = None if rates is None and tensions is None else length_jacobian(
             self.robot, rotation, position)
         twist, twist_cov, source = self._twist(admitted, pose, rates, jacobian, covariance)
+        # The pose is finite (_converged), and so are the condition and the residual (below
+        # the threshold): the sum of the other outputs catches NaN and infinities.
+        pose_ros = pose_covariance_to_ros(covariance, rotation)
+        total = float(pose_ros.sum())
         torque = force = None
         if tensions is not None:
             # τ = −Λᵀt (eq. 68-69), as CableRobot.wrench; (q, p) = ½τ (eq. 33).
             wrench = tensions @ jacobian
+            total += float(wrench.sum())
             torque, force = -0.5 * wrench[:3], -0.5 * wrench[3:]
         if twist is None:
             angular = linear = None
             twist_ros = np.diag(np.full(6, UNKNOWN_VARIANCE))
         else:
-            angular, linear = dq.velocities_from_twist(twist)
+            angular, linear = 2.0 * twist[:3], 2.0 * twist[3:]
             twist_ros = twist_covariance_to_ros(twist_cov)
-        estimate = Estimate(
+            total += float(twist.sum()) + float(twist_cov.sum())
+        if not math.isfinite(total):
+            return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
+                              "the estimate holds a non-finite number", elapsed)
+        estimate = Estimate._fast(
             stamp_ns=admitted.stamp_ns, pose=pose, position=position, orientation=quaternion,
             twist=twist, angular_velocity=angular, linear_velocity=linear,
-            twist_source=source, pose_covariance=pose_covariance_to_ros(covariance, rotation),
-            twist_covariance=twist_ros, torque=torque, force=force,
+            twist_source=source, pose_covariance=pose_ros, twist_covariance=twist_ros,
+            torque=torque, force=force,
             residual_rms=float(result.residual_rms), iterations=int(result.iterations),
             condition=condition, cables_used=admitted.valid,
             degraded=bool(result.degraded), cold_start=bool(result.cold_start),
             solve_time_s=elapsed)
-        if not _all_finite(estimate):
-            return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
-                              "the estimate holds a non-finite number", elapsed)
         if estimate.degraded:
             self.counts[Event.DEGRADED] += 1
         self._warm = pose
@@ -652,7 +671,8 @@ class CableStateEstimator:
         """Return the usable length rates per cable, or None (counted when present)."""
         if self.settings.twist_source == "poses" or len(admitted.velocities) == 0:
             return None
-        rates = _per_cable(admitted.layout, admitted.velocities, admitted.valid)
+        rates = _per_cable(admitted.layout, admitted.velocities,
+                           None if admitted.full else admitted.valid)
         if rates is None:
             self.counts[Event.VELOCITY_IGNORED] += 1
         return rates
@@ -682,7 +702,7 @@ class CableStateEstimator:
             return None
         tensions = None
         if admitted.layout.complete:
-            tensions = _per_cable(admitted.layout, admitted.efforts, admitted.layout.present)
+            tensions = _per_cable(admitted.layout, admitted.efforts, None)
         if tensions is None:
             self.counts[Event.EFFORT_IGNORED] += 1
         return tensions
@@ -706,25 +726,19 @@ def _converged(converged, pose: np.ndarray) -> bool:
     return bool(converged) and math.isfinite(float(pose.sum()))
 
 
-def _per_cable(layout: _Layout, values: Sequence[float], required: np.ndarray):
-    """Return values (one per name) per robot cable, or None if unusable where required."""
+def _per_cable(layout: _Layout, values: Sequence[float], required: Optional[np.ndarray]):
+    """
+    Return values (one per name) per robot cable, or None if unusable where required.
+
+    ``required`` (n,) bool, or None for every robot cable.
+    """
     if len(values) != layout.count:
         return None
     per_cable = layout.gather(values)
-    if not math.isfinite(float(per_cable[required].sum())):
+    checked = per_cable if required is None else per_cable[required]
+    if not math.isfinite(float(checked.sum())):
         return None
     return per_cable
-
-
-def _all_finite(estimate: Estimate) -> bool:
-    # One sum per array: NaN and infinities propagate into it (a finite array summing to
-    # infinity would need entries near 1e308, far outside anything physical).
-    total = estimate.residual_rms + estimate.condition
-    for field in (estimate.pose, estimate.twist, estimate.pose_covariance,
-                  estimate.twist_covariance, estimate.torque, estimate.force):
-        if field is not None:
-            total += float(field.sum())
-    return math.isfinite(total)
 
 
 ANCHOR_SPACING = 64
