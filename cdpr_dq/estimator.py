@@ -290,6 +290,8 @@ def pose_covariance_to_ros(covariance: np.ndarray, rotation: np.ndarray) -> np.n
     jacobian = np.zeros(rotation.shape[:-2] + (6, 6))
     jacobian[..., :3, 3:] = rotation
     jacobian[..., 3:, :3] = rotation
+    if jacobian.ndim == 2:
+        return 4.0 * jacobian @ covariance @ jacobian.T
     return 4.0 * jacobian @ covariance @ np.swapaxes(jacobian, -1, -2)
 
 
@@ -686,7 +688,8 @@ class CableStateEstimator:
             length_sigma = self.settings.cable_length_stddev
             gram_inverse = covariance / (length_sigma * length_sigma)
             sigma = self.settings.cable_velocity_stddev
-            return (twist_from_length_rates(jacobian, rates, gram_inverse),
+            # φ = (ΛᵀΛ)⁻¹Λᵀℓ̇ (eq. 67) as twist_from_length_rates, with plain products.
+            return (gram_inverse @ (rates @ jacobian),
                     sigma * sigma * gram_inverse, "velocity")
         if self.settings.twist_source == "velocity" or self._previous is None:
             return None, None, None
