@@ -153,6 +153,31 @@ def test_wrench_matches_force_balance():
         result.torque, np.cross(ROBOT.platform_anchors, body_forces).sum(axis=0), atol=1e-9)
 
 
+def test_degraded_solve_twist_over_used_cables_and_wrench_over_all():
+    """One cable without a length: φ fits ℓ̇ over the other seven, the wrench uses all eight."""
+    pose = _pose()
+    w, v = np.array([0.05, -0.1, 0.2]), np.array([0.3, 0.1, -0.2])
+    rates = ROBOT.jacobian(pose) @ dq.twist_from_velocities(w, v)
+    rates[5] += 7.0  # the dropped cable's rate must not enter the fit
+    tensions = np.linspace(20.0, 90.0, 8)
+    lengths = ROBOT.lengths(pose)
+    lengths[5] = float("nan")
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES, lengths, rates, tensions, stamp_ns=STAMP0)
+    assert isinstance(result, Estimate) and result.degraded
+    assert result.cables_used.tolist() == [k != 5 for k in range(8)]
+    np.testing.assert_allclose(result.angular_velocity, w, atol=1e-8)
+    np.testing.assert_allclose(result.linear_velocity, v, atol=1e-8)
+    q, t = dq.to_quaternion_translation(pose)
+    rotation = dq.rotation_matrix_from_quaternion(q)
+    pull = ROBOT.frame_anchors - (t + ROBOT.platform_anchors @ rotation.T)
+    pull /= np.linalg.norm(pull, axis=1, keepdims=True)
+    body_forces = (tensions[:, None] * pull) @ rotation
+    np.testing.assert_allclose(result.force, body_forces.sum(axis=0), atol=1e-8)
+    np.testing.assert_allclose(
+        result.torque, np.cross(ROBOT.platform_anchors, body_forces).sum(axis=0), atol=1e-8)
+
+
 def test_pose_covariance_matches_propagated_length_noise():
     """σ² G Gᵀ, G = d(position, world rotation vector)/dℓ by central differences."""
     sigma = 0.002
