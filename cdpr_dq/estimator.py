@@ -383,14 +383,14 @@ def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarra
     attach, anchors = robot.platform_anchors, robot.frame_anchors
     if rows is not None and not rows.all():
         attach, anchors = attach[rows], anchors[rows]
-    chord = attach @ rotation.T + (position - anchors)
-    direction = (chord / np.sqrt(np.einsum('ij,ij->i', chord, chord))[:, None]) @ rotation
+    # Rᵀ(t + R b − a) = b + Rᵀ(t − a): one product, and the chord's length.
+    body = (position - anchors) @ rotation + attach
     out = np.empty((len(attach), 6))
-    out[:, 3:] = direction
-    # b × ũ from permuted columns: for (m, 3) arrays this is several times np.cross's speed.
+    direction = out[:, 3:]
+    np.multiply(body, (2.0 / np.sqrt(np.einsum('ij,ij->i', body, body)))[:, None], out=direction)
+    # b × 2ũ from permuted columns: for (m, 3) arrays this is several times np.cross's speed.
     out[:, :3] = (attach[:, _NEXT] * direction[:, _AFTER]
                   - attach[:, _AFTER] * direction[:, _NEXT])
-    out *= 2.0
     return out
 
 
