@@ -10,8 +10,9 @@ by the nodes that need them: ``trajectory_node`` with ``publish_tensions`` and `
 from typing import Any, Mapping
 
 from cdpr_dq.dynamics import PlatformModel
-from cdpr_dq.nodes.params import ParameterError, ParameterSpec
-from cdpr_dq.robot import CableRobot, RobotConfigError
+from cdpr_dq.nodes.params import ParameterError, ParameterSpec, given_values
+from cdpr_dq.nodes.params import robot_from_parameters
+from cdpr_dq.robot import CableRobot
 
 DYNAMICS_PARAMETERS = (
     ParameterSpec('platform_mass', None, 'Platform mass, kg (with platform_inertia).',
@@ -41,14 +42,11 @@ def model_from_values(values: Mapping[str, Any], robot: CableRobot) -> PlatformM
         Naming the dynamics parameter that is missing or wrong.
 
     """
-    given = {spec.name: values[spec.name] for spec in DYNAMICS_PARAMETERS
-             if values.get(spec.name) is not None}
+    given = given_values(values, DYNAMICS_PARAMETERS)
     if 'platform_mass' not in given:
         raise ParameterError('platform_mass', 'needed (with platform_inertia) for the dynamics')
+    full = robot_from_parameters({**robot.to_parameters(), **given})
     try:
-        full = CableRobot.from_parameters({**robot.to_parameters(), **given})
         return PlatformModel.from_robot(full)
-    except RobotConfigError as error:
-        raise ParameterError(error.key, error.problem) from None
     except ValueError as error:
         raise ParameterError('platform_inertia', str(error)) from None

@@ -192,6 +192,27 @@ ROBOT_PARAMETERS = (
 )
 
 
+def given_values(values: Mapping[str, Any], specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
+    """Return the values of the parameters of ``specs`` that are set (not None), by name."""
+    return {spec.name: values[spec.name] for spec in specs if values.get(spec.name) is not None}
+
+
+def robot_from_parameters(mapping: Mapping[str, Any]) -> CableRobot:
+    """
+    Return ``CableRobot.from_parameters(mapping)``.
+
+    Raises
+    ------
+    ParameterError
+        Naming the robot parameter that is missing or wrong.
+
+    """
+    try:
+        return CableRobot.from_parameters(mapping)
+    except RobotConfigError as error:
+        raise ParameterError(error.key, error.problem) from None
+
+
 def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
     """
     Return the CableRobot of the geometry parameters (unset optional ones left out).
@@ -202,9 +223,4 @@ def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
         Naming the geometry parameter that is missing or wrong.
 
     """
-    mapping = {spec.name: values[spec.name] for spec in ROBOT_PARAMETERS
-               if values.get(spec.name) is not None}
-    try:
-        return CableRobot.from_parameters(mapping)
-    except RobotConfigError as error:
-        raise ParameterError(error.key, error.problem) from None
+    return robot_from_parameters(given_values(values, ROBOT_PARAMETERS))
