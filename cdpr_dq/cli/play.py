@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 CLOCK_PERIOD_S = 0.01
+ACK_TIMEOUT_S = 2.0
+"""Longest wait at the end for the subscribers to acknowledge the last messages, s."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -118,6 +120,7 @@ def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
           remaps: Dict[str, str]) -> tuple:
     import rclpy
     from rclpy.context import Context
+    from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from cdpr_dq import bag, cdr
@@ -155,6 +158,11 @@ def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
                                    f'({" ".join(str(error).split())})') from None
             if not args.loop:
                 break
+        # Destroying the node drops reliable samples still in flight (the last messages and
+        # the final /clock): let the subscribers acknowledge them first.
+        acked = Duration(seconds=ACK_TIMEOUT_S)
+        for publisher in [*publishers.values(), *([clock[0]] if clock else [])]:
+            publisher.wait_for_all_acked(acked)
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
