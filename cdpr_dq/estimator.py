@@ -205,6 +205,11 @@ class Estimate:
         The accepted solve started from the solver's cold-start estimate.
     solve_time_s : float
         Wall time of the solve(s), s.
+    residuals : numpy.ndarray
+        (n,) modelled minus measured length L_i(η) − ℓ_i per robot cable, m (r of eq. 77);
+        0 for the cables not used.
+    excluded_cables : tuple of int
+        Indices of the cables that fault isolation left out (empty when none was).
 
     """
 
@@ -227,6 +232,8 @@ class Estimate:
     degraded: bool
     cold_start: bool
     solve_time_s: float
+    residuals: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    excluded_cables: tuple = ()
 
     @classmethod
     def _fast(cls, **fields) -> 'Estimate':
@@ -648,7 +655,9 @@ class CableStateEstimator:
             residual_rms=float(result.residual_rms), iterations=int(result.iterations),
             condition=condition, cables_used=admitted.valid,
             degraded=bool(result.degraded), cold_start=bool(result.cold_start),
-            solve_time_s=elapsed)
+            solve_time_s=elapsed,
+            residuals=np.where(admitted.valid, self.robot.lengths(pose) - admitted.lengths, 0.0),
+            excluded_cables=())
         if estimate.degraded:
             self.counts[Event.DEGRADED] += 1
         self._warm = pose
@@ -985,7 +994,8 @@ class _VectorizedRun:
                 residual_rms=float(result.residual_rms), iterations=int(result.iterations),
                 condition=float(conditions[k]), cables_used=item.valid,
                 degraded=bool(result.degraded), cold_start=bool(result.cold_start),
-                solve_time_s=solved[accepted[k]][1])
+                solve_time_s=solved[accepted[k]][1],
+                residuals=np.where(item.valid, est.robot.lengths(poses[k]) - item.lengths, 0.0))
             if not finite[k]:
                 out.append(est._drop(DropReason.NON_FINITE_OUTPUT, item.stamp_ns,
                                      "the estimate holds a non-finite number"))

@@ -434,6 +434,20 @@ class CableRobot:
         _, _, geometric = self._chords(pose)
         return geometric + self.length_offsets
 
+    def exit_points(self, pose: np.ndarray) -> np.ndarray:
+        """
+        Return where each cable's straight segment leaves the frame (..., n, 3), m, world frame.
+
+        For point anchors this is a_i whatever the pose; a pulley model gives its tangent point.
+        """
+        pose = np.asarray(pose, dtype=float)
+        return np.broadcast_to(self.frame_anchors, pose.shape[:-1] + self.frame_anchors.shape)
+
+    def attachment_points(self, pose: np.ndarray) -> np.ndarray:
+        """Return the platform anchors t + R b_i (..., n, 3), m, world frame (eq. 23)."""
+        rot, trans = rotation_translation(pose)
+        return self.platform_anchors @ np.swapaxes(rot, -1, -2) + trans[..., None, :]
+
     def unit_vectors(self, pose: np.ndarray) -> np.ndarray:
         """
         Return unit vectors (..., n, 3), world frame, from each attachment point to its anchor.

@@ -191,6 +191,10 @@ def test_lengths_against_matrices(robot):
     np.testing.assert_allclose(np.linalg.norm(u, axis=-1), 1.0)
     np.testing.assert_allclose(points + expected[..., None] * u,
                                np.broadcast_to(robot.frame_anchors, points.shape), atol=1e-12)
+    np.testing.assert_allclose(robot.attachment_points(pose), points, atol=1e-13)
+    np.testing.assert_allclose(np.linalg.norm(robot.attachment_points(pose)
+                                              - robot.exit_points(pose), axis=-1),
+                               expected, rtol=1e-14)
 
 
 def central_jacobian(robot, pose, step=1e-6):
