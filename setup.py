@@ -33,6 +33,7 @@ setup(
     python_requires='>=3.10',
     install_requires=[
         'numpy>=1.24',
+        'numba>=0.59',
         'pyyaml>=6.0',
         'mcap>=1.1',
         'rosbags>=0.10',

@@ -13,13 +13,15 @@ Conventions: poses are unit dual quaternions ``(w, x, y, z, εw, εx, εy, εz)`
 platform frame to the world frame (eq. 21); the twist is the body twist
 φ = η⁻¹η̇ = ½w + ½εv (eq. 31-32) in the platform frame; the wrench τ = 2q + 2εp (eq. 33) is the
 torque q and force p of the cable tensions at the platform origin, in the platform frame.
-Stamps are integer nanoseconds.
+Stamps are integer nanoseconds. The estimation itself is compiled once
+(:mod:`cdpr_dq.kernel.estimation`); this module validates, calls it and packages results.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 import time
 from collections import Counter
@@ -29,15 +31,20 @@ import numpy as np
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq.fk import ForwardKinematics
+from cdpr_dq.kernel import estimation as kernel
+from cdpr_dq.kernel.batch import inverse_rows
 from cdpr_dq.robot import CableRobot
 
-MIN_CABLES = 6
+MIN_CABLES = kernel.MIN_CABLES
 """Fewest usable cables that determine a pose (six degrees of freedom)."""
+
+MAX_NAMES_PER_CABLE = 16
+"""A message with more than this many names per robot cable is dropped before any work."""
 
 TWIST_SOURCES = ("auto", "velocity", "poses")
 """Accepted values of :attr:`EstimatorSettings.twist_source`."""
 
-UNKNOWN_VARIANCE = 1.0e6
+UNKNOWN_VARIANCE = kernel.UNKNOWN_VARIANCE
 """Variance put on the diagonal of a covariance whose quantity is unknown (no twist yet)."""
 
 
@@ -58,6 +65,8 @@ class DropReason(str, enum.Enum):
     """Same stamp as the previous measurement: at most one output per stamp."""
     NON_FINITE_OUTPUT = "non_finite_output"
     """An output held NaN or infinity (never published)."""
+    TOO_MANY_NAMES = "too_many_names"
+    """More names than 16 per robot cable: dropped before any work."""
 
 
 class Event(str, enum.Enum):
@@ -79,6 +88,9 @@ class Event(str, enum.Enum):
     """Velocities present but unusable (wrong length or non-finite for a used cable)."""
     EFFORT_IGNORED = "efforts_ignored"
     """Efforts present but unusable (wrong length, or a robot cable without a finite one)."""
+    MULTISTART = "multistarts"
+    """The residual exceeded what the length noise explains (a χ² bound on the n − 6
+    redundant lengths): the cold multistart ran, and was kept where it fit better."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -271,6 +283,33 @@ class Drop:
 Result = Union[Estimate, Drop]
 
 
+_DROPS = {
+    kernel.DROP_LENGTH_MISMATCH: DropReason.LENGTH_MISMATCH,
+    kernel.DROP_DUPLICATE_NAMES: DropReason.DUPLICATE_NAMES,
+    kernel.DROP_TOO_FEW_CABLES: DropReason.TOO_FEW_CABLES,
+    kernel.DROP_RESIDUAL_TOO_HIGH: DropReason.RESIDUAL_TOO_HIGH,
+    kernel.DROP_SOLVER_FAILED: DropReason.SOLVER_FAILED,
+    kernel.DROP_DUPLICATE_STAMP: DropReason.DUPLICATE_STAMP,
+    kernel.DROP_NON_FINITE_OUTPUT: DropReason.NON_FINITE_OUTPUT,
+    kernel.DROP_TOO_MANY_NAMES: DropReason.TOO_MANY_NAMES,
+}
+_EVENTS = {
+    kernel.EVENT_INVALID_LENGTH: Event.INVALID_LENGTH,
+    kernel.EVENT_MISSING_CABLE: Event.MISSING_CABLE,
+    kernel.EVENT_ZERO_STAMP: Event.ZERO_STAMP,
+    kernel.EVENT_STAMP_BACKWARDS: Event.STAMP_BACKWARDS,
+    kernel.EVENT_COLD_START: Event.COLD_START,
+    kernel.EVENT_DEGRADED: Event.DEGRADED,
+    kernel.EVENT_VELOCITY_IGNORED: Event.VELOCITY_IGNORED,
+    kernel.EVENT_EFFORT_IGNORED: Event.EFFORT_IGNORED,
+    kernel.EVENT_MULTISTART: Event.MULTISTART,
+}
+_COUNTED = {**_DROPS, **_EVENTS}
+_SOURCES = {kernel.TWIST_VELOCITY: "velocity", kernel.TWIST_POSES: "poses"}
+_SOURCE_CODES = {"auto": kernel.TWIST_AUTO, "velocity": kernel.TWIST_VELOCITY,
+                 "poses": kernel.TWIST_POSES}
+
+
 def pose_covariance_to_ros(covariance: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """
     Convert a pose covariance from the twist basis to nav_msgs order in the world frame.
@@ -279,7 +318,8 @@ def pose_covariance_to_ros(covariance: np.ndarray, rotation: np.ndarray) -> np.n
     η_true = η exp(θ) (eq. 78), a and b the rotation vector and translation in the platform
     frame. To first order η exp(θ) rotates by R a about world axes and moves the origin by
     R b in the world frame (eq. 21, 23), so with J = [[0, R], [R, 0]] the nav_msgs covariance
-    of (x, y, z, rotX, rotY, rotZ) is J (4 C) Jᵀ.
+    of (x, y, z, rotX, rotY, rotZ) is J (4 C) Jᵀ
+    (:func:`cdpr_dq.kernel.estimation.pose_covariance_to_ros`).
 
     Parameters
     ----------
@@ -294,12 +334,15 @@ def pose_covariance_to_ros(covariance: np.ndarray, rotation: np.ndarray) -> np.n
         (..., 6, 6), m² / m·rad / rad², world-frame axes.
 
     """
-    jacobian = np.zeros(rotation.shape[:-2] + (6, 6))
-    jacobian[..., :3, 3:] = rotation
-    jacobian[..., 3:, :3] = rotation
-    if jacobian.ndim == 2:
-        return 4.0 * jacobian @ covariance @ jacobian.T
-    return 4.0 * jacobian @ covariance @ np.swapaxes(jacobian, -1, -2)
+    lead = np.broadcast_shapes(np.shape(covariance)[:-2], np.shape(rotation)[:-2])
+    covariance = np.broadcast_to(np.asarray(covariance, dtype=float), lead + (6, 6))
+    rotation = np.broadcast_to(np.asarray(rotation, dtype=float), lead + (3, 3))
+    flat_c = np.ascontiguousarray(covariance.reshape(-1, 6, 6))
+    flat_r = np.ascontiguousarray(rotation.reshape(-1, 3, 3))
+    out = np.empty_like(flat_c)
+    for k in range(len(flat_c)):
+        kernel.pose_covariance_to_ros(flat_c[k], flat_r[k], out[k])
+    return out.reshape(lead + (6, 6))
 
 
 def twist_covariance_to_ros(covariance: np.ndarray) -> np.ndarray:
@@ -307,7 +350,8 @@ def twist_covariance_to_ros(covariance: np.ndarray) -> np.ndarray:
     Convert a twist covariance from the basis of φ = ½w + ½εv to nav_msgs order.
 
     (w, v) = 2 φ (eq. 32), so the covariance of (vx, vy, vz, wx, wy, wz) is 4 P C Pᵀ with P
-    swapping the angular and linear blocks. Both stay in the platform (child) frame.
+    swapping the angular and linear blocks. Both stay in the platform (child) frame
+    (:func:`cdpr_dq.kernel.estimation.twist_covariance_to_ros`).
 
     Parameters
     ----------
@@ -320,20 +364,20 @@ def twist_covariance_to_ros(covariance: np.ndarray) -> np.ndarray:
         (..., 6, 6), (m/s)², m/s·rad/s, (rad/s)².
 
     """
-    return 4.0 * covariance[..., _ROS_ORDER[:, None], _ROS_ORDER]
+    covariance = np.asarray(covariance, dtype=float)
+    flat = np.ascontiguousarray(covariance.reshape(-1, 6, 6))
+    out = np.empty_like(flat)
+    for k in range(len(flat)):
+        kernel.twist_covariance_to_ros(flat[k], out[k])
+    return out.reshape(covariance.shape)
 
 
-_ROS_ORDER = np.array([3, 4, 5, 0, 1, 2])
-"""nav_msgs twist order (v, w) as indices into the twist basis (i, j, k, εi, εj, εk)."""
-
-
-def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray,
-                            gram_inverse: Optional[np.ndarray] = None) -> np.ndarray:
+def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray) -> np.ndarray:
     """
-    Return the body twist φ that best explains measured length rates.
+    Return the body twist φ that best explains measured length rates (eq. 67).
 
-    ℓ̇ = Λφ (eq. 67), solved in the least-squares sense over the rows given:
-    φ = (ΛᵀΛ)⁻¹ Λᵀ ℓ̇.
+    ℓ̇ = Λφ solved in the least-squares sense: φ = (ΛᵀΛ)⁻¹ Λᵀ ℓ̇
+    (:func:`cdpr_dq.kernel.estimation.twist_from_length_rates`).
 
     Parameters
     ----------
@@ -341,8 +385,6 @@ def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray,
         Λ (..., m, 6) over the cables used (eq. 66).
     rates : numpy.ndarray
         ℓ̇ (..., m), m/s.
-    gram_inverse : numpy.ndarray, optional
-        (ΛᵀΛ)⁻¹ (..., 6, 6) when already known (the solver's covariance over σ²).
 
     Returns
     -------
@@ -350,55 +392,20 @@ def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray,
         φ (..., 6) in the basis (i, j, k, εi, εj, εk).
 
     """
-    projected = np.einsum('...mi,...m->...i', jacobian, rates)
-    if gram_inverse is None:
-        gram = np.swapaxes(jacobian, -1, -2) @ jacobian
-        return np.linalg.solve(gram, projected[..., None])[..., 0]
-    return np.einsum('...ij,...j->...i', gram_inverse, projected)
-
-
-# Column permutations that write the cross product b × ũ of length_jacobian componentwise.
-_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
-
-
-def length_jacobian(robot: CableRobot, rotation: np.ndarray, position: np.ndarray,
-                    rows: Optional[np.ndarray] = None) -> np.ndarray:
-    """
-    Return the rows ``rows`` of Λ (eq. 66) at the pose (R, t), as CableRobot.jacobian does.
-
-    Λ_i = 2 (b_i × ũ_i, ũ_i) with ũ_i = Rᵀ(t + R b_i − a_i) / |t + R b_i − a_i|, platform
-    frame; written out for one pose because the per-message path of the node calls it at
-    every input.
-
-    Parameters
-    ----------
-    robot : CableRobot
-        Frame anchors a_i (world) and platform anchors b_i (platform frame), m.
-    rotation : numpy.ndarray
-        R (3, 3), platform to world.
-    position : numpy.ndarray
-        t (3,), m, world frame.
-    rows : numpy.ndarray, optional
-        (n,) bool: the cables wanted; every cable when None.
-
-    Returns
-    -------
-    numpy.ndarray
-        (m, 6), m per unit of θ.
-
-    """
-    attach, anchors = robot.platform_anchors, robot.frame_anchors
-    if rows is not None and not rows.all():
-        attach, anchors = attach[rows], anchors[rows]
-    # Rᵀ(t + R b − a) = b + Rᵀ(t − a): one product, and the chord's length.
-    body = (position - anchors) @ rotation + attach
-    out = np.empty((len(attach), 6))
-    direction = out[:, 3:]
-    np.multiply(body, (2.0 / np.sqrt(np.einsum('ij,ij->i', body, body)))[:, None], out=direction)
-    # b × 2ũ from permuted columns: for (m, 3) arrays this is several times np.cross's speed.
-    out[:, :3] = (attach[:, _NEXT] * direction[:, _AFTER]
-                  - attach[:, _AFTER] * direction[:, _NEXT])
-    return out
+    jacobian = np.asarray(jacobian, dtype=float)
+    rates = np.asarray(rates, dtype=float)
+    lead = np.broadcast_shapes(jacobian.shape[:-2], rates.shape[:-1])
+    m = jacobian.shape[-2]
+    lam = np.ascontiguousarray(np.broadcast_to(jacobian, lead + (m, 6)).reshape(-1, m, 6))
+    ell = np.ascontiguousarray(np.broadcast_to(rates, lead + (m,)).reshape(-1, m))
+    gram = np.einsum('kmi,kmj->kij', lam, lam)
+    inverse = np.empty_like(gram)
+    inverse_rows(gram, inverse)
+    rows = np.ones(m, dtype=bool)
+    out = np.empty((len(lam), 6))
+    for k in range(len(lam)):
+        kernel.twist_from_length_rates(lam[k], ell[k], rows, inverse[k], out[k])
+    return out.reshape(lead + (6,))
 
 
 def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np.ndarray:
@@ -406,7 +413,8 @@ def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np
     Return the constant body twist that carries ``previous`` to ``current`` in ``dt``.
 
     With a constant twist, η̇ = ηφ (eq. 31) gives η(t + Δt) = η(t) exp(Δt φ) (eq. 24), so
-    φ = log(η̄_prev η) / Δt (Theorem 3), the principal value.
+    φ = log(η̄_prev η) / Δt (Theorem 3), the principal value
+    (:func:`cdpr_dq.kernel.estimation.twist_from_poses`).
 
     Parameters
     ----------
@@ -421,42 +429,153 @@ def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np
         φ (6,) in the basis (i, j, k, εi, εj, εk).
 
     """
-    return dq.log(dq.multiply(dq.unit_inverse(previous), current)) / dt
+    out = np.empty(6)
+    kernel.twist_from_poses(np.ascontiguousarray(previous, dtype=float),
+                            np.ascontiguousarray(current, dtype=float), float(dt), out)
+    return out
 
 
+@dataclasses.dataclass(frozen=True)
 class _Layout:
     """Where the robot's cables sit in one JointState name list (cached per name tuple)."""
 
-    __slots__ = ("indices", "present", "complete", "identity", "repeated", "count")
-
-    def __init__(self, robot_names: tuple, names: tuple) -> None:
-        lookup = {name: i for i, name in enumerate(names)}
-        self.count = len(names)
-        self.indices = np.array([lookup.get(name, -1) for name in robot_names], dtype=np.intp)
-        self.present = self.indices >= 0
-        self.complete = bool(self.present.all())
-        self.identity = names == robot_names
-        self.repeated = tuple(sorted({n for n in names if names.count(n) > 1})) \
-            if len(lookup) != len(names) else ()
-
-    def gather(self, values: Sequence[float]) -> np.ndarray:
-        """Return ``values`` (one per name) per robot cable, 0 where a cable is absent."""
-        array = np.array(values, dtype=float)
-        if self.identity:
-            return array
-        out = np.zeros(self.indices.shape)
-        out[self.present] = array[self.indices[self.present]]
-        return out
+    columns: np.ndarray
+    count: int
+    repeated: tuple
 
 
-class _Admitted:
-    """A measurement past the input checks, ready to solve."""
+def _layout(robot_names: tuple, names: tuple) -> _Layout:
+    """Return the layout of ``names``: one dictionary pass, linear in the names."""
+    lookup: dict = {}
+    repeated = []
+    for k, name in enumerate(names):
+        if name in lookup:
+            repeated.append(name)
+        else:
+            lookup[name] = k
+    columns = np.array([lookup.get(name, -1) for name in robot_names], dtype=np.int64)
+    return _Layout(columns, len(names), tuple(sorted(set(repeated), key=str)))
 
-    __slots__ = ("layout", "lengths", "valid", "full", "stamp_ns", "velocities", "efforts")
 
-    def __init__(self, layout, lengths, valid, full, stamp_ns, velocities, efforts) -> None:
-        self.layout, self.lengths, self.valid, self.full = layout, lengths, valid, full
-        self.stamp_ns, self.velocities, self.efforts = stamp_ns, velocities, efforts
+def _floats(values, name: str) -> np.ndarray:
+    """Return a sequence of numbers as a 1-D float array (``None`` is empty), or raise."""
+    if values is None:
+        return _EMPTY
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"{name}: expected a sequence of numbers ({error})") from None
+    if array.ndim != 1:
+        raise ValueError(f"{name}: expected a flat sequence, got shape {array.shape}")
+    return array
+
+
+_EMPTY = np.zeros(0)
+_EMPTY.setflags(write=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamEstimates:
+    """
+    The outcome of :meth:`CableStateEstimator.process_stream`: one row per message.
+
+    ``status`` is 0 for a published estimate, else a :mod:`cdpr_dq.kernel.estimation`
+    ``DROP_`` code (:meth:`drop_reason` names it); ``floats`` and ``ints`` are the kernel's
+    output rows (fields at its ``F_`` and ``I_`` offsets); ``solve_time_s`` is the stream's
+    wall time over its messages. The properties give the fields of the published rows
+    (M of them, in message order), with the meaning of the :class:`Estimate` fields.
+    """
+
+    status: np.ndarray
+    floats: np.ndarray
+    ints: np.ndarray
+    solve_time_s: float
+
+    @staticmethod
+    def drop_reason(code: int) -> DropReason:
+        """Return the DropReason of a status code."""
+        return _DROPS[int(code)]
+
+    @functools.cached_property
+    def rows(self) -> np.ndarray:
+        """Return the indices (M,) of the published messages."""
+        return np.flatnonzero(self.status == kernel.PUBLISHED)
+
+    def _floats(self, start: int, width: int) -> np.ndarray:
+        return self.floats[self.rows, start:start + width]
+
+    def _flags(self, index: int) -> np.ndarray:
+        return self.ints[self.rows, index] != 0
+
+    @property
+    def stamps(self) -> np.ndarray:
+        """Return the output stamps of the published rows (M,), ns."""
+        return self.ints[self.rows, kernel.I_STAMP]
+
+    @property
+    def position(self) -> np.ndarray:
+        """Return the platform positions (M, 3), m, world frame."""
+        return self._floats(kernel.F_POSITION, 3)
+
+    @property
+    def orientation(self) -> np.ndarray:
+        """Return the rotation quaternions (M, 4), w, x, y, z."""
+        return self._floats(kernel.F_ORIENTATION, 4)
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Return the poses (M, 8), unit dual quaternions with w >= 0."""
+        return self._floats(kernel.F_POSE, 8)
+
+    @property
+    def has_twist(self) -> np.ndarray:
+        """Return which rows (M,) have a twist."""
+        return self._flags(kernel.I_HAS_TWIST)
+
+    @property
+    def twist(self) -> np.ndarray:
+        """Return the body twists φ (M, 6) (zero where unknown)."""
+        return self._floats(kernel.F_TWIST, 6)
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """Return the nav_msgs pose covariances (M, 6, 6)."""
+        return self._floats(kernel.F_POSE_COVARIANCE, 36).reshape(-1, 6, 6)
+
+    @property
+    def twist_covariance(self) -> np.ndarray:
+        """Return the nav_msgs twist covariances (M, 6, 6)."""
+        return self._floats(kernel.F_TWIST_COVARIANCE, 36).reshape(-1, 6, 6)
+
+    @property
+    def has_wrench(self) -> np.ndarray:
+        """Return which rows (M,) have a wrench."""
+        return self._flags(kernel.I_HAS_WRENCH)
+
+    @property
+    def force(self) -> np.ndarray:
+        """Return the cable force at the platform origin (M, 3), N, platform frame."""
+        return self._floats(kernel.F_FORCE, 3)
+
+    @property
+    def torque(self) -> np.ndarray:
+        """Return the cable torque about the platform origin (M, 3), N m, platform frame."""
+        return self._floats(kernel.F_TORQUE, 3)
+
+    @property
+    def residual_rms(self) -> np.ndarray:
+        """Return the RMS length residuals (M,), m."""
+        return self.floats[self.rows, kernel.F_RESIDUAL_RMS]
+
+    @property
+    def iterations(self) -> np.ndarray:
+        """Return the Newton-Raphson iterations of the published rows (M,)."""
+        return self.ints[self.rows, kernel.I_ITERATIONS]
+
+    @property
+    def condition(self) -> np.ndarray:
+        """Return cond Λ over the cables used (M,)."""
+        return self.floats[self.rows, kernel.F_CONDITION]
 
 
 class CableStateEstimator:
@@ -465,7 +584,8 @@ class CableStateEstimator:
 
     State carried between measurements: the warm start (last published pose), the previous
     stamp, and the previous published pose and its stamp for the pose-difference twist.
-    ``counts`` accumulates drops by :class:`DropReason` and events by :class:`Event`.
+    ``counts`` holds the drops by :class:`DropReason` and events by :class:`Event`. Not
+    thread-safe: one estimator per stream.
 
     Parameters
     ----------
@@ -479,42 +599,48 @@ class CableStateEstimator:
     def __init__(self, robot: CableRobot, settings: Optional[EstimatorSettings] = None) -> None:
         """Start with no warm start (or ``settings.initial_pose``) and zero counts."""
         self.robot = robot
-        self.counts: Counter = Counter()
+        self._counts = np.zeros(kernel.COUNTS, dtype=np.int64)
         self._layouts: dict = {}
-        self.settings = settings if settings is not None else EstimatorSettings()
-        self._solver = self._make_solver(self.settings)
-        self._epoch = 0
+        self._state_floats = np.zeros(52)
+        self._state_ints = np.zeros(5, dtype=np.int64)
+        self._output_widths = (kernel.F_WIDTH + robot.n, kernel.I_WIDTH + robot.n)
+        self.update_settings(settings if settings is not None else EstimatorSettings())
         self.reset()
 
-    def _make_solver(self, settings: EstimatorSettings) -> ForwardKinematics:
-        return ForwardKinematics(self.robot, tolerance=settings.tolerance,
-                                 max_iterations=settings.max_iterations)
+    @property
+    def counts(self) -> Counter:
+        """Return the drops by :class:`DropReason` and events by :class:`Event` so far."""
+        return Counter({key: int(self._counts[code]) for code, key in _COUNTED.items()
+                        if self._counts[code]})
 
     def reset(self) -> None:
         """Forget the warm start, the previous stamp and the pose-difference twist state."""
-        self._warm = self.settings.initial_pose
-        self._last_stamp: Optional[int] = None
-        self._previous: Optional[tuple] = None
-        self._epoch += 1
+        kernel.reset_state(self._settings_packed, self._state_floats, self._state_ints)
 
     def update_settings(self, settings: EstimatorSettings) -> None:
         """Apply new settings from the next measurement on, keeping the warm start."""
-        if (settings.tolerance, settings.max_iterations) != (
-                self.settings.tolerance, self.settings.max_iterations):
-            self._solver = self._make_solver(settings)
         self.settings = settings
+        solver = ForwardKinematics(self.robot, tolerance=settings.tolerance,
+                                   max_iterations=settings.max_iterations)
+        self._solver_packed = solver.kernel_settings
+        sigma = settings.cable_length_stddev
+        self._settings_packed = kernel.pack_settings(
+            settings.residual_threshold, sigma, settings.cable_velocity_stddev,
+            _SOURCE_CODES[settings.twist_source], settings.initial_pose,
+            max(solver.residual_limit, 5.0 * sigma))
 
     def _layout(self, names: tuple) -> _Layout:
         layout = self._layouts.get(names)
         if layout is None:
             if len(self._layouts) > 64:
                 self._layouts.clear()
-            layout = self._layouts[names] = _Layout(self.robot.cable_names, names)
+            layout = self._layouts[names] = _layout(self.robot.cable_names, names)
         return layout
 
     def process(self, names: Sequence[str], positions: Sequence[float],
-                velocities: Sequence[float] = (), efforts: Sequence[float] = (),
-                stamp_ns: int = 0, fallback_stamp_ns: int = 0) -> Result:
+                velocities: Optional[Sequence[float]] = (),
+                efforts: Optional[Sequence[float]] = (), stamp_ns: int = 0,
+                fallback_stamp_ns: int = 0) -> Result:
         """
         Estimate from one measurement.
 
@@ -524,11 +650,11 @@ class CableStateEstimator:
             Cable names, any order; names the robot does not know are ignored.
         positions : sequence of float
             Cable lengths, m, one per name.
-        velocities : sequence of float
-            Length rates, m/s, one per name, or empty.
-        efforts : sequence of float
+        velocities : sequence of float or None
+            Length rates, m/s, one per name, or empty (None counts as empty).
+        efforts : sequence of float or None
             Cable tensions, N (pulling the platform towards the frame anchor), one per name,
-            or empty.
+            or empty (None counts as empty).
         stamp_ns : int
             Measurement stamp, ns; zero means unset.
         fallback_stamp_ns : int
@@ -538,224 +664,129 @@ class CableStateEstimator:
         -------
         Estimate or Drop
 
+        Raises
+        ------
+        TypeError, ValueError
+            For arguments that are not what the signature says (not numbers, not flat), before
+            anything changes in the estimator.
+
         """
-        admitted = self._admit(names, positions, velocities, efforts, stamp_ns,
-                               fallback_stamp_ns)
-        if isinstance(admitted, Drop):
-            return admitted
-        result, elapsed = self._solve(admitted.lengths, admitted.valid)
-        return self._accept(admitted, result, elapsed)
-
-    def _admit(self, names, positions, velocities, efforts, stamp_ns, fallback_stamp_ns):
-        """Apply the input and stamp checks; return an _Admitted or a Drop."""
-        names = tuple(names)
-        if len(names) != len(positions):
-            return self._drop(DropReason.LENGTH_MISMATCH, stamp_ns,
-                              f"{len(names)} names but {len(positions)} positions")
-        layout = self._layout(names)
-        if layout.repeated:
-            return self._drop(DropReason.DUPLICATE_NAMES, stamp_ns,
-                              f"duplicate cable names: {', '.join(layout.repeated)}")
-        stamp_ns = int(stamp_ns)
-        if stamp_ns == 0:
-            self.counts[Event.ZERO_STAMP] += 1
-            stamp_ns = int(fallback_stamp_ns)
-        if self._last_stamp is not None:
-            if stamp_ns == self._last_stamp:
-                return self._drop(DropReason.DUPLICATE_STAMP, stamp_ns,
-                                  f"stamp {stamp_ns} ns repeats the previous one")
-            if stamp_ns < self._last_stamp:
-                self.counts[Event.STAMP_BACKWARDS] += 1
-                self.reset()
-        self._last_stamp = stamp_ns
-        lengths = layout.gather(positions)
-        # Comparisons with NaN are False without a floating-point warning.
-        valid = layout.present & (lengths > 0.0) & (lengths < math.inf)
-        usable = int(np.count_nonzero(valid))
-        if not layout.complete:
-            self.counts[Event.MISSING_CABLE] += self.robot.n - int(
-                np.count_nonzero(layout.present))
-        if usable < self.robot.n:
-            self.counts[Event.INVALID_LENGTH] += int(np.count_nonzero(layout.present & ~valid))
-            if usable < MIN_CABLES:
-                return self._drop(DropReason.TOO_FEW_CABLES, stamp_ns,
-                                  f"{usable} usable cables, need {MIN_CABLES}")
-            lengths[~valid] = 0.0
-        return _Admitted(layout, lengths, valid, usable == self.robot.n, stamp_ns, velocities,
-                         efforts)
-
-    def _solve(self, lengths: np.ndarray, valid: np.ndarray):
-        """Return (accepted FkResult or None, elapsed s): warm start, then one cold start."""
-        sigma = self.settings.cable_length_stddev
+        count = len(names)
+        if count > MAX_NAMES_PER_CABLE * self.robot.n:
+            self._counts[kernel.DROP_TOO_MANY_NAMES] += 1
+            return Drop(DropReason.TOO_MANY_NAMES, int(stamp_ns),
+                        f"{count} names, more than {MAX_NAMES_PER_CABLE} per robot cable")
+        positions = _floats(positions, "positions")
+        velocities = _floats(velocities, "velocities")
+        efforts = _floats(efforts, "efforts")
+        stamp_ns, fallback_stamp_ns = int(stamp_ns), int(fallback_stamp_ns)
+        layout = self._layout(tuple(names))
+        floats = np.empty(self._output_widths[0])
+        ints = np.empty(self._output_widths[1], dtype=np.int64)
         start = time.perf_counter()
-        result = self._solver.solve(lengths, initial=self._warm, mask=valid, stddev=sigma)
-        if not _converged(result.converged, result.pose) and not result.cold_start:
-            result = self._solver.solve(lengths, initial=None, mask=valid, stddev=sigma)
+        status = kernel.estimate_message(
+            self.robot.kernel_model, self._solver_packed, self._settings_packed,
+            self._state_floats, self._state_ints, layout.columns, layout.count,
+            bool(layout.repeated), positions, velocities, efforts, stamp_ns,
+            fallback_stamp_ns, floats, ints, self._counts)
         elapsed = time.perf_counter() - start
-        if result.cold_start:
-            self.counts[Event.COLD_START] += 1
-        return (result if _converged(result.converged, result.pose) else None), elapsed
+        if status == kernel.PUBLISHED:
+            return self._estimate(floats, ints, elapsed)
+        return self._drop(status, floats, ints, layout, positions, elapsed)
 
-    def _rejection(self, admitted: _Admitted, result, elapsed: float) -> Optional[Drop]:
-        """Return the Drop for a failed or ill-fitting solve, or None to publish it."""
-        if result is None:
-            return self._drop(DropReason.SOLVER_FAILED, admitted.stamp_ns,
-                              "no convergence from the warm start nor from a cold start",
-                              elapsed)
-        if not result.residual_rms <= self.settings.residual_threshold:
-            return self._drop(
-                DropReason.RESIDUAL_TOO_HIGH, admitted.stamp_ns,
-                f"residual RMS {result.residual_rms:.3g} m above "
-                f"{self.settings.residual_threshold:.3g} m", elapsed)
-        return None
+    def process_stream(self, names: Sequence[Sequence[str]], name_index: np.ndarray,
+                       positions: np.ndarray, position_counts: np.ndarray,
+                       velocities: np.ndarray, velocity_counts: np.ndarray,
+                       efforts: np.ndarray, effort_counts: np.ndarray, stamps_ns: np.ndarray,
+                       fallback_stamps_ns: np.ndarray) -> StreamEstimates:
+        """
+        Estimate N messages in order, exactly as N calls of :meth:`process` would.
 
-    def _accept(self, admitted: _Admitted, result, elapsed: float) -> Result:
-        """Turn an accepted solve into an Estimate (or a Drop) and advance the state."""
-        rejection = self._rejection(admitted, result, elapsed)
-        if rejection is not None:
-            return rejection
-        # dq.canonical for one pose: the sign with w >= 0.
-        pose = -result.pose if result.pose[0] < 0.0 else result.pose
-        quaternion, position = dq.to_quaternion_translation(pose)
-        rotation = dq.rotation_matrix_from_quaternion(quaternion)
-        covariance, condition = self._uncertainty(result.gram)
-        if not math.isfinite(condition):
-            return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
-                              "Λ is singular: the covariance is infinite", elapsed)
-        rates, tensions = self._rates(admitted), self._tensions(admitted)
-        # One Λ over every cable serves both the length-rate twist and the wrench.
-        jacobian = None if rates is None and tensions is None else length_jacobian(
-            self.robot, rotation, position)
-        twist, twist_cov, source = self._twist(admitted, pose, rates, jacobian, covariance)
-        # The pose is finite (_converged), and so are the condition and the residual (below
-        # the threshold): the sum of the other outputs catches NaN and infinities.
-        pose_ros = pose_covariance_to_ros(covariance, rotation)
-        total = float(pose_ros.sum())
-        torque = force = None
-        if tensions is not None:
-            # τ = −Λᵀt (eq. 68-69), as CableRobot.wrench; (q, p) = ½τ (eq. 33).
-            wrench = tensions @ jacobian
-            total += float(wrench.sum())
-            torque, force = -0.5 * wrench[:3], -0.5 * wrench[3:]
-        if twist is None:
-            angular = linear = None
-            twist_ros = np.diag(np.full(6, UNKNOWN_VARIANCE))
-        else:
-            angular, linear = 2.0 * twist[:3], 2.0 * twist[3:]
-            twist_ros = twist_covariance_to_ros(twist_cov)
-            total += float(twist.sum()) + float(twist_cov.sum())
-        if not math.isfinite(total):
-            return self._drop(DropReason.NON_FINITE_OUTPUT, admitted.stamp_ns,
-                              "the estimate holds a non-finite number", elapsed)
-        estimate = Estimate._fast(
-            stamp_ns=admitted.stamp_ns, pose=pose, position=position, orientation=quaternion,
-            twist=twist, angular_velocity=angular, linear_velocity=linear,
-            twist_source=source, pose_covariance=pose_ros, twist_covariance=twist_ros,
-            torque=torque, force=force,
-            residual_rms=float(result.residual_rms), iterations=int(result.iterations),
-            condition=condition, cables_used=admitted.valid,
-            degraded=bool(result.degraded), cold_start=bool(result.cold_start),
-            solve_time_s=elapsed,
-            residuals=np.where(admitted.valid, self.robot.lengths(pose) - admitted.lengths, 0.0),
+        The arrays are those of :class:`cdpr_dq.bag.JointStates`: ``names`` the distinct
+        name lists and ``name_index`` (N,) each message's; value arrays (N, K) hold the first
+        ``*_counts`` (N,) entries of each message. One kernel call runs the whole stream.
+        """
+        layouts = [self._layout(tuple(entry)) for entry in names]
+        count = len(stamps_ns)
+        floats = np.empty((count, self._output_widths[0]))
+        ints = np.empty((count, self._output_widths[1]), dtype=np.int64)
+        status = np.empty(count, dtype=np.int64)
+        width = max(1, positions.shape[1] if count else 1)
+
+        def table(values, counts):
+            values = np.asarray(values, dtype=float).reshape(count, -1) if count else \
+                np.zeros((0, width))
+            return np.ascontiguousarray(values), np.ascontiguousarray(counts, dtype=np.int64)
+
+        start = time.perf_counter()
+        kernel.estimate_stream(
+            self.robot.kernel_model, self._solver_packed, self._settings_packed,
+            self._state_floats, self._state_ints,
+            np.array([layout.columns for layout in layouts], dtype=np.int64).reshape(
+                len(layouts), self.robot.n),
+            np.array([layout.count for layout in layouts], dtype=np.int64),
+            np.array([bool(layout.repeated) for layout in layouts], dtype=bool),
+            np.ascontiguousarray(name_index, dtype=np.int64), *table(positions, position_counts),
+            *table(velocities, velocity_counts), *table(efforts, effort_counts),
+            np.ascontiguousarray(stamps_ns, dtype=np.int64),
+            np.ascontiguousarray(fallback_stamps_ns, dtype=np.int64), floats, ints, status,
+            self._counts)
+        return StreamEstimates(status, floats, ints, time.perf_counter() - start)
+
+    def _estimate(self, floats: np.ndarray, ints: np.ndarray, elapsed: float) -> Estimate:
+        """Return the Estimate of a published message's kernel output rows."""
+        n = self.robot.n
+        has_twist = ints[kernel.I_HAS_TWIST] != 0
+        has_wrench = ints[kernel.I_HAS_WRENCH] != 0
+        twist = floats[kernel.F_TWIST:kernel.F_TWIST + 6] if has_twist else None
+        return Estimate._fast(
+            stamp_ns=int(ints[kernel.I_STAMP]), pose=floats[kernel.F_POSE:kernel.F_POSE + 8],
+            position=floats[kernel.F_POSITION:kernel.F_POSITION + 3],
+            orientation=floats[kernel.F_ORIENTATION:kernel.F_ORIENTATION + 4], twist=twist,
+            angular_velocity=2.0 * twist[:3] if has_twist else None,
+            linear_velocity=2.0 * twist[3:] if has_twist else None,
+            twist_source=_SOURCES.get(int(ints[kernel.I_TWIST_SOURCE])),
+            pose_covariance=floats[kernel.F_POSE_COVARIANCE:kernel.F_POSE_COVARIANCE + 36]
+            .reshape(6, 6),
+            twist_covariance=floats[kernel.F_TWIST_COVARIANCE:kernel.F_TWIST_COVARIANCE + 36]
+            .reshape(6, 6),
+            torque=floats[kernel.F_TORQUE:kernel.F_TORQUE + 3] if has_wrench else None,
+            force=floats[kernel.F_FORCE:kernel.F_FORCE + 3] if has_wrench else None,
+            residual_rms=float(floats[kernel.F_RESIDUAL_RMS]),
+            iterations=int(ints[kernel.I_ITERATIONS]),
+            condition=float(floats[kernel.F_CONDITION]),
+            cables_used=ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + n] != 0,
+            degraded=ints[kernel.I_DEGRADED] != 0, cold_start=ints[kernel.I_COLD_START] != 0,
+            solve_time_s=elapsed, residuals=floats[kernel.F_RESIDUALS:kernel.F_RESIDUALS + n],
             excluded_cables=())
-        if estimate.degraded:
-            self.counts[Event.DEGRADED] += 1
-        self._warm = pose
-        self._previous = (pose, admitted.stamp_ns, covariance)
-        return estimate
 
-    def _uncertainty(self, gram: np.ndarray) -> tuple:
-        """
-        Return σ²(ΛᵀΛ)⁻¹ and cond(Λ), as FkResult defines them, from one eigen-decomposition.
-
-        ΛᵀΛ = V diag(λ) Vᵀ gives (ΛᵀΛ)⁻¹ = V diag(1/λ) Vᵀ and cond(Λ) = (λ_max/λ_min)^½: one
-        LAPACK call instead of the inversion and the eigenvalues apart.
-        """
-        values, vectors = np.linalg.eigh(gram)
-        sigma = self.settings.cable_length_stddev
-        if not values[0] > 0.0:
-            return np.full((6, 6), math.inf), math.inf
-        return ((sigma * sigma) * (vectors / values) @ vectors.T,
-                math.sqrt(values[-1] / values[0]))
-
-    def _rates(self, admitted: _Admitted) -> Optional[np.ndarray]:
-        """Return the usable length rates per cable, or None (counted when present)."""
-        if self.settings.twist_source == "poses" or len(admitted.velocities) == 0:
-            return None
-        rates = _per_cable(admitted.layout, admitted.velocities,
-                           None if admitted.full else admitted.valid)
-        if rates is None:
-            self.counts[Event.VELOCITY_IGNORED] += 1
-        return rates
-
-    def _twist(self, admitted, pose, rates, jacobian, covariance):
-        """Return (φ, covariance of φ, source) or (None, None, None) when unknown."""
-        if rates is not None:
-            valid = admitted.valid
-            if not valid.all():
-                jacobian, rates = jacobian[valid], rates[valid]
-            length_sigma = self.settings.cable_length_stddev
-            gram_inverse = covariance / (length_sigma * length_sigma)
-            sigma = self.settings.cable_velocity_stddev
-            # φ = (ΛᵀΛ)⁻¹Λᵀℓ̇ (eq. 67) as twist_from_length_rates, with plain products.
-            return (gram_inverse @ (rates @ jacobian),
-                    sigma * sigma * gram_inverse, "velocity")
-        if self.settings.twist_source == "velocity" or self._previous is None:
-            return None, None, None
-        previous, previous_stamp, previous_cov = self._previous
-        dt = (admitted.stamp_ns - previous_stamp) * 1e-9
-        # Errors of the two poses are independent, so their covariances add.
-        return (twist_from_poses(previous, pose, dt),
-                (covariance + previous_cov) / (dt * dt), "poses")
-
-    def _tensions(self, admitted: _Admitted) -> Optional[np.ndarray]:
-        """Return the tension of every robot cable, or None (counted when present)."""
-        if len(admitted.efforts) == 0:
-            return None
-        tensions = None
-        if admitted.layout.complete:
-            tensions = _per_cable(admitted.layout, admitted.efforts, None)
-        if tensions is None:
-            self.counts[Event.EFFORT_IGNORED] += 1
-        return tensions
-
-    def _drop(self, reason: DropReason, stamp_ns: int, detail: str,
-              solve_time_s: float = 0.0) -> Drop:
-        self.counts[reason] += 1
-        return Drop(reason=reason, stamp_ns=int(stamp_ns), detail=detail,
-                    solve_time_s=solve_time_s)
-
-
-def _regular(results: list) -> np.ndarray:
-    """Return, per FkResult (or None), whether its ΛᵀΛ is positive definite."""
-    grams = [result.gram for result in results if result is not None]
-    positive = iter(np.linalg.eigvalsh(np.stack(grams))[:, 0] > 0.0 if grams else ())
-    return np.array([result is not None and bool(next(positive)) for result in results],
-                    dtype=bool)
-
-
-def _converged(converged, pose: np.ndarray) -> bool:
-    return bool(converged) and math.isfinite(float(pose.sum()))
-
-
-def _per_cable(layout: _Layout, values: Sequence[float], required: Optional[np.ndarray]):
-    """
-    Return values (one per name) per robot cable, or None if unusable where required.
-
-    ``required`` (n,) bool, or None for every robot cable.
-    """
-    if len(values) != layout.count:
-        return None
-    per_cable = layout.gather(values)
-    checked = per_cable if required is None else per_cable[required]
-    if not math.isfinite(float(checked.sum())):
-        return None
-    return per_cable
-
-
-ANCHOR_SPACING = 64
-"""In :func:`estimate_batch` with ``exact=False``: one message in this many is solved on its
-own, warm-started from the previous such anchor; the others start from the last anchor."""
+    def _drop(self, status: int, floats: np.ndarray, ints: np.ndarray, layout: _Layout,
+              positions: np.ndarray, elapsed: float) -> Drop:
+        """Return the Drop of a dropped message, with its one-line reason."""
+        reason = _DROPS[int(status)]
+        detail = floats[kernel.F_DETAIL]
+        stamp = int(ints[kernel.I_STAMP])
+        if reason is DropReason.LENGTH_MISMATCH:
+            text = f"{layout.count} names but {len(positions)} positions"
+        elif reason is DropReason.DUPLICATE_NAMES:
+            text = f"duplicate cable names: {', '.join(map(str, layout.repeated))}"
+        elif reason is DropReason.DUPLICATE_STAMP:
+            text = f"stamp {stamp} ns repeats the previous one"
+        elif reason is DropReason.TOO_FEW_CABLES:
+            text = f"{int(detail)} usable cables, need {MIN_CABLES}"
+        elif reason is DropReason.SOLVER_FAILED:
+            text = "no convergence from the warm start nor from a cold start"
+        elif reason is DropReason.RESIDUAL_TOO_HIGH:
+            text = (f"residual RMS {detail:.3g} m above "
+                    f"{self.settings.residual_threshold:.3g} m")
+        elif not math.isfinite(floats[kernel.F_CONDITION]):
+            text = "Λ is singular: the covariance is infinite"
+        else:
+            text = "the estimate holds a non-finite number"
+        solved = reason in (DropReason.SOLVER_FAILED, DropReason.RESIDUAL_TOO_HIGH,
+                            DropReason.NON_FINITE_OUTPUT)
+        return Drop(reason=reason, stamp_ns=stamp, detail=text,
+                    solve_time_s=elapsed if solved else 0.0)
 
 
 def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
@@ -764,24 +795,13 @@ def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
                    efforts: Optional[Iterable[Sequence[float]]] = None,
                    stamps_ns: Optional[Iterable[int]] = None,
                    fallback_stamps_ns: Optional[Iterable[int]] = None,
-                   estimator: Optional[CableStateEstimator] = None,
-                   exact: bool = True) -> tuple:
+                   estimator: Optional[CableStateEstimator] = None) -> tuple:
     """
     Estimate a sequence of measurements as the live node would, in order.
 
-    The live node warm-starts every solve from the previous published pose and derives the
-    pose-difference twist from the previous output, so each result depends on the earlier
-    ones. With ``exact=True`` this runs the node's per-message path in one loop: results
-    equal to the node's bit for bit. With ``exact=False`` the input checks and stamp logic
-    still run message by message (they do not depend on the solves), but the solves are
-    vectorized: one message in :data:`ANCHOR_SPACING` is solved on its own, warm-started
-    from the previous one, the others in one :meth:`ForwardKinematics.solve_batch` from the
-    last anchor's pose; any message whose batch solve fails or fits badly is solved again
-    the node's way, from the previous published pose. A converged solve ends within the
-    tolerance of the same minimum whatever its start, so drop reasons are the node's and
-    poses and covariances equal the node's within 1e-9 (twists from pose differences within
-    about 2e-9 / Δt, wrenches within 1e-9 times the sum of the tensions); iteration counts,
-    solve times and the number of cold starts differ.
+    Each message goes through :meth:`CableStateEstimator.process`, the node's own path, so
+    the results equal the node's bit for bit (:meth:`CableStateEstimator.process_stream`
+    gives the same from arrays, in one kernel call).
 
     Parameters
     ----------
@@ -799,8 +819,6 @@ def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
         Per message stamp used for stamp zero (the bag's log time), ns.
     estimator : CableStateEstimator, optional
         Continue the state of an existing estimator (for chunked replays).
-    exact : bool
-        Per-message path (True) or vectorized solves (False).
 
     Returns
     -------
@@ -816,257 +834,7 @@ def estimate_batch(robot: CableRobot, settings: Optional[EstimatorSettings],
     efforts = [()] * count if efforts is None else efforts
     stamps_ns = [0] * count if stamps_ns is None else stamps_ns
     fallback_stamps_ns = [0] * count if fallback_stamps_ns is None else fallback_stamps_ns
+    process = estimator.process
     messages = zip(names, positions, velocities, efforts, stamps_ns, fallback_stamps_ns)
-    if exact:
-        process = estimator.process
-        return [process(*message) for message in messages], estimator.counts
-    return _VectorizedRun(estimator).run(messages, count), estimator.counts
-
-
-class _VectorizedRun:
-    """The ``exact=False`` path of :func:`estimate_batch` (see there)."""
-
-    def __init__(self, estimator: CableStateEstimator) -> None:
-        self.est = estimator
-        self.settings = estimator.settings
-        # Per segment (a new one after every reset): warm start and previous output at its
-        # start.
-        self.start_warm = [estimator._warm]
-        self.start_previous = [estimator._previous]
-
-    def run(self, messages, count: int) -> list:
-        est = self.est
-        results: list = [None] * count
-        admitted, where, segments = [], [], []
-        for i, message in enumerate(messages):
-            epoch = est._epoch
-            outcome = est._admit(*message)
-            if est._epoch != epoch:
-                self.start_warm.append(est._warm)
-                self.start_previous.append(None)
-            if isinstance(outcome, Drop):
-                results[i] = outcome
-            else:
-                admitted.append(outcome)
-                where.append(i)
-                segments.append(len(self.start_warm) - 1)
-        solved = self._solve(admitted, segments)
-        regular = _regular([entry[0] for entry in solved])
-        accepted, previous = self._accept(admitted, segments, solved, regular, results, where)
-        for row, result in zip(accepted, self._estimates(admitted, accepted, previous, solved)):
-            results[where[row]] = result
-        return results
-
-    def _solve(self, admitted: list, segments: list) -> list:
-        """Return (FkResult or None, elapsed) per admitted row, from anchors and a batch."""
-        est, threshold = self.est, self.settings.residual_threshold
-        solved: list = [None] * len(admitted)
-        initial = np.full((len(admitted), 8), np.nan)
-        warm, segment, since = None, -1, 0
-        for row, item in enumerate(admitted):
-            if segments[row] != segment:
-                segment, since = segments[row], 0
-                warm = self.start_warm[segment]
-            if since % ANCHOR_SPACING == 0:
-                est._warm = warm
-                solved[row] = est._solve(item.lengths, item.valid) + (("anchor", warm),)
-                result = solved[row][0]
-                if result is not None and result.residual_rms <= threshold:
-                    warm = dq.canonical(result.pose)
-            elif warm is not None:
-                initial[row] = warm
-            since += 1
-        rest = np.array([row for row in range(len(admitted)) if solved[row] is None],
-                        dtype=np.intp)
-        for rows, start in ((rest[np.isfinite(initial[rest, 0])], True),
-                            (rest[~np.isfinite(initial[rest, 0])], False)):
-            if rows.size == 0:
-                continue
-            began = time.perf_counter()
-            batch = est._solver.solve_batch(
-                np.stack([admitted[row].lengths for row in rows]),
-                initial=initial[rows] if start else None,
-                mask=np.stack([admitted[row].valid for row in rows]),
-                stddev=self.settings.cable_length_stddev)
-            elapsed = (time.perf_counter() - began) / rows.size
-            for k, row in enumerate(rows):
-                result = batch[k]
-                if result.cold_start:
-                    est.counts[Event.COLD_START] += 1
-                good = _converged(result.converged, result.pose)
-                solved[row] = (result if good else None, elapsed, ("batch", None))
-        return solved
-
-    def _accept(self, admitted, segments, solved, regular, results, where) -> tuple:
-        """
-        Walk the rows in order: re-solve failures from the last output; apply drops.
-
-        A singular Λ (``regular`` false) is dropped here as non-finite, as the per-message
-        path drops it, so that it becomes neither warm start nor previous output.
-        """
-        est, threshold = self.est, self.settings.residual_threshold
-        accepted, previous = [], {}
-        last_row, segment, warm = None, -1, None
-        for row, item in enumerate(admitted):
-            if segments[row] != segment:
-                segment, last_row = segments[row], None
-                warm = self.start_warm[segment]
-            result, elapsed, (kind, start) = solved[row]
-            fits = result is not None and result.residual_rms <= threshold
-            if not fits and not (kind == "anchor" and start is warm):
-                est._warm = warm
-                result, elapsed = est._solve(item.lengths, item.valid)
-                solved[row] = (result, elapsed, ("anchor", warm))
-                regular[row] = _regular([result])[0]
-            rejection = est._rejection(item, result, elapsed)
-            if rejection is None and not regular[row]:
-                rejection = est._drop(DropReason.NON_FINITE_OUTPUT, item.stamp_ns,
-                                      "Λ is singular: the covariance is infinite", elapsed)
-            if rejection is not None:
-                results[where[row]] = rejection
-                continue
-            warm = dq.canonical(result.pose)
-            previous[row] = last_row if last_row is not None else self.start_previous[segment]
-            last_row = row
-            accepted.append(row)
-        self._final_state(admitted, segments, solved, accepted, previous)
-        return accepted, previous
-
-    def _final_state(self, admitted, segments, solved, accepted, previous) -> None:
-        """Leave the estimator as the per-message path would after the last message."""
-        est, last = self.est, len(self.start_warm) - 1
-        rows = [row for row in accepted if segments[row] == last]
-        if rows:
-            row = rows[-1]
-            pose = dq.canonical(solved[row][0].pose)
-            est._warm = pose
-            est._previous = (pose, admitted[row].stamp_ns,
-                             self._uncertainty([solved[row][0]])[0][0])
-        else:
-            est._warm = self.start_warm[last]
-            est._previous = self.start_previous[last]
-
-    def _estimates(self, admitted, accepted, previous, solved) -> list:
-        """Return the Estimate (or non-finite Drop) of every accepted row, vectorized."""
-        est = self.est
-        if not accepted:
-            return []
-        items = [admitted[row] for row in accepted]
-        results = [solved[row][0] for row in accepted]
-        poses = dq.canonical(np.stack([result.pose for result in results]))
-        quaternions, positions = dq.to_quaternion_translation(poses)
-        rotations = dq.rotation_matrix_from_quaternion(quaternions)
-        covariances, conditions = self._uncertainty(results)
-        pose_covariances = pose_covariance_to_ros(covariances, rotations)
-        twists = np.zeros((len(items), 6))
-        twist_covariances = np.zeros((len(items), 6, 6))
-        sources: list = [None] * len(items)
-        self._velocity_twists(items, poses, covariances, twists, twist_covariances, sources)
-        self._pose_twists(accepted, previous, items, poses, covariances, twists,
-                          twist_covariances, sources)
-        known = np.array([source is not None for source in sources])
-        twist_ros = np.where(known[:, None, None], twist_covariance_to_ros(twist_covariances),
-                             np.diag(np.full(6, UNKNOWN_VARIANCE)))
-        angular, linear = dq.velocities_from_twist(twists)
-        tensions = [est._tensions(item) for item in items]
-        wrench_rows = [k for k, value in enumerate(tensions) if value is not None]
-        torques = np.zeros((len(items), 3))
-        forces = np.zeros((len(items), 3))
-        if wrench_rows:
-            torque, force = dq.torque_force_from_wrench(est.robot.wrench(
-                poses[wrench_rows], np.stack([tensions[k] for k in wrench_rows])))
-            torques[wrench_rows], forces[wrench_rows] = torque, force
-        finite = np.isfinite(
-            poses.sum(axis=1) + pose_covariances.sum(axis=(1, 2)) + twists.sum(axis=1)
-            + twist_ros.sum(axis=(1, 2)) + torques.sum(axis=1) + forces.sum(axis=1)
-            + conditions + np.array([result.residual_rms for result in results]))
-        out = []
-        for k, (item, result) in enumerate(zip(items, results)):
-            has_twist, has_wrench = sources[k] is not None, tensions[k] is not None
-            estimate = Estimate(
-                stamp_ns=item.stamp_ns, pose=poses[k], position=positions[k],
-                orientation=quaternions[k], twist=twists[k] if has_twist else None,
-                angular_velocity=angular[k] if has_twist else None,
-                linear_velocity=linear[k] if has_twist else None, twist_source=sources[k],
-                pose_covariance=pose_covariances[k], twist_covariance=twist_ros[k],
-                torque=torques[k] if has_wrench else None,
-                force=forces[k] if has_wrench else None,
-                residual_rms=float(result.residual_rms), iterations=int(result.iterations),
-                condition=float(conditions[k]), cables_used=item.valid,
-                degraded=bool(result.degraded), cold_start=bool(result.cold_start),
-                solve_time_s=solved[accepted[k]][1],
-                residuals=np.where(item.valid, est.robot.lengths(poses[k]) - item.lengths, 0.0))
-            if not finite[k]:
-                out.append(est._drop(DropReason.NON_FINITE_OUTPUT, item.stamp_ns,
-                                     "the estimate holds a non-finite number"))
-                continue
-            if estimate.degraded:
-                est.counts[Event.DEGRADED] += 1
-            out.append(estimate)
-        return out
-
-    def _uncertainty(self, results: list) -> tuple:
-        """
-        Return σ²(ΛᵀΛ)⁻¹ (A, 6, 6) and cond(Λ) (A,) of the results, as FkResult defines them.
-
-        From one batched eigen-decomposition of their stacked ΛᵀΛ (``FkResult.gram``), as
-        the per-message path does for one: infinite for a singular Λ (then dropped as
-        non-finite).
-        """
-        values, vectors = np.linalg.eigh(np.stack([result.gram for result in results]))
-        sigma = self.settings.cable_length_stddev
-        regular = values[:, 0] > 0.0
-        safe = np.where(regular[:, None], values, 1.0)
-        transposed = np.swapaxes(vectors, -1, -2)
-        covariances = (sigma * sigma) * (vectors / safe[:, None, :]) @ transposed
-        covariances[~regular] = math.inf
-        conditions = np.where(regular, np.sqrt(values[:, -1] / safe[:, 0]), math.inf)
-        return covariances, conditions
-
-    def _velocity_twists(self, items, poses, covariances, twists, twist_covariances,
-                         sources) -> None:
-        """Fill the rows whose twist comes from length rates (eq. 67)."""
-        rates = [self.est._rates(item) for item in items]
-        rows = [k for k, value in enumerate(rates) if value is not None]
-        if not rows:
-            return
-        valid = np.stack([items[k].valid for k in rows])
-        jacobians = self.est.robot.jacobian(poses[rows]) * valid[:, :, None]
-        length_sigma = self.settings.cable_length_stddev
-        gram_inverse = covariances[rows] / (length_sigma * length_sigma)
-        twists[rows] = twist_from_length_rates(
-            jacobians, np.stack([rates[k] for k in rows]) * valid, gram_inverse)
-        sigma = self.settings.cable_velocity_stddev
-        twist_covariances[rows] = sigma * sigma * gram_inverse
-        for k in rows:
-            sources[k] = "velocity"
-
-    def _pose_twists(self, accepted, previous, items, poses, covariances, twists,
-                     twist_covariances, sources) -> None:
-        """Fill the rows whose twist comes from the previous output (Theorem 3)."""
-        if self.settings.twist_source == "velocity":
-            return
-        position = {row: k for k, row in enumerate(accepted)}
-        rows, before, before_cov, dts = [], [], [], []
-        for k, row in enumerate(accepted):
-            if sources[k] is not None or previous[row] is None:
-                continue
-            earlier = previous[row]
-            if isinstance(earlier, tuple):
-                pose, stamp, covariance = earlier
-            else:
-                j = position[earlier]
-                pose, stamp, covariance = poses[j], items[j].stamp_ns, covariances[j]
-            rows.append(k)
-            before.append(pose)
-            before_cov.append(covariance)
-            dts.append((items[k].stamp_ns - stamp) * 1e-9)
-        if not rows:
-            return
-        dt = np.array(dts)
-        twists[rows] = dq.log(dq.multiply(dq.unit_inverse(np.stack(before)), poses[rows])) \
-            / dt[:, None]
-        twist_covariances[rows] = (covariances[rows] + np.stack(before_cov)) \
-            / (dt * dt)[:, None, None]
-        for k in rows:
-            sources[k] = "poses"
+    results = [process(*message) for message in messages]
+    return results, estimator.counts

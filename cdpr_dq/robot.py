@@ -17,12 +17,17 @@ platform frame.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from typing import Any, Callable, Mapping
 
 import numpy as np
 import yaml
+
+from . import dualquat
+from .kernel import batch as kernel_batch
+from .kernel.cables import pack_model
 
 MIN_CABLES = 6
 COINCIDENT_TOLERANCE = 1e-6  # m: anchors closer than this are treated as one point
@@ -42,39 +47,30 @@ def rotation_translation(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     Return the rotation matrix R (..., 3, 3) and translation t (..., 3) of unit poses.
 
-    With η = Q + εB (eq. 21): t = 2 B Q̄ and R v = Q v Q̄; Q is assumed to be a unit quaternion.
+    With η = Q + εB (eq. 21): t = 2 B Q̄ and R v = Q v Q̄.
     """
     pose = np.asarray(pose, dtype=float)
-    w, x, y, z = (pose[..., k] for k in range(4))
-    b0, bx, by, bz = (pose[..., k] for k in range(4, 8))
-    rot = np.empty(pose.shape[:-1] + (3, 3))
-    rot[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    rot[..., 0, 1] = 2.0 * (x * y - w * z)
-    rot[..., 0, 2] = 2.0 * (x * z + w * y)
-    rot[..., 1, 0] = 2.0 * (x * y + w * z)
-    rot[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    rot[..., 1, 2] = 2.0 * (y * z - w * x)
-    rot[..., 2, 0] = 2.0 * (x * z - w * y)
-    rot[..., 2, 1] = 2.0 * (y * z + w * x)
-    rot[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    trans = np.empty(pose.shape[:-1] + (3,))
-    # vector part of 2 B Q̄ = 2 (w b − b0 v + v × b)
-    trans[..., 0] = 2.0 * (w * bx - b0 * x + y * bz - z * by)
-    trans[..., 1] = 2.0 * (w * by - b0 * y + z * bx - x * bz)
-    trans[..., 2] = 2.0 * (w * bz - b0 * z + x * by - y * bx)
-    return rot, trans
+    return dualquat.rotation_matrix_from_quaternion(pose[..., :4]), dualquat.translation(pose)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Return the cross-product matrices [v]× (..., 3, 3) of vectors (..., 3) (eq. 27)."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
+def _rows(pose: np.ndarray, n: int, **per_cable: np.ndarray) -> tuple:
+    """
+    Return poses (..., 8) and per-cable arrays (..., n) broadcast together, as C rows.
+
+    Returns the rows (N, 8), the per-cable rows (N, n) in the order given, and the leading
+    shape.
+    """
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape[-1:] != (8,):
+        raise ValueError(f'pose must have shape (..., 8), got shape {pose.shape}')
+    values = {name: np.asarray(value, dtype=float) for name, value in per_cable.items()}
+    for name, value in values.items():
+        if value.shape[-1:] != (n,):
+            raise ValueError(f'{name} must have shape (..., {n}), got shape {value.shape}')
+    lead = np.broadcast_shapes(pose.shape[:-1], *(v.shape[:-1] for v in values.values()))
+    flat = [np.ascontiguousarray(np.broadcast_to(v, lead + v.shape[-1:]).reshape(-1, v.shape[-1]))
+            for v in [pose, *values.values()]]
+    return flat[0], flat[1:], lead
 
 
 # ----------------------------------------------------------------------------------------------
@@ -420,19 +416,26 @@ class CableRobot:
         return np.all((trans >= self.workspace_min - margin)
                       & (trans <= self.workspace_max + margin), axis=-1)
 
-    # -- kinematics -----------------------------------------------------------------------------
+    # -- kinematics (the kernel's cable model, broadcast over leading axes) ---------------------
 
-    def _chords(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return R, d_i = t + R b_i − a_i (..., n, 3) and |d_i| (..., n)."""
-        rot, trans = rotation_translation(pose)
-        chord = (self.platform_anchors @ np.swapaxes(rot, -1, -2)
-                 + (trans[..., None, :] - self.frame_anchors))
-        return rot, chord, np.sqrt(np.einsum('...i,...i->...', chord, chord))
+    @functools.cached_property
+    def kernel_model(self) -> np.ndarray:
+        """Return the robot packed for the kernel (:func:`cdpr_dq.kernel.cables.pack_model`)."""
+        packed = pack_model(self.frame_anchors, self.platform_anchors, self.length_offsets,
+                            self.workspace_min, self.workspace_max, self.characteristic_length)
+        packed.setflags(write=False)
+        return packed
+
+    def _apply(self, kernel, pose: np.ndarray, shape: tuple, **per_cable) -> np.ndarray:
+        """Run a row kernel of :mod:`cdpr_dq.kernel.batch` over broadcast poses."""
+        rows, values, lead = _rows(pose, self.n, **per_cable)
+        out = np.empty((len(rows),) + shape)
+        kernel(self.kernel_model, rows, *values, out)
+        return out.reshape(lead + shape)
 
     def lengths(self, pose: np.ndarray) -> np.ndarray:
-        """Return the cable lengths ℓ_i = |t + R b_i − a_i| + offset_i (..., n), m."""
-        _, _, geometric = self._chords(pose)
-        return geometric + self.length_offsets
+        """Return the cable lengths ℓ_i = L_i(η) + offset_i (..., n), m (inverse kinematics)."""
+        return self._apply(kernel_batch.lengths_rows, pose, (self.n,))
 
     def exit_points(self, pose: np.ndarray) -> np.ndarray:
         """
@@ -445,8 +448,8 @@ class CableRobot:
 
     def attachment_points(self, pose: np.ndarray) -> np.ndarray:
         """Return the platform anchors t + R b_i (..., n, 3), m, world frame (eq. 23)."""
-        rot, trans = rotation_translation(pose)
-        return self.platform_anchors @ np.swapaxes(rot, -1, -2) + trans[..., None, :]
+        pose = np.asarray(pose, dtype=float)
+        return dualquat.transform_points(pose[..., None, :], self.platform_anchors)
 
     def unit_vectors(self, pose: np.ndarray) -> np.ndarray:
         """
@@ -454,16 +457,7 @@ class CableRobot:
 
         This is the direction in which a cable under tension pulls the platform.
         """
-        _, chord, geometric = self._chords(pose)
-        return -chord / geometric[..., None]
-
-    def _body_directions(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Return ũ_i = Rᵀ d_i / |d_i| (..., n, 3), platform frame, and |d_i| (..., n)."""
-        rot, trans = rotation_translation(pose)
-        # Rᵀ d_i = b_i + Rᵀ(t − a_i): one product, and the same length as d_i.
-        body = (trans[..., None, :] - self.frame_anchors) @ rot + self.platform_anchors
-        geometric = np.sqrt(np.einsum('...i,...i->...', body, body))
-        return body / geometric[..., None], geometric
+        return self._apply(kernel_batch.unit_vectors_rows, pose, (self.n, 3))
 
     def jacobian(self, pose: np.ndarray) -> np.ndarray:
         """
@@ -471,16 +465,9 @@ class CableRobot:
 
         For θ = ½a + ½εb the length changes by ũ_i·(a × b_i + b) with ũ_i = Rᵀ(t + R b_i − a_i)
         / |t + R b_i − a_i|; in the components (θ_1..θ_6) = (a/2, b/2) (eq. 57-58) row i is
-        Λ_i = 2 (b_i × ũ_i, ũ_i), platform frame.
+        Λ_i = 2 (b_i × ũ_i, ũ_i), platform frame (:func:`cdpr_dq.kernel.cables.jacobian_row`).
         """
-        u, _ = self._body_directions(pose)
-        b = 2.0 * self.platform_anchors
-        out = np.empty(u.shape[:-1] + (6,))
-        out[..., 0] = b[:, 1] * u[..., 2] - b[:, 2] * u[..., 1]
-        out[..., 1] = b[:, 2] * u[..., 0] - b[:, 0] * u[..., 2]
-        out[..., 2] = b[:, 0] * u[..., 1] - b[:, 1] * u[..., 0]
-        out[..., 3:] = 2.0 * u
-        return out
+        return self._apply(kernel_batch.jacobian_rows, pose, (self.n, 6))
 
     def length_hessians(self, pose: np.ndarray) -> np.ndarray:
         """
@@ -490,34 +477,26 @@ class CableRobot:
         d²ℓ_i/ds² = (|c|² − (ũ_i·c)²)/|d_i| + ũ_i·(a × c). With c = J_i (a, b),
         J_i = [−[b_i]×, I], and (a, b) = 2θ this is θᵀ 4 M_i θ with
         M_i = J_iᵀ (I − ũ_i ũ_iᵀ) J_i / |d_i| + S_i(ũ_i), where S_i holds the a·a block
-        ½(ũ b_iᵀ + b_i ũᵀ) − (ũ·b_i) I and the a·b blocks ∓½[ũ]×.
+        ½(ũ b_iᵀ + b_i ũᵀ) − (ũ·b_i) I and the a·b blocks ∓½[ũ]×
+        (:func:`cdpr_dq.kernel.cables.length_hessian`).
         """
-        direction, geometric = self._body_directions(pose)
-        n = self.n
-        jac = np.zeros((n, 3, 6))
-        jac[:, :, :3] = -_skew(self.platform_anchors)
-        jac[:, :, 3:] = np.eye(3)
-        proj = np.eye(3) - direction[..., :, None] * direction[..., None, :]
-        curvature = np.einsum('nij,...nik,nkl->...njl', jac, proj, jac) / geometric[..., None,
-                                                                                    None]
-        outer = direction[..., :, None] * self.platform_anchors[:, None, :]
-        along = np.sum(direction * self.platform_anchors, axis=-1)
-        turn = np.zeros(curvature.shape)
-        turn[..., :3, :3] = 0.5 * (outer + np.swapaxes(outer, -1, -2)) \
-            - along[..., None, None] * np.eye(3)
-        turn[..., :3, 3:] = -0.5 * _skew(direction)
-        turn[..., 3:, :3] = 0.5 * _skew(direction)
-        return 4.0 * (curvature + turn)
+        return self._apply(kernel_batch.length_hessians_rows, pose, (self.n, 6, 6))
+
+    def _loss(self, pose: np.ndarray, measured: np.ndarray, want: int) -> tuple:
+        rows, (measured,), lead = _rows(pose, self.n, measured=measured)
+        loss = np.empty(len(rows))
+        gradient = np.empty((len(rows), 6))
+        hessian = np.zeros((len(rows), 6, 6))
+        kernel_batch.loss_rows(self.kernel_model, rows, measured, loss, gradient, hessian, want)
+        return loss.reshape(lead), gradient.reshape(lead + (6,)), hessian.reshape(lead + (6, 6))
 
     def loss(self, pose: np.ndarray, measured: np.ndarray) -> np.ndarray:
         """Return b(η) = ½|L(η) − ℓ|² (eq. 77), m²."""
-        residual = self.lengths(pose) - np.asarray(measured, dtype=float)
-        return 0.5 * np.sum(residual * residual, axis=-1)
+        return self._loss(pose, measured, 0)[0]
 
     def loss_gradient(self, pose: np.ndarray, measured: np.ndarray) -> np.ndarray:
         """Return δ = (L_i b) = Λᵀ(L(η) − ℓ) (..., 6) (eq. 80)."""
-        residual = self.lengths(pose) - np.asarray(measured, dtype=float)
-        return np.einsum('...ni,...n->...i', self.jacobian(pose), residual)
+        return self._loss(pose, measured, 1)[1]
 
     def loss_hessian(self, pose: np.ndarray, measured: np.ndarray) -> np.ndarray:
         """
@@ -525,10 +504,7 @@ class CableRobot:
 
         H = Σ_i Λ_iᵀ Λ_i + r_i ½(L L ℓ_i + (L L ℓ_i)ᵀ), r = L(η) − ℓ.
         """
-        residual = self.lengths(pose) - np.asarray(measured, dtype=float)
-        lam = self.jacobian(pose)
-        return (np.einsum('...ni,...nj->...ij', lam, lam)
-                + np.einsum('...n,...nij->...ij', residual, self.length_hessians(pose)))
+        return self._loss(pose, measured, 2)[2]
 
     # -- statics --------------------------------------------------------------------------------
 
@@ -541,8 +517,7 @@ class CableRobot:
         the force p = Σ t_i Rᵀu_i and torque q = Σ b_i × t_i Rᵀu_i (platform frame, about the
         platform origin), u_i the unit vectors of :meth:`unit_vectors`.
         """
-        tensions = np.asarray(tensions, dtype=float)
-        return -np.einsum('...ni,...n->...i', self.jacobian(pose), tensions)
+        return self._apply(kernel_batch.wrench_rows, pose, (6,), tensions=tensions)
 
     def force_torque(self, pose: np.ndarray, tensions: np.ndarray,
                      frame: str = 'platform') -> tuple[np.ndarray, np.ndarray]:

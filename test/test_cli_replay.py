@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from cdpr_dq import bag, cdr, dualquat as dq, mcap_writer
+from cdpr_dq import bag, cdr, mcap_writer
 from cdpr_dq.cli import main
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -106,42 +106,43 @@ def test_output_bag_opens_in_rosbags_and_mcap(files):
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
+def stream_estimates(robot, settings, states):
+    """Return the replay's estimates of decoded messages (one process_stream call)."""
+    from cdpr_dq.estimator import CableStateEstimator
+    estimator = CableStateEstimator(robot, settings)
+    return estimator, estimator.process_stream(
+        states.names, states.name_index, states.positions, states.position_counts,
+        states.velocities, states.velocity_counts, states.efforts, states.effort_counts,
+        states.stamps, states.log_times)
+
+
 @pytest.mark.parametrize('twist_source', ['auto', 'poses', 'velocity'])
 def test_replay_equals_the_node_estimator(files, twist_source):
-    from cdpr_dq.cli import replay
+    """The replay's kernel stream gives the node's per-message outputs bit for bit."""
     from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
     from cdpr_dq.robot import CableRobot
     robot = CableRobot.from_yaml(files['params'])
     states = bag.read_joint_states(files['sim'])
     settings = EstimatorSettings(twist_source=twist_source)
-    arrays = replay.estimate(robot, settings, states)
+    estimator, arrays = stream_estimates(robot, settings, states)
     node = CableStateEstimator(robot, settings)
     expected = [node.process(*states.message(i), int(states.stamps[i]))
                 for i in range(len(states))]
     kept = [e for e in expected if isinstance(e, Estimate)]
     assert arrays.rows.tolist() == [i for i, e in enumerate(expected) if e in kept]
-    assert {k: v for k, v in arrays.counts.items() if v} == \
-        {k: v for k, v in node.counts.items() if v}
-    twist_tolerance = 1e-9
+    assert estimator.counts == node.counts
     for row, estimate in enumerate(kept):
         assert arrays.stamps[row] == estimate.stamp_ns
-        np.testing.assert_allclose(arrays.position[row], estimate.position, atol=1e-9, rtol=0)
-        np.testing.assert_allclose(arrays.orientation[row], estimate.orientation, atol=1e-9,
-                                   rtol=0)
-        np.testing.assert_allclose(arrays.pose_covariance[row], estimate.pose_covariance,
-                                   atol=1e-9, rtol=1e-9)
+        np.testing.assert_array_equal(arrays.position[row], estimate.position)
+        np.testing.assert_array_equal(arrays.orientation[row], estimate.orientation)
+        np.testing.assert_array_equal(arrays.pose_covariance[row], estimate.pose_covariance)
         assert arrays.has_twist[row] == (estimate.linear_velocity is not None)
-        if estimate.linear_velocity is not None:
-            np.testing.assert_allclose(arrays.linear[row], estimate.linear_velocity,
-                                       atol=twist_tolerance, rtol=0)
-            np.testing.assert_allclose(arrays.angular[row], estimate.angular_velocity,
-                                       atol=twist_tolerance, rtol=0)
-        np.testing.assert_allclose(arrays.twist_covariance[row], estimate.twist_covariance,
-                                   atol=1e-9, rtol=1e-9)
-        assert arrays.residual_rms[row] == pytest.approx(estimate.residual_rms, abs=1e-12)
+        if estimate.twist is not None:
+            np.testing.assert_array_equal(arrays.twist[row], estimate.twist)
+        np.testing.assert_array_equal(arrays.twist_covariance[row], estimate.twist_covariance)
+        assert arrays.residual_rms[row] == estimate.residual_rms
         assert arrays.iterations[row] == estimate.iterations
-    pose = dq.from_quaternion_translation(arrays.orientation, arrays.position)
-    assert np.all(np.isfinite(pose))
+    assert np.all(np.isfinite(arrays.pose))
 
 
 def run_cli(args, cwd, env):
@@ -255,21 +256,15 @@ def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, caps
     rows = [i for i, e in enumerate(expected) if isinstance(e, Estimate)]
     assert 0 < len(rows) < 60
     assert f'dropped:       {60 - len(rows)} (' in summary
-    exact = tmp_path / 'exact'
-    assert main(['replay', str(source), '--output', str(exact), '--params',
-                 str(files['params']), '--exact']) == 0
-    # Default: the node's vectorized solves (within 1e-9); --exact: its per-message path.
-    for bag_path, tolerance in ((out, 1e-9), (exact, 0.0)):
-        poses = read_topic(bag_path, '/pose')
-        assert [t for t, _ in poses] == [int(states.log_times[i]) for i in rows]
-        for (_, msg), i in zip(poses, rows):
-            assert stamp(msg) == expected[i].stamp_ns
-            position = [msg.pose.position.x, msg.pose.position.y, msg.pose.position.z]
-            assert np.max(np.abs(np.subtract(position, expected[i].position))) <= tolerance
+    poses = read_topic(out, '/pose')
+    assert [t for t, _ in poses] == [int(states.log_times[i]) for i in rows]
+    for (_, msg), i in zip(poses, rows):
+        assert stamp(msg) == expected[i].stamp_ns
+        position = [msg.pose.position.x, msg.pose.position.y, msg.pose.position.z]
+        assert position == expected[i].position.tolist()
     wrenches = read_topic(out, '/wrench')
     assert len(wrenches) == sum(expected[i].force is not None for i in rows) > 0
-    from cdpr_dq.cli import replay
-    arrays = replay.estimate(robot, EstimatorSettings(), states)
+    _, arrays = stream_estimates(robot, EstimatorSettings(), states)
     assert arrays.rows.tolist() == rows
     for k, i in enumerate(rows):
         estimate = expected[i]
@@ -279,14 +274,13 @@ def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, caps
         if estimate.force is not None:
             np.testing.assert_array_equal(arrays.force[k], estimate.force)
     assert arrays.stamps[rows.index(30)] == states.log_times[30]
-    assert dict(arrays.counts) == dict(node.counts)
 
 
 def test_blockwise_replay_equals_the_one_block_replay(files, tmp_path, monkeypatch):
     """Streaming in blocks (read twice, state carried across blocks) changes nothing."""
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from cdpr_dq.cli import replay
+    from cdpr_dq import bag_replay
     source = tmp_path / 'sqlite'
     with Reader(files['sim']) as reader, \
             Writer(source, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
@@ -296,9 +290,7 @@ def test_blockwise_replay_equals_the_one_block_replay(files, tmp_path, monkeypat
             writer.write(conns[conn.id], log_time, raw)
     args = ['--params', str(files['params']), '--twist-source', 'poses']
     assert main(['replay', str(source), '--output', str(tmp_path / 'one'), *args]) == 0
-    monkeypatch.setattr(replay, 'STREAM_BLOCK', 37)
-    monkeypatch.setattr(replay, 'CACHE_LIMIT', 0)
-    monkeypatch.setattr(replay, 'BATCH_BLOCK', 16)
+    monkeypatch.setattr(bag_replay, 'BLOCK', 37)
     assert main(['replay', str(source), '--output', str(tmp_path / 'blocks'), *args]) == 0
     for topic in ('/pose', '/twist', '/odom', '/cable_states'):
         one, blocks = read_topic(tmp_path / 'one', topic), read_topic(tmp_path / 'blocks', topic)
@@ -306,10 +298,10 @@ def test_blockwise_replay_equals_the_one_block_replay(files, tmp_path, monkeypat
     for (_, a), (_, b) in zip(read_topic(tmp_path / 'one', '/pose'),
                               read_topic(tmp_path / 'blocks', '/pose')):
         assert stamp(a) == stamp(b)
-        assert abs(a.pose.position.x - b.pose.position.x) < 1e-9
+        assert a.pose.position.x == b.pose.position.x
     for (_, a), (_, b) in zip(read_topic(tmp_path / 'one', '/twist'),
                               read_topic(tmp_path / 'blocks', '/twist')):
-        assert abs(a.twist.linear.y - b.twist.linear.y) < 1e-9
+        assert a.twist.linear.y == b.twist.linear.y
 
 
 def test_a_bag_shorter_than_a_batch_wave(files, tmp_path):

@@ -15,7 +15,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import (TWIST_SOURCES, CableStateEstimator, Drop, DropReason, Estimate,
-                               EstimatorSettings, Event, estimate_batch, length_jacobian,
+                               EstimatorSettings, Event, StreamEstimates, estimate_batch,
                                twist_from_poses)
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
@@ -346,41 +346,26 @@ def _replay_messages(count=150):
     return messages
 
 
-def _assert_same(results, expected, exact):
-    """
-    Equal within 1e-9 (relative to 1 or the value), 0 when exact.
-
-    Without ``exact`` the poses agree within 1e-9, so twists from pose differences agree
-    within 2e-9 / Δt, and wrenches within 1e-9 times the sum of the tensions (N per m or
-    rad of pose).
-    """
+def _assert_same(results, expected):
+    """Equal bit for bit: the same compiled kernel produced both."""
     assert len(results) == len(expected)
-    previous = None
     for got, want in zip(results, expected):
         assert type(got) is type(want)
         if isinstance(want, Drop):
             assert got.reason == want.reason
             continue
         assert got.stamp_ns == want.stamp_ns and got.twist_source == want.twist_source
-        dt = 1.0 if previous is None else (want.stamp_ns - previous) * 1e-9
-        previous = want.stamp_ns
+        assert got.iterations == want.iterations and got.cold_start == want.cold_start
         for field in ("pose", "twist", "pose_covariance", "twist_covariance", "force",
-                      "torque", "cables_used"):
+                      "torque", "cables_used", "residuals"):
             a, b = getattr(got, field), getattr(want, field)
             assert (a is None) == (b is None), field
-            if a is None:
-                continue
-            bound = 0.0 if exact else 1e-9 * max(1.0, float(np.abs(b).max()))
-            if want.twist_source == "poses" and field == "twist":
-                bound *= 2.0 / dt
-            if field in ("force", "torque"):
-                bound = 0.0 if exact else 1e-9 * TENSION * 8
-            np.testing.assert_allclose(a, b, rtol=0, atol=bound, err_msg=field)
+            if a is not None:
+                np.testing.assert_array_equal(a, b, err_msg=field)
 
 
 @pytest.mark.parametrize("source", TWIST_SOURCES)
-@pytest.mark.parametrize("exact", [True, False])
-def test_batch_equals_per_message_path(exact, source):
+def test_batch_equals_per_message_path(source):
     """estimate_batch gives the node's outputs, also when called in chunks."""
     messages = _replay_messages()
     single = CableStateEstimator(ROBOT, _settings(twist_source=source))
@@ -388,18 +373,61 @@ def test_batch_equals_per_message_path(exact, source):
     estimator = CableStateEstimator(ROBOT, _settings(twist_source=source))
     results = []
     for chunk in (messages[:70], messages[70:]):
-        part, counts = estimate_batch(ROBOT, None, *zip(*chunk), estimator=estimator,
-                                      exact=exact)
+        part, counts = estimate_batch(ROBOT, None, *zip(*chunk), estimator=estimator)
         results += part
-    _assert_same(results, expected, exact)
-    for key in (*DropReason, Event.ZERO_STAMP, Event.STAMP_BACKWARDS, Event.DEGRADED,
-                Event.INVALID_LENGTH, Event.VELOCITY_IGNORED, Event.EFFORT_IGNORED):
-        assert counts[key] == single.counts[key], key
+    _assert_same(results, expected)
+    assert counts == single.counts
     assert sum(isinstance(r, Drop) for r in results) >= 4
 
 
-@pytest.mark.parametrize("exact", [True, False])
-def test_singular_jacobian_is_dropped_not_published(exact):
+def _stream_arrays(messages):
+    """Lay messages out as the arrays of a decoded bag (cdpr_dq.bag.JointStates)."""
+    names = sorted({tuple(m[0]) for m in messages})
+    width = max(max(len(m[1]), len(m[2]), len(m[3])) for m in messages)
+
+    def table(k):
+        values = np.full((len(messages), width), np.nan)
+        for row, message in enumerate(messages):
+            values[row, :len(message[k])] = message[k]
+        return values, np.array([len(m[k]) for m in messages])
+
+    return (names, np.array([names.index(tuple(m[0])) for m in messages]), *table(1),
+            *table(2), *table(3), np.array([m[4] for m in messages]),
+            np.array([m[5] for m in messages]))
+
+
+@pytest.mark.parametrize("source", TWIST_SOURCES)
+def test_stream_equals_per_message_path_bit_for_bit(source):
+    """process_stream (one kernel call for a whole replay block) is process() N times."""
+    messages = _replay_messages()
+    single = CableStateEstimator(ROBOT, _settings(twist_source=source))
+    expected = [single.process(*message) for message in messages]
+    streamed = CableStateEstimator(ROBOT, _settings(twist_source=source))
+    arrays = _stream_arrays(messages)
+    first = streamed.process_stream(*(a[:70] if k else a for k, a in enumerate(arrays)))
+    rest = streamed.process_stream(*(a[70:] if k else a for k, a in enumerate(arrays)))
+    status = np.concatenate([first.status, rest.status])
+    published = [k for k, e in enumerate(expected) if isinstance(e, Estimate)]
+    assert np.flatnonzero(status == 0).tolist() == published
+    for k, want in enumerate(expected):
+        if isinstance(want, Drop):
+            assert StreamEstimates.drop_reason(status[k]) == want.reason
+    for block, offset in ((first, 0), (rest, 70)):
+        for row, k in enumerate(block.rows):
+            want = expected[k + offset]
+            np.testing.assert_array_equal(block.pose[row], want.pose)
+            np.testing.assert_array_equal(block.pose_covariance[row], want.pose_covariance)
+            np.testing.assert_array_equal(block.twist_covariance[row], want.twist_covariance)
+            assert block.stamps[row] == want.stamp_ns
+            assert block.has_twist[row] == (want.twist is not None)
+            if want.twist is not None:
+                np.testing.assert_array_equal(block.twist[row], want.twist)
+            if want.force is not None:
+                np.testing.assert_array_equal(block.force[row], want.force)
+    assert streamed.counts == single.counts
+
+
+def test_singular_jacobian_is_dropped_not_published():
     """Collinear platform anchors leave the roll about them unobservable: ΛᵀΛ is singular."""
     line = np.array([[x, 0.0, 0.0] for x in (-0.15, -0.1, -0.05, 0.05, 0.1, 0.15, 0.12, -0.12)])
     robot = CableRobot(cable_names=NAMES, frame_anchors=ROBOT.frame_anchors,
@@ -407,18 +435,10 @@ def test_singular_jacobian_is_dropped_not_published(exact):
     assert np.linalg.matrix_rank(robot.jacobian(_pose(roll=0, pitch=0, yaw=0))) == 5
     lengths = robot.lengths(_pose(roll=0, pitch=0, yaw=0))
     results, counts = estimate_batch(robot, _settings(), [NAMES] * 3, [lengths] * 3,
-                                     stamps_ns=[STAMP0, STAMP0 + 1, STAMP0 + 2], exact=exact)
+                                     stamps_ns=[STAMP0, STAMP0 + 1, STAMP0 + 2])
     assert [r.reason for r in results] == [DropReason.NON_FINITE_OUTPUT] * 3
+    assert all("singular" in r.detail for r in results)
     assert counts[DropReason.NON_FINITE_OUTPUT] == 3
-
-
-def test_length_jacobian_equals_robot_jacobian():
-    pose = _pose(roll=0.3, yaw=-0.4)
-    q, t = dq.to_quaternion_translation(pose)
-    rotation = dq.rotation_matrix_from_quaternion(q)
-    for rows in (np.ones(8, bool), np.array([1, 1, 0, 1, 1, 1, 0, 1], bool)):
-        np.testing.assert_allclose(length_jacobian(ROBOT, rotation, t, rows),
-                                   ROBOT.jacobian(pose)[rows], atol=1e-14)
 
 
 @pytest.mark.parametrize("field,value", [

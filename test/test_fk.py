@@ -5,7 +5,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
-from cdpr_dq import fk as fk_module
+from cdpr_dq.kernel import batch as kernel_batch
+from cdpr_dq.kernel import cables as kernel_cables
+from cdpr_dq.kernel import linalg as kernel_linalg
+from cdpr_dq.kernel import solver as kernel_solver
 from cdpr_dq.fk import ForwardKinematics
 from cdpr_dq.robot import CableRobot
 
@@ -174,13 +177,17 @@ def test_solve_held_on_a_bound_is_not_converged(config_dir):
     truth, start = starts_above_the_bound(robot, np.random.default_rng(8), 40)
     lengths = robot.lengths(truth)
     solver = ForwardKinematics(robot, tolerance=1e-9, fallback=False)
-    cables = solver._full
+    model = kernel_cables.model_from(robot.kernel_model)
+    settings = kernel_solver.settings_from(solver.kernel_settings)
+    ws = kernel_solver.workspace(np.empty(kernel_solver.workspace_size(robot.n)), robot.n,
+                                 model.inv_l2)
+    cables = np.arange(robot.n)
     held = 0
     for k in range(len(truth)):
-        q, t = fk_module._quaternion_translation_list(start[k])
-        with np.errstate(invalid='ignore'):
-            q, t, _, converged, loss, _ = solver._local(cables, lengths[k], q, t)
-        on_bound = abs(t[2] - robot.workspace_max[2]) < 1e-6
+        q, t = dq.to_quaternion_translation(start[k])
+        target = lengths[k] - robot.length_offsets
+        converged, loss, _ = kernel_solver.local(model, settings, cables, target, q, t, ws)
+        on_bound = abs(ws.t[2] - robot.workspace_max[2]) < 1e-6
         held += on_bound
         assert not (on_bound and converged)
         if converged:
@@ -281,48 +288,48 @@ def test_batch_equals_single_when_every_cold_start_orientation_runs(config_dir):
 @settings(max_examples=15)
 @given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(ROBOTS),
        noise=st.sampled_from([0.0, 0.01, 0.2]))
-def test_solver_derivatives_match_robot(config_dir, seed, name, noise):
-    """The solver's fast δ and H (single and batch forms) equal CableRobot's eq. 80-81."""
+def test_gauss_newton_hessian_is_the_gram_of_the_jacobian(config_dir, seed, name, noise):
+    """Far from a solution the solver's H (eq. 81 without curvature) is ΛᵀΛ of eq. 66."""
     robot = CableRobot.from_yaml(config_dir / f'{name}.yaml')
     rng = np.random.default_rng(seed)
     pose = workspace_poses(robot, rng, 1, max_angle=1.0)[0]
     measured = robot.lengths(pose) + rng.normal(scale=noise, size=robot.n)
-    cables = ForwardKinematics(robot)._full
-    q, t = fk_module._quaternion_translation_list(pose)
-    rot = fk_module._rotation_rows(np.array([q]))
-    chord, geometric, residual, loss = cables.evaluate_rows(rot, np.array([t]),
-                                                            measured[None] - cables.offsets)
-    direction = cables.directions_rows(chord, geometric)
-    grad = cables.gradient_rows(direction, residual)
-    hess = cables.hessian_rows(direction, geometric, residual, np.array([False]))
-    np.testing.assert_allclose(loss[0], robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
-    np.testing.assert_allclose(grad[0], robot.loss_gradient(pose, measured), atol=1e-10)
-    np.testing.assert_allclose(hess[0].reshape(6, 6), robot.loss_hessian(pose, measured),
-                               atol=1e-9)
-    jac = robot.jacobian(pose)
-    # The single solve's arrays: Λ from the stacked directions, H from Λ and the curvature.
-    u = np.stack([c[0] for c in direction], axis=1)
-    lam = (u.ravel() @ cables.jac_flat).reshape(robot.n, 6)
-    np.testing.assert_allclose(lam, jac, atol=1e-12)
-    weight = residual[0] / geometric[0]
-    single = (lam.T * (1.0 - weight)) @ lam + (np.concatenate(
-        (weight, (residual[0][:, None] * u).ravel())) @ cables.curvature).reshape(6, 6)
-    np.testing.assert_allclose(single, robot.loss_hessian(pose, measured), atol=1e-9)
-    far_hess = cables.hessian_rows(direction, geometric, residual, np.array([True]))
-    np.testing.assert_allclose(far_hess[0].reshape(6, 6), jac.T @ jac, atol=1e-9)
+    model = kernel_cables.model_from(robot.kernel_model)
+    n = robot.n
+    q, t = dq.to_quaternion_translation(pose)
+    rot = dq.rotation_matrix_from_quaternion(q)
+    u, lengths, residual = np.empty((n, 3)), np.empty(n), np.empty(n)
+    cables = np.arange(n)
+    loss = kernel_cables.evaluate(model, cables, measured - robot.length_offsets, rot, t, u,
+                                  lengths, residual)
+    lam, grad, hess = np.empty((n, 6)), np.empty(6), np.empty((6, 6))
+    kernel_cables.loss_gradient(model, cables, u, residual, lam, grad)
+    np.testing.assert_allclose(loss, robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
+    np.testing.assert_allclose(lam, robot.jacobian(pose), atol=1e-12)
+    kernel_cables.loss_hessian(model, cables, u, lengths, residual, lam, False, hess)
+    np.testing.assert_allclose(hess, lam.T @ lam, atol=1e-12)
+    kernel_cables.loss_hessian(model, cables, u, lengths, residual, lam, True, hess)
+    np.testing.assert_allclose(hess, robot.loss_hessian(pose, measured), atol=1e-12)
 
 
-def test_cholesky_solve_flags_indefinite_rows():
+def test_cholesky_solve_flags_indefinite_matrices():
+    """The kernel's 6×6 Cholesky: numpy's factor where definite, a refusal where not."""
     rng = np.random.default_rng(18)
     a = rng.normal(size=(5, 6, 6))
     h = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(6)
     h[3] -= 50 * np.eye(6)
     g = rng.normal(size=(5, 6))
-    x, ok = fk_module._cholesky_solve(h.reshape(5, 36) - np.eye(6).ravel(), g, np.ones((5, 6)))
-    assert ok.tolist() == [True, True, True, False, True]
-    np.testing.assert_allclose(np.einsum('kij,kj->ki', h[ok], x[ok]), g[ok], atol=1e-9)
-    with np.errstate(invalid='ignore'):
-        assert [fk_module._positive_definite(m) for m in h] == ok.tolist()
+    low, x = np.zeros((6, 6)), np.empty(6)
+    flags = []
+    for k in range(5):
+        shift = np.full(6, -1.0)
+        ok = kernel_linalg.cholesky(h[k] + np.eye(6), shift, 6, low)
+        flags.append(ok)
+        if ok:
+            np.testing.assert_allclose(np.tril(low), np.linalg.cholesky(h[k]), atol=1e-12)
+            kernel_linalg.cholesky_solve(low, g[k], 6, x)
+            np.testing.assert_allclose(h[k] @ x, g[k], atol=1e-9)
+    assert flags == [True, True, True, False, True]
 
 
 def test_spd_inverse_rows():
@@ -330,7 +337,8 @@ def test_spd_inverse_rows():
     a = rng.normal(size=(7, 8, 6))
     h = np.einsum('kni,knj->kij', a, a)
     h[4] = -np.eye(6)
-    inverse = fk_module._spd_inverse(h.reshape(7, 36)).reshape(7, 6, 6)
+    inverse = np.empty_like(h)
+    kernel_batch.inverse_rows(h, inverse)
     good = np.arange(7) != 4
     np.testing.assert_allclose(inverse[good], np.linalg.inv(h[good]), rtol=1e-9, atol=1e-12)
     assert np.isnan(inverse[4]).all()

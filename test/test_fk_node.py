@@ -395,7 +395,7 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert echo["received"] + echo["lost"] == echo["published"]
     assert 0.0 < echo["node_cpu_us_per_message"]
     assert len(results["echo_baseline"]["rate_steps"]) == 1
-    assert results["estimate_batch"]["vectorized_messages_per_s"] > 0
+    assert results["stream"]["stream_messages_per_s"] > 0
 
 
 def test_configure_transport_only_without_user_configuration():

@@ -14,7 +14,7 @@ the publisher and of this receiver. Phase 2: the rate stepped up 1, 2, 3, ... kH
 reported. Both phases are then run the same way against :mod:`cdpr_dq.bench.echo_node` (one
 PoseStamped per JointState, nothing else): rclpy's floor on this machine, to which fk_node's
 figures compare. Also, in this process, the cost of :meth:`CableStateEstimator.process` per
-message and the throughput of ``estimate_batch`` (exact and vectorized, the offline
+message and the throughput of ``process_stream`` against the per-message path (the offline
 replay's bound).
 """
 
@@ -117,27 +117,33 @@ def estimator_cost_us(robot: CableRobot, count: int = 2000) -> dict:
             "paced_over_back_to_back": float(np.median(paced_us) / np.median(times_us))}
 
 
-def batch_throughput(robot: CableRobot, count: int = 4000) -> dict:
+def stream_throughput(robot: CableRobot, count: int = 4000) -> dict:
     """
-    Return messages/s of estimate_batch, exact and vectorized, on one 1 kHz sequence.
+    Return messages/s of the per-message path and of one process_stream call, same messages.
 
-    Lengths with 0.1 mm noise and length rates along :func:`trajectory_messages`; the
-    vectorized/exact ratio is measured in the same process on the same data.
+    Lengths with 0.1 mm noise and length rates along :func:`trajectory_messages`; both paths
+    run the same compiled kernel (replay uses the stream), so the ratio is the per-call
+    overhead of the Python API.
     """
-    from cdpr_dq.estimator import estimate_batch
+    from cdpr_dq.estimator import CableStateEstimator
     lengths, rates = trajectory_messages(robot, count)
     lengths = lengths + np.random.default_rng(0).normal(0.0, 1e-4, lengths.shape)
-    names = [list(robot.cable_names)] * count
-    stamps = [1_000_000 * (k + 1) for k in range(count)]
-    out = {}
-    for exact in (True, False):
-        start = time.perf_counter()
-        estimate_batch(robot, None, names, lengths.tolist(), rates.tolist(), None, stamps,
-                       exact=exact)
-        out["exact" if exact else "vectorized"] = count / (time.perf_counter() - start)
-    return {"exact_messages_per_s": out["exact"],
-            "vectorized_messages_per_s": out["vectorized"],
-            "vectorized_over_exact": out["vectorized"] / out["exact"]}
+    names = list(robot.cable_names)
+    stamps = 1_000_000 * (np.arange(count) + 1)
+    single = CableStateEstimator(robot)
+    start = time.perf_counter()
+    for k in range(count):
+        single.process(names, lengths[k], rates[k], (), int(stamps[k]))
+    per_message = count / (time.perf_counter() - start)
+    stream = CableStateEstimator(robot)
+    counts = np.full(count, robot.n)
+    start = time.perf_counter()
+    stream.process_stream([names], np.zeros(count, dtype=np.int64), lengths, counts, rates,
+                          counts, np.zeros((count, 1)), np.zeros(count, dtype=np.int64),
+                          stamps, stamps)
+    streamed = count / (time.perf_counter() - start)
+    return {"process_messages_per_s": per_message, "stream_messages_per_s": streamed,
+            "stream_over_process": streamed / per_message}
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -349,7 +355,7 @@ def run(args: argparse.Namespace) -> dict:
     params = args.params or str(config_path("lab_frame.yaml"))
     robot = CableRobot.from_yaml(params)
     results = {"estimator_in_process": estimator_cost_us(robot),
-               "estimate_batch": batch_throughput(robot)}
+               "stream": stream_throughput(robot)}
     node_cpus = other_cpus = None
     if args.pin:
         cores = sorted(os.sched_getaffinity(0))

@@ -79,17 +79,22 @@ def _rosbags_baselines(path: Path) -> dict:
 
 
 def _stages(path: Path, output: Path, robot, settings) -> dict:
+    """Time the stages of one replay run one after the other (no overlap)."""
     from cdpr_dq import bag, mcap_writer
-    from cdpr_dq.cli import replay
+    from cdpr_dq.estimate_topics import EstimateTopics
+    from cdpr_dq.estimator import CableStateEstimator
     start = time.perf_counter()
     raws, times, _ = bag.read_raw(path, '/cable_states')
     read = time.perf_counter()
     states = bag.decode_joint_states(raws, times)
     decoded = time.perf_counter()
-    arrays = replay.estimate(robot, settings, states)
+    estimates = CableStateEstimator(robot, settings).process_stream(
+        states.names, states.name_index, states.positions, states.position_counts,
+        states.velocities, states.velocity_counts, states.efforts, states.effort_counts,
+        states.stamps, states.log_times)
     estimated = time.perf_counter()
     with mcap_writer.BagWriter(output, overwrite=True) as writer:
-        writer.write_blocks(replay.output_blocks(writer, states, arrays, '/cable_states'))
+        EstimateTopics(writer, '/cable_states').write(states, estimates)
     written = time.perf_counter()
     return {'read_s': read - start, 'decode_s': decoded - read,
             'estimate_s': estimated - decoded, 'write_s': written - estimated}
@@ -97,7 +102,7 @@ def _stages(path: Path, output: Path, robot, settings) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Generate the bag, time the baselines, the stages and the end-to-end replays."""
-    from cdpr_dq.cli import replay
+    from cdpr_dq.bag_replay import replay
     from cdpr_dq.estimator import EstimatorSettings
     from cdpr_dq.resources import config_path
     from cdpr_dq.robot import CableRobot
@@ -111,8 +116,7 @@ def run(args: argparse.Namespace) -> dict:
         stages = _stages(source, output, robot, settings)
         runs = []
         for _ in range(max(args.repeat, 1)):
-            summary = replay.replay(source, output, robot, settings, overwrite=True,
-                                    progress=False)
+            summary = replay(source, output, robot, settings, overwrite=True)
             runs.append(summary.seconds)
         size = sum(p.stat().st_size for p in output.iterdir())
     median = statistics.median(runs)

@@ -161,7 +161,7 @@ def write_recording(path: Path, recorder: _Recorder, solves: _Solves, cable_name
     import numpy as np
 
     from cdpr_dq import cdr, mcap_writer
-    from cdpr_dq.cli.replay import STATS_NAMES, STATS_TOPIC
+    from cdpr_dq.estimate_topics import STATS_NAMES, STATS_TOPIC
     with mcap_writer.BagWriter(path) as writer:
         blocks = []
         for topic, msgtype in RECORDED:

@@ -36,7 +36,12 @@ class Progress:
 
     def update(self, count: int = 1) -> None:
         """Advance by ``count`` items."""
-        self.done = min(self.done + count, self.total)
+        self.set(self.done + count, self.total)
+
+    def set(self, done: int, total: int) -> None:
+        """Show ``done`` of ``total`` items (for work whose total is known only once begun)."""
+        self.total = max(int(total), 1)
+        self.done = min(int(done), self.total)
         now = time.monotonic()
         if self.enabled and (now - self._drawn >= MIN_INTERVAL_S or self.done == self.total):
             self._drawn = now

@@ -1,0 +1,89 @@
+"""
+The estimator's outputs as rosbag2 topics: what ``cdpr-dq replay`` writes beside its input.
+
+Topics: a copy of the input JointState topic, ``/pose`` (PoseStamped, world frame),
+``/twist`` (TwistStamped, platform frame), ``/odom`` (Odometry with both covariances),
+``/wrench`` (WrenchStamped, registered with the first message that has efforts) and
+``/fk_stats`` (a JointState whose named positions are the solve's ``residual_rms`` (m),
+``iterations``, ``solve_time`` (s, the block's wall time over its messages) and
+``condition`` (of Λ)). Every output carries its input's header stamp and bag log time.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Optional, Tuple
+
+import numpy as np
+
+from cdpr_dq import cdr, mcap_writer
+from cdpr_dq.bag import JointStates
+from cdpr_dq.estimator import StreamEstimates
+
+WORLD_FRAME = 'world'
+PLATFORM_FRAME = 'platform'
+STATS_TOPIC = '/fk_stats'
+STATS_NAMES = ('residual_rms', 'iterations', 'solve_time', 'condition')
+
+
+class EstimateTopics:
+    """
+    The output topics of a replay on a :class:`cdpr_dq.mcap_writer.BagWriter`.
+
+    ``counts`` holds the messages written per topic.
+    """
+
+    def __init__(self, writer: mcap_writer.BagWriter, input_topic: str,
+                 input_msgdef: Optional[Tuple[str, str]] = None) -> None:
+        """Register the input copy, /pose, /twist, /odom and the stats topic."""
+        self.writer = writer
+        self.input_topic = input_topic
+        self.copy = (writer.add_topic(input_topic, cdr.JOINT_STATE, *input_msgdef)
+                     if input_msgdef else writer.add_topic(input_topic, cdr.JOINT_STATE))
+        self.channels = {topic: writer.add_topic(topic, msgtype) for topic, msgtype in (
+            ('/pose', cdr.POSE_STAMPED), ('/twist', cdr.TWIST_STAMPED),
+            ('/odom', cdr.ODOMETRY), (STATS_TOPIC, cdr.JOINT_STATE))}
+        self.counts = Counter({topic: 0 for topic in (input_topic, *self.channels)})
+
+    def write(self, states: JointStates, estimates: StreamEstimates) -> None:
+        """Write one block of inputs and their estimates, merged in input order."""
+        rows = estimates.rows
+        stamps = estimates.stamps
+        log_times = states.log_times[rows]
+        position, orientation = estimates.position, estimates.orientation
+        pose = np.hstack([position, orientation[:, 1:], orientation[:, :1]])
+        # nav_msgs order: linear, then angular velocity (φ = ½w + ½εv, eq. 32).
+        phi = estimates.twist
+        twist = 2.0 * np.hstack([phi[:, 3:], phi[:, :3]])
+        has_wrench = estimates.has_wrench
+        if has_wrench.any() and '/wrench' not in self.channels:
+            self.channels['/wrench'] = self.writer.add_topic('/wrench', cdr.WRENCH_STAMPED)
+            self.counts['/wrench'] = 0
+        values = {
+            '/pose': ([WORLD_FRAME], pose, None),
+            '/twist': ([PLATFORM_FRAME], twist, estimates.has_twist),
+            '/odom': ([WORLD_FRAME, PLATFORM_FRAME],
+                      np.hstack([pose, estimates.pose_covariance.reshape(-1, 36), twist,
+                                 estimates.twist_covariance.reshape(-1, 36)]), None),
+            '/wrench': ([PLATFORM_FRAME], np.hstack([estimates.force, estimates.torque]),
+                        has_wrench)}
+        blocks = [mcap_writer.Block(self.copy, np.arange(len(states)), states.log_times,
+                                    mcap_writer.block_data(states.raw))]
+        self.counts[self.input_topic] += len(states)
+        per_message = estimates.solve_time_s / max(len(states), 1)
+        for topic, channel in self.channels.items():
+            if topic == STATS_TOPIC:
+                stats = np.stack([estimates.residual_rms, estimates.iterations.astype(float),
+                                  np.full(len(rows), per_message), estimates.condition],
+                                 axis=1)
+                data = cdr.serialize_joint_states(STATS_NAMES, stamps, stats)
+                blocks.append(mcap_writer.Block(channel, rows, log_times, data))
+                self.counts[topic] += len(rows)
+                continue
+            strings, value, mask = values[topic]
+            picked = slice(None) if mask is None else mask
+            data = cdr.serialize_fixed(cdr.fixed_layout(strings, value.shape[1]),
+                                       stamps[picked], value[picked])
+            blocks.append(mcap_writer.Block(channel, rows[picked], log_times[picked], data))
+            self.counts[topic] += len(data)
+        self.writer.write_blocks(blocks)

@@ -1,0 +1,24 @@
+"""
+The compiled core: every formula the estimation hot path needs, compiled once with numba.
+
+Each paper formula is written here exactly once, as a small function on fixed-size arrays
+(a dual quaternion is 8 numbers, a pure one 6, a rotation 3×3), named as the paper names it
+and with its equation number. The numpy-facing modules (:mod:`cdpr_dq.dualquat`,
+:class:`cdpr_dq.robot.CableRobot`, :class:`cdpr_dq.fk.ForwardKinematics`,
+:class:`cdpr_dq.estimator.CableStateEstimator`) are thin wrappers that broadcast these over
+leading axes, so the node, the replay and the library run the same machine code.
+
+Modules:
+
+* :mod:`.jit` — the one decorator (nopython, cached, GIL released, numpy error model);
+* :mod:`.dq` — dual-quaternion products, normalization, exp and log, poses (§2-8);
+* :mod:`.linalg` — hand-written small dense linear algebra (Cholesky, solves, eigenvalues),
+  since numba's own needs scipy;
+* :mod:`.cables` — the cable model: inverse kinematics, Λ (eq. 66), the length Hessians
+  (eq. 75), the loss, its gradient and Hessian (eq. 77, 80, 81), the wrench (eq. 68-69);
+* :mod:`.solver` — the safeguarded Newton-Raphson of §12 (eq. 79, 82) with its cold start;
+* :mod:`.estimation` — one cable measurement in, one estimate out, and a stream of them.
+
+Compiled code is cached on disk (numba ``cache=True``): next to these sources when that
+directory is writable, else in the user's cache directory (``NUMBA_CACHE_DIR`` if set).
+"""

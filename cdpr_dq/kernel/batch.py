@@ -1,0 +1,175 @@
+"""
+Kernel loops over rows of poses, behind the broadcasting API of CableRobot and FK results.
+
+Every function takes the packed robot of :func:`cdpr_dq.kernel.cables.pack_model` and N
+poses (N, 8) (unit dual quaternions, eq. 21) and writes N rows of results, computed by the
+same cable functions the solver uses.
+"""
+
+import math
+
+import numpy as np
+
+from . import cables as cable_model
+from .dq import rotation_matrix, translation
+from .jit import jit
+from .linalg import cholesky, cholesky_inverse, symmetric_eigenvalues
+
+
+@jit
+def pose_rotation_translation(pose, rot, t):
+    """Write R and t of a unit pose η = Q + ½εtQ (eq. 21)."""
+    rotation_matrix(pose[:4], rot)
+    translation(pose, t)
+
+
+@jit
+def directions(model, pose, rot, t, u, lengths):
+    """Write R, t, the platform-frame directions ũ_i and the geometric lengths L_i of a pose."""
+    pose_rotation_translation(pose, rot, t)
+    for i in range(u.shape[0]):
+        lengths[i] = cable_model.cable_direction(model, i, rot, t, u[i])
+
+
+@jit
+def _scratch(n):
+    return np.empty((3, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
+
+
+@jit
+def lengths_rows(packed, poses, out):
+    """Write the modelled cable lengths ℓ_i = L_i(η) + offset_i (N, n), m (§10)."""
+    model = cable_model.model_from(packed)
+    rot, t, u, lengths = _scratch(out.shape[1])
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        for i in range(out.shape[1]):
+            out[row, i] = lengths[i] + model.length_offsets[i]
+
+
+@jit
+def unit_vectors_rows(packed, poses, out):
+    """
+    Write the world-frame unit vectors −R ũ_i (N, n, 3) along which each cable pulls.
+
+    From the attachment point towards where the straight segment leaves the frame.
+    """
+    model = cable_model.model_from(packed)
+    rot, t, u, lengths = _scratch(out.shape[1])
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        for i in range(out.shape[1]):
+            for r in range(3):
+                out[row, i, r] = -(rot[r, 0] * u[i, 0] + rot[r, 1] * u[i, 1]
+                                   + rot[r, 2] * u[i, 2])
+
+
+@jit
+def jacobian_rows(packed, poses, out):
+    """Write Λ (N, n, 6) of eq. 66: Λθ = L_θ ℓ, so ℓ̇ = Λφ (eq. 67)."""
+    model = cable_model.model_from(packed)
+    rot, t, u, lengths = _scratch(out.shape[1])
+    everything = np.arange(out.shape[1])
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        cable_model.jacobian(model, everything, u, out[row])
+
+
+@jit
+def length_hessians_rows(packed, poses, out):
+    """Write ½(L_j L_k ℓ_i + L_k L_j ℓ_i) (N, n, 6, 6), eq. 75 for each cable length."""
+    model = cable_model.model_from(packed)
+    n = out.shape[1]
+    rot, t, u, lengths = _scratch(n)
+    curvature = np.empty((3, 3))
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        for i in range(n):
+            out[row, i] = 0.0
+            cable_model.cable_curvature(model, i, u[i], lengths[i], curvature)
+            cable_model.length_hessian(model.platform_anchors[i], u[i], curvature, 1.0,
+                                       out[row, i])
+
+
+@jit
+def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
+    """
+    Write b = ½|L(η) − ℓ|² (eq. 77), δ = Λᵀr (eq. 80) and H of eq. 81 per row.
+
+    ``want`` is 0 for the loss only, 1 with the gradient, 2 with the Hessian too.
+    """
+    model = cable_model.model_from(packed)
+    n = measured.shape[1]
+    rot, t, u, lengths = _scratch(n)
+    residual = np.empty(n)
+    target = np.empty(n)
+    lam = np.empty((n, 6))
+    everything = np.arange(n)
+    for row in range(poses.shape[0]):
+        pose_rotation_translation(poses[row], rot, t)
+        for i in range(n):
+            target[i] = measured[row, i] - model.length_offsets[i]
+        loss[row] = cable_model.evaluate(model, everything, target, rot, t, u, lengths,
+                                         residual)
+        if want > 0:
+            cable_model.loss_gradient(model, everything, u, residual, lam, gradient[row])
+        if want > 1:
+            cable_model.loss_hessian(model, everything, u, lengths, residual, lam, True,
+                                     hessian[row])
+
+
+@jit
+def wrench_rows(packed, poses, tensions, out):
+    """Write the wrench τ = Λᵀf, f = −tensions (eq. 68-69), of cable tensions (N, 6)."""
+    model = cable_model.model_from(packed)
+    n = tensions.shape[1]
+    rot, t, u, lengths = _scratch(n)
+    lam = np.empty((n, 6))
+    everything = np.arange(n)
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        cable_model.jacobian(model, everything, u, lam)
+        cable_model.cable_wrench(lam, tensions[row], out[row])
+
+
+@jit
+def gram_rows(packed, poses, masks, out):
+    """Write ΛᵀΛ (N, 6, 6) over the cables of each row's mask, at each pose."""
+    model = cable_model.model_from(packed)
+    n = masks.shape[1]
+    rot, t, u, lengths = _scratch(n)
+    lam = np.empty((n, 6))
+    cables = np.empty(n, dtype=np.int64)
+    for row in range(poses.shape[0]):
+        pose_rotation_translation(poses[row], rot, t)
+        m = 0
+        for i in range(n):
+            if masks[row, i]:
+                cables[m] = i
+                m += 1
+        used = cables[:m]
+        for k in range(m):
+            cable_model.cable_direction(model, used[k], rot, t, u[k])
+        cable_model.jacobian(model, used, u, lam)
+        cable_model.gram(lam, m, out[row])
+
+
+@jit
+def inverse_rows(matrices, out):
+    """Write the inverses of symmetric positive definite 6×6 rows; NaN where not definite."""
+    low = np.empty((6, 6))
+    no_shift = np.zeros(6)
+    for row in range(matrices.shape[0]):
+        if cholesky(matrices[row], no_shift, 6, low):
+            cholesky_inverse(low, 6, out[row])
+        else:
+            out[row] = np.nan
+
+
+@jit
+def condition_rows(grams, out):
+    """Write cond Λ = (λ_max / λ_min)^½ of rows of ΛᵀΛ (6×6); inf where singular."""
+    values = np.empty(6)
+    for row in range(grams.shape[0]):
+        symmetric_eigenvalues(grams[row], 6, values)
+        out[row] = math.sqrt(values[5] / values[0]) if values[0] > 0.0 else math.inf

@@ -1,0 +1,578 @@
+"""
+Cable-state estimation: one cable measurement in, one estimate or one drop reason out.
+
+This is what ``fk_node`` does with each sensor_msgs/JointState and what ``cdpr-dq replay``
+does with each recorded one: the same compiled function, so both give the same numbers bit
+for bit. :func:`estimate_stream` runs it over a sequence of messages, carrying the estimator
+state (warm start, last stamp, previous published pose) from one to the next as the node
+does; :class:`cdpr_dq.estimator.CableStateEstimator` calls it with one message at a time.
+
+Per message (see :class:`cdpr_dq.estimator.CableStateEstimator` for the rules in words):
+input checks, the stamp rules, the lengths matched to the robot's cables by the message's
+layout (its names resolved to columns once per distinct name list), the solve warm-started
+from the last published pose (a cold start when that fails), a cold multistart when the
+residual is above what the length noise explains, the covariance σ²(ΛᵀΛ)⁻¹, the twist from
+the length rates (eq. 67) or from consecutive poses (Theorem 3), and the wrench of the
+measured tensions (eq. 68-69).
+
+Outputs of a message are written into a float row and an integer row whose fields sit at the
+offsets below (``F_*``, ``I_*``); drop reasons and event counts use the codes below (``DROP_*``,
+``EVENT_*``), indices into the ``counts`` array.
+"""
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from . import cables as cable_model
+from .dq import conjugate, from_quaternion_translation, log, multiply, rotation_matrix
+from .jit import jit
+from .linalg import assign, cholesky, cholesky_inverse, symmetric_eigenvalues
+from .cables import model_from
+from .solver import better, carve, solve, workspace, workspace_size
+from .solver import settings_from as solver_settings_from
+
+MIN_CABLES = 6
+
+# Status of a message: PUBLISHED or a drop reason.
+PUBLISHED = 0
+DROP_LENGTH_MISMATCH = 1
+DROP_DUPLICATE_NAMES = 2
+DROP_TOO_FEW_CABLES = 3
+DROP_RESIDUAL_TOO_HIGH = 4
+DROP_SOLVER_FAILED = 5
+DROP_DUPLICATE_STAMP = 6
+DROP_NON_FINITE_OUTPUT = 7
+DROP_TOO_MANY_NAMES = 8
+# Counted events that do not drop the message.
+EVENT_INVALID_LENGTH = 16
+EVENT_MISSING_CABLE = 17
+EVENT_ZERO_STAMP = 18
+EVENT_STAMP_BACKWARDS = 19
+EVENT_COLD_START = 20
+EVENT_DEGRADED = 21
+EVENT_VELOCITY_IGNORED = 22
+EVENT_EFFORT_IGNORED = 23
+EVENT_MULTISTART = 24
+COUNTS = 32
+
+# Twist sources (settings and the I_TWIST_SOURCE output).
+TWIST_AUTO = 0
+TWIST_VELOCITY = 1
+TWIST_POSES = 2
+
+# Float outputs of one message.
+F_POSE = 0            # (8) unit dual quaternion, w >= 0
+F_POSITION = 8        # (3) m, world frame
+F_ORIENTATION = 11    # (4) w, x, y, z
+F_TWIST = 15          # (6) φ in the basis (i, j, k, εi, εj, εk)
+F_POSE_COVARIANCE = 21   # (36) nav_msgs order, world-frame axes
+F_TWIST_COVARIANCE = 57  # (36) nav_msgs order, platform-frame axes
+F_TORQUE = 93         # (3) N m, platform frame
+F_FORCE = 96          # (3) N, platform frame
+F_RESIDUAL_RMS = 99   # m
+F_CONDITION = 100
+F_DETAIL = 101        # a number for a drop's message (usable cables, residual RMS)
+F_RESIDUALS = 102     # (n) L_i(η) − ℓ_i per robot cable, 0 where unused
+F_WIDTH = 102         # plus n
+
+# Integer outputs of one message.
+I_STATUS = 0
+I_ITERATIONS = 1
+I_HAS_TWIST = 2
+I_TWIST_SOURCE = 3
+I_HAS_WRENCH = 4
+I_DEGRADED = 5
+I_COLD_START = 6
+I_STAMP = 7
+I_CABLES_USED = 8     # (n) 0 or 1 per robot cable
+I_WIDTH = 8           # plus n
+
+UNKNOWN_VARIANCE = 1.0e6
+"""Variance put on the diagonal of a covariance whose quantity is unknown (no twist yet)."""
+
+MULTISTART_Z = 4.753424308822899
+"""Standard normal quantile of 1 − 1e-6: a residual above the χ² bound at this level starts
+the cold multistart (:func:`chi2_bound`)."""
+
+
+class EstimationSettings(NamedTuple):
+    """
+    The estimator's settings as the kernel reads them (see EstimatorSettings).
+
+    ``limit`` is the solver fallback's RMS residual limit, max(residual_limit, 5σ).
+    """
+
+    residual_threshold: float
+    cable_length_stddev: float
+    cable_velocity_stddev: float
+    twist_source: int
+    has_initial_pose: bool
+    initial_pose: np.ndarray
+    limit: float
+
+
+def pack_settings(residual_threshold, cable_length_stddev, cable_velocity_stddev,
+                  twist_source, initial_pose, limit) -> np.ndarray:
+    """
+    Return estimation settings as one float array (see :func:`settings_from`).
+
+    Layout: threshold, σ, σ_v, twist source code, has initial pose, the initial pose (8),
+    the fallback limit.
+    """
+    has_initial = initial_pose is not None
+    pose = np.asarray(initial_pose, dtype=float) if has_initial else np.zeros(8)
+    return np.concatenate([[residual_threshold, cable_length_stddev, cable_velocity_stddev,
+                            twist_source, 1.0 if has_initial else 0.0], pose, [limit]])
+
+
+@jit
+def settings_from(packed):
+    """Return the :class:`EstimationSettings` of :func:`pack_settings`'s array."""
+    return EstimationSettings(packed[0], packed[1], packed[2], int(packed[3]),
+                              packed[4] != 0.0, packed[5:13], packed[13])
+
+
+class EstimatorState(NamedTuple):
+    """
+    What the estimator carries from one message to the next.
+
+    ``floats``: the warm start pose (8), the previous published pose (8) and its covariance
+    (36). ``ints``: has warm start, has last stamp, last stamp (ns), has previous, previous
+    stamp (ns).
+    """
+
+    floats: np.ndarray
+    ints: np.ndarray
+
+
+S_HAS_WARM = 0
+S_HAS_LAST = 1
+S_LAST_STAMP = 2
+S_HAS_PREVIOUS = 3
+S_PREVIOUS_STAMP = 4
+
+
+@jit
+def reset(settings, state):
+    """Forget the warm start (back to the initial pose, if any), last stamp and previous."""
+    floats, ints = state.floats, state.ints
+    ints[S_HAS_WARM] = 1 if settings.has_initial_pose else 0
+    if settings.has_initial_pose:
+        assign(floats[:8], settings.initial_pose)
+    ints[S_HAS_LAST] = 0
+    ints[S_HAS_PREVIOUS] = 0
+
+
+@jit
+def chi2_bound(dof):
+    """
+    Return the χ² quantile of ``dof`` degrees of freedom at 1 − 1e-6 (Wilson–Hilferty).
+
+    k (1 − 2/(9k) + z √(2/(9k)))³ with z the normal quantile; within a few per cent of the
+    exact quantile for k ≥ 3 and above it for k = 1, 2 (fewer needless multistarts).
+    """
+    k = float(dof)
+    a = 2.0 / (9.0 * k)
+    return k * (1.0 - a + MULTISTART_Z * math.sqrt(a)) ** 3
+
+
+@jit
+def pose_covariance_to_ros(covariance, rotation, out):
+    """
+    Write the nav_msgs pose covariance (x, y, z, rotX, rotY, rotZ; world axes) of C (6×6).
+
+    C is that of the perturbation θ = ½a + ½εb of η exp(θ) (eq. 78) in the platform frame.
+    To first order η exp(θ) rotates by R a about world axes and moves the origin by R b (eq.
+    21, 23), so with J = [[0, R], [R, 0]] the result is J (4C) Jᵀ (m², m·rad, rad²).
+    """
+    for r in range(6):
+        # Row r of J is R's row r % 3 at the columns of the translation (rows 0-2) or of the
+        # rotation (rows 3-5).
+        first_r = 3 if r < 3 else 0
+        for c in range(6):
+            first_c = 3 if c < 3 else 0
+            v = 0.0
+            for i in range(3):
+                for j in range(3):
+                    v += rotation[r % 3, i] * covariance[first_r + i, first_c + j] \
+                        * rotation[c % 3, j]
+            out[r, c] = 4.0 * v
+
+
+@jit
+def twist_covariance_to_ros(covariance, out):
+    """
+    Write the nav_msgs twist covariance (vx, vy, vz, wx, wy, wz) of that of φ (6×6).
+
+    (w, v) = 2φ (eq. 32), so it is 4 P C Pᵀ with P swapping the angular and linear blocks;
+    both stay in the platform (child) frame: (m/s)², m/s·rad/s, (rad/s)².
+    """
+    for r in range(6):
+        for c in range(6):
+            out[r, c] = 4.0 * covariance[(r + 3) % 6, (c + 3) % 6]
+
+
+@jit
+def twist_from_poses(previous, current, dt, out):
+    """
+    Write the constant body twist φ = log(η̄_prev η)/Δt that carries ``previous`` to ``current``.
+
+    With a constant twist η̇ = ηφ (eq. 31) gives η(t + Δt) = η(t) exp(Δt φ) (eq. 24), so φ
+    is the principal logarithm (Theorem 3) over Δt (s).
+    """
+    inverse = np.empty(8)
+    conjugate(previous, inverse)
+    step = np.empty(8)
+    multiply(inverse, current, step)
+    log(step, out)
+    for j in range(6):
+        out[j] /= dt
+
+
+@jit
+def twist_from_length_rates(lam, rates, rows, gram_inverse, out):
+    """
+    Write the body twist φ = (ΛᵀΛ)⁻¹Λᵀℓ̇ that best explains length rates (eq. 67).
+
+    Least squares over the rows of Λ (eq. 66) and ℓ̇ (m/s) flagged in ``rows``;
+    ``gram_inverse`` is (ΛᵀΛ)⁻¹ over those rows.
+    """
+    projected = np.zeros(6)
+    for k in range(rates.size):
+        if rows[k]:
+            for j in range(6):
+                projected[j] += lam[k, j] * rates[k]
+    for r in range(6):
+        v = 0.0
+        for c in range(6):
+            v += gram_inverse[r, c] * projected[c]
+        out[r] = v
+
+
+@jit
+def gather(columns, values, out):
+    """Write ``values`` (one per message name) per robot cable, 0 where a cable is absent."""
+    for i in range(columns.size):
+        out[i] = values[columns[i]] if columns[i] >= 0 else 0.0
+
+
+@jit
+def finite(q, t):
+    """Return whether the pose (Q, t) is finite."""
+    return math.isfinite(q[0] + q[1] + q[2] + q[3] + t[0] + t[1] + t[2])
+
+
+@jit
+def all_finite(values, rows):
+    """Return whether ``values`` is finite wherever ``rows`` is set."""
+    for k in range(values.size):
+        if rows[k] and not math.isfinite(values[k]):
+            return False
+    return True
+
+
+@jit
+def estimate(model, solver_settings, settings, columns, name_count, duplicate, positions,
+             position_count, velocities, velocity_count, efforts, effort_count, stamp,
+             fallback_stamp, state, scratch, out_f, out_i, counts):
+    """
+    Estimate from one measurement; return its status (PUBLISHED or a DROP_ code).
+
+    ``columns`` (n,) gives the column of each robot cable in the message (−1: absent),
+    ``name_count`` the message's number of names and ``duplicate`` whether a name repeats;
+    the value arrays hold at least their ``*_count`` entries. ``scratch`` is
+    :func:`scratch_arrays` of the robot. Outputs go to ``out_f`` and ``out_i`` (offsets
+    ``F_*``, ``I_*``), counts of drops and events to ``counts``.
+    """
+    n = columns.size
+    floats, ints = state.floats, state.ints
+    out_i[I_STAMP] = stamp
+    if name_count > 16 * n:
+        counts[DROP_TOO_MANY_NAMES] += 1
+        return DROP_TOO_MANY_NAMES
+    if name_count != position_count:
+        counts[DROP_LENGTH_MISMATCH] += 1
+        out_f[F_DETAIL] = position_count
+        return DROP_LENGTH_MISMATCH
+    if duplicate:
+        counts[DROP_DUPLICATE_NAMES] += 1
+        return DROP_DUPLICATE_NAMES
+    if stamp == 0:
+        counts[EVENT_ZERO_STAMP] += 1
+        stamp = fallback_stamp
+    out_i[I_STAMP] = stamp
+    if ints[S_HAS_LAST]:
+        if stamp == ints[S_LAST_STAMP]:
+            counts[DROP_DUPLICATE_STAMP] += 1
+            return DROP_DUPLICATE_STAMP
+        if stamp < ints[S_LAST_STAMP]:
+            counts[EVENT_STAMP_BACKWARDS] += 1
+            reset(settings, state)
+    ints[S_HAS_LAST] = 1
+    ints[S_LAST_STAMP] = stamp
+
+    ws, cables, target, lengths, valid, _, _, _, _, _ = scratch
+    gather(columns, positions, lengths)
+    present = 0
+    usable = 0
+    for i in range(n):
+        # Comparisons with NaN are false: a NaN length is not valid.
+        valid[i] = columns[i] >= 0 and lengths[i] > 0.0 and lengths[i] < math.inf
+        present += columns[i] >= 0
+        usable += valid[i]
+    if present < n:
+        counts[EVENT_MISSING_CABLE] += n - present
+    if usable < n:
+        counts[EVENT_INVALID_LENGTH] += present - usable
+        if usable < MIN_CABLES:
+            counts[DROP_TOO_FEW_CABLES] += 1
+            out_f[F_DETAIL] = usable
+            return DROP_TOO_FEW_CABLES
+        for i in range(n):
+            if not valid[i]:
+                lengths[i] = 0.0
+
+    warm = floats[:8]
+    has_warm = ints[S_HAS_WARM] == 1
+    converged, loss, iterations, cold, m = solve(
+        model, solver_settings, lengths, valid, has_warm, warm, settings.limit, ws, cables,
+        target)
+    if not (converged and finite(ws.q, ws.t)) and not cold:
+        converged, loss, iterations, cold, m = solve(
+            model, solver_settings, lengths, valid, False, warm, settings.limit, ws, cables,
+            target)
+    sigma = settings.cable_length_stddev
+    if converged and not cold and m > MIN_CABLES \
+            and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
+        # More residual than the length noise explains: a wrong minimum after a jump, or a
+        # bad cable. The cold multistart is kept when it fits better.
+        counts[EVENT_MULTISTART] += 1
+        kept_q, kept_t = ws.q.copy(), ws.t.copy()
+        outcome = solve(model, solver_settings, lengths, valid, False, warm, settings.limit,
+                        ws, cables, target)
+        if better(outcome[0], outcome[1], converged, loss):
+            converged, loss, iterations, cold, m = outcome
+        else:
+            assign(ws.q, kept_q)
+            assign(ws.t, kept_t)
+    if cold:
+        counts[EVENT_COLD_START] += 1
+    pose = out_f[F_POSE:F_POSE + 8]
+    from_quaternion_translation(ws.q, ws.t, pose)
+    if not (converged and finite(ws.q, ws.t)):
+        counts[DROP_SOLVER_FAILED] += 1
+        return DROP_SOLVER_FAILED
+    rms = math.sqrt(2.0 * loss / m)
+    out_f[F_RESIDUAL_RMS] = rms
+    out_f[F_DETAIL] = rms
+    out_i[I_ITERATIONS] = iterations
+    out_i[I_COLD_START] = cold
+    if not rms <= settings.residual_threshold:
+        counts[DROP_RESIDUAL_TOO_HIGH] += 1
+        return DROP_RESIDUAL_TOO_HIGH
+    return accept(model, settings, valid, usable, lengths, velocities, velocity_count, efforts,
+                  effort_count, name_count, columns, stamp, pose, state, scratch, out_f,
+                  out_i, counts)
+
+
+@jit
+def accept(model, settings, valid, usable, lengths, velocities, velocity_count, efforts,
+           effort_count, name_count, columns, stamp, pose, state, scratch, out_f, out_i,
+           counts):
+    """Finish an accepted solve: covariance, twist, wrench, residuals; advance the state."""
+    n = columns.size
+    floats, ints = state.floats, state.ints
+    ws, _, _, _, _, rates, tensions, u, lam, modelled = scratch
+    if pose[0] < 0.0:
+        for j in range(8):
+            pose[j] = -pose[j]
+    quaternion = out_f[F_ORIENTATION:F_ORIENTATION + 4]
+    position = out_f[F_POSITION:F_POSITION + 3]
+    assign(quaternion, pose[:4])
+    rotation = np.empty((3, 3))
+    rotation_matrix(quaternion, rotation)
+    for j in range(3):
+        # the solver's t, unchanged by the sign of η
+        position[j] = ws.t[j]
+    everything = np.arange(n)
+    for i in range(n):
+        modelled[i] = cable_model.cable_direction(model, i, rotation, position, u[i])
+    cable_model.jacobian(model, everything, u, lam)
+    residuals = out_f[F_RESIDUALS:F_RESIDUALS + n]
+    for i in range(n):
+        residuals[i] = modelled[i] + model.length_offsets[i] - lengths[i] if valid[i] \
+            else 0.0
+        out_i[I_CABLES_USED + i] = valid[i]
+    # σ²(ΛᵀΛ)⁻¹ over the cables used and cond Λ, from ΛᵀΛ's eigenvalues and factor.
+    gram = np.zeros((6, 6))
+    for i in range(n):
+        if valid[i]:
+            for r in range(6):
+                for c in range(6):
+                    gram[r, c] += lam[i, r] * lam[i, c]
+    eigenvalues = np.empty(6)
+    symmetric_eigenvalues(gram, 6, eigenvalues)
+    low = np.empty((6, 6))
+    if not (eigenvalues[0] > 0.0 and cholesky(gram, np.zeros(6), 6, low)):
+        # Singular: the covariance would be infinite.
+        out_f[F_CONDITION] = math.inf
+        counts[DROP_NON_FINITE_OUTPUT] += 1
+        return DROP_NON_FINITE_OUTPUT
+    condition = math.sqrt(eigenvalues[5] / eigenvalues[0])
+    gram_inverse = np.empty((6, 6))
+    cholesky_inverse(low, 6, gram_inverse)
+    sigma = settings.cable_length_stddev
+    covariance = gram_inverse * (sigma * sigma)
+    out_f[F_CONDITION] = condition
+
+    # Length rates and tensions, when usable (else counted).
+    has_rates = False
+    if settings.twist_source != TWIST_POSES and velocity_count > 0:
+        if velocity_count == name_count:
+            gather(columns, velocities, rates)
+            has_rates = all_finite(rates, valid)
+        if not has_rates:
+            counts[EVENT_VELOCITY_IGNORED] += 1
+    has_tensions = False
+    if effort_count > 0:
+        complete = True
+        for i in range(n):
+            complete = complete and columns[i] >= 0
+        if complete and effort_count == name_count:
+            gather(columns, efforts, tensions)
+            everyone = np.ones(n, dtype=np.bool_)
+            has_tensions = all_finite(tensions, everyone)
+        if not has_tensions:
+            counts[EVENT_EFFORT_IGNORED] += 1
+
+    twist = out_f[F_TWIST:F_TWIST + 6]
+    twist_covariance = np.empty((6, 6))
+    source = 0
+    if has_rates:
+        twist_from_length_rates(lam, rates, valid, gram_inverse, twist)
+        speed = settings.cable_velocity_stddev
+        for r in range(6):
+            for c in range(6):
+                twist_covariance[r, c] = gram_inverse[r, c] * (speed * speed)
+        source = TWIST_VELOCITY
+    elif settings.twist_source != TWIST_VELOCITY and ints[S_HAS_PREVIOUS]:
+        dt = (stamp - ints[S_PREVIOUS_STAMP]) * 1e-9
+        twist_from_poses(floats[8:16], pose, dt, twist)
+        previous_covariance = floats[16:52].reshape(6, 6)
+        # Errors of the two poses are independent, so their covariances add.
+        for r in range(6):
+            for c in range(6):
+                twist_covariance[r, c] = (covariance[r, c] + previous_covariance[r, c]) / (dt * dt)
+        source = TWIST_POSES
+    else:
+        for j in range(6):
+            twist[j] = 0.0
+    out_i[I_HAS_TWIST] = source != 0
+    out_i[I_TWIST_SOURCE] = source
+
+    pose_ros = out_f[F_POSE_COVARIANCE:F_POSE_COVARIANCE + 36].reshape(6, 6)
+    pose_covariance_to_ros(covariance, rotation, pose_ros)
+    twist_ros = out_f[F_TWIST_COVARIANCE:F_TWIST_COVARIANCE + 36].reshape(6, 6)
+    if source != 0:
+        twist_covariance_to_ros(twist_covariance, twist_ros)
+    else:
+        for r in range(6):
+            for c in range(6):
+                twist_ros[r, c] = UNKNOWN_VARIANCE if r == c else 0.0
+    wrench = np.zeros(6)
+    if has_tensions:
+        cable_model.cable_wrench(lam, tensions, wrench)
+    for j in range(3):
+        # τ = 2q + 2εp (eq. 33)
+        out_f[F_TORQUE + j] = 0.5 * wrench[j]
+        out_f[F_FORCE + j] = 0.5 * wrench[3 + j]
+    out_i[I_HAS_WRENCH] = has_tensions
+
+    total = condition
+    for j in range(F_RESIDUALS + n):
+        total += out_f[j]
+    if not math.isfinite(total):
+        counts[DROP_NON_FINITE_OUTPUT] += 1
+        return DROP_NON_FINITE_OUTPUT
+    degraded = usable < n
+    out_i[I_DEGRADED] = degraded
+    if degraded:
+        counts[EVENT_DEGRADED] += 1
+    ints[S_HAS_WARM] = 1
+    assign(floats[:8], pose)
+    ints[S_HAS_PREVIOUS] = 1
+    ints[S_PREVIOUS_STAMP] = stamp
+    assign(floats[8:16], pose)
+    assign(floats[16:52], covariance.ravel())
+    return PUBLISHED
+
+
+@jit
+def scratch_arrays(n, inv_l2):
+    """Return the work arrays of :func:`estimate` for n cables (three allocations)."""
+    floats = np.empty(workspace_size(n) + 14 * n)
+    at = workspace_size(n)
+    ws = workspace(floats[:at], n, inv_l2)
+    target, at = carve(floats, at, n)
+    lengths, at = carve(floats, at, n)
+    rates, at = carve(floats, at, n)
+    tensions, at = carve(floats, at, n)
+    u, at = carve(floats, at, 3 * n)
+    lam, at = carve(floats, at, 6 * n)
+    modelled, at = carve(floats, at, n)
+    return (ws, np.empty(n, dtype=np.int64), target, lengths, np.empty(n, dtype=np.bool_),
+            rates, tensions, u.reshape(n, 3), lam.reshape(n, 6), modelled)
+
+
+@jit
+def estimate_message(model_packed, solver_packed, settings_packed, state_floats, state_ints,
+                     columns, name_count, duplicate, positions, velocities, efforts, stamp,
+                     fallback_stamp, out_f, out_i, counts):
+    """
+    Run :func:`estimate` on one message, from packed arrays (the per-message entry point).
+
+    The packed arrays are those of :func:`cdpr_dq.kernel.cables.pack_model`,
+    :func:`cdpr_dq.kernel.solver.pack_settings` and :func:`pack_settings`; each value array
+    holds exactly its values.
+    """
+    model = model_from(model_packed)
+    scratch = scratch_arrays(columns.size, model.inv_l2)
+    return estimate(model, solver_settings_from(solver_packed), settings_from(settings_packed),
+                    columns, name_count, duplicate, positions, positions.size, velocities,
+                    velocities.size, efforts, efforts.size, stamp, fallback_stamp,
+                    EstimatorState(state_floats, state_ints), scratch, out_f, out_i, counts)
+
+
+@jit
+def estimate_stream(model_packed, solver_packed, settings_packed, state_floats, state_ints,
+                    layouts, name_counts, duplicates, layout_of, positions, position_counts,
+                    velocities, velocity_counts, efforts, effort_counts, stamps,
+                    fallback_stamps, out_f, out_i, status, counts):
+    """
+    Run :func:`estimate` over N messages in order, carrying the state from one to the next.
+
+    Message k has the layout ``layout_of[k]``: a row of ``layouts`` (L, n) (the column of
+    each robot cable, −1 absent), with its ``name_counts`` and ``duplicates`` flags. Value
+    arrays are (N, K) with the per-message counts (N,); outputs (N, F_WIDTH + n) and
+    (N, I_WIDTH + n), statuses (N,). The state arrays are updated in place.
+    """
+    model = model_from(model_packed)
+    solver_settings = solver_settings_from(solver_packed)
+    settings = settings_from(settings_packed)
+    state = EstimatorState(state_floats, state_ints)
+    scratch = scratch_arrays(layouts.shape[1], model.inv_l2)
+    for k in range(stamps.size):
+        layout = layout_of[k]
+        status[k] = estimate(
+            model, solver_settings, settings, layouts[layout], name_counts[layout],
+            duplicates[layout], positions[k], position_counts[k], velocities[k],
+            velocity_counts[k], efforts[k], effort_counts[k], stamps[k], fallback_stamps[k],
+            state, scratch, out_f[k], out_i[k], counts)
+
+
+@jit
+def reset_state(settings_packed, state_floats, state_ints):
+    """Reset the estimator state (see :func:`reset`) from packed settings."""
+    reset(settings_from(settings_packed), EstimatorState(state_floats, state_ints))
