@@ -17,13 +17,19 @@ Conventions
 Every function broadcasts over the leading axes, so one call handles one pose or a million.
 Equation numbers refer to Montgomery-Smith and Shy, "Using dual quaternions in robotics".
 
+The products, normalization, exp, log and the pose conversions are those of the compiled
+kernel (:mod:`cdpr_dq.kernel.dq`, one implementation each), run as numpy generalized
+ufuncs: numpy broadcasts and loops in C, the kernel computes one value per call.
 """
 
 from __future__ import annotations
 
-import math
+import functools
 
+import numba
 import numpy as np
+
+from cdpr_dq.kernel import dq as kernel
 
 __all__ = [
     'IDENTITY', 'multiply', 'conjugate', 'dual_conjugate', 'inverse', 'unit_inverse', 'norm',
@@ -42,10 +48,6 @@ __all__ = [
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 IDENTITY.setflags(write=False)
 
-# Rows of the batch processed at once: keeps the temporaries of the component formulas in
-# cache, which is about twice as fast as whole-array temporaries for a million poses.
-_BLOCK = 4096
-
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0, 1.0, -1.0, -1.0, -1.0])
 _DUAL_CONJ = np.array([1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0])
 _QCONJ = np.array([1.0, -1.0, -1.0, -1.0])
@@ -59,61 +61,97 @@ def _array(x, width: int, name: str) -> np.ndarray:
     return arr
 
 
-def _blockwise(kernel, width: int, *arrays: np.ndarray) -> np.ndarray:
-    """
-    Apply ``kernel(out, *arrays)`` over broadcast leading axes, in cache-sized blocks.
+# The gufunc bodies: one kernel call each (numba compiles them once, cached on disk).
 
-    The kernel sees every array component-first (``x[i]`` is component ``i``), so that each
-    component formula runs on contiguous memory for large batches.
+def _multiply(a, b, out):
+    kernel.multiply(a, b, out)
+
+
+def _quaternion_multiply(p, q, out):
+    kernel.quaternion_multiply(p, q, out)
+
+
+def _normalize(eta, out):
+    kernel.normalize(eta, out)
+
+
+def _rotate(q, v, out):
+    kernel.rotate(q, v, out)
+
+
+def _transform_point(eta, r, out):
+    kernel.transform_point(eta, r, out)
+
+
+def _from_quaternion_translation(q, t, out):
+    kernel.from_quaternion_translation(q, t, out)
+
+
+def _translation(eta, out):
+    kernel.translation(eta, out)
+
+
+def _rotation_matrix(q, out):
+    kernel.rotation_matrix(q, out)
+
+
+def _quaternion_from_rotation_matrix(r, out):
+    kernel.quaternion_from_rotation_matrix(r, out)
+
+
+def _exp(theta, out):
+    kernel.exp(theta, out)
+
+
+def _log(eta, out):
+    kernel.log(eta, out)
+
+
+_V, _M = 'float64[:]', 'float64[:, :]'
+# name: (argument types, layout); a layout without '->' writes into its last argument.
+_GUFUNCS = {
+    '_multiply': ((_V, _V, _V), '(n),(n)->(n)'),
+    '_quaternion_multiply': ((_V, _V, _V), '(n),(n)->(n)'),
+    '_normalize': ((_V, _V), '(n)->(n)'),
+    '_rotate': ((_V, _V, _V), '(n),(m)->(m)'),
+    '_transform_point': ((_V, _V, _V), '(n),(m)->(m)'),
+    '_from_quaternion_translation': ((_V, _V, _V), '(n),(m),(k)'),
+    '_translation': ((_V, _V), '(n),(m)'),
+    '_rotation_matrix': ((_V, _M), '(n),(m,m)'),
+    '_quaternion_from_rotation_matrix': ((_M, _V), '(m,m),(n)'),
+    '_exp': ((_V, _V), '(n),(m)'),
+    '_log': ((_V, _V), '(n),(m)'),
+}
+
+
+@functools.cache
+def _gufunc(name: str) -> np.ufunc:
     """
-    lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrays))
-    count = math.prod(lead)
-    out = np.empty(lead + (width,))
-    if count <= _BLOCK:
-        kernel(np.moveaxis(out, -1, 0), *(np.moveaxis(a, -1, 0) for a in arrays))
-        return out
-    flat = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(count, a.shape[-1]) for a in arrays]
-    flat_out = out.reshape(count, width)
-    block_out = np.empty((width, _BLOCK))
-    for start in range(0, count, _BLOCK):
-        stop = min(start + _BLOCK, count)
-        target = block_out[:, :stop - start]
-        kernel(target, *(np.ascontiguousarray(a[start:stop].T) for a in flat))
-        flat_out[start:stop] = target.T
+    Return the numpy gufunc of one body above, compiled (or loaded from cache) on first use.
+
+    numba's ``guvectorize`` returns a wrapper whose ``ufunc`` attribute is the plain numpy
+    gufunc: calling it directly costs 1.2 µs per single pose against 3.5 µs through the
+    wrapper (measured here, product of two poses).
+    """
+    types, layout = _GUFUNCS[name]
+    writes_last = '->' not in layout
+    options = {'writable_args': (len(types) - 1,)} if writes_last else {}
+    compiled = numba.guvectorize([f'void({", ".join(types)})'], layout, cache=True,
+                                 **options)(globals()[name])
+    return compiled.ufunc
+
+
+def _into(name: str, shape: tuple, *arrays: np.ndarray) -> np.ndarray:
+    """Run a writing gufunc: broadcast the inputs, allocate the output of core ``shape``."""
+    lead = np.broadcast_shapes(*(a.shape[:a.ndim - core] for a, core in arrays))
+    out = np.empty(lead + shape)
+    _gufunc(name)(*(a for a, _ in arrays), out)
     return out
 
 
 # ---------------------------------------------------------------------------------------------
 # Products and conjugations
 # ---------------------------------------------------------------------------------------------
-
-def _multiply_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
-    a0, a1, a2, a3, a4, a5, a6, a7 = a
-    b0, b1, b2, b3, b4, b5, b6, b7 = b
-    out[0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
-    out[1] = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
-    out[2] = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
-    out[3] = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
-    out[4] = a0 * b4 - a1 * b5 - a2 * b6 - a3 * b7 + a4 * b0 - a5 * b1 - a6 * b2 - a7 * b3
-    out[5] = a0 * b5 + a1 * b4 + a2 * b7 - a3 * b6 + a4 * b1 + a5 * b0 + a6 * b3 - a7 * b2
-    out[6] = a0 * b6 - a1 * b7 + a2 * b4 + a3 * b5 + a4 * b2 - a5 * b3 + a6 * b0 + a7 * b1
-    out[7] = a0 * b7 + a1 * b6 - a2 * b5 + a3 * b4 + a4 * b3 + a5 * b2 - a6 * b1 + a7 * b0
-
-
-def _multiply_single(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # Python floats: one pose costs a few microseconds instead of ~20 for 60 ufunc calls.
-    a0, a1, a2, a3, a4, a5, a6, a7 = a.tolist()
-    b0, b1, b2, b3, b4, b5, b6, b7 = b.tolist()
-    return np.array((
-        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
-        a0 * b4 - a1 * b5 - a2 * b6 - a3 * b7 + a4 * b0 - a5 * b1 - a6 * b2 - a7 * b3,
-        a0 * b5 + a1 * b4 + a2 * b7 - a3 * b6 + a4 * b1 + a5 * b0 + a6 * b3 - a7 * b2,
-        a0 * b6 - a1 * b7 + a2 * b4 + a3 * b5 + a4 * b2 - a5 * b3 + a6 * b0 + a7 * b1,
-        a0 * b7 + a1 * b6 - a2 * b5 + a3 * b4 + a4 * b3 + a5 * b2 - a6 * b1 + a7 * b0))
-
 
 def multiply(a, b) -> np.ndarray:
     """
@@ -131,11 +169,7 @@ def multiply(a, b) -> np.ndarray:
     numpy.ndarray, shape (..., 8)
 
     """
-    a = _array(a, 8, 'a')
-    b = _array(b, 8, 'b')
-    if a.ndim == 1 and b.ndim == 1:
-        return _multiply_single(a, b)
-    return _blockwise(_multiply_into, 8, a, b)
+    return _gufunc('_multiply')(_array(a, 8, 'a'), _array(b, 8, 'b'))
 
 
 def conjugate(eta) -> np.ndarray:
@@ -214,32 +248,6 @@ def size(eta, characteristic_length: float = 1.0) -> np.ndarray:
     return np.sqrt(np.sum(a * a, axis=-1) + np.sum(b * b, axis=-1) / characteristic_length ** 2)
 
 
-def _normalize_into(out: np.ndarray, eta: np.ndarray) -> None:
-    q0, q1, q2, q3, b0, b1, b2, b3 = eta
-    qq = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
-    inv = 1.0 / np.sqrt(qq)
-    bq = (b0 * q0 + b1 * q1 + b2 * q2 + b3 * q3) / qq
-    out[0] = q0 * inv
-    out[1] = q1 * inv
-    out[2] = q2 * inv
-    out[3] = q3 * inv
-    out[4] = (b0 - bq * q0) * inv
-    out[5] = (b1 - bq * q1) * inv
-    out[6] = (b2 - bq * q2) * inv
-    out[7] = (b3 - bq * q3) * inv
-
-
-def _normalize_single(eta: np.ndarray) -> np.ndarray:
-    q0, q1, q2, q3, b0, b1, b2, b3 = eta.tolist()
-    qq = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
-    if qq == 0.0:
-        raise ValueError('eta has a zero real part Q and cannot be normalized')
-    inv = 1.0 / math.sqrt(qq)
-    bq = (b0 * q0 + b1 * q1 + b2 * q2 + b3 * q3) / qq
-    return np.array((q0 * inv, q1 * inv, q2 * inv, q3 * inv, (b0 - bq * q0) * inv,
-                     (b1 - bq * q1) * inv, (b2 - bq * q2) * inv, (b3 - bq * q3) * inv))
-
-
 def normalize(eta) -> np.ndarray:
     """
     Return the unit dual quaternion ``|η|⁻¹η`` nearest in direction to ``η``.
@@ -255,11 +263,9 @@ def normalize(eta) -> np.ndarray:
 
     """
     eta = _array(eta, 8, 'eta')
-    if eta.ndim == 1:
-        return _normalize_single(eta)
     if np.any(np.all(eta[..., :4] == 0.0, axis=-1)):
         raise ValueError('eta has a zero real part Q and cannot be normalized')
-    return _blockwise(_normalize_into, 8, eta)
+    return _gufunc('_normalize')(eta)
 
 
 def dot(a, b) -> np.ndarray:
@@ -312,29 +318,9 @@ def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
-def _qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    out = np.empty(np.broadcast_shapes(p.shape, q.shape))
-    p0, p1, p2, p3 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out[..., 0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3
-    out[..., 1] = p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2
-    out[..., 2] = p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1
-    out[..., 3] = p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0
-    return out
-
-
 def quaternion_multiply(p, q) -> np.ndarray:
     """Return the Hamilton product ``p q`` of quaternions (..., 4) (i² = j² = k² = ijk = −1)."""
-    p = _array(p, 4, 'p')
-    q = _array(q, 4, 'q')
-    if p.ndim == 1 and q.ndim == 1:
-        p0, p1, p2, p3 = p.tolist()
-        q0, q1, q2, q3 = q.tolist()
-        return np.array((p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
-                         p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
-                         p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
-                         p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0))
-    return _qmul(p, q)
+    return _gufunc('_quaternion_multiply')(_array(p, 4, 'p'), _array(q, 4, 'q'))
 
 
 def quaternion_conjugate(q) -> np.ndarray:
@@ -351,36 +337,13 @@ def quaternion_inverse(q) -> np.ndarray:
     return q * _QCONJ / q2
 
 
-def _sandwich_single(w: float, x: float, y: float, z: float) -> np.ndarray:
-    """Return the 3×3 matrix of ``v ↦ Q v Q̄`` (``|Q|²`` times a rotation matrix)."""
-    ww, xx, yy, zz = w * w, x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    return np.array(((ww + xx - yy - zz, 2.0 * (xy - wz), 2.0 * (xz + wy)),
-                     (2.0 * (xy + wz), ww - xx + yy - zz, 2.0 * (yz - wx)),
-                     (2.0 * (xz - wy), 2.0 * (yz + wx), ww - xx - yy + zz)))
-
-
-def _translation_single(eta: np.ndarray) -> tuple[float, float, float]:
-    q0, q1, q2, q3, b0, b1, b2, b3 = eta.tolist()
-    # 2 (q0 B_v − b0 u − B_v × u)
-    return (2.0 * (q0 * b1 - b0 * q1 - (b2 * q3 - b3 * q2)),
-            2.0 * (q0 * b2 - b0 * q2 - (b3 * q1 - b1 * q3)),
-            2.0 * (q0 * b3 - b0 * q3 - (b1 * q2 - b2 * q1)))
-
-
 def rotate(q, v) -> np.ndarray:
     """
     Return ``Q v Q̄`` for 3-vectors ``v`` (..., 3): ``v`` rotated by the unit quaternion ``q``.
 
     Uses ``Q v Q̄ = (w² − u·u) v + 2(u·v) u + 2w (u × v)`` with ``Q = w + u``.
     """
-    q = _array(q, 4, 'q')
-    v = _array(v, 3, 'v')
-    if q.ndim == 1:
-        return v @ _sandwich_single(*q.tolist()).T
-    w, u = q[..., 0:1], q[..., 1:]
-    return ((w * w - np.sum(u * u, axis=-1, keepdims=True)) * v
-            + 2.0 * np.sum(u * v, axis=-1, keepdims=True) * u + 2.0 * w * _cross3(u, v))
+    return _gufunc('_rotate')(_array(q, 4, 'q'), _array(v, 3, 'v'))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -399,21 +362,8 @@ def from_quaternion_translation(q, t) -> np.ndarray:
         Translation in metres, world frame.
 
     """
-    q = _array(q, 4, 'q')
-    t = _array(t, 3, 't')
-    if q.ndim == 1 and t.ndim == 1:
-        q0, q1, q2, q3 = q.tolist()
-        t0, t1, t2 = t.tolist()
-        return np.array((q0, q1, q2, q3, -0.5 * (t0 * q1 + t1 * q2 + t2 * q3),
-                         0.5 * (q0 * t0 + t1 * q3 - t2 * q2), 0.5 * (q0 * t1 + t2 * q1 - t0 * q3),
-                         0.5 * (q0 * t2 + t0 * q2 - t1 * q1)))
-    lead = np.broadcast_shapes(q.shape[:-1], t.shape[:-1])
-    out = np.empty(lead + (8,))
-    out[..., :4] = q
-    q0, u = q[..., 0:1], q[..., 1:]
-    out[..., 4] = -0.5 * _dot3(t, u)
-    out[..., 5:] = 0.5 * (q0 * t + _cross3(t, u))
-    return out
+    return _into('_from_quaternion_translation', (8,), (_array(q, 4, 'q'), 1),
+                 (_array(t, 3, 't'), 1))
 
 
 def from_translation(t) -> np.ndarray:
@@ -440,12 +390,7 @@ def rotation(eta) -> np.ndarray:
 
 def translation(eta) -> np.ndarray:
     """Return the translation ``t = 2 B Q̄`` (eq. 21 solved for t) in metres, shape (..., 3)."""
-    eta = _array(eta, 8, 'eta')
-    if eta.ndim == 1:
-        return np.array(_translation_single(eta))
-    q0, u = eta[..., 0:1], eta[..., 1:4]
-    b0, bv = eta[..., 4:5], eta[..., 5:8]
-    return 2.0 * (q0 * bv - b0 * u - _cross3(bv, u))
+    return _into('_translation', (3,), (_array(eta, 8, 'eta'), 1))
 
 
 def to_quaternion_translation(eta) -> tuple[np.ndarray, np.ndarray]:
@@ -459,34 +404,7 @@ def rotation_matrix_from_quaternion(q) -> np.ndarray:
 
     ``q`` need not be exactly unit: the result is that of ``q/|q|``.
     """
-    q = _array(q, 4, 'q')
-    if q.ndim == 1:
-        return _sandwich_single(*q.tolist()) / float(q @ q)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    out = np.empty(q.shape[:-1] + (3, 3))
-    out[..., 0, 0] = 1.0 - s * (y * y + z * z)
-    out[..., 0, 1] = s * (x * y - w * z)
-    out[..., 0, 2] = s * (x * z + w * y)
-    out[..., 1, 0] = s * (x * y + w * z)
-    out[..., 1, 1] = 1.0 - s * (x * x + z * z)
-    out[..., 1, 2] = s * (y * z - w * x)
-    out[..., 2, 0] = s * (x * z - w * y)
-    out[..., 2, 1] = s * (y * z + w * x)
-    out[..., 2, 2] = 1.0 - s * (x * x + y * y)
-    return out
-
-
-def _quaternion_from_rotation_matrix_single(r: np.ndarray) -> np.ndarray:
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
-    cand = ((1.0 + r00 + r11 + r22, r21 - r12, r02 - r20, r10 - r01),
-            (r21 - r12, 1.0 + r00 - r11 - r22, r01 + r10, r02 + r20),
-            (r02 - r20, r01 + r10, 1.0 - r00 + r11 - r22, r12 + r21),
-            (r10 - r01, r02 + r20, r12 + r21, 1.0 - r00 - r11 + r22))
-    best = max(range(4), key=lambda k: cand[k][k])
-    q = np.array(cand[best])
-    q /= math.sqrt(float(q @ q))
-    return -q if q[0] < 0.0 else q
+    return _into('_rotation_matrix', (3, 3), (_array(q, 4, 'q'), 1))
 
 
 def quaternion_from_rotation_matrix(r) -> np.ndarray:
@@ -499,33 +417,13 @@ def quaternion_from_rotation_matrix(r) -> np.ndarray:
     r = np.asarray(r, dtype=float)
     if r.shape[-2:] != (3, 3):
         raise ValueError(f'rotation matrix must have shape (..., 3, 3), got shape {r.shape}')
-    if r.ndim == 2:
-        return _quaternion_from_rotation_matrix_single(r)
-    r00, r01, r02 = r[..., 0, 0], r[..., 0, 1], r[..., 0, 2]
-    r10, r11, r12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
-    r20, r21, r22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
-    # cand[..., k, :] is 4·(largest component k) times the quaternion.
-    cand = np.empty(r.shape[:-2] + (4, 4))
-    cand[..., 0, :] = np.stack([1.0 + r00 + r11 + r22, r21 - r12, r02 - r20, r10 - r01], -1)
-    cand[..., 1, :] = np.stack([r21 - r12, 1.0 + r00 - r11 - r22, r01 + r10, r02 + r20], -1)
-    cand[..., 2, :] = np.stack([r02 - r20, r01 + r10, 1.0 - r00 + r11 - r22, r12 + r21], -1)
-    cand[..., 3, :] = np.stack([r10 - r01, r02 + r20, r12 + r21, 1.0 - r00 - r11 + r22], -1)
-    diag = np.einsum('...kk->...k', cand)
-    best = np.argmax(diag, axis=-1)[..., None, None]
-    q = np.take_along_axis(cand, best, axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 0:1] < 0.0, -q, q)
+    return _into('_quaternion_from_rotation_matrix', (4,), (r, 2))
 
 
 def to_matrix(eta) -> np.ndarray:
     """Return the 4×4 homogeneous matrix ``[[R, t], [0, 1]]`` (eq. 4) of poses, (..., 4, 4)."""
     eta = _array(eta, 8, 'eta')
     out = np.zeros(eta.shape[:-1] + (4, 4))
-    if eta.ndim == 1:
-        out[:3, :3] = rotation_matrix_from_quaternion(eta[:4])
-        out[:3, 3] = _translation_single(eta)
-        out[3, 3] = 1.0
-        return out
     out[..., :3, :3] = rotation_matrix_from_quaternion(eta[..., :4])
     out[..., :3, 3] = translation(eta)
     out[..., 3, 3] = 1.0
@@ -563,12 +461,7 @@ def transform_points(eta, r) -> np.ndarray:
         The points in the world frame.
 
     """
-    eta = _array(eta, 8, 'eta')
-    if eta.ndim == 1:
-        # One pose, many points: one 3×3 matrix product (the cable-robot hot path).
-        r = _array(r, 3, 'r')
-        return r @ _sandwich_single(*eta[:4].tolist()).T + _translation_single(eta)
-    return rotate(eta[..., :4], r) + translation(eta)
+    return _gufunc('_transform_point')(_array(eta, 8, 'eta'), _array(r, 3, 'r'))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -660,55 +553,6 @@ def _sinc(x):
     return np.sinc(x / np.pi)
 
 
-def _sinc_and_c(x: np.ndarray, cos_x: np.ndarray, sin_x: np.ndarray):
-    """
-    Return ``sin x / x`` and ``c(x) = (cos x − sin x / x) / x²`` for ``x ≥ 0``.
-
-    ``c`` cancels badly near 0, where its Taylor series is used instead (error < 1e-17).
-    """
-    x2 = x * x
-    small = x2 < 1e-2
-    safe = np.where(small, 1.0, x)
-    sinc = np.where(x == 0.0, 1.0, sin_x / np.where(x == 0.0, 1.0, x))
-    series = -1.0 / 3.0 + x2 * (1.0 / 30.0 - x2 * (1.0 / 840.0 - x2 * (1.0 / 45360.0)))
-    return sinc, np.where(small, series, (cos_x - sinc) / (safe * safe))
-
-
-def _cos_minus_sinc_over_sq_scalar(x: float) -> float:
-    x2 = x * x
-    if x2 < 1e-2:
-        return -1.0 / 3.0 + x2 * (1.0 / 30.0 - x2 * (1.0 / 840.0 - x2 * (1.0 / 45360.0)))
-    return (math.cos(x) - math.sin(x) / x) / x2
-
-
-def _exp_single(theta: np.ndarray) -> np.ndarray:
-    # Python floats: ~10x faster than the ufunc path for a single pose.
-    a0, a1, a2, b0, b1, b2 = theta.tolist()
-    angle = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    ab = a0 * b0 + a1 * b1 + a2 * b2
-    sc = math.sin(angle) / angle if angle > 0.0 else 1.0
-    k = ab * _cos_minus_sinc_over_sq_scalar(angle)
-    return np.array((math.cos(angle), a0 * sc, a1 * sc, a2 * sc, -ab * sc,
-                     b0 * sc + a0 * k, b1 * sc + a1 * k, b2 * sc + a2 * k))
-
-
-def _exp_into(out: np.ndarray, theta: np.ndarray) -> None:
-    a0, a1, a2, b0, b1, b2 = theta
-    angle = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    ab = a0 * b0 + a1 * b1 + a2 * b2
-    cos_angle = np.cos(angle)
-    sc, c = _sinc_and_c(angle, cos_angle, np.sin(angle))
-    k = ab * c
-    out[0] = cos_angle
-    out[1] = a0 * sc
-    out[2] = a1 * sc
-    out[3] = a2 * sc
-    out[4] = -ab * sc
-    out[5] = b0 * sc + a0 * k
-    out[6] = b1 * sc + a1 * k
-    out[7] = b2 * sc + a2 * k
-
-
 def exp(theta) -> np.ndarray:
     """
     Return the exponential ``Σ θᵏ/k!`` (eq. 24) of pure dual quaternions in closed form.
@@ -733,48 +577,13 @@ def exp(theta) -> np.ndarray:
         Unit dual quaternion.
 
     """
-    theta = _array(theta, 6, 'theta')
-    if theta.ndim == 1:
-        return _exp_single(theta)
-    return _blockwise(_exp_into, 8, theta)
+    return _into('_exp', (8,), (_array(theta, 6, 'theta'), 1))
 
 
 def canonical(eta) -> np.ndarray:
     """Return ``±η`` with non-negative real part ``w`` (both represent the same pose)."""
     eta = _array(eta, 8, 'eta')
     return np.where(eta[..., 0:1] < 0.0, -eta, eta)
-
-
-def _log_single(eta: np.ndarray) -> np.ndarray:
-    q0, q1, q2, q3, b0, b1, b2, b3 = eta.tolist()
-    if q0 < 0.0:
-        q0, q1, q2, q3, b0, b1, b2, b3 = -q0, -q1, -q2, -q3, -b0, -b1, -b2, -b3
-    s = math.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
-    angle = math.atan2(s, q0)
-    ratio = angle / s if s > 0.0 else 1.0
-    a1, a2, a3 = q1 * ratio, q2 * ratio, q3 * ratio
-    k = -b0 * ratio * _cos_minus_sinc_over_sq_scalar(angle)
-    return np.array((a1, a2, a3, (b1 - a1 * k) * ratio, (b2 - a2 * k) * ratio,
-                     (b3 - a3 * k) * ratio))
-
-
-def _log_into(out: np.ndarray, eta: np.ndarray) -> None:
-    q0, q1, q2, q3, b0, b1, b2, b3 = eta
-    s = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
-    # The canonical sign (w ≥ 0) is folded into the factor applied to every component.
-    angle = np.arctan2(s, np.abs(q0))
-    zero = s == 0.0
-    # α / sin α; with w ≥ 0 the angle is at most π/2, so this never exceeds π/2.
-    ratio = np.where(zero, 1.0, angle / np.where(zero, 1.0, s))
-    signed = np.where(q0 < 0.0, -ratio, ratio)
-    # For a unit Q: cos α = |w| and sin α = |u|, so no trigonometric call is needed.
-    k = -b0 * signed * _sinc_and_c(angle, np.abs(q0), s)[1] * ratio
-    out[0] = q1 * signed
-    out[1] = q2 * signed
-    out[2] = q3 * signed
-    out[3] = b1 * signed - out[0] * k
-    out[4] = b2 * signed - out[1] * k
-    out[5] = b3 * signed - out[2] * k
 
 
 def log(eta) -> np.ndarray:
@@ -791,10 +600,7 @@ def log(eta) -> np.ndarray:
     and half turns (``w = 0``) need no special case and give no NaN. A half turn has two
     principal values ``±π/2 s``; the one from the sign of the input is returned.
     """
-    eta = _array(eta, 8, 'eta')
-    if eta.ndim == 1:
-        return _log_single(eta)
-    return _blockwise(_log_into, 6, eta)
+    return _into('_log', (6,), (_array(eta, 8, 'eta'), 1))
 
 
 def power(eta, t) -> np.ndarray:

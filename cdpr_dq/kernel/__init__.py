@@ -22,3 +22,41 @@ Modules:
 Compiled code is cached on disk (numba ``cache=True``): next to these sources when that
 directory is writable, else in the user's cache directory (``NUMBA_CACHE_DIR`` if set).
 """
+
+from pathlib import Path
+
+_PACKAGE = Path(__file__).resolve().parent.parent
+_COMPILED_SOURCES = ('kernel/*.py', 'dualquat.py')
+"""Every source file with numba-compiled code (a new one must be listed here)."""
+
+
+def _discard_stale_caches() -> None:
+    """
+    Delete the package's cached machine code when any compiled source file changed.
+
+    numba invalidates a cached function when its own file changes, not when a function it
+    calls from another file does, so an edited kernel module would leave stale code in the
+    caches of the modules that call it. An installed package changes all its files at once;
+    an edited checkout (or a colcon ``--symlink-install``) does not. A read-only install
+    cannot be edited, so it is left alone.
+    """
+    sources = sorted(path for pattern in _COMPILED_SOURCES for path in _PACKAGE.glob(pattern))
+    stamp = '\n'.join(f'{path.relative_to(_PACKAGE)} {path.stat().st_mtime_ns} '
+                      f'{path.stat().st_size}' for path in sources)
+    stamp_file = _PACKAGE / 'kernel' / '__pycache__' / 'compiled-sources.stamp'
+    try:
+        if stamp_file.read_text(encoding='utf-8') == stamp:
+            return
+    except OSError:
+        pass
+    try:
+        for directory in {path.parent / '__pycache__' for path in sources}:
+            for cached in directory.glob('*.nb[ic]'):
+                cached.unlink(missing_ok=True)
+        stamp_file.parent.mkdir(exist_ok=True)
+        stamp_file.write_text(stamp, encoding='utf-8')
+    except OSError:
+        pass
+
+
+_discard_stale_caches()

@@ -103,7 +103,10 @@ def cos_minus_sinc_over_square(x, cos_x, sin_x):
     x2 = x * x
     if x2 < 1e-2:
         return -1.0 / 3.0 + x2 * (1.0 / 30.0 - x2 * (1.0 / 840.0 - x2 * (1.0 / 45360.0)))
-    return (cos_x - sin_x / x) / x2
+    # The compiler may evaluate both branches of a choice; divisors that are never 0 keep
+    # 0/0, and the floating-point "invalid" flag that numpy reports as a warning, out of both.
+    safe = max(x, 0.1)
+    return (cos_x - sin_x / safe) / (safe * safe)
 
 
 @jit
@@ -120,7 +123,8 @@ def exp(theta, out):
     angle = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     ab = a0 * b0 + a1 * b1 + a2 * b2
     cos_angle, sin_angle = math.cos(angle), math.sin(angle)
-    sinc = sin_angle / angle if angle > 0.0 else 1.0
+    # Divisors that are never 0: see cos_minus_sinc_over_square.
+    sinc = sin_angle / (angle if angle > 0.0 else 1.0) if angle > 0.0 else 1.0
     k = ab * cos_minus_sinc_over_square(angle, cos_angle, sin_angle)
     out[0] = cos_angle
     out[1] = a0 * sinc
@@ -147,7 +151,7 @@ def log(eta, out):
                                       eta[7])
     s = math.sqrt(q1 * q1 + q2 * q2 + q3 * q3)
     angle = math.atan2(s, abs(q0))
-    ratio = angle / s if s > 0.0 else 1.0
+    ratio = angle / (s if s > 0.0 else 1.0) if s > 0.0 else 1.0
     signed = -ratio if q0 < 0.0 else ratio
     # For a unit Q, cos α = |w| and sin α = |u|: c(α) needs no trigonometric call.
     k = -b0 * signed * cos_minus_sinc_over_square(angle, abs(q0), s) * ratio
