@@ -29,7 +29,7 @@ from cdpr_dq.estimator import TWIST_SOURCES
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, status_message
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
-from cdpr_dq.nodes.params import on_set_callback, robot_from_values
+from cdpr_dq.nodes.params import on_set_callback, pose_from_parameter, robot_from_values
 from cdpr_dq.nodes.spin import run_node
 
 NODE_NAME = "cdpr_fk"
@@ -125,9 +125,8 @@ def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
         Naming the bad parameter.
 
     """
+    pose = pose_from_parameter("initial_pose", values.get("initial_pose"))
     try:
-        initial = values.get("initial_pose")
-        pose = None if initial is None else EstimatorSettings.pose_from_xyz_quaternion(initial)
         return EstimatorSettings(
             tolerance=values["tolerance"], max_iterations=values["max_iterations"],
             residual_threshold=values["residual_threshold"],

@@ -17,12 +17,15 @@ import dataclasses
 import math
 from typing import Any, Callable, Dict, Mapping, Optional, Sequence
 
+import numpy as np
+
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from cdpr_dq.estimator import EstimatorSettings
 from cdpr_dq.robot import CableRobot, RobotConfigError
 
 
@@ -46,9 +49,10 @@ class ParameterSpec:
     name : str
         Parameter name.
     default : Any
-        Default value; its type fixes the parameter type. None declares a dynamically typed
-        parameter that is unset unless the parameter file gives it (values then checked by
-        the node, e.g. robot geometry through ``CableRobot.from_parameters``).
+        Default value; its type fixes the parameter type. None declares an optional,
+        dynamically typed parameter, unset unless the parameter file gives it (values then
+        checked by the node, e.g. robot geometry through ``CableRobot.from_parameters``).
+        Unset is the empty list :data:`UNSET` on the node (see :func:`declare`).
     description : str
         What it is, with its unit and frame.
     low, high : float or int, optional
@@ -100,6 +104,12 @@ class ParameterSpec:
         return None
 
 
+UNSET: list = []
+"""Value of an optional parameter that is not given: ``ros2 param dump`` writes it as ``[]``,
+which loads back (rcl reads ``[]`` as not set), where a NOT_SET parameter would be dumped as
+``null``, which rcl reads as the string ``'null'``."""
+
+
 def plain(value: Any) -> Any:
     """Return a parameter value as plain Python (lists instead of array.array)."""
     if value is None or isinstance(value, (bool, int, float, str)):
@@ -112,7 +122,8 @@ def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
     Declare every parameter of ``specs`` on ``node`` and return their values by name.
 
     Values come from the parameter overrides (parameter file, ``--ros-args -p``) or the
-    defaults; unset dynamically typed parameters read as None.
+    defaults; optional parameters (default None) that are unset, or given as ``[]``, read as
+    None and hold :data:`UNSET` on the node.
 
     Raises
     ------
@@ -124,15 +135,41 @@ def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
     values = {}
     for spec in specs:
         try:
-            parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            if spec.default is None:
+                parameter = _declare_optional(node, spec)
+            else:
+                parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
         except ParameterException as error:
             raise ParameterError(spec.name, str(error)) from None
         value = plain(parameter.value)
+        if spec.default is None and value == UNSET:
+            value = None
         problem = spec.problem(value)
         if problem is not None:
             raise ParameterError(spec.name, problem)
         values[spec.name] = value
     return values
+
+
+def _declare_optional(node: Node, spec: ParameterSpec) -> Parameter:
+    """
+    Declare an optional parameter so that it holds its given value or :data:`UNSET`.
+
+    A file's ``[]`` reaches rclpy as an override of type NOT_SET, which would stay NOT_SET
+    (and be dumped as ``null``). rclpy tells no override from a NOT_SET one, so the
+    parameter is declared writable first; when it comes out NOT_SET, or it must be
+    read-only, it is declared again with its value and descriptor, ignoring the override.
+    """
+    descriptor = spec.descriptor()
+    writable = spec.descriptor()
+    writable.read_only = False
+    parameter = node.declare_parameter(spec.name, UNSET, writable)
+    unset = parameter.type_ == Parameter.Type.NOT_SET
+    if not (unset or descriptor.read_only):
+        return parameter
+    value = UNSET if unset else parameter.value
+    node.undeclare_parameter(spec.name)
+    return node.declare_parameter(spec.name, value, descriptor, ignore_override=True)
 
 
 def on_set_callback(specs: Sequence[ParameterSpec],
@@ -224,3 +261,28 @@ def robot_from_values(values: Mapping[str, Any]) -> CableRobot:
 
     """
     return robot_from_parameters(given_values(values, ROBOT_PARAMETERS))
+
+
+def pose_from_parameter(name: str, value: Any) -> Optional[np.ndarray]:
+    """
+    Return the unit dual quaternion of a pose parameter (x, y, z, qx, qy, qz, qw), or None.
+
+    None (unset) gives None.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``name`` when the value is not 7 finite numbers or its quaternion is zero.
+
+    """
+    if value is None:
+        return None
+    numbers = isinstance(value, (list, tuple)) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    if not numbers:
+        raise ParameterError(name, f'must be 7 numbers (x, y, z, qx, qy, qz, qw), got {value!r}')
+    try:
+        return EstimatorSettings.pose_from_xyz_quaternion(value)
+    except ValueError as error:
+        # The estimator names the field (initial_pose) before the problem.
+        raise ParameterError(name, str(error).partition(': ')[2]) from None

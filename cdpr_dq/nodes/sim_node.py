@@ -29,7 +29,7 @@ from cdpr_dq.estimator import EstimatorSettings
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
-from cdpr_dq.nodes.params import robot_from_values
+from cdpr_dq.nodes.params import pose_from_parameter, robot_from_values
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.simulation import KinematicFollower, SimulatedRobot
 from cdpr_dq.tensions import DynamicFollower
@@ -79,11 +79,9 @@ def motion_model(values: Mapping[str, Any], robot: Any = None) -> object:
 
 def initial_pose(values: Mapping[str, Any], robot) -> Any:
     """Return the start pose (unit dual quaternion) from ``initial_pose`` or the default."""
-    if values.get('initial_pose') is not None:
-        try:
-            return EstimatorSettings.pose_from_xyz_quaternion(values['initial_pose'])
-        except ValueError as error:
-            raise ParameterError('initial_pose', str(error).split(': ', 1)[-1]) from None
+    pose = pose_from_parameter('initial_pose', values.get('initial_pose'))
+    if pose is not None:
+        return pose
     if robot.workspace_min is not None and robot.workspace_max is not None:
         centre = (robot.workspace_min + robot.workspace_max) / 2
     else:
