@@ -28,10 +28,11 @@ from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
                                EstimatorSettings)
 from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
-from cdpr_dq.nodes.diagnostics import SolveStatistics, level_and_message
+from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, level_and_message
 from cdpr_dq.nodes.fk_node import (TRANSPORT_DEFAULT, TRANSPORT_VARIABLE, FkNode,
                                    configure_transport)
 from cdpr_dq.nodes.params import ROBOT_PARAMETERS, ParameterError
+from cdpr_dq.nodes.throttle import KeyedThrottle
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
 
@@ -316,9 +317,10 @@ def test_diagnostics_levels():
     window = SolveStatistics()
     window.add(_estimate())
     assert level_and_message(window, 1.0)[0] == DiagnosticStatus.OK
-    window.add(_estimate(degraded=True))
+    window.add(_estimate(degraded=True), "left out c1 (length nan)")
     level, message = level_and_message(window, 1.0)
-    assert level == DiagnosticStatus.WARN and "degraded" in message
+    assert level == DiagnosticStatus.WARN
+    assert message == "1 degraded solves (left out c1 (length nan))"
 
 
 def test_fk_node_yaml_holds_the_lab_robot():
@@ -409,3 +411,46 @@ def test_configure_transport_only_without_user_configuration():
         environ = dict(user)
         assert not configure_transport(environ)
         assert environ == user
+
+
+def test_each_drop_reason_and_degraded_solves_warn_on_their_own_throttle(harness, capfd):
+    lengths = ROBOT.lengths(START)
+    capfd.readouterr()
+    harness.send(NAMES, lengths[:7], stamp_ns=STAMP0)
+    harness.send(list(NAMES[:7]) + [NAMES[0]], lengths, stamp_ns=STAMP0 + 1)
+    harness.send(NAMES, lengths[:7], stamp_ns=STAMP0 + 2)
+    degraded = lengths.copy()
+    degraded[2] = np.nan
+    harness.send(NAMES, degraded, stamp_ns=STAMP0 + 3)
+    harness.send(NAMES[1:], lengths[1:], stamp_ns=STAMP0 + 4)
+    harness.send(NAMES[1:], lengths[1:], stamp_ns=STAMP0 + 5)
+    harness.send(NAMES, lengths[:7], stamp_ns=STAMP0 + 6)
+    log = capfd.readouterr().err
+    assert log.count("dropped (length_mismatch)") == 1
+    assert log.count("dropped (duplicate_names): duplicate cable names: c1") == 1
+    assert log.count("solved with 7 of 8 cables") == 1
+    assert "solved with 7 of 8 cables: left out c3 (length nan)" in log
+
+
+def test_keyed_throttle_holds_each_key_apart():
+    now = [0.0]
+    throttle = KeyedThrottle(5.0, clock=lambda: now[0])
+    assert throttle.admit("a") == 0
+    assert throttle.admit("b") == 0
+    now[0] = 4.9
+    assert throttle.admit("a") is None and throttle.admit("a") is None
+    assert throttle.admit("b") is None
+    now[0] = 5.0
+    assert throttle.admit("a") == 2
+    assert throttle.admit("a") is None
+    assert throttle.admit("b") == 1
+    now[0] = 20.0
+    assert throttle.admit("b") == 0
+
+
+def test_left_out_cables_says_which_and_why():
+    used = np.array([True, False, False, True, False, True])
+    line = left_out_cables(("a", "b", "c", "d", "e", "f"), ("f", "a", "b", "c", "d"),
+                           [1.0, 1.0, float("inf"), -0.5, 1.0], used, excluded=(5,))
+    assert line == ("left out b (length inf), c (length -0.5 m, not positive), "
+                    "e (not in the message), f (excluded by fault isolation)")

@@ -8,9 +8,10 @@ diagnostic_msgs/DiagnosticStatus with level OK, WARN or ERROR and the reason in 
 
 from __future__ import annotations
 
+import math
 import statistics
 from collections import Counter
-from typing import List
+from typing import List, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
@@ -42,16 +43,19 @@ class SolveStatistics:
         self.conditions: List[float] = []
         self.drops: Counter = Counter()
         self.degraded = 0
+        self.left_out = ""
 
-    def add(self, result) -> None:
-        """Record one estimator result (an Estimate or a Drop)."""
+    def add(self, result, left_out: str = "") -> None:
+        """Record one estimator result (an Estimate or a Drop); ``left_out`` as it says."""
         self.messages += 1
         if isinstance(result, Estimate):
             self.solve_times.append(result.solve_time_s)
             self.iterations.append(result.iterations)
             self.residuals.append(result.residual_rms)
             self.conditions.append(result.condition)
-            self.degraded += int(result.degraded)
+            if result.degraded:
+                self.degraded += 1
+                self.left_out = left_out or self.left_out
         elif isinstance(result, Drop):
             self.drops[result.reason] += 1
             if result.solve_time_s > 0.0:
@@ -89,8 +93,36 @@ def level_and_message(window: SolveStatistics, period_s: float) -> tuple:
                             for reason, count in window.drops.most_common())
         return DiagnosticStatus.WARN, f"dropped {summary}"
     if window.degraded:
-        return DiagnosticStatus.WARN, f"{window.degraded} degraded solves (cables missing)"
+        reason = window.left_out or "fewer cables than the robot has"
+        return DiagnosticStatus.WARN, f"{window.degraded} degraded solves ({reason})"
     return DiagnosticStatus.OK, "estimating"
+
+
+def left_out_cables(cable_names: Sequence[str], names: Sequence[str],
+                    positions: Sequence[float], cables_used: Sequence[bool],
+                    excluded: Sequence[int] = ()) -> str:
+    """
+    Return which robot cables a solve left out, and why, as one line.
+
+    E.g. ``left out c3 (length nan), c8 (not in the message)``; ``cables_used`` (n,) and
+    ``excluded`` (cable indices) are the Estimate's, ``names`` and ``positions`` the message's.
+    """
+    lengths = dict(zip(names, positions))
+    parts = []
+    for index, name in enumerate(cable_names):
+        if cables_used[index] and index not in excluded:
+            continue
+        length = lengths.get(name)
+        if index in excluded:
+            why = "excluded by fault isolation"
+        elif length is None:
+            why = "not in the message"
+        elif not math.isfinite(length):
+            why = f"length {length}"
+        else:
+            why = f"length {length:g} m, not positive"
+        parts.append(f"{name} ({why})")
+    return "left out " + ", ".join(parts)
 
 
 def status_message(window: SolveStatistics, counts: Counter, period_s: float,

@@ -24,13 +24,14 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings
+from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings, Event
 from cdpr_dq.estimator import TWIST_SOURCES
 from cdpr_dq.nodes import conversions
-from cdpr_dq.nodes.diagnostics import SolveStatistics, status_message
+from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_message
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import on_set_callback, pose_from_parameter, robot_from_values
 from cdpr_dq.nodes.spin import run_node
+from cdpr_dq.nodes.throttle import KeyedThrottle
 
 NODE_NAME = "cdpr_fk"
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -212,6 +213,7 @@ class FkNode(Node):
         self._odom.child_frame_id = self.platform_frame
         self._window = SolveStatistics()
         self._window_start = time.monotonic()
+        self._throttle = KeyedThrottle(WARN_THROTTLE_S)
         self.pose_publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
         self.twist_publisher = self.create_publisher(TwistStamped, "twist", OUTPUT_QOS)
         self.odom_publisher = self.create_publisher(Odometry, "odom", OUTPUT_QOS)
@@ -253,11 +255,19 @@ class FkNode(Node):
         fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
         result = self.estimator.process(names, positions, velocities, efforts, stamp_ns,
                                         fallback)
-        self._window.add(result)
         if isinstance(result, Drop):
-            self.get_logger().warning(f"cable_states dropped ({result.reason.value}): "
-                                      f"{result.detail}", throttle_duration_sec=WARN_THROTTLE_S)
+            self._window.add(result)
+            self._warn(result.reason, f"cable_states dropped ({result.reason.value}): "
+                                      f"{result.detail}")
             return
+        left_out = ""
+        if result.degraded:
+            left_out = left_out_cables(self.estimator.robot.cable_names, names, positions,
+                                       result.cables_used, result.excluded_cables)
+            self._warn(Event.DEGRADED, f"cable_states solved with "
+                       f"{int(result.cables_used.sum())} of {result.cables_used.size} cables: "
+                       f"{left_out}")
+        self._window.add(result, left_out)
         # One message object per topic, refilled: publish() serializes before returning, and
         # building nested messages anew costs as much as a solve in Python.
         self.pose_publisher.publish(conversions.fill_pose_stamped(self._pose, result))
@@ -266,6 +276,13 @@ class FkNode(Node):
         self.odom_publisher.publish(conversions.fill_odometry(self._odom, result))
         if result.force is not None:
             self.wrench_publisher.publish(conversions.fill_wrench_stamped(self._wrench, result))
+
+    def _warn(self, key: Any, text: str) -> None:
+        """Log ``text`` as a warning unless a line of ``key`` went out in the last 5 s."""
+        held = self._throttle.admit(key)
+        if held is not None:
+            more = f" ({held} more since the last one)" if held else ""
+            self.get_logger().warning(text + more)
 
     def publish_diagnostics(self) -> None:
         """Publish the status of the window since the previous call and start a new one."""
