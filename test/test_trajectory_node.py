@@ -71,7 +71,7 @@ class Harness:
         self.multi_dof = self.tester.create_publisher(MultiDOFJointTrajectory, 'waypoints',
                                                       RELIABLE)
         self.path = self.tester.create_publisher(Path, 'waypoint_path', RELIABLE)
-        self.clients = {name: self.tester.create_client(Trigger, name)
+        self.clients = {name: self.tester.create_client(Trigger, f'/cdpr_trajectory/{name}')
                         for name in ('start', 'stop')}
         self.spin_until(lambda: self.multi_dof.get_subscription_count() > 0
                         and self.path.get_subscription_count() > 0
@@ -243,6 +243,13 @@ def test_path_input_and_replacement(harness):
     assert len(planned.poses) == 200
     assert_setpoints_follow(harness, expected_trajectory(times, quaternions, positions),
                             stamp_to_ns(planned.header.stamp))
+
+
+def test_services_are_node_private(harness):
+    services = dict(harness.tester.get_service_names_and_types())
+    assert services['/cdpr_trajectory/start'] == ['std_srvs/srv/Trigger']
+    assert services['/cdpr_trajectory/stop'] == ['std_srvs/srv/Trigger']
+    assert '/start' not in services and '/stop' not in services
 
 
 def test_stop_holds_and_start_restarts(harness):

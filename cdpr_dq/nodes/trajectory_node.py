@@ -7,8 +7,8 @@ Waypoints come from the YAML file of parameter ``waypoints_file`` (loaded at sta
 (TwistStamped, platform frame) at ``rate`` Hz, ``planned_path`` (nav_msgs/Path, transient
 local) and, with ``publish_cable_setpoints``, ``cable_setpoints`` (JointState: lengths and
 rates; with ``publish_tensions`` also the feed-forward cable tensions in ``effort``, N, and
-trajectories no admissible tensions can drive are rejected).  Services ``start`` and ``stop``
-(std_srvs/Trigger).  A thin layer: parameters, QoS and messages; the trajectories, their checks
+trajectories no admissible tensions can drive are rejected).  Services ``~/start`` and
+``~/stop`` (std_srvs/Trigger, node-private: ``/cdpr_trajectory/start``).  A thin layer: parameters, QoS and messages; the trajectories, their checks
 and the run state are in :mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in
 :mod:`cdpr_dq.tensions`).  Run::
 
@@ -188,8 +188,8 @@ class TrajectoryNode(Node):
         self.create_subscription(MultiDOFJointTrajectory, 'waypoints', self._on_multi_dof,
                                  RELIABLE)
         self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE)
-        self.create_service(Trigger, 'start', self._on_start)
-        self.create_service(Trigger, 'stop', self._on_stop)
+        self.create_service(Trigger, '~/start', self._on_start)
+        self.create_service(Trigger, '~/stop', self._on_stop)
         self.timer = self.create_timer(1.0 / values['rate'], self._publish_setpoint)
 
     def _now_ns(self) -> int:
