@@ -44,4 +44,4 @@ cdpr_fk:
     world_frame: world
     platform_frame: platform
     spin_wait_s: 0.0            # s, poll cable_states this long before sleeping (costs a core)
-    # initial_pose: [x, y, z, qx, qy, qz, qw] starts the first solve there (unset: cold start)
+    initial_pose: []            # [x, y, z, qx, qy, qz, qw]: first solve from there; []: cold start

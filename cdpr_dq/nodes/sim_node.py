@@ -11,7 +11,8 @@ with ``dynamics: true``, the platform dynamics under cable-length-controlled ten
 :class:`cdpr_dq.tensions.DynamicFollower`, which needs the mass parameters).
 Run::
 
-    ros2 run cdpr_dq sim_node --ros-args --params-file config/lab_frame.yaml
+    ros2 run cdpr_dq sim_node --ros-args --params-file config/lab_frame.yaml \
+        --params-file config/sim_node.yaml
 """
 
 from __future__ import annotations
@@ -110,6 +111,14 @@ class SimNode(Node):
         self.create_subscription(PoseStamped, 'pose_setpoint', self._on_setpoint, QOS)
         self.setpoints_received = 0
         self.create_timer(self.period_s, self._tick)
+        x, y, z = dq.translation(self.simulation.pose).tolist()
+        motion = ('dynamics under controlled cable tensions' if values['dynamics'] else
+                  f"kinematic, time constant {values['time_constant']:g} s")
+        self.get_logger().info(
+            f"simulating {self.robot.n} cables ({', '.join(self.robot.cable_names)}) at "
+            f"{values['rate']:g} Hz, length noise {values['length_noise']:g} m, velocity "
+            f"noise {values['velocity_noise']:g} m/s, {motion}; platform at ({x:.3f}, "
+            f"{y:.3f}, {z:.3f}) m, following pose_setpoint")
 
     def _on_setpoint(self, message: PoseStamped) -> None:
         position, orientation = message.pose.position, message.pose.orientation
