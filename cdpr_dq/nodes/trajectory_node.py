@@ -9,8 +9,9 @@ local) and, with ``publish_cable_setpoints``, ``cable_setpoints`` (JointState: l
 rates; with ``publish_tensions`` also the feed-forward cable tensions in ``effort``, N, and
 trajectories no admissible tensions can drive are rejected).  Services ``~/start`` and
 ``~/stop`` (std_srvs/Trigger, node-private: ``/cdpr_trajectory/start``).  A thin layer:
-parameters, QoS and messages; the trajectories, their checks and the run state are in :mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in
-:mod:`cdpr_dq.tensions`).  Run::
+parameters, QoS and messages; the trajectories, their checks and the run state are in
+:mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in :mod:`cdpr_dq.tensions`).
+Run::
 
     ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
 """
