@@ -43,5 +43,8 @@ cdpr_fk:
     input_reliable: false       # true: reliable QoS on cable_states instead of sensor data
     world_frame: world
     platform_frame: platform
+    publish_markers: true       # RViz markers of the robot on markers
+    markers_rate_hz: 30.0       # Hz, largest rate of the markers
+    publish_tf: true            # world_frame -> platform_frame on /tf (needs tf2_ros)
     spin_wait_s: 0.0            # s, poll cable_states this long before sleeping (costs a core)
     initial_pose: []            # [x, y, z, qx, qy, qz, qw]: first solve from there; []: cold start

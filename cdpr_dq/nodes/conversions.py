@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
@@ -75,6 +75,29 @@ def fill_pose_stamped(message: PoseStamped, estimate: Estimate) -> PoseStamped:
     _fill_stamp(message.header, estimate.stamp_ns)
     _fill_pose(message.pose, estimate)
     return message
+
+
+def fill_transform_stamped(message: TransformStamped, estimate: Estimate) -> TransformStamped:
+    """
+    Write the platform pose as the transform parent → child and the stamp into ``message``.
+
+    The transform of ``frame_id`` (world) → ``child_frame_id`` (platform), left as they are,
+    is the pose itself (REP 105): translation t and rotation Q of η = Q + ½εtQ (eq. 21).
+    """
+    _fill_stamp(message.header, estimate.stamp_ns)
+    translation, rotation = message.transform.translation, message.transform.rotation
+    translation.x, translation.y, translation.z = estimate.position.tolist()
+    rotation.w, rotation.x, rotation.y, rotation.z = estimate.orientation.tolist()
+    return message
+
+
+def transform_stamped(estimate: Estimate, world_frame: str,
+                      platform_frame: str) -> TransformStamped:
+    """Return the transform ``world_frame`` → ``platform_frame`` of the estimated pose."""
+    message = TransformStamped()
+    message.header.frame_id = world_frame
+    message.child_frame_id = platform_frame
+    return fill_transform_stamped(message, estimate)
 
 
 def fill_twist_stamped(message: TwistStamped, estimate: Estimate) -> TwistStamped:

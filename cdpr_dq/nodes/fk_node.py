@@ -2,9 +2,11 @@
 ``fk_node`` (node ``cdpr_fk``): cable lengths in; pose, twist, odometry, wrench out.
 
 Subscribes ``cable_states`` (sensor_msgs/JointState); publishes ``pose``, ``twist``, ``odom``,
-``wrench`` and ``/diagnostics``. A thin layer: parameters, QoS, message conversion and
-diagnostics; the estimation itself is :class:`cdpr_dq.estimator.CableStateEstimator`, shared
-with the offline replay. Run::
+``wrench``, ``/diagnostics``, RViz ``markers`` (visualization_msgs/MarkerArray) and, when tf2_ros
+is there, the transform world_frame → platform_frame on ``/tf``. A thin layer: parameters,
+QoS, message conversion and diagnostics; the estimation itself is
+:class:`cdpr_dq.estimator.CableStateEstimator`, shared with the offline replay, and the
+markers' geometry :mod:`cdpr_dq.markers`. Run::
 
     ros2 run cdpr_dq fk_node --ros-args --params-file config/fk_node.yaml
 """
@@ -17,21 +19,25 @@ import time
 from typing import Any, Callable, Mapping, MutableMapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
 
 from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings, Event
-from cdpr_dq.estimator import TWIST_SOURCES
+from cdpr_dq.estimator import Estimate, TWIST_SOURCES
+from cdpr_dq.markers import RESIDUAL_SCALE_SIGMAS, RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_message
+from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import on_set_callback, pose_from_parameter, robot_from_values
 from cdpr_dq.nodes.spin import run_node
-from cdpr_dq.nodes.throttle import KeyedThrottle
+from cdpr_dq.nodes.tf import tf_broadcaster
+from cdpr_dq.nodes.throttle import KeyedThrottle, RateLimit
 
 NODE_NAME = "cdpr_fk"
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -70,6 +76,14 @@ INTERFACE_PARAMETERS = (
                   "Poll cable_states this long (s) for the next message before sleeping; "
                   "spends a core while messages flow, saves the per-message wake-up cost.",
                   low=0.0, high=FAST_WINDOW_S, read_only=True),
+    ParameterSpec("publish_markers", True,
+                  "Publish RViz markers of the robot (cables coloured by tension or length "
+                  "residual, platform, frame anchors) on markers.", read_only=True),
+    ParameterSpec("markers_rate_hz", 30.0, "Largest rate of the markers, Hz.",
+                  low=0.1, high=1000.0, read_only=True),
+    ParameterSpec("publish_tf", True,
+                  "Broadcast world_frame -> platform_frame on /tf (needs tf2_ros).",
+                  read_only=True),
     ParameterSpec("initial_pose", None,
                   "Optional start of the first solve: x, y, z (m, world frame), qx, qy, qz, qw;"
                   " unset for a cold start.", read_only=True),
@@ -211,6 +225,9 @@ class FkNode(Node):
         self._pose.header.frame_id = self._odom.header.frame_id = self.world_frame
         self._twist.header.frame_id = self._wrench.header.frame_id = self.platform_frame
         self._odom.child_frame_id = self.platform_frame
+        self._transform = TransformStamped()
+        self._transform.header.frame_id = self.world_frame
+        self._transform.child_frame_id = self.platform_frame
         self._window = SolveStatistics()
         self._window_start = time.monotonic()
         self._throttle = KeyedThrottle(WARN_THROTTLE_S)
@@ -220,6 +237,16 @@ class FkNode(Node):
         self.wrench_publisher = self.create_publisher(WrenchStamped, "wrench", OUTPUT_QOS)
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+        self.marker_publisher = None
+        if self._values["publish_markers"]:
+            self.marker_publisher = self.create_publisher(MarkerArray, "markers", MARKERS_QOS)
+            self._frame_rate = RateLimit(1.0 / FRAME_MARKERS_PERIOD_S)
+            self._marker_rate = RateLimit(self._values["markers_rate_hz"])
+            self._drawing = RobotDrawing(robot)
+            self._marker_messages = MarkerMessages(self._drawing, robot.cable_names,
+                                                   self.world_frame)
+        self.tf_broadcaster = tf_broadcaster(self, self.world_frame, self.platform_frame) \
+            if self._values["publish_tf"] else None
         input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, input_qos)
@@ -276,6 +303,30 @@ class FkNode(Node):
         self.odom_publisher.publish(conversions.fill_odometry(self._odom, result))
         if result.force is not None:
             self.wrench_publisher.publish(conversions.fill_wrench_stamped(self._wrench, result))
+        if self.tf_broadcaster is not None:
+            self.tf_broadcaster.sendTransform(
+                conversions.fill_transform_stamped(self._transform, result))
+        if self.marker_publisher is not None and self._marker_rate.ready():
+            self.marker_publisher.publish(self.markers(result, names, efforts))
+
+    def markers(self, estimate: Estimate, names: Any, efforts: Any) -> MarkerArray:
+        """
+        Return the RViz markers of ``estimate``; ``names``, ``efforts`` are its message's.
+
+        Cables are coloured by tension when the estimate used the efforts (it has a wrench),
+        else by their length residual, orange from RESIDUAL_SCALE_SIGMAS σ on.
+        """
+        robot = self.estimator.robot
+        tensions = None
+        if estimate.force is not None:
+            by_name = dict(zip(names, efforts))
+            tensions = [by_name[name] for name in robot.cable_names]
+        colours = cable_colours(
+            robot.n, estimate.residuals,
+            RESIDUAL_SCALE_SIGMAS * self.estimator.settings.cable_length_stddev, tensions,
+            used=estimate.cables_used, excluded=estimate.excluded_cables)
+        return self._marker_messages.fill(self._drawing.at(estimate.pose, colours),
+                                          estimate.stamp_ns, self._frame_rate.ready())
 
     def _warn(self, key: Any, text: str) -> None:
         """Log ``text`` as a warning unless a line of ``key`` went out in the last 5 s."""

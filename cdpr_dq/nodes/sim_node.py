@@ -3,13 +3,13 @@
 
 Subscribes ``pose_setpoint`` (geometry_msgs/PoseStamped, world frame); publishes, every
 1/``rate`` s, ``cable_states`` (sensor_msgs/JointState: cable names, lengths with
-``length_noise`` m and rates with ``velocity_noise`` m/s of Gaussian noise), and the ground
+``length_noise`` m and rates with ``velocity_noise`` m/s of Gaussian noise), the ground
 truth ``true_pose`` (geometry_msgs/PoseStamped) and ``true_twist`` (geometry_msgs/TwistStamped,
-platform frame).  The simulation is :class:`cdpr_dq.simulation.SimulatedRobot`; its motion
-model is chosen by :func:`motion_model` (kinematic, first-order lag ``time_constant``; or,
-with ``dynamics: true``, the platform dynamics under cable-length-controlled tensions,
-:class:`cdpr_dq.tensions.DynamicFollower`, which needs the mass parameters).
-Run::
+platform frame), and RViz ``markers`` of the true robot (namespaces ``true_*``,
+translucent).  The simulation is :class:`cdpr_dq.simulation.SimulatedRobot`; its motion model
+is chosen by :func:`motion_model` (kinematic, first-order lag ``time_constant``; or, with
+``dynamics: true``, the platform dynamics under cable-length-controlled tensions,
+:class:`cdpr_dq.tensions.DynamicFollower`, which needs the mass parameters).  Run::
 
     ros2 run cdpr_dq sim_node --ros-args --params-file config/lab_frame.yaml \
         --params-file config/sim_node.yaml
@@ -24,19 +24,25 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import EstimatorSettings
+from cdpr_dq.markers import RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
+from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import pose_from_parameter, robot_from_values
 from cdpr_dq.nodes.spin import run_node
+from cdpr_dq.nodes.throttle import RateLimit
 from cdpr_dq.simulation import KinematicFollower, SimulatedRobot
 from cdpr_dq.tensions import DynamicFollower
 
 NODE_NAME = 'cdpr_sim'
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+TRUTH_ALPHA = 0.4
+"""Opacity of the true robot's markers, so that the estimate shows through them."""
 
 SIM_PARAMETERS = (
     ParameterSpec('rate', 100.0, 'Publishing rate of cable_states, Hz.', low=0.1, high=10000.0,
@@ -55,7 +61,12 @@ SIM_PARAMETERS = (
     ParameterSpec('initial_pose', None,
                   'Start pose x, y, z (m, world), qx, qy, qz, qw; default: the middle of the '
                   'workspace (or of the frame anchors), level.', read_only=True),
-    ParameterSpec('world_frame', 'world', 'frame_id of true_pose.', read_only=True),
+    ParameterSpec('publish_markers', True, 'Publish RViz markers of the true robot on markers '
+                  '(namespaces true_*).', read_only=True),
+    ParameterSpec('markers_rate_hz', 30.0, 'Largest rate of the markers, Hz.',
+                  low=0.1, high=1000.0, read_only=True),
+    ParameterSpec('world_frame', 'world', 'frame_id of true_pose and the markers.',
+                  read_only=True),
     ParameterSpec('platform_frame', 'platform', 'frame_id of true_twist.', read_only=True),
 )
 ALL_PARAMETERS = ROBOT_PARAMETERS + SIM_PARAMETERS + DYNAMICS_PARAMETERS
@@ -109,6 +120,15 @@ class SimNode(Node):
         self.pose_publisher = self.create_publisher(PoseStamped, 'true_pose', QOS)
         self.twist_publisher = self.create_publisher(TwistStamped, 'true_twist', QOS)
         self.create_subscription(PoseStamped, 'pose_setpoint', self._on_setpoint, QOS)
+        self.marker_publisher = None
+        if values['publish_markers']:
+            self.marker_publisher = self.create_publisher(MarkerArray, 'markers', MARKERS_QOS)
+            self._frame_rate = RateLimit(1.0 / FRAME_MARKERS_PERIOD_S)
+            self._marker_rate = RateLimit(values['markers_rate_hz'])
+            self._marker_colours = cable_colours(self.robot.n, alpha=TRUTH_ALPHA)
+            self._drawing = RobotDrawing(self.robot)
+            self._marker_messages = MarkerMessages(self._drawing, self.robot.cable_names,
+                                                   self.world_frame, 'true_', TRUTH_ALPHA)
         self.setpoints_received = 0
         self.create_timer(self.period_s, self._tick)
         x, y, z = dq.translation(self.simulation.pose).tolist()
@@ -156,6 +176,10 @@ class SimNode(Node):
         twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = (
             float(v) for v in angular)
         self.twist_publisher.publish(twist)
+        if self.marker_publisher is not None and self._marker_rate.ready():
+            self.marker_publisher.publish(self._marker_messages.fill(
+                self._drawing.at(self.simulation.pose, self._marker_colours), stamp_ns,
+                self._frame_rate.ready()))
 
 
 def main(args: Optional[list] = None) -> int:
