@@ -23,7 +23,7 @@ from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, Wrenc
 from nav_msgs.msg import Odometry
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -35,9 +35,11 @@ from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_m
 from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import on_set_callback, pose_from_parameter, robot_from_values
+from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.nodes.tf import tf_broadcaster
 from cdpr_dq.nodes.throttle import KeyedThrottle, RateLimit
+from cdpr_dq.qos import FK_OUTPUTS, SENSOR_INPUT
 
 NODE_NAME = "cdpr_fk"
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -103,15 +105,14 @@ USER_TRANSPORT_VARIABLES = (TRANSPORT_VARIABLE, "FASTDDS_DEFAULT_PROFILES_FILE",
                             "FASTRTPS_DEFAULT_PROFILES_FILE")
 """Any of these set means the user configures Fast DDS: :func:`configure_transport` keeps out."""
 
-QUEUE_DEPTH = 100
+QUEUE_DEPTH = FK_OUTPUTS.depth
 """History depth of every topic: 0.1 s at 1 kHz, so a stream survives scheduling hiccups."""
 
-INPUT_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT,
-                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+INPUT_QOS = profile(SENSOR_INPUT)
 """Sensor-data QoS (best effort, volatile, keep last) with a deeper queue than its 5."""
 
 INPUT_RELIABLE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-OUTPUT_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+OUTPUT_QOS = profile(FK_OUTPUTS)
 
 
 def configure_transport(environ: MutableMapping[str, str]) -> bool:

@@ -17,15 +17,15 @@ from __future__ import annotations
 from typing import Sequence
 
 from geometry_msgs.msg import Point
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cdpr_dq.markers import RobotDrawing, RobotMarkers
 from cdpr_dq.nodes.conversions import ns_to_stamp
+from cdpr_dq.nodes.qos import profile
+from cdpr_dq.qos import MARKERS
 
-MARKERS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-"""QoS of the markers topic (RViz subscribes reliable by default)."""
+MARKERS_QOS = profile(MARKERS)
 FRAME_MARKERS_PERIOD_S = 1.0
 """The frame's markers (anchors, cable names) do not move: sent with the others this often."""
 PLATFORM_COLOUR = (0.55, 0.6, 0.75, 0.8)

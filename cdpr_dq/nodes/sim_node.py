@@ -22,7 +22,6 @@ from typing import Any, Mapping, Optional
 
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -34,13 +33,15 @@ from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_va
 from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import pose_from_parameter, robot_from_values
+from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.nodes.throttle import RateLimit
+from cdpr_dq.qos import SIMULATION
 from cdpr_dq.simulation import KinematicFollower, SimulatedRobot
 from cdpr_dq.tensions import DynamicFollower
 
 NODE_NAME = 'cdpr_sim'
-QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+QOS = profile(SIMULATION)
 TRUTH_ALPHA = 0.4
 """Opacity of the true robot's markers, so that the estimate shows through them."""
 

@@ -24,7 +24,6 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -35,7 +34,9 @@ from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import robot_from_values
+from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
+from cdpr_dq.qos import PLANNED_PATH, SETPOINTS
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
 from cdpr_dq.tensions import FeedforwardRunner
@@ -81,9 +82,8 @@ PARAMETERS = (
                   'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
 ) + ROBOT_PARAMETERS + DYNAMICS_PARAMETERS
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = profile(SETPOINTS)
+LATCHED = profile(PLANNED_PATH)
 
 
 def optional_robot(values: Mapping[str, Any]) -> Optional[CableRobot]:
