@@ -22,6 +22,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from cdpr_dq import qos
 from cdpr_dq.bag import BagError, MCAP_MAGIC
 from cdpr_dq.cdr import row_matrix, typestore
 
@@ -90,7 +91,7 @@ class BagWriter:
         self._tmp = self.path.parent / f'.{self.path.name}.partial-{os.getpid()}'
         self._file = None
         self._schemas: Dict[str, Tuple[int, str, str]] = {}
-        self._channels: List[Tuple[int, int, str, str, str]] = []
+        self._channels: List[Tuple[int, int, str, str, list]] = []
         self._counts: Dict[int, int] = {}
         self._chunk_indexes: List[bytes] = []
         self._start = 2 ** 63 - 1
@@ -125,13 +126,16 @@ class BagWriter:
     # topics --------------------------------------------------------------------------------
 
     def add_topic(self, topic: str, msgtype: str, msgdef: Optional[str] = None,
-                  encoding: str = 'ros2msg') -> int:
+                  encoding: str = 'ros2msg', offers: Optional[Sequence[dict]] = None) -> int:
         """
         Register a topic; return its channel id.
 
         The message definition comes from the Jazzy typestore unless ``msgdef`` is given
-        (e.g. the one stored in an input bag).
+        (e.g. the one stored in an input bag). ``offers`` are the recorded QoS offers of its
+        publishers (:mod:`cdpr_dq.qos`); by default those of the package's publisher of the
+        topic, as ``ros2 bag record`` would record them, or none for other topics.
         """
+        offers = qos.topic_offers(topic) if offers is None else list(offers)
         if msgtype not in self._schemas:
             if msgdef is None:
                 msgdef, _ = typestore().generate_msgdef(msgtype, ros_version=2)
@@ -140,7 +144,7 @@ class BagWriter:
             self._schemas[msgtype] = (schema_id, encoding, msgdef)
             self._write(self._schema_record(msgtype))
         channel_id = len(self._channels) + 1
-        self._channels.append((channel_id, self._schemas[msgtype][0], topic, msgtype, '[]'))
+        self._channels.append((channel_id, self._schemas[msgtype][0], topic, msgtype, offers))
         self._counts[channel_id] = 0
         self._write(self._channel_record(self._channels[-1]))
         return channel_id
@@ -152,9 +156,9 @@ class BagWriter:
                        + _u32(len(data)) + data)
 
     @staticmethod
-    def _channel_record(channel: Tuple[int, int, str, str, str]) -> bytes:
-        channel_id, schema_id, topic, _, qos = channel
-        metadata = _string('offered_qos_profiles') + _string(qos)
+    def _channel_record(channel: Tuple[int, int, str, str, list]) -> bytes:
+        channel_id, schema_id, topic, _, offers = channel
+        metadata = _string('offered_qos_profiles') + _string(qos.offers_yaml(offers))
         return _record(0x04, _u16(channel_id) + _u16(schema_id) + _string(topic) + _string('cdr')
                        + _u32(len(metadata)) + metadata)
 
@@ -290,10 +294,10 @@ class BagWriter:
             'topics_with_message_count': [
                 {'topic_metadata': {'name': topic, 'type': msgtype,
                                     'serialization_format': 'cdr',
-                                    'offered_qos_profiles': [],
+                                    'offered_qos_profiles': offers,
                                     'type_description_hash': _typehash(msgtype)},
                  'message_count': int(self._counts[channel_id])}
-                for channel_id, _, topic, msgtype, _ in self._channels],
+                for channel_id, _, topic, msgtype, offers in self._channels],
             'compression_format': '',
             'compression_mode': '',
             'relative_file_paths': [self.storage_name],
