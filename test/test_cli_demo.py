@@ -58,6 +58,25 @@ def test_demo_bag_replays_and_reports(demo_run, tmp_path, capsys, request):
     assert sorted(p.name for p in tmp_path.iterdir()) == ['replayed', 'report.png']
 
 
+def test_demo_bag_records_what_the_live_publishers_offered(demo_run):
+    """The offers come from the demo's graph, as ros2 bag record takes them; the table's."""
+    import yaml
+
+    from cdpr_dq import qos
+    _, _, out = demo_run
+    metadata = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())
+    topics = metadata['rosbag2_bagfile_information']['topics_with_message_count']
+    recorded = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
+                for t in topics}
+    assert sorted(recorded) == sorted(['/' + topic for topic, _ in demo.RECORDED]
+                                      + ['/fk_stats'])
+    for topic, offers in recorded.items():
+        assert offers == qos.topic_offers(topic), topic
+    assert recorded['/planned_path'][0]['durability'] == 'transient_local'
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in topics}
+    assert counts['/planned_path'] == 1
+
+
 def test_demo_and_report_refuse_bad_arguments(demo_run, tmp_path, capsys):
     _, _, out = demo_run
     assert main(['demo', '--output-dir', str(out), '--duration', '1']) == 2

@@ -35,6 +35,7 @@ RECORDED = (
     ('true_pose', 'geometry_msgs/msg/PoseStamped'),
     ('true_twist', 'geometry_msgs/msg/TwistStamped'),
     ('pose_setpoint', 'geometry_msgs/msg/PoseStamped'),
+    ('planned_path', 'nav_msgs/msg/Path'),
     ('pose', 'geometry_msgs/msg/PoseStamped'),
     ('twist', 'geometry_msgs/msg/TwistStamped'),
     ('odom', 'nav_msgs/msg/Odometry'),
@@ -69,23 +70,41 @@ def _parameters(values: dict) -> list:
 
 
 class _Recorder:
-    """Serialized messages of the demo topics with their receive times (ns)."""
+    """Serialized messages of the demo topics with their receive times (ns), and the offers."""
 
     def __init__(self, node, names) -> None:
         import importlib
 
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        from cdpr_dq import qos
+        self.node = node
+        self.topics = [topic for topic, _ in names]
         self.messages = defaultdict(list)
+        self.offers = {}
         for topic, msgtype in names:
             package, _, name = msgtype.split('/')
             message_class = getattr(importlib.import_module(f'{package}.msg'), name)
+            # Transient local where the publisher latches, so nothing published before
+            # discovery (the planned path) is missed.
+            latched = qos.OFFERED[topic].durability == 'transient_local'
+            profile = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                 else DurabilityPolicy.VOLATILE)
             node.create_subscription(message_class, topic,
                                      lambda raw, topic=topic: self._store(topic, raw),
-                                     qos, raw=True)
+                                     profile, raw=True)
 
     def _store(self, topic: str, raw: bytes) -> None:
         self.messages[topic].append((time.time_ns(), raw))
+
+    def record_offers(self) -> None:
+        """Keep what the publishers of each topic offer, as ``ros2 bag record`` does."""
+        from cdpr_dq.nodes.qos import recorded_offer
+        for topic in self.topics:
+            name = self.node.resolve_topic_name(topic)
+            self.offers[topic] = [recorded_offer(info.qos_profile)
+                                  for info in self.node.get_publishers_info_by_topic(name)]
 
 
 class _Solves:
@@ -142,6 +161,7 @@ def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: 
         end = time.monotonic() + duration
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
+        recorder.record_offers()
         # Stop the simulated robot, then let the last cable states reach the fk node.
         for timer in list(nodes[2].timers):
             nodes[2].destroy_timer(timer)
@@ -166,7 +186,8 @@ def write_recording(path: Path, recorder: _Recorder, solves: _Solves, cable_name
         blocks = []
         for topic, msgtype in RECORDED:
             messages = recorder.messages.get(topic, [])
-            channel = writer.add_topic(f'/{topic}', msgtype)
+            channel = writer.add_topic(f'/{topic}', msgtype,
+                                       offers=recorder.offers.get(topic, []))
             times = np.array([t for t, _ in messages], dtype=np.int64)
             blocks.append(mcap_writer.Block(channel, times, times, [raw for _, raw in messages]))
         if solves.rows:

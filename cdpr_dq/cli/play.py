@@ -4,7 +4,10 @@
 Like ``ros2 bag play``, without rosbag2: the serialized messages are published as they are
 (no deserialization) from a node ``cdpr_play``, spaced by their log times divided by
 ``--rate``; ``--clock`` also publishes the bag time on /clock (rosgraph_msgs/Clock) before
-every message and at least every 10 ms, for nodes running with ``use_sim_time``.
+every message and at least every 10 ms, for nodes running with ``use_sim_time``.  Each topic
+is published with the QoS its publishers offered when it was recorded (``offered_qos_profiles``,
+as ``ros2 bag play`` does: a latched topic stays latched, a best-effort one best effort), or
+reliable and volatile when none was recorded or they disagreed; keep last 100.
 """
 
 from __future__ import annotations
@@ -95,7 +98,7 @@ def select_topics(reader, path: Path, topics: Optional[List[str]]) -> list:
 
 def run(args: argparse.Namespace) -> int:
     """Play the bag (once, or in a loop until Ctrl-C) and print what was published."""
-    from cdpr_dq import bag
+    from cdpr_dq import bag, qos
     from cdpr_dq.cli.errors import CliError
     _check(args)
     remaps = parse_remaps(args.remap)
@@ -106,18 +109,21 @@ def run(args: argparse.Namespace) -> int:
             if not reader.message_count or not sum(c.msgcount for c in connections):
                 raise CliError(f'{path}: empty bag (no messages to play)')
             types = {c.topic: c.msgtype for c in connections}
+            offers = {topic: [qos.offer_from_rosbags(offer) for c in connections
+                              if c.topic == topic for offer in c.ext.offered_qos_profiles]
+                      for topic in types}
     except bag.BagError as error:
         raise CliError(str(error)) from None
     unknown = sorted({t for t in types.values() if message_class(t) is None})
     if unknown:
         raise CliError(f'{path}: message type {", ".join(unknown)} is not installed')
-    count, seconds = _play(path, args, types, remaps)
+    count, seconds = _play(path, args, types, remaps, offers)
     print(f'play: published {count} messages on {len(types)} topics in {seconds:.2f} s')
     return 0
 
 
 def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
-          remaps: Dict[str, str]) -> tuple:
+          remaps: Dict[str, str], offers: Dict[str, list]) -> tuple:
     import rclpy
     from rclpy.context import Context
     from rclpy.duration import Duration
@@ -125,12 +131,14 @@ def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
 
     from cdpr_dq import bag, cdr
     from cdpr_dq.cli.errors import CliError
+    from cdpr_dq.nodes.qos import PLAY_DEPTH, playback_profile
     context = Context()
     rclpy.init(args=[], context=context)
     node = rclpy.create_node('cdpr_play', context=context)
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    publishers = {topic: node.create_publisher(message_class(msgtype),
-                                               remaps.get(topic, topic), qos)
+    qos = QoSProfile(depth=PLAY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+    # The recorded offers (reliable or best effort, latched or not); reliable without them.
+    publishers = {topic: node.create_publisher(message_class(msgtype), remaps.get(topic, topic),
+                                               playback_profile(offers[topic]))
                   for topic, msgtype in types.items()}
     clock = None
     if args.clock:

@@ -21,11 +21,18 @@ PLAY_DEPTH = 100
 """History depth of ``cdpr-dq play``'s publishers (a bag records none)."""
 
 
+def _policy(kind: Any, key: str, fallback: Any) -> Any:
+    """Return the ``kind`` policy of short key ``key``, or ``fallback`` if unknown."""
+    if key not in kind.short_keys() or key == 'unknown':
+        return fallback
+    return kind(kind.get_from_short_key(key))
+
+
 def profile(qos: TopicQos) -> QoSProfile:
     """Return the rclpy profile of ``qos`` (keep last ``depth``)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos.depth,
-                      reliability=ReliabilityPolicy.get_from_short_key(qos.reliability),
-                      durability=DurabilityPolicy.get_from_short_key(qos.durability))
+                      reliability=_policy(ReliabilityPolicy, qos.reliability, None),
+                      durability=_policy(DurabilityPolicy, qos.durability, None))
 
 
 def _duration(value: Duration) -> Dict[str, int]:
@@ -44,11 +51,6 @@ def recorded_offer(offered: QoSProfile) -> Dict[str, Any]:
         'liveliness_lease_duration': _duration(offered.liveliness_lease_duration),
         'avoid_ros_namespace_conventions': offered.avoid_ros_namespace_conventions,
     }
-
-
-def _policy(kind: Any, key: str, fallback: Any) -> Any:
-    policy = kind.get_from_short_key(key) if key in kind.short_keys() else fallback
-    return fallback if policy.short_key == 'unknown' else policy
 
 
 def _from_duration(value: Dict[str, int]) -> Duration:
