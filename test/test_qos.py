@@ -141,8 +141,8 @@ def test_playback_profile_follows_the_recorded_offers():
         assert fallback.depth == PLAY_DEPTH
     unknown = dict(latched, reliability='unknown', durability='unknown')
     odd = playback_profile([unknown])
-    assert (odd.reliability, odd.durability) == (ReliabilityPolicy.RELIABLE,
-                                                DurabilityPolicy.VOLATILE)
+    assert odd.reliability == ReliabilityPolicy.RELIABLE
+    assert odd.durability == DurabilityPolicy.VOLATILE
 
 
 def _play_into(tmp_path, subprocess_env, ros_context, topic, message_type, messages,
