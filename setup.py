@@ -14,9 +14,9 @@ ROS_JAZZY_AMENT_LINT = '0.17.3'
 
 
 def config_data_files() -> list:
-    """Return data_files entries installing config/**/*.yaml under share/cdpr_dq/config."""
+    """Return data_files entries installing config/**/*.yaml and *.rviz under share/cdpr_dq."""
     by_directory = {}
-    for path in sorted((HERE / 'config').rglob('*.yaml')):
+    for path in sorted([*(HERE / 'config').rglob('*.yaml'), *(HERE / 'config').rglob('*.rviz')]):
         source = path.relative_to(HERE)
         by_directory.setdefault(str(Path('share', PACKAGE, source.parent)), []).append(str(source))
     return sorted(by_directory.items())
@@ -29,6 +29,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/launch', sorted(str(p.relative_to(HERE))
+                                                for p in (HERE / 'launch').glob('*.launch.py'))),
     ] + config_data_files(),
     python_requires='>=3.10',
     install_requires=[

@@ -3,17 +3,26 @@ Build cdpr_dq with colcon in a temporary workspace and check what ``ros2 run`` w
 
 ``ros2 run cdpr_dq <exe>`` asks ament_index for the package prefix on ``AMENT_PREFIX_PATH`` and
 runs ``<prefix>/lib/cdpr_dq/<exe>``; nodes then read their parameter files from
-``share/cdpr_dq``.  These tests check exactly those look-ups on a fresh colcon install.
+``share/cdpr_dq``.  These tests check exactly those look-ups on a fresh colcon install, and
+what ``ros2 launch cdpr_dq <file>`` needs: the launch files in ``share/cdpr_dq/launch``, the
+executables and parameter files they name, and the demo's three nodes started from the install
+as its launch file starts them.  Running the launch files themselves needs launch_ros, which is
+not on PyPI: those tests run when it imports.
 """
 
+import ast
 import configparser
+import importlib.util
 import os
 import shutil
+import signal
 import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 PACKAGE = 'cdpr_dq'
@@ -23,6 +32,9 @@ COMMAND = 'cdpr-dq'
 NOT_SOURCE = ('.git', '.venv', 'build', 'install', 'log', '__pycache__', '*.egg-info',
               '.pytest_cache', '.hypothesis', 'out')
 COLCON_TIMEOUT_S = 300
+LAUNCH_FILES = ('demo.launch.py', 'fk.launch.py')
+HAS_LAUNCH_ROS = importlib.util.find_spec('launch_ros') is not None
+NO_LAUNCH_ROS = 'launch_ros is not importable (not on PyPI; it comes with a ROS 2 install)'
 
 
 def _colcon() -> str:
@@ -38,7 +50,8 @@ def _colcon() -> str:
 
 def _config_files(repo_root: Path) -> list:
     config = repo_root / 'config'
-    return sorted(str(path.relative_to(config)) for path in config.rglob('*.yaml'))
+    return sorted(str(path.relative_to(config)) for pattern in ('*.yaml', '*.rviz')
+                  for path in config.rglob(pattern))
 
 
 def _colcon_build(repo_root: Path, workspace: Path, *options: str) -> Path:
@@ -102,8 +115,8 @@ def test_manifest_and_config_files_are_shared(ament_prefix: Path, repo_root: Pat
     assert share == ament_prefix / 'share' / PACKAGE
     assert (share / 'package.xml').read_bytes() == (repo_root / 'package.xml').read_bytes()
     shipped = _config_files(repo_root)
-    installed = sorted(str(path.relative_to(share / 'config'))
-                       for path in (share / 'config').rglob('*.yaml'))
+    installed = sorted(str(path.relative_to(share / 'config')) for pattern in ('*.yaml', '*.rviz')
+                       for path in (share / 'config').rglob(pattern))
     assert installed == shipped
     for name in shipped:
         assert (share / 'config' / name).read_bytes() == (repo_root / 'config' / name).read_bytes()
@@ -182,3 +195,170 @@ def test_symlink_install(repo_root: Path, tmp_path: Path):
     found_prefix, module_file = result.stdout.split()
     assert Path(found_prefix) == prefix
     assert Path(module_file).resolve().is_relative_to(tmp_path / 'src' / PACKAGE)
+
+
+def _launch_nodes(path: Path) -> list:
+    """Return (package, executable, name, parameter file names) of each Node(...) in a file."""
+    nodes = []
+    for call in ast.walk(ast.parse(path.read_text())):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', None) == 'Node':
+            keywords = {keyword.arg: keyword.value for keyword in call.keywords}
+            files = [item.args[0].value for item in getattr(keywords.get('parameters'), 'elts', [])
+                     if isinstance(item, ast.Call)]
+            nodes.append((keywords['package'].value, keywords['executable'].value,
+                          keywords['name'].value, files))
+    return nodes
+
+
+def _named_files(path: Path) -> set:
+    """Return every config file name (a word ending .yaml or .rviz) a launch file holds."""
+    return {node.value for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and node.value.endswith(('.yaml', '.rviz')) and not any(map(str.isspace, node.value))}
+
+
+def test_launch_files_are_installed_under_share(ament_prefix: Path, repo_root: Path):
+    launch = ament_prefix / 'share' / PACKAGE / 'launch'
+    assert sorted(path.name for path in launch.iterdir()) == sorted(LAUNCH_FILES)
+    for name in LAUNCH_FILES:
+        assert (launch / name).read_bytes() == (repo_root / 'launch' / name).read_bytes()
+
+
+@pytest.mark.parametrize('name,executables,files', [
+    ('fk.launch.py', ['fk_node'], {'lab_frame.yaml'}),
+    ('demo.launch.py', ['trajectory_node', 'sim_node', 'fk_node', 'rviz2'],
+     {'lab_frame.yaml', 'trajectory_node.yaml', 'sim_node.yaml', 'cdpr.rviz'}),
+])
+def test_launch_files_name_what_the_install_has(ament_prefix: Path, name, executables, files):
+    path = ament_prefix / 'share' / PACKAGE / 'launch' / name
+    nodes = _launch_nodes(path)
+    assert [executable for _, executable, _, _ in nodes] == executables
+    for package, executable, _, _ in nodes:
+        if package == PACKAGE:
+            assert os.access(ament_prefix / 'lib' / PACKAGE / executable, os.X_OK), executable
+    assert _named_files(path) == files
+    for config in files:
+        assert (ament_prefix / 'share' / PACKAGE / 'config' / config).is_file(), config
+
+
+def test_demo_launch_nodes_run_from_the_install(ament_prefix: Path, ros_context):
+    """The demo's nodes, started from the install with the launch file's command lines."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMessage
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from visualization_msgs.msg import MarkerArray
+
+    share = ament_prefix / 'share' / PACKAGE
+    site = next(ament_prefix.glob('lib/python3*/site-packages'))
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(ament_prefix), PYTHONPATH=str(site))
+    commands = []
+    for package, executable, name, files in _launch_nodes(share / 'launch' / 'demo.launch.py'):
+        if package != PACKAGE:
+            continue
+        # What launch_ros runs for Node(executable, name, parameters=[files]).
+        parameters = [arg for f in files for arg in ('--params-file', str(share / 'config' / f))]
+        commands.append([str(ament_prefix / 'lib' / PACKAGE / executable), '--ros-args',
+                         '-r', f'__node:={name}', *parameters])
+    assert len(commands) == 3
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    listener = rclpy.create_node('demo_launch_listener', context=ros_context)
+    received = {'pose': [], 'true_pose': [], 'markers': [], 'planned_path': []}
+    for topic, kind in (('pose', PoseStamped), ('true_pose', PoseStamped),
+                        ('markers', MarkerArray)):
+        listener.create_subscription(kind, topic, received[topic].append, reliable)
+    listener.create_subscription(
+        PathMessage, 'planned_path', received['planned_path'].append,
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(listener)
+
+    def stamp(message) -> tuple:
+        return message.header.stamp.sec, message.header.stamp.nanosec
+
+    def matched() -> list:
+        truth = {stamp(m): m.pose.position for m in received['true_pose']}
+        return [(m.pose.position, truth[stamp(m)]) for m in received['pose'] if stamp(m) in truth]
+
+    processes = [subprocess.Popen(command, env=env, cwd=ament_prefix, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True) for command in commands]
+    try:
+        # Discovery of each publisher can take a second or more on a loaded machine.
+        deadline = time.monotonic() + 60.0
+        while len(matched()) < 50 or not received['planned_path']:
+            assert time.monotonic() < deadline, {k: len(v) for k, v in received.items()}
+            assert all(process.poll() is None for process in processes), [
+                process.communicate()[0] for process in processes if process.poll() is not None]
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        outputs = [process.communicate(timeout=20)[0] for process in processes]
+        executor.shutdown()
+        listener.destroy_node()
+    assert [process.returncode for process in processes] == [0, 0, 0], outputs
+    errors = [np.linalg.norm([a.x - b.x, a.y - b.y, a.z - b.z]) for a, b in matched()]
+    # 0.2 mm length noise (sim_node.yaml): estimates within a few mm of the truth.
+    assert max(errors) < 5e-3
+    namespaces = {marker.ns for array in received['markers'] for marker in array.markers}
+    assert {'cables', 'platform', 'true_cables', 'true_platform'} <= namespaces
+    assert len(received['planned_path'][0].poses) == 200
+
+
+def _launch(ament_prefix: Path, name: str, arguments: dict, seconds: float) -> str:
+    """Run share/cdpr_dq/launch/``name`` with launch's LaunchService; return its output."""
+    script = (
+        'import sys\n'
+        'from launch import LaunchDescription, LaunchService\n'
+        'from launch.actions import IncludeLaunchDescription\n'
+        'from launch.launch_description_sources import PythonLaunchDescriptionSource\n'
+        'service = LaunchService()\n'
+        'service.include_launch_description(LaunchDescription([IncludeLaunchDescription(\n'
+        '    PythonLaunchDescriptionSource(sys.argv[1]),\n'
+        '    launch_arguments=[a.split(":=", 1) for a in sys.argv[2:]])]))\n'
+        'sys.exit(service.run())\n')
+    prefixes = [str(ament_prefix), *os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)]
+    env = dict(os.environ, AMENT_PREFIX_PATH=os.pathsep.join(p for p in prefixes if p),
+               PYTHONPATH=os.pathsep.join([str(next(ament_prefix.glob(
+                   'lib/python3*/site-packages'))), os.environ.get('PYTHONPATH', '')]))
+    process = subprocess.Popen(
+        [sys.executable, '-c', script, str(ament_prefix / 'share' / PACKAGE / 'launch' / name),
+         *[f'{key}:={value}' for key, value in arguments.items()]],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(seconds)
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    return output
+
+
+@pytest.mark.skipif(not HAS_LAUNCH_ROS, reason=NO_LAUNCH_ROS)
+def test_fk_launch_starts_fk_node_on_the_named_robot(ament_prefix: Path, tmp_path: Path):
+    settings = tmp_path / 'settings.yaml'
+    settings.write_text('cdpr_fk:\n  ros__parameters:\n    tolerance: 1.0e-9\n')
+    output = _launch(ament_prefix, 'fk.launch.py',
+                     {'robot': 'cogiro.yaml', 'params': str(settings)}, 8.0)
+    assert 'estimating the pose of 8 cables' in output, output
+    assert 'Traceback' not in output and 'cannot start' not in output, output
+
+
+@pytest.mark.skipif(not HAS_LAUNCH_ROS, reason=NO_LAUNCH_ROS)
+def test_fk_launch_refuses_a_robot_file_that_does_not_exist(ament_prefix: Path):
+    output = _launch(ament_prefix, 'fk.launch.py', {'robot': 'no_such_robot.yaml'}, 5.0)
+    assert 'no_such_robot.yaml: no such file' in output, output
+
+
+@pytest.mark.skipif(not HAS_LAUNCH_ROS, reason=NO_LAUNCH_ROS)
+def test_demo_launch_runs_the_three_nodes(ament_prefix: Path):
+    output = _launch(ament_prefix, 'demo.launch.py', {}, 10.0)
+    for line in ('[cdpr_sim]: simulating 8 cables', '[cdpr_fk]: estimating the pose of 8 cables',
+                 '[cdpr_trajectory]: new trajectory from file'):
+        assert line in output, output
+    assert 'Traceback' not in output, output
