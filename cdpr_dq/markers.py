@@ -6,8 +6,8 @@ visualization_msgs/MarkerArray.  All points are in the world frame, m.  Each cab
 where its straight segment leaves the frame (:meth:`CableRobot.exit_points`) to its platform
 anchor t + R b_i (eq. 23, :meth:`CableRobot.attachment_points`).  Cable colours (RGBA, 0..1):
 
-* by tension when the tensions are known: blue at the low end of the tension range, green in
-  the middle, yellow at the top;
+* by tension when the tensions are known: blue at 0, green at half the largest tension,
+  yellow at the largest;
 * else by length residual |L_i(η) − ℓ_i| (eq. 77): green at 0, yellow at half the residual
   scale, orange at the scale and beyond;
 * light grey without either (the true robot of a simulation);
@@ -97,7 +97,6 @@ def platform_box(robot: CableRobot) -> Tuple[np.ndarray, np.ndarray]:
 
 def cable_colours(n: int, residuals: Optional[np.ndarray] = None,
                   residual_scale: float = 0.0, tensions: Optional[np.ndarray] = None,
-                  tension_range: Optional[Tuple[float, float]] = None,
                   used: Optional[np.ndarray] = None, excluded: Sequence[int] = (),
                   alpha: float = 1.0) -> np.ndarray:
     """
@@ -112,9 +111,8 @@ def cable_colours(n: int, residuals: Optional[np.ndarray] = None,
     residual_scale : float
         Residual magnitude shown orange, m.
     tensions : numpy.ndarray, optional
-        (n,) cable tensions, N; they take precedence over the residuals.
-    tension_range : (float, float), optional
-        Tensions shown blue and yellow, N; default 0 and the largest of ``tensions``.
+        (n,) cable tensions, N, shown from blue at 0 to yellow at the largest of them; they
+        take precedence over the residuals.
     used : numpy.ndarray, optional
         (n,) bool: cables the solve used; the others are grey.
     excluded : sequence of int
@@ -127,8 +125,7 @@ def cable_colours(n: int, residuals: Optional[np.ndarray] = None,
     colours[:, 3] = alpha
     if tensions is not None:
         tensions = np.asarray(tensions, dtype=float)
-        low, high = tension_range if tension_range is not None else (0.0, float(tensions.max()))
-        colours[:, :3] = ramp(tensions, low, high, TENSION_COLOURS)
+        colours[:, :3] = ramp(tensions, 0.0, float(tensions.max()), TENSION_COLOURS)
     elif residuals is not None:
         colours[:, :3] = ramp(np.abs(residuals), 0.0, residual_scale, RESIDUAL_COLOURS)
     else:

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 import yaml
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.executors import SingleThreadedExecutor
@@ -116,8 +116,8 @@ def test_cable_colours_by_tension_residual_use_and_exclusion():
     tensions = np.array([0.0, 50.0, 100.0, 100.0, 25.0, 0.0])
     by_tension = markers.cable_colours(6, residuals, 0.003, tensions)
     np.testing.assert_allclose(by_tension[[0, 1, 2], :3], markers.TENSION_COLOURS)
-    ranged = markers.cable_colours(6, tensions=tensions, tension_range=(50.0, 150.0))
-    np.testing.assert_allclose(ranged[[0, 1, 2], :3], markers.TENSION_COLOURS[[0, 0, 1]])
+    np.testing.assert_allclose(by_tension[4, :3], (markers.TENSION_COLOURS[0]
+                                                   + markers.TENSION_COLOURS[1]) / 2)
     used = np.array([True, False, True, True, True, True])
     marked = markers.cable_colours(6, residuals, 0.003, used=used, excluded=(3,), alpha=0.4)
     np.testing.assert_allclose(marked[1, :3], markers.UNUSED)
@@ -195,7 +195,9 @@ def test_rate_limit_keeps_the_rate_and_restarts_after_a_pause():
 def test_transform_is_the_estimated_pose():
     estimate = CableStateEstimator(LAB, EstimatorSettings()).process(
         LAB.cable_names, LAB.lengths(POSE), stamp_ns=STAMP0)
-    message = conversions.transform_stamped(estimate, 'world', 'platform')
+    message = TransformStamped()
+    message.header.frame_id, message.child_frame_id = 'world', 'platform'
+    assert conversions.fill_transform_stamped(message, estimate) is message
     assert message.header.frame_id == 'world' and message.child_frame_id == 'platform'
     assert conversions.stamp_to_ns(message.header.stamp) == STAMP0
     t, r = message.transform.translation, message.transform.rotation

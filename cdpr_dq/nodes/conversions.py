@@ -91,15 +91,6 @@ def fill_transform_stamped(message: TransformStamped, estimate: Estimate) -> Tra
     return message
 
 
-def transform_stamped(estimate: Estimate, world_frame: str,
-                      platform_frame: str) -> TransformStamped:
-    """Return the transform ``world_frame`` → ``platform_frame`` of the estimated pose."""
-    message = TransformStamped()
-    message.header.frame_id = world_frame
-    message.child_frame_id = platform_frame
-    return fill_transform_stamped(message, estimate)
-
-
 def fill_twist_stamped(message: TwistStamped, estimate: Estimate) -> TwistStamped:
     """Write the body twist (w, v, platform frame) and the stamp into ``message``."""
     _fill_stamp(message.header, estimate.stamp_ns)
