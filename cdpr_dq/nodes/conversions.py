@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
@@ -74,6 +74,20 @@ def fill_pose_stamped(message: PoseStamped, estimate: Estimate) -> PoseStamped:
     """Write the platform pose and the stamp into ``message`` (frame_id left as it is)."""
     _fill_stamp(message.header, estimate.stamp_ns)
     _fill_pose(message.pose, estimate)
+    return message
+
+
+def fill_transform_stamped(message: TransformStamped, estimate: Estimate) -> TransformStamped:
+    """
+    Write the platform pose as the transform parent → child and the stamp into ``message``.
+
+    The transform of ``frame_id`` (world) → ``child_frame_id`` (platform), left as they are,
+    is the pose itself (REP 105): translation t and rotation Q of η = Q + ½εtQ (eq. 21).
+    """
+    _fill_stamp(message.header, estimate.stamp_ns)
+    translation, rotation = message.transform.translation, message.transform.rotation
+    translation.x, translation.y, translation.z = estimate.position.tolist()
+    rotation.w, rotation.x, rotation.y, rotation.z = estimate.orientation.tolist()
     return message
 
 

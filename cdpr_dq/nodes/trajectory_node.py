@@ -7,10 +7,11 @@ Waypoints come from the YAML file of parameter ``waypoints_file`` (loaded at sta
 (TwistStamped, platform frame) at ``rate`` Hz, ``planned_path`` (nav_msgs/Path, transient
 local) and, with ``publish_cable_setpoints``, ``cable_setpoints`` (JointState: lengths and
 rates; with ``publish_tensions`` also the feed-forward cable tensions in ``effort``, N, and
-trajectories no admissible tensions can drive are rejected).  Services ``start`` and ``stop``
-(std_srvs/Trigger).  A thin layer: parameters, QoS and messages; the trajectories, their checks
-and the run state are in :mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in
-:mod:`cdpr_dq.tensions`).  Run::
+trajectories no admissible tensions can drive are rejected).  Services ``~/start`` and
+``~/stop`` (std_srvs/Trigger, node-private: ``/cdpr_trajectory/start``).  A thin layer:
+parameters, QoS and messages; the trajectories, their checks and the run state are in
+:mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in :mod:`cdpr_dq.tensions`).
+Run::
 
     ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
 """
@@ -23,7 +24,6 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -34,7 +34,9 @@ from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
 from cdpr_dq.nodes.params import robot_from_values
+from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
+from cdpr_dq.qos import PLANNED_PATH, SETPOINTS
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
 from cdpr_dq.tensions import FeedforwardRunner
@@ -80,9 +82,8 @@ PARAMETERS = (
                   'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
 ) + ROBOT_PARAMETERS + DYNAMICS_PARAMETERS
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = profile(SETPOINTS)
+LATCHED = profile(PLANNED_PATH)
 
 
 def optional_robot(values: Mapping[str, Any]) -> Optional[CableRobot]:
@@ -188,8 +189,8 @@ class TrajectoryNode(Node):
         self.create_subscription(MultiDOFJointTrajectory, 'waypoints', self._on_multi_dof,
                                  RELIABLE)
         self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE)
-        self.create_service(Trigger, 'start', self._on_start)
-        self.create_service(Trigger, 'stop', self._on_stop)
+        self.create_service(Trigger, '~/start', self._on_start)
+        self.create_service(Trigger, '~/stop', self._on_stop)
         self.timer = self.create_timer(1.0 / values['rate'], self._publish_setpoint)
 
     def _now_ns(self) -> int:
