@@ -21,7 +21,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from cdpr_dq import bag, cdr, mcap_writer
+from cdpr_dq import bag, cdr, mcap_writer, qos
 from cdpr_dq.estimate_topics import EstimateTopics
 from cdpr_dq.estimator import CableStateEstimator, DropReason, EstimatorSettings
 from cdpr_dq.robot import CableRobot
@@ -70,6 +70,14 @@ def _input_definition(connection) -> Optional[tuple]:
     return text, 'ros2idl' if text.startswith('=' * 80 + '\nIDL: ') else 'ros2msg'
 
 
+def _input_offers(connections) -> Optional[list]:
+    """Return the input topic's recorded QoS offers (rosbags connections), if it has any."""
+    offers = [qos.offer_from_rosbags(offer) for connection in connections
+              for offer in getattr(connection.ext, 'offered_qos_profiles', ())
+              if hasattr(offer, 'reliability')]
+    return offers or None
+
+
 def replay(input_path, output_path, robot: CableRobot, settings: EstimatorSettings,
            input_topic: str = '/cable_states', overwrite: bool = False,
            progress: Optional[Callable[[int, int], None]] = None) -> ReplaySummary:
@@ -99,7 +107,8 @@ def replay(input_path, output_path, robot: CableRobot, settings: EstimatorSettin
     done = 0
     with mcap_writer.BagWriter(output_path, overwrite=overwrite) as writer, \
             concurrent.futures.ThreadPoolExecutor(1) as worker:
-        topics = EstimateTopics(writer, input_topic, _input_definition(connections[0]))
+        topics = EstimateTopics(writer, input_topic, _input_definition(connections[0]),
+                                _input_offers(connections))
         pending = None
         for states in _blocks(input_path, input_topic):
             names.update(*states.names)

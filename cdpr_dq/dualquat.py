@@ -25,10 +25,12 @@ ufuncs: numpy broadcasts and loops in C, the kernel computes one value per call.
 from __future__ import annotations
 
 import functools
+import time
 
 import numba
 import numpy as np
 
+from cdpr_dq.kernel import compile_lock
 from cdpr_dq.kernel import dq as kernel
 
 __all__ = [
@@ -42,7 +44,7 @@ __all__ = [
     'wrench_about_com', 'work_rate', 'exp', 'log', 'power', 'slerp', 'lie_difference', 'cross',
     'ltimes', 'rtimes', 'quaternion_from_euler_zyx', 'from_euler_zyx', 'euler_zyx_from_quaternion',
     'quaternion_from_rpy', 'rpy_from_quaternion', 'quaternion_from_rotation_vector',
-    'rotation_vector_from_quaternion', 'canonical',
+    'rotation_vector_from_quaternion', 'canonical', 'prepare',
 ]
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -136,9 +138,28 @@ def _gufunc(name: str) -> np.ufunc:
     types, layout = _GUFUNCS[name]
     writes_last = '->' not in layout
     options = {'writable_args': (len(types) - 1,)} if writes_last else {}
-    compiled = numba.guvectorize([f'void({", ".join(types)})'], layout, cache=True,
-                                 **options)(globals()[name])
+    with compile_lock():
+        compiled = numba.guvectorize([f'void({", ".join(types)})'], layout, cache=True,
+                                     **options)(globals()[name])
+    # The wrapper owns the machine code the ufunc calls into: it must outlive the ufunc.
+    _COMPILED[name] = compiled
     return compiled.ufunc
+
+
+_COMPILED: dict = {}
+
+
+def prepare() -> float:
+    """
+    Compile or load every compiled operation of this module now; return the seconds it took.
+
+    They are compiled on first use otherwise (about a second each from an empty cache, then
+    loaded from it): a node calls this before its first timer tick or message.
+    """
+    start = time.perf_counter()
+    for name in _GUFUNCS:
+        _gufunc(name)
+    return time.perf_counter() - start
 
 
 def _into(name: str, shape: tuple, *arrays: np.ndarray) -> np.ndarray:

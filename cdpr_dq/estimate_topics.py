@@ -12,7 +12,7 @@ Topics: a copy of the input JointState topic, ``/pose`` (PoseStamped, world fram
 from __future__ import annotations
 
 from collections import Counter
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -34,12 +34,18 @@ class EstimateTopics:
     """
 
     def __init__(self, writer: mcap_writer.BagWriter, input_topic: str,
-                 input_msgdef: Optional[Tuple[str, str]] = None) -> None:
-        """Register the input copy, /pose, /twist, /odom and the stats topic."""
+                 input_msgdef: Optional[Tuple[str, str]] = None,
+                 input_offers: Optional[Sequence[dict]] = None) -> None:
+        """
+        Register the input copy, /pose, /twist, /odom and the stats topic.
+
+        The copy keeps the input's message definition and recorded QoS offers when given.
+        """
         self.writer = writer
         self.input_topic = input_topic
-        self.copy = (writer.add_topic(input_topic, cdr.JOINT_STATE, *input_msgdef)
-                     if input_msgdef else writer.add_topic(input_topic, cdr.JOINT_STATE))
+        msgdef = input_msgdef if input_msgdef else (None,)
+        self.copy = writer.add_topic(input_topic, cdr.JOINT_STATE, *msgdef,
+                                     offers=input_offers)
         self.channels = {topic: writer.add_topic(topic, msgtype) for topic, msgtype in (
             ('/pose', cdr.POSE_STAMPED), ('/twist', cdr.TWIST_STAMPED),
             ('/odom', cdr.ODOMETRY), (STATS_TOPIC, cdr.JOINT_STATE))}

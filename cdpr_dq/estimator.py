@@ -32,6 +32,7 @@ import numpy as np
 from cdpr_dq import dualquat as dq
 from cdpr_dq.fk import ForwardKinematics
 from cdpr_dq.kernel import estimation as kernel
+from cdpr_dq.kernel import kernel_input
 from cdpr_dq.kernel.batch import inverse_rows
 from cdpr_dq.robot import CableRobot
 
@@ -337,8 +338,8 @@ def pose_covariance_to_ros(covariance: np.ndarray, rotation: np.ndarray) -> np.n
     lead = np.broadcast_shapes(np.shape(covariance)[:-2], np.shape(rotation)[:-2])
     covariance = np.broadcast_to(np.asarray(covariance, dtype=float), lead + (6, 6))
     rotation = np.broadcast_to(np.asarray(rotation, dtype=float), lead + (3, 3))
-    flat_c = np.ascontiguousarray(covariance.reshape(-1, 6, 6))
-    flat_r = np.ascontiguousarray(rotation.reshape(-1, 3, 3))
+    flat_c = kernel_input(covariance.reshape(-1, 6, 6))
+    flat_r = kernel_input(rotation.reshape(-1, 3, 3))
     out = np.empty_like(flat_c)
     for k in range(len(flat_c)):
         kernel.pose_covariance_to_ros(flat_c[k], flat_r[k], out[k])
@@ -365,7 +366,7 @@ def twist_covariance_to_ros(covariance: np.ndarray) -> np.ndarray:
 
     """
     covariance = np.asarray(covariance, dtype=float)
-    flat = np.ascontiguousarray(covariance.reshape(-1, 6, 6))
+    flat = kernel_input(covariance.reshape(-1, 6, 6))
     out = np.empty_like(flat)
     for k in range(len(flat)):
         kernel.twist_covariance_to_ros(flat[k], out[k])
@@ -396,8 +397,8 @@ def twist_from_length_rates(jacobian: np.ndarray, rates: np.ndarray) -> np.ndarr
     rates = np.asarray(rates, dtype=float)
     lead = np.broadcast_shapes(jacobian.shape[:-2], rates.shape[:-1])
     m = jacobian.shape[-2]
-    lam = np.ascontiguousarray(np.broadcast_to(jacobian, lead + (m, 6)).reshape(-1, m, 6))
-    ell = np.ascontiguousarray(np.broadcast_to(rates, lead + (m,)).reshape(-1, m))
+    lam = kernel_input(np.broadcast_to(jacobian, lead + (m, 6)).reshape(-1, m, 6))
+    ell = kernel_input(np.broadcast_to(rates, lead + (m,)).reshape(-1, m))
     gram = np.einsum('kmi,kmj->kij', lam, lam)
     inverse = np.empty_like(gram)
     inverse_rows(gram, inverse)
@@ -430,8 +431,7 @@ def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np
 
     """
     out = np.empty(6)
-    kernel.twist_from_poses(np.ascontiguousarray(previous, dtype=float),
-                            np.ascontiguousarray(current, dtype=float), float(dt), out)
+    kernel.twist_from_poses(kernel_input(previous), kernel_input(current), float(dt), out)
     return out
 
 
@@ -459,19 +459,13 @@ def _layout(robot_names: tuple, names: tuple) -> _Layout:
 
 def _floats(values, name: str) -> np.ndarray:
     """Return a sequence of numbers as a 1-D float array (``None`` is empty), or raise."""
-    if values is None:
-        return _EMPTY
     try:
-        array = np.asarray(values, dtype=float)
+        array = kernel_input(() if values is None else values)
     except (TypeError, ValueError) as error:
         raise TypeError(f"{name}: expected a sequence of numbers ({error})") from None
     if array.ndim != 1:
         raise ValueError(f"{name}: expected a flat sequence, got shape {array.shape}")
     return array
-
-
-_EMPTY = np.zeros(0)
-_EMPTY.setflags(write=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -629,6 +623,20 @@ class CableStateEstimator:
             _SOURCE_CODES[settings.twist_source], settings.initial_pose,
             max(solver.residual_limit, 5.0 * sigma))
 
+    def prepare(self) -> float:
+        """
+        Compile or load the per-message kernel now; return the seconds it took.
+
+        numba compiles on first use (seconds from an empty cache, then loads the cached
+        machine code); a node calls this before it subscribes, so that its first message is
+        not late. The estimator's own state is untouched.
+        """
+        start = time.perf_counter()
+        n = self.robot.n
+        CableStateEstimator(self.robot, self.settings).process(
+            self.robot.cable_names, np.ones(n), np.zeros(n), np.zeros(n), 1)
+        return time.perf_counter() - start
+
     def _layout(self, names: tuple) -> _Layout:
         layout = self._layouts.get(names)
         if layout is None:
@@ -716,7 +724,7 @@ class CableStateEstimator:
         def table(values, counts):
             values = np.asarray(values, dtype=float).reshape(count, -1) if count else \
                 np.zeros((0, width))
-            return np.ascontiguousarray(values), np.ascontiguousarray(counts, dtype=np.int64)
+            return kernel_input(values), kernel_input(counts, np.int64)
 
         start = time.perf_counter()
         kernel.estimate_stream(
@@ -726,10 +734,10 @@ class CableStateEstimator:
                 len(layouts), self.robot.n),
             np.array([layout.count for layout in layouts], dtype=np.int64),
             np.array([bool(layout.repeated) for layout in layouts], dtype=bool),
-            np.ascontiguousarray(name_index, dtype=np.int64), *table(positions, position_counts),
+            kernel_input(name_index, np.int64), *table(positions, position_counts),
             *table(velocities, velocity_counts), *table(efforts, effort_counts),
-            np.ascontiguousarray(stamps_ns, dtype=np.int64),
-            np.ascontiguousarray(fallback_stamps_ns, dtype=np.int64), floats, ints, status,
+            kernel_input(stamps_ns, np.int64), kernel_input(fallback_stamps_ns, np.int64), floats,
+            ints, status,
             self._counts)
         return StreamEstimates(status, floats, ints, time.perf_counter() - start)
 

@@ -51,6 +51,7 @@ import numpy as np
 
 from . import dualquat as dq
 from .kernel import batch as kernel_batch
+from .kernel import kernel_input
 from .kernel import solver as kernel_solver
 from .robot import CableRobot
 
@@ -65,7 +66,7 @@ COLD_START_ROTATIONS = np.array([
 
 def _condition(gram: np.ndarray) -> np.ndarray:
     """Return cond(Λ) = (λ_max / λ_min)^½ of ΛᵀΛ (..., 6, 6); inf when singular."""
-    rows = np.ascontiguousarray(gram, dtype=float).reshape(-1, 6, 6)
+    rows = kernel_input(np.reshape(gram, (-1, 6, 6)))
     out = np.empty(len(rows))
     kernel_batch.condition_rows(rows, out)
     return out.reshape(gram.shape[:-2])
@@ -73,7 +74,7 @@ def _condition(gram: np.ndarray) -> np.ndarray:
 
 def _covariance(gram: np.ndarray, stddev: float) -> np.ndarray:
     """Return σ²(ΛᵀΛ)⁻¹ (..., 6, 6); NaN where ΛᵀΛ is not positive definite."""
-    rows = np.ascontiguousarray(gram, dtype=float).reshape(-1, 6, 6)
+    rows = kernel_input(np.reshape(gram, (-1, 6, 6)))
     out = np.empty_like(rows)
     kernel_batch.inverse_rows(rows, out)
     return stddev ** 2 * out.reshape(gram.shape)
@@ -163,8 +164,8 @@ class FkBatchResult:
         """Return ΛᵀΛ (N, 6, 6) over the cables used, at each pose."""
         out = np.empty((len(self.pose), 6, 6))
         kernel_batch.gram_rows(self.solver.robot.kernel_model,
-                               np.ascontiguousarray(self.pose),
-                               np.ascontiguousarray(self.cables_used), out)
+                               kernel_input(self.pose), kernel_input(self.cables_used, bool),
+                               out)
         return out
 
     @functools.cached_property
@@ -255,7 +256,7 @@ class ForwardKinematics:
 
     def _check(self, lengths, mask, initial, batch: bool):
         n = self._n
-        lengths = np.asarray(lengths, dtype=float)
+        lengths = kernel_input(lengths)
         if batch:
             if lengths.ndim != 2 or lengths.shape[1] != n:
                 raise ValueError(f'lengths must have shape (N, {n}), got {lengths.shape}')
@@ -266,8 +267,9 @@ class ForwardKinematics:
             if mask.shape != lengths.shape or mask.dtype != bool:
                 raise ValueError(f'mask must be booleans of shape {lengths.shape}, '
                                  f'got {mask.dtype} {mask.shape}')
+            mask = kernel_input(mask, bool)
         if initial is not None:
-            initial = np.asarray(initial, dtype=float)
+            initial = kernel_input(initial)
             want = lengths.shape[:-1] + (8,)
             if initial.shape != want:
                 raise ValueError(f'initial must have shape {want}, got {initial.shape}')
@@ -358,10 +360,9 @@ class ForwardKinematics:
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=True)
         stddev, limit = self._limit(stddev)
-        lengths = np.ascontiguousarray(lengths)
         count = len(lengths)
-        mask = np.ones(lengths.shape, dtype=bool) if mask is None else np.ascontiguousarray(mask)
-        starts = np.zeros((count, 8)) if initial is None else np.ascontiguousarray(initial)
+        mask = np.ones(lengths.shape, dtype=bool) if mask is None else mask
+        starts = np.zeros((count, 8)) if initial is None else initial
         pose = np.empty((count, 8))
         iterations = np.empty(count, dtype=np.int64)
         converged = np.empty(count, dtype=bool)

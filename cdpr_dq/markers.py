@@ -17,6 +17,7 @@ anchor t + R b_i (eq. 23, :meth:`CableRobot.attachment_points`).  Cable colours 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
@@ -160,6 +161,12 @@ class RobotDrawing:
         self.frame_anchors = robot.frame_anchors
         diagonal = float(np.linalg.norm(np.ptp(robot.frame_anchors, axis=0)))
         self.line_width = LINE_WIDTH_PER_FRAME_SIZE * diagonal
+
+    def prepare(self) -> float:
+        """Compile or load the kernels :meth:`at` uses now; return the seconds it took."""
+        start = time.perf_counter()
+        self.at(dq.IDENTITY, np.zeros((self.robot.n, 4)))
+        return time.perf_counter() - start
 
     def at(self, pose: np.ndarray, colours: np.ndarray) -> RobotMarkers:
         """

@@ -20,6 +20,7 @@ import dataclasses
 import functools
 import math
 import os
+import time
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -27,6 +28,7 @@ import yaml
 
 from . import dualquat
 from .kernel import batch as kernel_batch
+from .kernel import kernel_input
 from .kernel.cables import pack_model
 
 MIN_CABLES = 6
@@ -68,8 +70,8 @@ def _rows(pose: np.ndarray, n: int, **per_cable: np.ndarray) -> tuple:
         if value.shape[-1:] != (n,):
             raise ValueError(f'{name} must have shape (..., {n}), got shape {value.shape}')
     lead = np.broadcast_shapes(pose.shape[:-1], *(v.shape[:-1] for v in values.values()))
-    flat = [np.ascontiguousarray(np.broadcast_to(v, lead + v.shape[-1:]).reshape(-1, v.shape[-1]))
-            for v in [pose, *values.values()]]
+    flat = [kernel_input((v if v.shape[:-1] == lead else np.broadcast_to(
+        v, lead + v.shape[-1:])).reshape(-1, v.shape[-1])) for v in [pose, *values.values()]]
     return flat[0], flat[1:], lead
 
 
@@ -432,6 +434,17 @@ class CableRobot:
         out = np.empty((len(rows),) + shape)
         kernel(self.kernel_model, rows, *values, out)
         return out.reshape(lead + shape)
+
+    def prepare(self) -> float:
+        """
+        Compile or load the kernels of :meth:`lengths` and :meth:`jacobian`; return seconds.
+
+        Compiled on first use otherwise (seconds from an empty cache, then loaded from it).
+        """
+        start = time.perf_counter()
+        self.lengths(dualquat.IDENTITY)
+        self.jacobian(dualquat.IDENTITY)
+        return time.perf_counter() - start
 
     def lengths(self, pose: np.ndarray) -> np.ndarray:
         """Return the cable lengths ℓ_i = L_i(η) + offset_i (..., n), m (inverse kinematics)."""

@@ -19,6 +19,7 @@ import signal
 import stat
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -284,7 +285,20 @@ def test_demo_launch_nodes_run_from_the_install(ament_prefix: Path, ros_context)
 
     processes = [subprocess.Popen(command, env=env, cwd=ament_prefix, stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True) for command in commands]
+    logs = [[] for _ in processes]
+    readers = [threading.Thread(target=lambda p=p, log=log: log.extend(p.stdout), daemon=True)
+               for p, log in zip(processes, logs)]
+    for reader in readers:
+        reader.start()
     try:
+        # A fresh install compiles its kernels (numba caches them beside the installed
+        # sources) before the nodes subscribe and publish: wait for every node to say so.
+        ready = time.monotonic() + 600.0
+        while not all(any('compiled kernels ready' in line for line in log) for log in logs):
+            assert time.monotonic() < ready, logs
+            assert all(process.poll() is None for process in processes), \
+                [''.join(log)[-3000:] for log in logs]
+            executor.spin_once(timeout_sec=0.1)
         # Discovery of each publisher can take a second or more on a loaded machine.
         deadline = time.monotonic() + 60.0
         while len(matched()) < 50 or not received['planned_path']:
@@ -296,7 +310,10 @@ def test_demo_launch_nodes_run_from_the_install(ament_prefix: Path, ros_context)
         for process in processes:
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
-        outputs = [process.communicate(timeout=20)[0] for process in processes]
+        for process, reader in zip(processes, readers):
+            process.wait(timeout=20)
+            reader.join(timeout=5)
+        outputs = [''.join(log) for log in logs]
         executor.shutdown()
         listener.destroy_node()
     assert [process.returncode for process in processes] == [0, 0, 0], outputs

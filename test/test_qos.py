@@ -199,3 +199,25 @@ def test_play_without_recorded_offers_is_reliable(tmp_path, subprocess_env, ros_
     received = _play_into(tmp_path, subprocess_env, ros_context, '/unrecorded', PoseStamped,
                           poses, [], requested)
     assert [m.pose.position.x for m in received] == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+
+def test_replay_copies_the_input_topic_with_its_recorded_offers(tmp_path, config_dir):
+    """The copy of the input keeps the QoS it was recorded with, not the table's."""
+    from cdpr_dq import bag, cdr
+    from cdpr_dq.cli import main
+    sim, recorded, replayed = tmp_path / 'sim', tmp_path / 'recorded', tmp_path / 'replayed'
+    assert main(['simulate', '--params', str(config_dir / 'lab_frame.yaml'), '--waypoints',
+                 str(config_dir / 'waypoints' / 'demo.yaml'), '--output', str(sim),
+                 '--rate', '20']) == 0
+    raws, log_times, _ = bag.read_raw(sim, '/cable_states')
+    sensor = [qos.recorded_offer(qos.SENSOR_INPUT)]
+    assert sensor != qos.topic_offers('/cable_states')
+    with mcap_writer.BagWriter(recorded) as writer:
+        channel = writer.add_topic('/cable_states', cdr.JOINT_STATE, offers=sensor)
+        writer.write_blocks([mcap_writer.Block(channel, np.arange(len(raws)), log_times,
+                                               mcap_writer.block_data(raws))])
+    assert main(['replay', str(recorded), '--output', str(replayed), '--params',
+                 str(config_dir / 'lab_frame.yaml')]) == 0
+    channels = _channel_metadata(replayed)
+    assert channels['/cable_states'] == qos.offers_yaml(sensor)
+    assert channels['/pose'] == qos.offers_yaml(qos.topic_offers('/pose'))

@@ -23,11 +23,41 @@ Compiled code is cached on disk (numba ``cache=True``): next to these sources wh
 directory is writable, else in the user's cache directory (``NUMBA_CACHE_DIR`` if set).
 """
 
+import contextlib
+import fcntl
+import os
+import tempfile
 from pathlib import Path
+
+import numpy as np
 
 _PACKAGE = Path(__file__).resolve().parent.parent
 _COMPILED_SOURCES = ('kernel/*.py', 'dualquat.py')
 """Every source file with numba-compiled code (a new one must be listed here)."""
+
+
+@contextlib.contextmanager
+def compile_lock():
+    """
+    Hold the package's inter-process lock on its numba cache for the block.
+
+    Processes started together on an empty cache (``ros2 launch`` of three nodes) compile
+    the same code at once. For numba's cached gufuncs that is not safe: seen here, one of
+    three processes crashed and the cache it left crashed every later process. The lock
+    file sits beside the cache, or in the temporary directory where that is read-only.
+    """
+    for path in (_PACKAGE / 'kernel' / '__pycache__' / 'compile.lock',
+                 Path(tempfile.gettempdir()) / f'cdpr_dq-{os.getuid()}-compile.lock'):
+        try:
+            path.parent.mkdir(exist_ok=True)
+            lock = open(path, 'a')
+        except OSError:
+            continue
+        with lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+        return
+    yield
 
 
 def _discard_stale_caches() -> None:
@@ -44,19 +74,31 @@ def _discard_stale_caches() -> None:
     stamp = '\n'.join(f'{path.relative_to(_PACKAGE)} {path.stat().st_mtime_ns} '
                       f'{path.stat().st_size}' for path in sources)
     stamp_file = _PACKAGE / 'kernel' / '__pycache__' / 'compiled-sources.stamp'
-    try:
-        if stamp_file.read_text(encoding='utf-8') == stamp:
-            return
-    except OSError:
-        pass
-    try:
-        for directory in {path.parent / '__pycache__' for path in sources}:
-            for cached in directory.glob('*.nb[ic]'):
-                cached.unlink(missing_ok=True)
-        stamp_file.parent.mkdir(exist_ok=True)
-        stamp_file.write_text(stamp, encoding='utf-8')
-    except OSError:
-        pass
+    with compile_lock():
+        try:
+            if stamp_file.read_text(encoding='utf-8') == stamp:
+                return
+        except OSError:
+            pass
+        try:
+            for directory in {path.parent / '__pycache__' for path in sources}:
+                for cached in directory.glob('*.nb[ic]'):
+                    cached.unlink(missing_ok=True)
+            stamp_file.parent.mkdir(exist_ok=True)
+            stamp_file.write_text(stamp, encoding='utf-8')
+        except OSError:
+            pass
 
 
 _discard_stale_caches()
+
+
+def kernel_input(values, dtype=float) -> np.ndarray:
+    """
+    Return ``values`` as a writable C-contiguous array, copying only when needed.
+
+    numba compiles one version of a function per argument type, and a read-only or strided
+    array is another type: tens of seconds of compilation for the same code. Every entry
+    point is therefore called with arrays of this one kind.
+    """
+    return np.require(np.asarray(values, dtype=dtype), requirements=('C', 'W'))

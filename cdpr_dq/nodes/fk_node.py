@@ -248,6 +248,7 @@ class FkNode(Node):
                                                    self.world_frame)
         self.tf_broadcaster = tf_broadcaster(self, self.world_frame, self.platform_frame) \
             if self._values["publish_tf"] else None
+        self._prepare()
         input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, input_qos)
@@ -259,6 +260,13 @@ class FkNode(Node):
         self.get_logger().info(
             f"estimating the pose of {robot.n} cables ({', '.join(robot.cable_names)}) "
             f"from cable_states")
+
+    def _prepare(self) -> None:
+        """Compile or load the compiled kernels now, before the first message can arrive."""
+        seconds = self.estimator.prepare()
+        if self.marker_publisher is not None:
+            seconds += self._drawing.prepare()
+        self.get_logger().info(f"compiled kernels ready in {seconds:.2f} s")
 
     def _apply_settings(self, changed: Mapping[str, Any]) -> Optional[str]:
         """Take new solver settings into use; return a reason to reject them, or None."""

@@ -131,6 +131,10 @@ class SimNode(Node):
             self._marker_messages = MarkerMessages(self._drawing, self.robot.cable_names,
                                                    self.world_frame, 'true_', TRUTH_ALPHA)
         self.setpoints_received = 0
+        # Compile or load the kernels before the first tick needs them.
+        seconds = dq.prepare() + self.robot.prepare()
+        if self.marker_publisher is not None:
+            seconds += self._drawing.prepare()
         self.create_timer(self.period_s, self._tick)
         x, y, z = dq.translation(self.simulation.pose).tolist()
         motion = ('dynamics under controlled cable tensions' if values['dynamics'] else
@@ -139,7 +143,8 @@ class SimNode(Node):
             f"simulating {self.robot.n} cables ({', '.join(self.robot.cable_names)}) at "
             f"{values['rate']:g} Hz, length noise {values['length_noise']:g} m, velocity "
             f"noise {values['velocity_noise']:g} m/s, {motion}; platform at ({x:.3f}, "
-            f"{y:.3f}, {z:.3f}) m, following pose_setpoint")
+            f"{y:.3f}, {z:.3f}) m, following pose_setpoint (compiled kernels ready in "
+            f"{seconds:.2f} s)")
 
     def _on_setpoint(self, message: PoseStamped) -> None:
         position, orientation = message.pose.position, message.pose.orientation

@@ -191,6 +191,11 @@ class TrajectoryNode(Node):
         self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
+        # Compile or load the kernels before the first setpoint needs them.
+        seconds = dualquat.prepare()
+        if self.cable_publisher is not None:
+            seconds += self.runner.robot.prepare()
+        self.get_logger().info(f'compiled kernels ready in {seconds:.2f} s')
         self.timer = self.create_timer(1.0 / values['rate'], self._publish_setpoint)
 
     def _now_ns(self) -> int:
