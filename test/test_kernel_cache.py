@@ -78,7 +78,7 @@ def _read_only_prefix(directory: Path) -> tuple:
 
 def test_a_read_only_install_caches_in_the_user_cache_directory(
         tmp_path, config_dir, subprocess_env):
-    """numba falls back to the user's cache directory, and the second start loads from it."""
+    """The cache falls back to the user's cache directory; the second start loads from it."""
     root = fresh_copy(tmp_path)
     prefix = _read_only_prefix(root)
     env = dict(subprocess_env, XDG_CACHE_HOME=str(tmp_path / 'user-cache'))
@@ -95,7 +95,7 @@ def test_a_read_only_install_caches_in_the_user_cache_directory(
 
 def test_editing_a_kernel_source_discards_the_cached_code_of_its_callers(
         tmp_path, config_dir, subprocess_env):
-    """numba tracks a function's own file only; the package discards the rest itself."""
+    """A cached function is invalidated by its own file only; the package does the rest."""
     root = fresh_copy(tmp_path)
     first = finished(run_probe(root, config_dir, subprocess_env))
     cached = sorted(path.name for path in root.rglob('*.nbi'))
