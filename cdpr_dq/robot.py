@@ -19,10 +19,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from typing import Any, Callable, Mapping
 
 import numpy as np
-import yaml
+
+from cdpr_dq.inputs import CHARACTERISTIC_LENGTH_RANGE, MAX_ACCELERATION, MAX_DISTANCE
+from cdpr_dq.inputs import MAX_INERTIA, MAX_MASS, MAX_TENSION, quoted, read_yaml
+from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 
 MIN_CABLES = 6
 COINCIDENT_TOLERANCE = 1e-6  # m: anchors closer than this are treated as one point
@@ -36,6 +40,10 @@ class RobotConfigError(ValueError):
         self.key = key
         self.problem = problem
         super().__init__(f'{key}: {problem}')
+
+
+class UnknownParameterWarning(UserWarning):
+    """A robot parameter mapping holds keys that no cdpr_dq node reads (a typo?)."""
 
 
 def rotation_translation(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,35 +88,47 @@ def _skew(v: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # Parameter parsing: one table row per key, so that new optional keys are one line each.
 
+MAGNITUDE_LIMITS: dict[str, float] = {
+    'frame_anchors': MAX_DISTANCE, 'platform_anchors': MAX_DISTANCE,
+    'length_offsets': MAX_DISTANCE, 'characteristic_length': math.inf,  # a range of its own
+    'workspace_min': MAX_DISTANCE, 'workspace_max': MAX_DISTANCE,
+    'platform_mass': MAX_MASS, 'platform_inertia': MAX_INERTIA, 'platform_com': MAX_DISTANCE,
+    'actuator_inertia': MAX_MASS, 'gravity': MAX_ACCELERATION,
+    'min_tension': MAX_TENSION, 'max_tension': MAX_TENSION,
+}
+"""Largest magnitude of every number of each key (units of the key; see cdpr_dq.limits)."""
+
+
+def _finite(key: str, value: Any, what: str) -> float:
+    """Return ``value`` as a float within ±MAGNITUDE_LIMITS[key]; ``what`` names it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise RobotConfigError(key, f'{what} is not a number: {quoted(value)}')
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number):
+        raise RobotConfigError(key, f'{what} is non-finite ({quoted(value)})')
+    limit = MAGNITUDE_LIMITS[key]
+    if abs(number) > limit:
+        raise RobotConfigError(key, f'{what} {number:g} is beyond the sane magnitude {limit:g}')
+    return number
+
 
 def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise RobotConfigError(key, f'expected a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise RobotConfigError(key, f'non-finite value {value}')
-    return value
+    return _finite(key, value, 'value')
 
 
 def _numbers(key: str, value: Any, length: int, what: str) -> np.ndarray:
     if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
         raise RobotConfigError(key, f'expected a list of {length} numbers ({what}), '
-                                    f'got {value!r}')
+                                    f'got {quoted(value)}')
     if len(value) != length:
         raise RobotConfigError(key, f'expected {length} numbers ({what}), got {len(value)}')
     out = np.empty(length)
     for k, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, (int, float, np.number)):
-            raise RobotConfigError(key, f'element {k} is not a number: {item!r}')
-        out[k] = float(item)
-        if not math.isfinite(out[k]):
-            raise RobotConfigError(key, f'element {k} is non-finite ({out[k]})')
+        out[k] = _finite(key, item, f'element {k}')
     return out
-
-
-def parse_scalar(key: str, value: Any, n: int) -> float:
-    """Parse a finite number."""
-    return _number(key, value)
 
 
 def parse_positive(key: str, value: Any, n: int) -> float:
@@ -116,6 +136,15 @@ def parse_positive(key: str, value: Any, n: int) -> float:
     value = _number(key, value)
     if value <= 0.0:
         raise RobotConfigError(key, f'must be > 0, got {value}')
+    return value
+
+
+def parse_characteristic_length(key: str, value: Any, n: int) -> float:
+    """Parse a number within CHARACTERISTIC_LENGTH_RANGE (m)."""
+    value = _number(key, value)
+    low, high = CHARACTERISTIC_LENGTH_RANGE
+    if not low <= value <= high:
+        raise RobotConfigError(key, f'must be within [{low:g}, {high:g}] m, got {value:g}')
     return value
 
 
@@ -192,7 +221,7 @@ class _Key:
 # added here and as dataclass fields of CableRobot (default None).
 OPTIONAL_KEYS: tuple[_Key, ...] = (
     _Key('length_offsets', parse_per_cable),
-    _Key('characteristic_length', parse_positive),
+    _Key('characteristic_length', parse_characteristic_length),
     _Key('workspace_min', parse_vector3),
     _Key('workspace_max', parse_vector3),
     _Key('platform_mass', parse_positive),
@@ -210,17 +239,18 @@ PER_CABLE_KEYS: tuple[str, ...] = ('length_offsets',)
 def _cable_names(value: Any) -> tuple[str, ...]:
     key = 'cable_names'
     if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-        raise RobotConfigError(key, f'expected a list of names, got {value!r}')
+        raise RobotConfigError(key, f'expected a list of names, got {quoted(value)}')
     names = tuple(value)
     for k, name in enumerate(names):
         if not isinstance(name, str) or not name:
-            raise RobotConfigError(key, f'element {k} is not a non-empty string: {name!r}')
+            raise RobotConfigError(key, f'element {k} is not a non-empty string: '
+                                        f'{quoted(name)}')
     if len(names) < MIN_CABLES:
         raise RobotConfigError(key, f'need at least {MIN_CABLES} cables, got {len(names)}')
     seen: set[str] = set()
     for name in names:
         if name in seen:
-            raise RobotConfigError(key, f'duplicate name {name!r}')
+            raise RobotConfigError(key, f'duplicate name {quoted(name)}')
         seen.add(name)
     return names
 
@@ -230,8 +260,8 @@ def _check_coincident(key: str, points: np.ndarray, names: tuple[str, ...]) -> N
     i, j = np.nonzero(np.triu(dist < COINCIDENT_TOLERANCE, k=1))
     if i.size:
         raise RobotConfigError(
-            key, f'cables {names[i[0]]!r} and {names[j[0]]!r} have coincident anchors '
-                 f'(distance {dist[i[0], j[0]]:.3g} m)')
+            key, f'cables {quoted(names[i[0]])} and {quoted(names[j[0]])} have coincident '
+                 f'anchors (distance {dist[i[0], j[0]]:.3g} m)')
 
 
 # ----------------------------------------------------------------------------------------------
@@ -327,19 +357,36 @@ class CableRobot:
     # -- construction ---------------------------------------------------------------------------
 
     @classmethod
-    def from_parameters(cls, parameters: Mapping[str, Any]) -> 'CableRobot':
+    def from_parameters(cls, parameters: Mapping[str, Any], strict: bool = False,
+                        source: str = 'ros__parameters') -> 'CableRobot':
         """
-        Build a robot from a ``ros__parameters`` mapping (unknown keys are ignored).
+        Build a robot from a ``ros__parameters`` mapping.
+
+        Keys that no cdpr_dq node reads (outside
+        :data:`cdpr_dq.parameter_names.KNOWN_PARAMETERS`, e.g. a typo such as
+        ``workspace_mins``) raise a :class:`UnknownParameterWarning` naming ``source`` and
+        every such key, or with ``strict`` a RobotConfigError.  Keys of the other nodes (the
+        solver settings of fk_node.yaml, say) are accepted silently.
 
         Raises
         ------
         RobotConfigError
             Naming the key and the problem: missing key, wrong array length, fewer than 6
-            cables, non-finite value, duplicate names, coincident anchors.
+            cables, non-finite value or one beyond its sane magnitude (``MAGNITUDE_LIMITS``),
+            duplicate names, coincident anchors, an unknown key with ``strict``.
 
         """
         if not isinstance(parameters, Mapping):
-            raise RobotConfigError('ros__parameters', f'expected a mapping, got {parameters!r}')
+            raise RobotConfigError('ros__parameters',
+                                   f'expected a mapping, got {quoted(parameters)}')
+        unknown = [key for key in parameters if key not in KNOWN_PARAMETERS]
+        if unknown:
+            names = ', '.join(quoted(key) for key in unknown[:8]) + (
+                f' and {len(unknown) - 8} more' if len(unknown) > 8 else '')
+            if strict:
+                raise RobotConfigError(names, 'unknown parameter (no cdpr_dq node reads it)')
+            warnings.warn(f'{source}: ignoring unknown parameters {names} (no cdpr_dq node '
+                          'reads them)', UnknownParameterWarning, stacklevel=2)
         for key in ('cable_names', 'frame_anchors', 'platform_anchors'):
             if key not in parameters:
                 raise RobotConfigError(key, 'missing required parameter')
@@ -354,29 +401,29 @@ class CableRobot:
         return cls(**kwargs)
 
     @classmethod
-    def from_yaml(cls, path: str | os.PathLike, node_name: str | None = None) -> 'CableRobot':
+    def from_yaml(cls, path: str | os.PathLike, node_name: str | None = None,
+                  strict: bool = False) -> 'CableRobot':
         """
         Load a robot from a ROS 2 parameter file (format in README.md, "Robot geometry files").
 
         The parameters are taken from the ``/**`` section, or from the section of ``node_name``
         (with or without its leading ``/``) when given and present; a file with a single section
-        is used whatever its name.
+        is used whatever its name.  Unknown keys warn, or fail with ``strict`` (see
+        :meth:`from_parameters`).  Every failure, unreadable or non-UTF-8 files included, is a
+        RobotConfigError.
         """
         path = os.fspath(path)
         try:
-            with open(path, encoding='utf-8') as stream:
-                document = yaml.safe_load(stream)
-        except OSError as error:
-            raise RobotConfigError(path, f'cannot read file: {error.strerror}') from None
-        except yaml.YAMLError as error:
-            raise RobotConfigError(path, f'invalid YAML: {error}') from None
+            document = read_yaml(path)
+        except ValueError as error:
+            raise RobotConfigError(path, str(error)) from None
         if not isinstance(document, Mapping) or not document:
             raise RobotConfigError(path, 'expected a mapping of node names to parameters')
         section = _select_section(path, document, node_name)
         params = document[section]
         if not isinstance(params, Mapping) or 'ros__parameters' not in params:
-            raise RobotConfigError(f'{section}.ros__parameters', 'missing')
-        return cls.from_parameters(params['ros__parameters'])
+            raise RobotConfigError(f'{quoted(section)}.ros__parameters', 'missing')
+        return cls.from_parameters(params['ros__parameters'], strict, f'{path} [{section}]')
 
     def to_parameters(self) -> dict[str, Any]:
         """Return the ``ros__parameters`` mapping that :meth:`from_parameters` reads back."""
@@ -574,5 +621,6 @@ def _select_section(path: str, document: Mapping[str, Any], node_name: str | Non
         return '/**'
     if len(document) == 1:
         return next(iter(document))
-    wanted = f'{node_name!r} or ' if node_name else ''
-    raise RobotConfigError(path, f'no section {wanted}"/**" among {sorted(map(str, document))}')
+    wanted = f'{quoted(node_name)} or ' if node_name else ''
+    raise RobotConfigError(path, f'no section {wanted}"/**" among '
+                                 f'{quoted(sorted(map(str, document)))}')

@@ -1,5 +1,7 @@
 """Tests of cdpr_dq.robot: parameter files, inverse kinematics, Λ, Hessians and wrenches."""
 
+import warnings
+
 import numpy as np
 import pytest
 import yaml
@@ -7,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq import lie
-from cdpr_dq.robot import (CableRobot, RobotConfigError,
+from cdpr_dq.robot import (CableRobot, RobotConfigError, UnknownParameterWarning,
                            rotation_translation)
 
 ROBOTS = ('lab_frame', 'cogiro')
@@ -110,7 +112,17 @@ BAD_FILES = [
         slice(15, 18), p['platform_anchors'][6:9])),
     ('length_offsets', 'expected 6', lambda p: p.update(length_offsets=[0.0] * 5)),
     ('length_offsets', 'non-finite', lambda p: p.update(length_offsets=[0.0] * 5 + [np.nan])),
-    ('characteristic_length', 'must be > 0', lambda p: p.update(characteristic_length=0.0)),
+    ('characteristic_length', 'must be within', lambda p: p.update(characteristic_length=0.0)),
+    ('characteristic_length', 'must be within [1e-06, 1000] m, got 1e+200',
+     lambda p: p.update(characteristic_length=1e200)),
+    ('characteristic_length', 'must be within', lambda p: p.update(characteristic_length=1e-170)),
+    ('frame_anchors', 'element 4 1e+200 is beyond the sane magnitude 10000',
+     lambda p: p['frame_anchors'].__setitem__(4, 1e200)),
+    ('platform_anchors', 'non-finite', lambda p: p['platform_anchors'].__setitem__(0, 10 ** 400)),
+    ('length_offsets', 'beyond the sane magnitude',
+     lambda p: p.update(length_offsets=[0.0] * 5 + [-2e4])),
+    ('workspace_min', 'beyond the sane magnitude', lambda p: p.update(
+        workspace_min=[-1e300, 0, 0], workspace_max=[1, 1, 1])),
     ('characteristic_length', 'non-finite',
      lambda p: p.update(characteristic_length=float('inf'))),
     ('workspace_max', 'go together', lambda p: p.update(workspace_min=[0, 0, 0])),
@@ -148,6 +160,52 @@ def test_bad_file_structure(tmp_path):
                                     'b': {'ros__parameters': good_parameters()}}))
     with pytest.raises(RobotConfigError, match='no section'):
         CableRobot.from_yaml(path, 'c')
+
+
+def test_unknown_keys_warn_naming_each_and_fail_when_strict(tmp_path):
+    params = dict(good_parameters(), workspace_mins=[0, 0, 0], pulley_radii=[0.05] * 6)
+    path = write_params(tmp_path, params)
+    with pytest.warns(UnknownParameterWarning) as caught:
+        robot = CableRobot.from_yaml(path)
+    assert robot.workspace_min is None
+    message = str(caught[0].message)
+    assert str(path) in message and "'workspace_mins'" in message and "'pulley_radii'" in message
+    with pytest.raises(RobotConfigError, match="'pulley_radii', 'workspace_mins': unknown"):
+        CableRobot.from_yaml(path, strict=True)
+    with pytest.warns(UnknownParameterWarning, match='workspace_mins'):
+        CableRobot.from_parameters(params)
+
+
+def test_keys_of_any_cdpr_dq_node_are_known(config_dir, tmp_path):
+    # fk_node.yaml keeps solver settings beside the geometry, cogiro.yaml the dynamics.
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        for name in ('lab_frame', 'cogiro', 'fk_node'):
+            CableRobot.from_yaml(config_dir / f'{name}.yaml', 'cdpr_fk', strict=True)
+        params = dict(good_parameters(), tolerance=1e-9, waypoints_file='', seed=3,
+                      max_waypoints=10, use_sim_time=True)
+        CableRobot.from_yaml(write_params(tmp_path, params), strict=True)
+
+
+def test_non_utf8_file_is_an_error_naming_the_file(tmp_path):
+    path = tmp_path / 'binary.yaml'
+    path.write_bytes(b'/**:\n  ros__parameters:\n    cable_names: [\xff\xfe]\n')
+    with pytest.raises(RobotConfigError, match='not UTF-8') as caught:
+        CableRobot.from_yaml(path)
+    assert caught.value.key == str(path)
+
+
+def test_error_messages_quote_a_bounded_part_of_the_value(tmp_path):
+    params = good_parameters()
+    params['cable_names'][2] = 7
+    params['cable_names'].append(['x' * 10_000_000])
+    params['frame_anchors'][0] = 'y' * 10_000_000
+    for damaged in (dict(params, frame_anchors='z' * 10_000_000),
+                    dict(good_parameters(), frame_anchors=['y' * 10_000_000] * 18),
+                    dict(good_parameters(), cable_names=['a'] * 5 + ['b' * 10_000_000] * 2)):
+        with pytest.raises(RobotConfigError) as caught:
+            CableRobot.from_parameters(damaged)
+        assert len(str(caught.value)) < 200
 
 
 def test_subset(robot):

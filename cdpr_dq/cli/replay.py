@@ -449,7 +449,7 @@ def load_robot(params: str):
     if not Path(params).is_file():
         raise CliError(f'{params}: no such robot parameter file')
     try:
-        return CableRobot.from_yaml(params)
+        return CableRobot.from_yaml(params, strict=True)
     except (ValueError, OSError) as error:
         raise CliError(f'{params}: {error}') from None
 

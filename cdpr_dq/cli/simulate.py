@@ -56,7 +56,7 @@ def load_inputs(params: str, waypoints: str, mode: str = 'separate'):
     if not Path(waypoints).is_file():
         raise CliError(f'{waypoints}: no such waypoint file')
     try:
-        robot = CableRobot.from_yaml(params)
+        robot = CableRobot.from_yaml(params, strict=True)
     except (ValueError, OSError) as error:
         raise CliError(f'{params}: {error}') from None
     try:

@@ -1,0 +1,88 @@
+"""
+What every input passes: sane ranges of numbers, bounded quoting, reading YAML files.
+
+Files, node parameters, messages and command-line options all pass through these bounds, so
+that a number far outside anything a cable robot can mean (a 1e200 m waypoint, a 1e300 s
+time) is refused with a reason instead of overflowing later in the solver or the writer.  The
+bounds are generous: a cable robot spans metres to a few hundred metres and moves for
+minutes to hours.  :func:`quoted` keeps error messages short whatever the input holds, and
+:func:`read_yaml` turns every way a file can fail to parse into one line.
+"""
+
+from __future__ import annotations
+
+import os
+import reprlib
+from typing import Any
+
+import yaml
+
+MAX_DISTANCE = 1e4
+"""Largest coordinate, anchor, offset or cable length, m (10 km)."""
+MAX_TIME = 1e6
+"""Largest waypoint time, s (about 11.6 days; int64 nanosecond stamps end at 9.2e9 s)."""
+MIN_TIME_STEP = 1e-6
+"""Smallest step between two waypoint times, s."""
+CHARACTERISTIC_LENGTH_RANGE = (1e-6, 1e3)
+"""Inclusive range of ``characteristic_length`` (eq. 11), m."""
+MAX_MASS = 1e6
+"""Largest platform mass or actuator inertia entry, kg."""
+MAX_INERTIA = 1e9
+"""Largest platform inertia entry, kg·m²."""
+MAX_ACCELERATION = 1e3
+"""Largest gravity component, m/s²."""
+MAX_TENSION = 1e9
+"""Largest cable tension bound, N."""
+MAX_RATE = 1e4
+"""Largest sample or setpoint rate, Hz (the nodes' ``rate`` parameters end there too)."""
+MAX_SAMPLES = 2_000_000
+"""Most samples one ``cdpr-dq simulate`` run holds in memory (about 2 GB with 8 cables)."""
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 60
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
+_REPR.maxlevel = 3
+
+
+def quoted(value: Any) -> str:
+    """
+    Return ``repr(value)`` cut to a few dozen characters (``...`` marks what is left out).
+
+    Costs time in the length shown, not in the size of ``value``, so a 10 MB string in a
+    file gives a short message quickly.
+    """
+    return _REPR.repr(value)
+
+
+def read_yaml(path: str | os.PathLike) -> Any:
+    """
+    Return the parsed YAML document of the file at ``path`` (safe loader).
+
+    Raises
+    ------
+    ValueError
+        With a one-line reason (without the path, which the caller adds): the file cannot
+        be read, is not UTF-8 text, is not YAML, or holds what Python cannot build (an
+        integer of more than 4300 digits, nesting deeper than the interpreter's stack).
+
+    """
+    try:
+        with open(path, encoding='utf-8') as stream:
+            return yaml.safe_load(stream)
+    except OSError as error:
+        raise ValueError(f'cannot read file: {error.strerror}') from None
+    except UnicodeDecodeError as error:
+        raise ValueError(f'not UTF-8 text (found byte {error.object[error.start]:#04x})') \
+            from None
+    except yaml.MarkedYAMLError as error:
+        mark = error.problem_mark
+        where = '' if mark is None else f' at line {mark.line + 1}, column {mark.column + 1}'
+        context = f'{error.context}: ' if error.context else ''
+        raise ValueError(f'invalid YAML: {context}{error.problem}{where}') from None
+    except yaml.YAMLError as error:
+        raise ValueError(f'invalid YAML: {str(error).splitlines()[0]}') from None
+    except RecursionError:
+        raise ValueError('invalid YAML: nested too deeply') from None
+    except ValueError as error:
+        # int() refuses more than 4300 digits; the reason comes before the first colon.
+        raise ValueError(f'invalid YAML: {str(error).split(":")[0]}') from None
