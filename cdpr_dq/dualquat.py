@@ -28,7 +28,8 @@ import numpy as np
 __all__ = [
     'IDENTITY', 'multiply', 'conjugate', 'dual_conjugate', 'inverse', 'unit_inverse', 'norm',
     'size', 'normalize', 'dot', 'from_pure', 'to_pure', 'quaternion_multiply',
-    'quaternion_conjugate', 'quaternion_inverse', 'rotate', 'from_quaternion_translation',
+    'quaternion_conjugate', 'quaternion_inverse', 'quaternion_norm', 'quaternion_normalize',
+    'rotate', 'from_quaternion_translation',
     'to_quaternion_translation', 'rotation', 'translation', 'from_translation', 'from_rotation',
     'rotation_matrix_from_quaternion', 'quaternion_from_rotation_matrix', 'to_matrix',
     'from_matrix', 'transform_points', 'twist_from_velocities', 'velocities_from_twist',
@@ -349,6 +350,38 @@ def quaternion_inverse(q) -> np.ndarray:
     if np.any(q2 == 0.0):
         raise ValueError('quaternion q is zero and has no inverse')
     return q * _QCONJ / q2
+
+
+def _scaled(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return max |q_i| (..., 1) and q divided by it: squares that neither overflow nor vanish."""
+    scale = np.max(np.abs(q), axis=-1, keepdims=True)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return scale, q / scale
+
+
+def quaternion_norm(q) -> np.ndarray:
+    """
+    Return ``|q| = (w² + x² + y² + z²)^½`` of quaternions (..., 4), shape (...).
+
+    Computed as ``s |q/s|`` with ``s = max |q_i|``, so components from 1e154 (whose squares
+    overflow) or below 1e-154 (whose squares vanish) keep their norm; inf only beyond 1.8e308.
+    """
+    scale, scaled = _scaled(_array(q, 4, 'q'))
+    with np.errstate(over='ignore', invalid='ignore'):
+        out = scale[..., 0] * np.sqrt(np.sum(scaled * scaled, axis=-1))
+    return np.where(scale[..., 0] == 0.0, 0.0, out)
+
+
+def quaternion_normalize(q) -> np.ndarray:
+    """
+    Return the unit quaternions ``q/|q|`` (..., 4); NaN where ``q`` is zero or not finite.
+
+    Scaled by the largest component first (see :func:`quaternion_norm`), so that
+    ``(1e155, 0, 0, 0)`` gives ``(1, 0, 0, 0)`` and not the ``0`` of ``q/inf``.
+    """
+    _, scaled = _scaled(_array(q, 4, 'q'))
+    with np.errstate(invalid='ignore'):
+        return scaled / np.sqrt(np.sum(scaled * scaled, axis=-1, keepdims=True))
 
 
 def _sandwich_single(w: float, x: float, y: float, z: float) -> np.ndarray:

@@ -29,6 +29,7 @@ import numpy as np
 
 from cdpr_dq import dualquat as dq
 from cdpr_dq.fk import ForwardKinematics
+from cdpr_dq.inputs import MAX_DISTANCE
 from cdpr_dq.robot import CableRobot
 
 MIN_CABLES = 6
@@ -142,24 +143,27 @@ class EstimatorSettings:
         Parameters
         ----------
         values : sequence of 7 floats
-            Position (m, world frame) and orientation quaternion in ROS order (x, y, z, w);
-            the quaternion is normalized, so it must not be zero.
+            Position (m, world frame, each within ±MAX_DISTANCE) and orientation quaternion
+            in ROS order (x, y, z, w); the quaternion is normalized (scaled first, so huge
+            components are fine), so it must not be zero.
 
         Raises
         ------
         ValueError
-            Naming ``initial_pose`` when the values are not 7 finite numbers or the
-            quaternion is zero.
+            Naming ``initial_pose`` when the values are not 7 finite numbers, the position
+            is beyond the sane magnitude or the quaternion is zero.
 
         """
         array = np.asarray(values, dtype=float)
         if array.shape != (7,) or not np.all(np.isfinite(array)):
             raise ValueError("initial_pose: must be 7 finite numbers (x, y, z, qx, qy, qz, qw)")
+        if np.any(np.abs(array[:3]) > MAX_DISTANCE):
+            raise ValueError(f"initial_pose: position {array[:3].tolist()} is beyond the sane "
+                             f"magnitude {MAX_DISTANCE:g} m")
         quaternion = np.array([array[6], array[3], array[4], array[5]])
-        size = float(np.linalg.norm(quaternion))
-        if size < 1e-9:
+        if dq.quaternion_norm(quaternion) < 1e-9:
             raise ValueError("initial_pose: the quaternion (qx, qy, qz, qw) is zero")
-        return dq.from_quaternion_translation(quaternion / size, array[:3])
+        return dq.from_quaternion_translation(dq.quaternion_normalize(quaternion), array[:3])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -44,6 +44,11 @@ _REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
 _REPR.maxlevel = 3
 
 
+def shortened(text: str) -> str:
+    """Return ``text``, or its two ends around ``...`` if it is longer than 60 characters."""
+    return text if len(text) <= 60 else f'{text[:28]}...{text[-28:]}'
+
+
 def quoted(value: Any) -> str:
     """
     Return ``repr(value)`` cut to a few dozen characters (``...`` marks what is left out).

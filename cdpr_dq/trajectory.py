@@ -22,6 +22,7 @@ vectorized and returns the pose, the body twist φ = η⁻¹η̇ (eq. 31-32) and
 derivative α = φ̇ = Im(η̄ η̈) (η̄̇ η̇ is a dual number, so it has no imaginary part).
 """
 
+import threading
 from typing import Any, NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -500,6 +501,23 @@ def cable_setpoints(robot: Any, sample: TrajectorySample) -> Tuple[np.ndarray, n
     return lengths, velocities
 
 
+def check_finite(trajectory: Trajectory, samples: int = CHECK_SAMPLES) -> None:
+    """
+    Raise TrajectoryError if the pose or twist is not finite at a checked time.
+
+    Checked at ``samples`` equally spaced times and at every waypoint.  Waypoints from
+    :func:`cdpr_dq.waypoints.make_waypoints` keep within bounds that cannot overflow; a
+    :class:`Waypoints` built directly can hold anything.
+    """
+    times = np.union1d(trajectory.sample_times(samples), trajectory.waypoints.times)
+    with np.errstate(all='ignore'):
+        sample = trajectory.sample(times)
+    bad = np.flatnonzero(~(np.all(np.isfinite(sample.pose), axis=-1)
+                           & np.all(np.isfinite(sample.twist), axis=-1)))
+    if bad.size:
+        raise TrajectoryError(f'the trajectory is not finite at t = {times[bad[0]]:.6g} s')
+
+
 def check_cable_lengths(robot: Any, trajectory: Trajectory, min_length: Optional[float] = None,
                         max_length: Optional[float] = None, samples: int = CHECK_SAMPLES) -> None:
     """
@@ -530,6 +548,9 @@ class TrajectoryRunner:
     The trajectory node keeps one runner.  Times are seconds on any one clock (the node uses
     ROS time); a trajectory's time 0 is its ``origin``.  A new trajectory replaces the running
     one only once it has passed every check, so bad input leaves the running one going.
+    The methods may be called from several threads: :meth:`prepare` builds and checks (the
+    slow part) without holding the runner's lock, which :meth:`setpoint` takes only briefly,
+    so one thread can keep commanding setpoints while another builds the next trajectory.
 
     Parameters
     ----------
@@ -562,49 +583,75 @@ class TrajectoryRunner:
         self.origin = 0.0
         self.running = False
         self._held: Optional[np.ndarray] = None
+        self._loaded_trajectory: Optional[Trajectory] = None
+        self._lock = threading.RLock()
 
     def build(self, waypoints: Waypoints) -> Trajectory:
         """Return the checked trajectory through ``waypoints`` (raises TrajectoryError)."""
-        trajectory = Trajectory(waypoints, self.mode, self.boundary, self.ramp)
+        with np.errstate(all='ignore'):  # overflow ends in check_finite's error, not warnings
+            trajectory = Trajectory(waypoints, self.mode, self.boundary, self.ramp)
+        check_finite(trajectory)
         if self.robot is not None and self.limits != (None, None):
             check_cable_lengths(self.robot, trajectory, *self.limits)
         return trajectory
 
+    def prepare(self, waypoints: Waypoints, now: float) -> Trajectory:
+        """Return the checked trajectory :meth:`run` would start at ``now``; changes nothing."""
+        return self.build(self._from_current(waypoints, now))
+
+    def switch(self, waypoints: Waypoints, trajectory: Trajectory, origin: float) -> Trajectory:
+        """Start ``trajectory`` (:meth:`prepare` of ``waypoints``), its time 0 at ``origin``."""
+        with self._lock:
+            self.loaded, self.trajectory, self.origin = waypoints, trajectory, origin
+            self.running, self._held = True, None
+            if not self.start_from_current:
+                self._loaded_trajectory = trajectory
+        return trajectory
+
     def run(self, waypoints: Waypoints, origin: float, now: float) -> Trajectory:
         """Check and start a trajectory whose time 0 is ``origin``, replacing the current one."""
-        trajectory = self.build(self._from_current(waypoints, now))
-        self.loaded, self.trajectory, self.origin = waypoints, trajectory, origin
-        self.running, self._held = True, None
-        return trajectory
+        return self.switch(waypoints, self.prepare(waypoints, now), origin)
 
     def load(self, waypoints: Waypoints) -> Trajectory:
         """Check and keep a trajectory to be started later by :meth:`start`."""
         trajectory = self.build(waypoints)
-        self.loaded = waypoints
-        if not self.running:
-            self.trajectory = trajectory
+        with self._lock:
+            self.loaded, self._loaded_trajectory = waypoints, trajectory
+            if not self.running:
+                self.trajectory = trajectory
         return trajectory
 
     def start(self, now: float) -> Trajectory:
-        """(Re)start the loaded waypoints at ``now``; raises TrajectoryError if none."""
-        if self.loaded is None:
+        """
+        (Re)start the loaded waypoints at ``now``; raises TrajectoryError if none.
+
+        Only with ``start_from_current`` is the trajectory built again (from the current
+        setpoint); otherwise the one checked when the waypoints came is reused.
+        """
+        with self._lock:
+            loaded, built = self.loaded, self._loaded_trajectory
+        if loaded is None:
             raise TrajectoryError('no trajectory loaded')
-        return self.run(self.loaded, now, now)
+        if self.start_from_current:
+            return self.run(loaded, now, now)
+        return self.switch(loaded, built, now)
 
     def stop(self, now: float) -> None:
         """Stop and hold the current setpoint pose (with zero twist) from now on."""
-        current = self.setpoint(now)
-        self._held = None if current is None else current.pose
-        self.running = False
+        with self._lock:
+            current = self.setpoint(now)
+            self._held = None if current is None else current.pose
+            self.running = False
 
     def setpoint(self, now: float) -> Optional[TrajectorySample]:
         """Return the pose, twist and acceleration to command at ``now``, or None if none yet."""
-        if self._held is not None:
-            zero = np.zeros(6)
-            return TrajectorySample(self._held.copy(), zero, zero.copy())
-        if not self.running or self.trajectory is None:
-            return None
-        return self.trajectory.sample(now - self.origin)
+        with self._lock:
+            if self._held is not None:
+                zero = np.zeros(6)
+                return TrajectorySample(self._held.copy(), zero, zero.copy())
+            if not self.running or self.trajectory is None:
+                return None
+            return self.trajectory.sample(now - self.origin)
 
     def cable_setpoints(self, sample: TrajectorySample) -> Tuple[np.ndarray, np.ndarray]:
         """Return cable lengths (m) and rates (m/s) of a setpoint (see :func:`cable_setpoints`)."""

@@ -18,7 +18,9 @@ File format (YAML)::
         orientation: {roll: 0.0, pitch: 0.0, yaw: 30.0} # degrees, R = Rz(yaw) Ry(pitch) Rx(roll)
 
 ``orientation`` may be left out (identity).  A quaternion needs all of x, y, z, w; of roll,
-pitch, yaw the missing ones are zero; the two forms cannot be mixed.
+pitch, yaw the missing ones are zero; the two forms cannot be mixed.  Times lie within
+±``MAX_TIME`` s and at least ``MIN_TIME_STEP`` s apart, positions within ±``MAX_DISTANCE`` m
+(:mod:`cdpr_dq.inputs`).
 """
 
 from dataclasses import dataclass
@@ -27,9 +29,10 @@ from numbers import Real
 from typing import Any, Mapping, Optional
 
 import numpy as np
-import yaml
 
 from cdpr_dq import dualquat
+from cdpr_dq.inputs import MAX_DISTANCE, MAX_TIME, MIN_TIME_STEP, quoted, read_yaml
+from cdpr_dq.inputs import shortened
 
 QUATERNION_KEYS = ('x', 'y', 'z', 'w')
 EULER_KEYS = ('roll', 'pitch', 'yaw')
@@ -101,18 +104,20 @@ def make_waypoints(times: Any, quaternions: Any, positions: Any,
     """
     Return validated waypoints from times (s), quaternions (w, x, y, z) and positions (m).
 
-    Quaternions are normalized; their signs are kept (the trajectory makes them consistent).
+    Quaternions are normalized (scaled by their largest component first, so huge ones
+    normalize too); their signs are kept (the trajectory makes them consistent).
 
     Raises
     ------
     WaypointError
-        Fewer than two waypoints, mismatched lengths, times not finite or not strictly
-        increasing, NaN/inf positions, zero or NaN/inf quaternions.
+        Fewer than two waypoints, mismatched lengths, times not finite, beyond ±MAX_TIME s,
+        not increasing by at least MIN_TIME_STEP s, positions not finite or beyond
+        ±MAX_DISTANCE m, zero or NaN/inf quaternions.
 
     """
-    times = np.asarray(times, dtype=float)
-    quaternions = np.asarray(quaternions, dtype=float)
-    positions = np.asarray(positions, dtype=float)
+    times = _float_array(times, 'time')
+    quaternions = _float_array(quaternions, 'orientation')
+    positions = _float_array(positions, 'position')
     if times.ndim != 1:
         raise WaypointError(None, 'time', f'expected a list of times, got shape {times.shape}')
     count = times.shape[0]
@@ -122,20 +127,20 @@ def make_waypoints(times: Any, quaternions: Any, positions: Any,
         if array.shape != (count, width):
             raise WaypointError(None, name, f'expected shape ({count}, {width}), '
                                 f'got {array.shape}')
-    _check_rows(times[:, None], 'time', 'is not finite')
-    _check_rows(positions, 'position', 'is not finite')
+    _check_rows(times[:, None], 'time', 'is not finite', MAX_TIME, 's')
+    _check_rows(positions, 'position', 'is not finite', MAX_DISTANCE, 'm')
     _check_rows(quaternions, 'orientation', 'quaternion is not finite')
     steps = np.diff(times)
-    bad = np.flatnonzero(~(steps > 0.0))
+    bad = np.flatnonzero(~(steps >= MIN_TIME_STEP))
     if bad.size:
         k = int(bad[0]) + 1
-        raise WaypointError(k, 'time', f'{times[k]:g} s is not after the previous time '
-                            f'{times[k - 1]:g} s (times must strictly increase)')
-    norms = np.linalg.norm(quaternions, axis=1)
-    small = np.flatnonzero(norms < MIN_QUATERNION_NORM)
+        raise WaypointError(k, 'time', f'{times[k]:.17g} s is not at least {MIN_TIME_STEP:g} s '
+                            f'after the previous time {times[k - 1]:.17g} s (times must '
+                            'strictly increase)')
+    small = np.flatnonzero(dualquat.quaternion_norm(quaternions) < MIN_QUATERNION_NORM)
     if small.size:
         raise WaypointError(int(small[0]), 'orientation', 'quaternion is zero')
-    return Waypoints(times=times, quaternions=quaternions / norms[:, None],
+    return Waypoints(times=times, quaternions=dualquat.quaternion_normalize(quaternions),
                      positions=positions, frame_id=frame_id)
 
 
@@ -145,12 +150,11 @@ def from_poses(times: Any, poses: Any, frame_id: str = 'world') -> Waypoints:
 
     The poses are normalized (|η|⁻¹η) before their rotation and translation are read.
     """
-    poses = np.asarray(poses, dtype=float)
+    poses = _float_array(poses, 'pose')
     if poses.ndim != 2 or poses.shape[1] != 8:
         raise WaypointError(None, 'pose', f'expected shape (m, 8), got {poses.shape}')
     _check_rows(poses, 'pose', 'is not finite')
-    norms = np.linalg.norm(poses[:, :4], axis=1)
-    small = np.flatnonzero(norms < MIN_QUATERNION_NORM)
+    small = np.flatnonzero(dualquat.quaternion_norm(poses[:, :4]) < MIN_QUATERNION_NORM)
     if small.size:
         raise WaypointError(int(small[0]), 'pose', 'rotation part is zero')
     quaternions, positions = dualquat.to_quaternion_translation(dualquat.normalize(poses))
@@ -178,19 +182,25 @@ def starting_from(waypoints: Waypoints, pose: Any) -> Waypoints:
     return make_waypoints(times, quaternions, positions, waypoints.frame_id)
 
 
-def parse(document: Any) -> Waypoints:
-    """Return validated waypoints from a parsed waypoint document (the file format above)."""
+def parse(document: Any, max_waypoints: Optional[int] = None) -> Waypoints:
+    """
+    Return validated waypoints from a parsed waypoint document (the file format above).
+
+    More than ``max_waypoints`` entries (when given) are refused before any is parsed.
+    """
     if not isinstance(document, Mapping):
         raise WaypointError(None, None, 'expected a mapping with a "waypoints" list')
     unknown = [key for key in document if key not in FILE_KEYS]
     if unknown:
-        raise WaypointError(None, str(unknown[0]), 'unknown key (expected frame_id, waypoints)')
+        raise WaypointError(None, shortened(str(unknown[0])),
+                            'unknown key (expected frame_id, waypoints)')
     frame_id = document.get('frame_id', 'world')
     if not isinstance(frame_id, str) or not frame_id:
         raise WaypointError(None, 'frame_id', 'expected a non-empty string')
     entries = document.get('waypoints')
     if not isinstance(entries, list):
         raise WaypointError(None, 'waypoints', 'expected a list of waypoints')
+    check_count(len(entries), max_waypoints)
     rows = [_parse_entry(index, entry) for index, entry in enumerate(entries)]
     if len(rows) < 2:
         raise WaypointError(None, 'waypoints', f'need at least 2 waypoints, got {len(rows)}')
@@ -198,40 +208,61 @@ def parse(document: Any) -> Waypoints:
     return make_waypoints(times, quaternions, positions, frame_id)
 
 
-def load(path: str) -> Waypoints:
+def load(path: str, max_waypoints: Optional[int] = None) -> Waypoints:
     """
     Return validated waypoints read from the YAML waypoint file at ``path``.
 
     Raises
     ------
     WaypointError
-        The file cannot be read, is not YAML, or holds bad waypoints; the message starts
-        with the path.
+        The file cannot be read, is not UTF-8 YAML, or holds bad waypoints (or more than
+        ``max_waypoints``); the message names the path.
 
     """
     try:
-        with open(path, encoding='utf-8') as stream:
-            document = yaml.safe_load(stream)
-    except OSError as error:
-        raise WaypointError(None, None, f'{path}: cannot read: {error.strerror}') from error
-    except yaml.YAMLError as error:
-        raise WaypointError(None, None, f'{path}: not valid YAML: {error}') from error
+        document = read_yaml(path)
+    except ValueError as error:
+        raise WaypointError(None, None, f'{path}: {error}') from None
     try:
-        return parse(document)
+        return parse(document, max_waypoints)
     except WaypointError as error:
-        raise WaypointError(error.index, error.key, f'{error.problem} (in {path})') from error
+        raise WaypointError(error.index, error.key, f'{error.problem} (in {path})') from None
 
 
-def _check_rows(array: np.ndarray, key: str, problem: str) -> None:
+def check_count(count: int, max_waypoints: Optional[int]) -> None:
+    """Raise WaypointError if ``count`` waypoints exceed ``max_waypoints`` (None: no limit)."""
+    if max_waypoints is not None and count > max_waypoints:
+        raise WaypointError(None, 'waypoints', f'{count} waypoints exceed max_waypoints '
+                            f'{max_waypoints}')
+
+
+def _float_array(values: Any, key: str) -> np.ndarray:
+    try:
+        return np.asarray(values, dtype=float)
+    except OverflowError:
+        raise WaypointError(None, key, 'is not finite (an integer beyond 1.8e308)') from None
+    except (TypeError, ValueError):
+        raise WaypointError(None, key, f'expected numbers, got {quoted(values)}') from None
+
+
+def _check_rows(array: np.ndarray, key: str, problem: str, limit: float = math.inf,
+                unit: str = '') -> None:
     bad = np.flatnonzero(~np.all(np.isfinite(array), axis=1))
     if bad.size:
         raise WaypointError(int(bad[0]), key, problem)
+    large = np.flatnonzero(np.any(np.abs(array) > limit, axis=1))
+    if large.size:
+        raise WaypointError(int(large[0]), key, f'{quoted(array[large[0]].tolist())} is beyond '
+                            f'the sane magnitude {limit:g} {unit}')
 
 
 def _number(index: int, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, Real):
-        raise WaypointError(index, key, f'expected a number, got {value!r}')
-    return float(value)
+        raise WaypointError(index, key, f'expected a number, got {quoted(value)}')
+    try:
+        return float(value)
+    except OverflowError:
+        raise WaypointError(index, key, 'is not finite (an integer beyond 1.8e308)') from None
 
 
 def _parse_entry(index: int, entry: Any) -> tuple:
@@ -239,7 +270,7 @@ def _parse_entry(index: int, entry: Any) -> tuple:
         raise WaypointError(index, None, 'expected a mapping with time, position, orientation')
     unknown = [key for key in entry if key not in WAYPOINT_KEYS]
     if unknown:
-        raise WaypointError(index, str(unknown[0]),
+        raise WaypointError(index, shortened(str(unknown[0])),
                             'unknown key (expected time, position, orientation)')
     for key in ('time', 'position'):
         if key not in entry:
@@ -247,7 +278,7 @@ def _parse_entry(index: int, entry: Any) -> tuple:
     time = _number(index, 'time', entry['time'])
     position = entry['position']
     if not isinstance(position, list) or len(position) != 3:
-        raise WaypointError(index, 'position', f'expected [x, y, z], got {position!r}')
+        raise WaypointError(index, 'position', f'expected [x, y, z], got {quoted(position)}')
     position = [_number(index, 'position', value) for value in position]
     return time, _parse_orientation(index, entry.get('orientation')), position
 
@@ -257,10 +288,11 @@ def _parse_orientation(index: int, orientation: Any) -> np.ndarray:
         return np.array([1.0, 0.0, 0.0, 0.0])
     if not isinstance(orientation, Mapping) or not orientation:
         raise WaypointError(index, 'orientation', 'expected a mapping {x, y, z, w} or '
-                            f'{{roll, pitch, yaw}}, got {orientation!r}')
+                            f'{{roll, pitch, yaw}}, got {quoted(orientation)}')
     for key in orientation:
         if key not in QUATERNION_KEYS + EULER_KEYS:
-            raise WaypointError(index, f'orientation.{key}', 'unknown orientation key '
+            raise WaypointError(index, f'orientation.{shortened(str(key))}',
+                                'unknown orientation key '
                                 '(expected x, y, z, w or roll, pitch, yaw in degrees)')
     values = {key: _number(index, f'orientation.{key}', value)
               for key, value in orientation.items()}

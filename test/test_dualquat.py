@@ -325,3 +325,18 @@ def test_single_pose_fast_paths_agree_with_the_batched_code(data):
     # One pose against many points, as the cable-length computation does.
     np.testing.assert_allclose(dq.transform_points(eta, r),
                                dq.transform_points(np.broadcast_to(eta, (4, 8)), r), atol=1e-12)
+
+
+@pytest.mark.filterwarnings('error')
+def test_quaternion_norm_and_normalize_by_definition_at_any_scale():
+    rng = np.random.default_rng(11)
+    q = rng.normal(size=(50, 4))
+    norm = np.sqrt(np.sum(q * q, axis=-1))
+    np.testing.assert_allclose(dq.quaternion_norm(q), norm, rtol=1e-15)
+    np.testing.assert_allclose(dq.quaternion_normalize(q), q / norm[:, None], rtol=1e-15)
+    for scale in (1e155, 1e300, 1e-160, 1e-300):
+        np.testing.assert_allclose(dq.quaternion_norm(scale * q), scale * norm, rtol=1e-14)
+        np.testing.assert_allclose(dq.quaternion_normalize(scale * q), q / norm[:, None],
+                                   rtol=1e-14)
+    assert dq.quaternion_norm([0.0, 0, 0, 0]) == 0.0
+    assert np.all(np.isnan(dq.quaternion_normalize([[0.0, 0, 0, 0], [np.inf, 0, 0, 1]])))

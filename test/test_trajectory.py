@@ -8,7 +8,7 @@ from cdpr_dq import dualquat
 from cdpr_dq import trajectory as tr
 from cdpr_dq.resources import config_path
 from cdpr_dq.robot import CableRobot
-from cdpr_dq.waypoints import make_waypoints
+from cdpr_dq.waypoints import make_waypoints, Waypoints
 
 SPLINE_MODES = ('separate', 'dual_quaternion')
 ALL = [(mode, boundary, ramp) for mode in tr.MODES for boundary in tr.BOUNDARIES
@@ -363,3 +363,18 @@ def test_runner_start_from_current_begins_at_the_setpoint():
     assert same_pose(runner.setpoint(now + second.times[-1]).pose, second.poses[-1]) < 1e-12
     with pytest.raises(tr.TrajectoryError, match='robot geometry'):
         tr.TrajectoryRunner(max_cable_length=3.0)
+
+
+@pytest.mark.filterwarnings('error')
+def test_a_trajectory_that_samples_non_finite_is_refused_and_the_running_one_kept():
+    good = make_waypoints([0.0, 1.0, 2.0], np.tile([1.0, 0, 0, 0], (3, 1)),
+                          [[0, 0, 1], [0.2, 0, 1], [0.4, 0, 1]])
+    runner = tr.TrajectoryRunner()
+    runner.run(good, 0.0, 0.0)
+    # A Waypoints built directly skips make_waypoints' bounds: 2e308 m steps overflow.
+    bad = Waypoints(np.array([0.0, 1.0, 2.0]), np.tile([1.0, 0, 0, 0], (3, 1)),
+                    np.array([[0.0, 0, 0], [1e308, 0, 0], [-1e308, 0, 0]]))
+    with pytest.raises(tr.TrajectoryError, match='not finite'):
+        runner.run(bad, 0.0, 0.5)
+    assert runner.loaded is good
+    np.testing.assert_allclose(dualquat.translation(runner.setpoint(1.0).pose), [0.2, 0, 1])

@@ -91,7 +91,16 @@ waypoints:
     ({'waypoints': {'a': 1}}, None, 'waypoints', 'expected a list'),
     ({'frame_id': 3, 'waypoints': [entry(0.0), entry(1.0)]}, None, 'frame_id', 'non-empty'),
     ([1, 2], None, None, 'expected a mapping'),
+    ({'waypoints': [entry(0.0), entry(1e300)]}, 1, 'time', 'beyond the sane magnitude 1e[+]06 s'),
+    ({'waypoints': [entry(0.0), entry(1e-300), entry(2e-300)]}, 1, 'time',
+     'not at least 1e-06 s after'),
+    ({'waypoints': [entry(0.0), entry(1.0, (0.0, 1e200, 1.0))]}, 1, 'position',
+     'beyond the sane magnitude 10000 m'),
+    ({'waypoints': [entry(0.0), entry(10 ** 400)]}, 1, 'time', 'not finite'),
+    ({'waypoints': [entry(0.0), entry(1.0, (0.0, -10 ** 400, 1.0))]}, 1, 'position',
+     'not finite'),
 ])
+@pytest.mark.filterwarnings('error')
 def test_bad_files_name_the_waypoint_and_key(tmp_path, document, index, key, message):
     path = write(tmp_path, document)
     with pytest.raises(wp.WaypointError, match=message) as caught:
@@ -106,8 +115,44 @@ def test_bad_files_name_the_waypoint_and_key(tmp_path, document, index, key, mes
 def test_unreadable_and_invalid_yaml_files(tmp_path):
     with pytest.raises(wp.WaypointError, match='cannot read'):
         wp.load(str(tmp_path / 'missing.yaml'))
-    with pytest.raises(wp.WaypointError, match='not valid YAML'):
+    with pytest.raises(wp.WaypointError, match='invalid YAML'):
         wp.load(write(tmp_path, 'waypoints: [\n'))
+    binary = tmp_path / 'binary.yaml'
+    binary.write_bytes(b'waypoints:\n  - time: \x00\xff\xfe\x80\n')
+    with pytest.raises(wp.WaypointError, match='not UTF-8') as caught:
+        wp.load(str(binary))
+    assert str(binary) in str(caught.value)
+
+
+@pytest.mark.filterwarnings('error')
+@pytest.mark.parametrize('scale', [1e155, 1e300])
+def test_extreme_quaternions_normalize_by_scaling_first(tmp_path, scale):
+    half = np.sqrt(0.5)
+    path = write(tmp_path, {'waypoints': [
+        entry(0.0, orientation={'x': 0, 'y': 0, 'z': scale, 'w': scale}),
+        entry(1.0, orientation={'x': scale, 'y': 0, 'z': 0, 'w': 0})]})
+    loaded = wp.load(path)
+    np.testing.assert_allclose(loaded.quaternions, [[half, 0, 0, half], [0, 1, 0, 0]],
+                               atol=1e-15)
+    with pytest.raises(wp.WaypointError, match='zero'):
+        wp.make_waypoints([0, 1], [[1, 0, 0, 0], [1e-10, 0, 0, 0]], np.zeros((2, 3)))
+
+
+def test_more_than_max_waypoints_are_refused_before_parsing(tmp_path):
+    entries = [entry(float(k)) for k in range(5)] + ['not parsed']
+    with pytest.raises(wp.WaypointError, match='6 waypoints exceed max_waypoints 5'):
+        wp.load(write(tmp_path, {'waypoints': entries}), max_waypoints=5)
+    assert len(wp.parse({'waypoints': entries[:5]}, max_waypoints=5)) == 5
+
+
+def test_error_messages_quote_a_bounded_part_of_the_value():
+    for document in ({'waypoints': [entry(0.0), entry('t' * 10_000_000)]},
+                     {'waypoints': [entry(0.0), {'time': 1.0, 'position': ['p'] * 10 ** 6}]},
+                     {'waypoints': [entry(0.0), dict(entry(1.0), **{'k' * 10 ** 7: 1})]},
+                     {'waypoints': [entry(0.0), entry(1.0, orientation='o' * 10 ** 7)]}):
+        with pytest.raises(wp.WaypointError) as caught:
+            wp.parse(document)
+        assert len(str(caught.value)) < 200
 
 
 @settings(max_examples=20)
