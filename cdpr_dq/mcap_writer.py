@@ -2,8 +2,9 @@
 Writing rosbag2 bags with MCAP storage, atomically, from matrices of serialized messages.
 
 :class:`BagWriter` builds a rosbag2 directory (``metadata.yaml`` and one ``.mcap``) in a
-hidden temporary directory beside its target and renames it into place only when complete, so
-an interrupted or failed write leaves nothing behind.  Messages come in :class:`Block` s, one
+hidden temporary directory beside its target and renames it into place only when complete
+(:mod:`cdpr_dq.staging`), so an interrupted or failed write (a signal, a full disk, another
+run that wrote the target first) leaves nothing behind.  Messages come in :class:`Block` s, one
 per topic, merged by row into CRC-checked chunks with their message indexes, schemas, channels,
 statistics and summary offsets, so that ``rosbags``, the ``mcap`` library and ``ros2 bag`` read
 the bag.  Rows that carry one message of every block are laid side by side in one copy.
@@ -12,7 +13,6 @@ the bag.  Rows that carry one message of every block are laid side by side in on
 from __future__ import annotations
 
 import os
-import shutil
 import struct
 import zlib
 from dataclasses import dataclass
@@ -22,6 +22,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from cdpr_dq import staging
 from cdpr_dq.bag import BagError, MCAP_MAGIC
 from cdpr_dq.cdr import row_matrix, typestore
 
@@ -71,12 +72,15 @@ class BagWriter:
 
     Use as a context manager: the bag is built in a hidden temporary directory beside ``path``
     and moved to ``path`` when the ``with`` block ends without an exception; on an exception
-    (including KeyboardInterrupt) the temporary directory is removed and ``path`` is untouched.
+    (including KeyboardInterrupt and a failed write) the temporary directory is removed and
+    ``path`` is untouched.
 
     Raises
     ------
     BagError
-        ``path`` exists and ``overwrite`` is false, or it exists and is not a bag or a file.
+        ``path`` exists and ``overwrite`` is false (checked at construction and again, without
+        a race, when the bag is moved into place), or it exists and is not a bag or a file;
+        or writing failed (an OSError such as a full disk, named with the path).
 
     """
 
@@ -87,7 +91,7 @@ class BagWriter:
         self.chunk_bytes = int(chunk_bytes)
         check_output_path(self.path, overwrite)
         self.overwrite = overwrite
-        self._tmp = self.path.parent / f'.{self.path.name}.partial-{os.getpid()}'
+        self._tmp: Optional[Path] = None
         self._file = None
         self._schemas: Dict[str, Tuple[int, str, str]] = {}
         self._channels: List[Tuple[int, int, str, str, str]] = []
@@ -101,13 +105,15 @@ class BagWriter:
 
     def __enter__(self) -> 'BagWriter':
         """Create the temporary directory and start the MCAP file."""
-        if self._tmp.exists():
-            shutil.rmtree(self._tmp)
-        self._tmp.mkdir(parents=False)
         self.storage_name = f'{self.path.name}_0.mcap'
-        self._file = open(self._tmp / self.storage_name, 'wb')
-        self._write(MCAP_MAGIC)
-        self._write(_record(0x01, _string('ros2') + _string('cdpr_dq')))
+        try:
+            self._tmp = staging.create(self.path)
+            self._file = open(self._tmp / self.storage_name, 'wb')
+            self._write(MCAP_MAGIC)
+            self._write(_record(0x01, _string('ros2') + _string('cdpr_dq')))
+        except BaseException as error:
+            self._discard()
+            raise self._described(error)
         return self
 
     def __exit__(self, exc_type, exc, traceback) -> None:
@@ -115,12 +121,29 @@ class BagWriter:
         try:
             if exc_type is None:
                 self._finish()
-                _replace(self._tmp, self.path)
+                staging.place(self._tmp, self.path, self.overwrite)
+        except BaseException as error:
+            raise self._described(error)
         finally:
-            if self._file is not None and not self._file.closed:
+            self._discard()
+
+    def _discard(self) -> None:
+        """Close the MCAP file, ignoring what a failed write makes it raise, and remove it."""
+        if self._file is not None and not self._file.closed:
+            try:
                 self._file.close()
-            if self._tmp.exists():
-                shutil.rmtree(self._tmp, ignore_errors=True)
+            except OSError:
+                pass  # flushing what a full disk refused fails again; the file goes anyway
+        if self._tmp is not None:
+            staging.discard(self._tmp)
+
+    def _described(self, error: BaseException) -> BaseException:
+        """Return a BagError naming the path for an OSError of the writer, else ``error``."""
+        if isinstance(error, staging.OutputExistsError):
+            return BagError(f'{error}; use --overwrite to replace it')
+        if isinstance(error, OSError):
+            return BagError(f'{self.path}: cannot write the bag: {error.strerror or error}')
+        return error
 
     # topics --------------------------------------------------------------------------------
 
@@ -130,8 +153,15 @@ class BagWriter:
         Register a topic; return its channel id.
 
         The message definition comes from the Jazzy typestore unless ``msgdef`` is given
-        (e.g. the one stored in an input bag).
+        (e.g. the one stored in an input bag).  A failed write raises BagError.
         """
+        try:
+            return self._add_topic(topic, msgtype, msgdef, encoding)
+        except OSError as error:
+            raise self._described(error) from error
+
+    def _add_topic(self, topic: str, msgtype: str, msgdef: Optional[str],
+                   encoding: str) -> int:
         if msgtype not in self._schemas:
             if msgdef is None:
                 msgdef, _ = typestore().generate_msgdef(msgtype, ros_version=2)
@@ -162,6 +192,12 @@ class BagWriter:
 
     def write_blocks(self, blocks: Sequence[Block]) -> None:
         """Write the messages of ``blocks`` (one per channel) merged by row, in chunks."""
+        try:
+            self._write_blocks(blocks)
+        except OSError as error:
+            raise self._described(error) from error
+
+    def _write_blocks(self, blocks: Sequence[Block]) -> None:
         blocks = [b for b in blocks if len(b.rows)]
         if not blocks:
             return
@@ -385,17 +421,3 @@ def check_output_path(path: Path, overwrite: bool) -> None:
         if path.is_dir() and not (path / 'metadata.yaml').is_file():
             raise BagError(f'{path}: exists and is a directory that is not a bag; '
                            'refusing to replace it')
-
-
-def _replace(source: Path, target: Path) -> None:
-    """Move ``source`` to ``target``, replacing an existing bag or file only at the last step."""
-    if os.path.lexists(target):
-        trash = target.parent / f'.{target.name}.old-{os.getpid()}'
-        os.replace(target, trash)
-        os.replace(source, target)
-        if trash.is_dir() and not trash.is_symlink():
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            trash.unlink()
-    else:
-        os.replace(source, target)

@@ -9,6 +9,7 @@ heavy dependencies inside ``func`` so that ``cdpr-dq --help`` stays fast.
 import argparse
 import importlib
 import os
+import signal
 import sys
 from typing import Optional, Sequence
 
@@ -40,6 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that the same clean-up (``with``, ``finally``) runs."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    # A second SIGTERM must not interrupt the clean-up the first one started.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated()
+
+
 def _fail(reason: object, code: int) -> int:
     print(f'{PROG}: error: {reason}', file=sys.stderr)
     return code
@@ -50,13 +61,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     Run ``cdpr-dq`` with ``argv`` (default: the process arguments) and return the exit code.
 
     Exit codes: 0 success, 1 an unexpected OS or value error (one line; set ``CDPR_DQ_DEBUG=1``
-    for the traceback), 2 a usage error or :class:`CliError`, 130 interrupted by Ctrl-C.
+    for the traceback), 2 a usage error or :class:`CliError`, 130 interrupted by Ctrl-C
+    (SIGINT), 143 terminated by SIGTERM.  Either signal removes what was being written.
     """
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except CliError as error:
         return _fail(error, 2)
+    except Terminated:
+        return _fail('terminated', 143)
     except KeyboardInterrupt:
         return _fail('interrupted', 130)
     except BrokenPipeError:
@@ -68,3 +83,5 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if os.environ.get(DEBUG_VARIABLE):
             raise
         return _fail(error, 1)
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import time
 from collections import Counter, defaultdict
 from datetime import datetime
@@ -196,6 +195,7 @@ def default_output_dir() -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo, print the table, write the outputs, check the bounds."""
+    from cdpr_dq import staging
     from cdpr_dq.cli import report
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.cli.simulate import load_inputs
@@ -217,25 +217,25 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f'{output}: parent directory does not exist')
     print(f'demo: {params.name} + {waypoints.name}: trajectory_node -> sim_node -> fk_node '
           f'for {duration:g} s at {args.rate:g} Hz, length noise {args.noise:g} m', flush=True)
-    staging = output.absolute().parent / f'.{output.name}.partial-{os.getpid()}'
-    staging.mkdir()
+    directory = staging.create(output.absolute())
     try:
         recorder, solves = run_nodes(robot, waypoints, duration, args.rate, args.noise,
                                      args.seed)
-        bag_path = staging / 'bag'
+        bag_path = directory / 'bag'
         write_recording(bag_path, recorder, solves, robot.cable_names)
         values, rows = _evaluate(report, bag_path, recorder, solves)
-        report.plot(staging / 'demo.png', values.pop('estimated'), values.pop('truth'),
+        report.plot(directory / 'demo.png', values.pop('estimated'), values.pop('truth'),
                     values.pop('errors'), values.pop('stats'),
                     f'cdpr-dq demo: {params.name}, {waypoints.name}')
         table = report.format_table(rows)
         bounds = '\n'.join(f'  {name} <= {bound:g}' for name, bound in BOUNDS.items())
         text = (f'{table}\nbounds:\n{bounds}\n  coverage >= {MIN_COVERAGE:.0%}\n')
-        (staging / 'summary.txt').write_text(text, encoding='utf-8')
-        os.replace(staging, output)
+        (directory / 'summary.txt').write_text(text, encoding='utf-8')
+        staging.place(directory, output.absolute(), overwrite=False)
+    except staging.OutputExistsError as error:
+        raise CliError(f'{error}; name a new one with --output-dir') from None
     finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
+        staging.discard(directory)
     print(text, end='')
     print(f'demo: wrote {output}/bag, {output}/demo.png, {output}/summary.txt')
     problems = check(values)
