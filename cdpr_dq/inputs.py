@@ -36,7 +36,8 @@ MAX_TENSION = 1e9
 MAX_RATE = 1e4
 """Largest sample or setpoint rate, Hz (the nodes' ``rate`` parameters end there too)."""
 MAX_SAMPLES = 2_000_000
-"""Most samples one ``cdpr-dq simulate`` run holds in memory (about 2 GB with 8 cables)."""
+"""Most samples one ``cdpr-dq simulate`` run holds in memory (2.3 GB with 8 cables: 0.69 GB
+measured for 600,000)."""
 
 _REPR = reprlib.Repr()
 _REPR.maxstring = _REPR.maxother = _REPR.maxlong = 60

@@ -23,6 +23,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from cdpr_dq import dualquat as dq
+from cdpr_dq.inputs import MAX_SAMPLES
 from cdpr_dq.robot import CableRobot
 from cdpr_dq.trajectory import Trajectory, cable_setpoints
 
@@ -65,12 +66,17 @@ def sample_times(trajectory: Trajectory, rate_hz: float) -> np.ndarray:
     Raises
     ------
     ValueError
-        A rate that is not a finite number > 0.
+        A rate that is not a finite number > 0, or one that gives more than MAX_SAMPLES
+        samples.
 
     """
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f'rate: must be a finite number > 0 Hz, got {rate_hz!r}')
-    count = int(math.floor(trajectory.duration * rate_hz + 1e-9)) + 1
+    samples = trajectory.duration * rate_hz
+    if not samples < MAX_SAMPLES:
+        raise ValueError(f'rate: {rate_hz:g} Hz over {trajectory.duration:g} s gives '
+                         f'{samples:.3g} samples, more than the {MAX_SAMPLES} one run holds')
+    count = int(math.floor(samples + 1e-9)) + 1
     return trajectory.start + np.arange(count) / rate_hz
 
 

@@ -102,10 +102,18 @@ def test_play_bad_arguments(simulated, tmp_path, capsys):
     cases = [
         ([str(tmp_path / 'missing')], 'no such file'),
         ([str(path), '--topics', '/nope'], 'topic /nope not in the bag'),
-        ([str(path), '--rate', '0'], '--rate'),
         ([str(path), '--remap', 'nonsense'], 'OLD:=NEW'),
+        ([str(path), '--remap', '/cable_states:=1abc'],
+         "--remap '/cable_states:=1abc': Invalid topic name: topic name must not have a token "
+         'that starts with a number'),
     ]
     for args, reason in cases:
         assert main(['play', *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and reason in err[0], err
+    for option, value in (('--rate', '0'), ('--delay', '1e300'), ('--start-offset', 'nan'),
+                          ('--wait-for-subscribers', '-1')):
+        with pytest.raises(SystemExit) as exited:
+            main(['play', str(path), option, value])
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert exited.value.code == 2 and f'argument {option}: must be a number in' in last

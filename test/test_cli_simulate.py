@@ -100,8 +100,9 @@ def test_simulate_command_writes_the_truth_and_refuses_bad_input(robot, tmp_path
     np.testing.assert_allclose(states.positions[:, :8], robot.lengths(poses), atol=1e-12)
     capsys.readouterr()
     for bad, reason in ((['--rate', '-1'], '--rate'), (['--noise', 'nan'], '--noise')):
-        assert main(args[:-4] + bad + ['--output', str(tmp_path / 'x')]) == 2
-        assert reason in capsys.readouterr().err
+        with pytest.raises(SystemExit) as exited:
+            main(args[:-4] + bad + ['--output', str(tmp_path / 'x')])
+        assert exited.value.code == 2 and reason in capsys.readouterr().err
     assert main(args) == 2
     assert 'exists' in capsys.readouterr().err
     missing = ['simulate', '--params', str(tmp_path / 'none.yaml'), '--waypoints',

@@ -20,6 +20,9 @@ from collections import Counter, defaultdict
 from datetime import datetime
 from pathlib import Path
 
+from cdpr_dq.cli.arguments import integer, number
+from cdpr_dq.inputs import MAX_RATE, MAX_TIME
+
 NAMESPACE = 'cdpr_dq_demo'
 BOUNDS = {
     'position error RMS (mm)': 1.0,
@@ -48,17 +51,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--output-dir', metavar='DIR',
                         help='where to write the bag and the plot (default: '
                              './cdpr_dq_demo_<date>_<time>; must not exist)')
-    parser.add_argument('--duration', type=float, default=None, metavar='S',
+    parser.add_argument('--duration', type=number(0.0, MAX_TIME, low_open=True), default=None,
+                        metavar='S',
                         help='how long to run, s (default: the whole waypoint tour + 0.5 s)')
     parser.add_argument('--params', metavar='ROBOT.yaml',
                         help='robot parameter file (default: the shipped lab_frame.yaml)')
     parser.add_argument('--waypoints', metavar='FILE',
                         help='waypoint file (default: the shipped waypoints/demo.yaml)')
-    parser.add_argument('--rate', type=float, default=100.0, metavar='HZ',
-                        help='cable state and setpoint rate (default: %(default)s Hz)')
-    parser.add_argument('--noise', type=float, default=0.0002, metavar='M',
+    parser.add_argument('--rate', type=number(0.0, MAX_RATE, low_open=True), default=100.0,
+                        metavar='HZ', help='cable state and setpoint rate (default: '
+                                           '%(default)s Hz)')
+    parser.add_argument('--noise', type=number(0.0, 1.0), default=0.0002, metavar='M',
                         help='standard deviation of the length noise (default: %(default)s m)')
-    parser.add_argument('--seed', type=int, default=0, help='noise seed (default: %(default)s)')
+    parser.add_argument('--seed', type=integer(0, 2 ** 63 - 1), default=0,
+                        help='noise seed (default: %(default)s)')
     parser.set_defaults(func=run)
 
 
@@ -204,12 +210,6 @@ def run(args: argparse.Namespace) -> int:
     waypoints = Path(args.waypoints) if args.waypoints else config_path('waypoints/demo.yaml')
     robot, trajectory = load_inputs(str(params), str(waypoints))
     duration = trajectory.duration + 0.5 if args.duration is None else args.duration
-    if not (math.isfinite(duration) and duration > 0):
-        raise CliError(f'--duration: must be a finite number > 0, got {duration}')
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise CliError(f'--rate: must be a finite number > 0, got {args.rate}')
-    if not (math.isfinite(args.noise) and args.noise >= 0):
-        raise CliError(f'--noise: must be a finite number >= 0, got {args.noise}')
     output = Path(args.output_dir) if args.output_dir else default_output_dir()
     if os.path.lexists(output):
         raise CliError(f'{output}: output directory exists; name a new one with --output-dir')

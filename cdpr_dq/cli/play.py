@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import math
 import time
 from pathlib import Path
 from typing import Dict, List, Optional
+
+from cdpr_dq.cli.arguments import number
+from cdpr_dq.inputs import MAX_TIME
 
 CLOCK_PERIOD_S = 0.01
 ACK_TIMEOUT_S = 2.0
@@ -27,21 +29,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'play', help='publish a bag on live topics with its recorded timing',
         description=__doc__.split('\n\n')[0].split(': ', 1)[1])
     parser.add_argument('input', metavar='INPUT', help='rosbag2 bag directory or .mcap file')
-    parser.add_argument('--rate', type=float, default=1.0, metavar='R',
+    parser.add_argument('--rate', type=number(0.0, 1e3, low_open=True), default=1.0,
+                        metavar='R',
                         help='playback speed factor (default: %(default)s)')
     parser.add_argument('--loop', action='store_true', help='play again from the start, '
                                                             'until Ctrl-C')
-    parser.add_argument('--start-offset', type=float, default=0.0, metavar='S',
+    parser.add_argument('--start-offset', type=number(0.0, MAX_TIME), default=0.0, metavar='S',
                         help='skip the first S seconds of the bag (default: %(default)s)')
     parser.add_argument('--clock', action='store_true', help='publish the bag time on /clock')
     parser.add_argument('--topics', nargs='+', metavar='T',
                         help='play only these topics (default: all)')
     parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW',
                         help='publish topic OLD as NEW')
-    parser.add_argument('--delay', type=float, default=0.5, metavar='S',
+    parser.add_argument('--delay', type=number(0.0, 3600.0), default=0.5, metavar='S',
                         help='wait S seconds after creating the publishers, for discovery '
                              '(default: %(default)s)')
-    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
+    parser.add_argument('--wait-for-subscribers', type=number(0.0, 3600.0), default=0.0,
+                        metavar='S',
                         help='before playing, wait up to S seconds until every topic has a '
                              'subscriber (default: %(default)s)')
     parser.set_defaults(func=run)
@@ -49,13 +53,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def parse_remaps(items: List[str]) -> Dict[str, str]:
     """Return {old: new} from ``OLD:=NEW`` items; raise CliError for a malformed one."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+
     from cdpr_dq.cli.errors import CliError
+    from cdpr_dq.inputs import quoted
     remaps = {}
     for item in items:
         old, separator, new = item.partition(':=')
         if not separator or not old or not new:
-            raise CliError(f'--remap {item!r}: expected OLD:=NEW')
-        remaps['/' + old.lstrip('/')] = '/' + new.lstrip('/')
+            raise CliError(f'--remap {quoted(item)}: expected OLD:=NEW')
+        new = '/' + new.lstrip('/')
+        try:
+            validate_full_topic_name(new)
+        except InvalidTopicNameException as error:
+            reason = str(error).splitlines()[0].rstrip(':')
+            raise CliError(f'--remap {quoted(item)}: {reason}') from None
+        remaps['/' + old.lstrip('/')] = new
     return remaps
 
 
@@ -66,17 +80,6 @@ def message_class(msgtype: str):
         return getattr(importlib.import_module(f'{package}.msg'), name)
     except (ImportError, AttributeError):
         return None
-
-
-def _check(args: argparse.Namespace) -> None:
-    from cdpr_dq.cli.errors import CliError
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise CliError(f'--rate: must be a finite number > 0, got {args.rate}')
-    for key in ('start_offset', 'delay', 'wait_for_subscribers'):
-        value = getattr(args, key)
-        if not (math.isfinite(value) and value >= 0):
-            raise CliError(f'--{key.replace("_", "-")}: must be a finite number >= 0, '
-                           f'got {value}')
 
 
 def select_topics(reader, path: Path, topics: Optional[List[str]]) -> list:
@@ -97,7 +100,6 @@ def run(args: argparse.Namespace) -> int:
     """Play the bag (once, or in a loop until Ctrl-C) and print what was published."""
     from cdpr_dq import bag
     from cdpr_dq.cli.errors import CliError
-    _check(args)
     remaps = parse_remaps(args.remap)
     path = Path(args.input)
     try:

@@ -20,6 +20,8 @@ from typing import Optional
 
 import numpy as np
 
+from cdpr_dq.cli.arguments import number
+
 WORLD_FRAME = 'world'
 PLATFORM_FRAME = 'platform'
 STATS_TOPIC = '/fk_stats'
@@ -47,9 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--twist-source', default='auto', choices=('auto', 'velocity', 'poses'),
                         help='twist from the length rates, from pose differences, or auto '
                              '(rates when present; default: %(default)s)')
-    parser.add_argument('--cable-length-stddev', type=float, default=None, metavar='S',
-                        help='standard deviation of a measured length, m, for the '
-                             'covariances (default: the estimator\'s)')
+    parser.add_argument('--cable-length-stddev', type=number(1e-9, 1.0), default=None,
+                        metavar='S', help='standard deviation of a measured length, m, for '
+                                          'the covariances (default: the estimator\'s)')
     parser.add_argument('--exact', action='store_true',
                         help='estimate message by message with the node\'s own code path '
                              '(bit for bit the node\'s outputs; slower)')

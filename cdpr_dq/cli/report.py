@@ -20,6 +20,8 @@ import numpy as np
 POSE = '/pose'
 TRUE_POSE = '/true_pose'
 STATS = '/fk_stats'
+STATS_FIELDS = ('residual_rms', 'iterations')
+"""Names every /fk_stats message must have (as JointState.name) for the report."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -65,14 +67,28 @@ def read_poses(path, topic: str) -> Poses:
 
 
 def read_stats(path) -> Optional[Dict[str, np.ndarray]]:
-    """Return the /fk_stats values by name (and ``stamps``), or None without that topic."""
+    """
+    Return the /fk_stats values by name (and ``stamps``), or None without that topic.
+
+    Raises
+    ------
+    BagError
+        /fk_stats lacks the fields a report plots (STATS_FIELDS), or they change along it.
+
+    """
     from cdpr_dq import bag
+    from cdpr_dq.inputs import quoted
     try:
         states = bag.read_joint_states(path, STATS)
     except bag.BagError:
         return None
+    names = states.names[0]
+    if len(states.names) > 1 or not set(STATS_FIELDS) <= set(names):
+        raise bag.BagError(f'{path}: {STATS} has the fields {quoted(states.names)}, not '
+                           f'{", ".join(STATS_FIELDS)} in every message (as cdpr-dq replay '
+                           'and demo write them)')
     out = {'stamps': states.stamps}
-    for i, name in enumerate(states.names[0]):
+    for i, name in enumerate(names):
         out[name] = states.positions[:, i]
     return out
 

@@ -10,9 +10,11 @@ m/s) and the ground truth ``/true_pose`` (geometry_msgs/PoseStamped, world frame
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 from typing import Sequence
+
+from cdpr_dq.cli.arguments import integer, number
+from cdpr_dq.inputs import MAX_RATE
 
 CABLE_STATES = '/cable_states'
 TRUE_POSE = '/true_pose'
@@ -30,14 +32,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--waypoints', required=True, metavar='FILE',
                         help='waypoint file (YAML)')
     parser.add_argument('--output', required=True, metavar='BAG', help='output bag directory')
-    parser.add_argument('--rate', type=float, default=200.0, metavar='HZ',
-                        help='sample rate (default: %(default)s Hz)')
-    parser.add_argument('--noise', type=float, default=0.0005, metavar='M',
+    parser.add_argument('--rate', type=number(0.0, MAX_RATE, low_open=True), default=200.0,
+                        metavar='HZ', help='sample rate (default: %(default)s Hz)')
+    parser.add_argument('--noise', type=number(0.0, 1.0), default=0.0005, metavar='M',
                         help='standard deviation of the length noise (default: %(default)s m)')
-    parser.add_argument('--velocity-noise', type=float, default=0.001, metavar='M/S',
-                        help='standard deviation of the length-rate noise '
-                             '(default: %(default)s m/s)')
-    parser.add_argument('--seed', type=int, default=0, help='noise seed (default: %(default)s)')
+    parser.add_argument('--velocity-noise', type=number(0.0, 10.0), default=0.001,
+                        metavar='M/S', help='standard deviation of the length-rate noise '
+                                            '(default: %(default)s m/s)')
+    parser.add_argument('--seed', type=integer(0, 2 ** 63 - 1), default=0,
+                        help='noise seed (default: %(default)s)')
     parser.add_argument('--mode', default='separate',
                         choices=('separate', 'dual_quaternion', 'screw'),
                         help='interpolation between waypoints (default: %(default)s)')
@@ -98,19 +101,17 @@ def run(args: argparse.Namespace) -> int:
     from cdpr_dq.mcap_writer import check_output_path
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.simulation import simulate_trajectory
-    for key in ('rate', 'noise', 'velocity_noise'):
-        value = getattr(args, key)
-        if not math.isfinite(value) or value < 0 or (key == 'rate' and value == 0):
-            raise CliError(f'--{key.replace("_", "-")}: must be a finite number '
-                           f'{"> 0" if key == "rate" else ">= 0"}, got {value}')
     output = Path(args.output)
     try:
         check_output_path(output, args.overwrite)
     except BagError as error:
         raise CliError(str(error)) from None
     robot, trajectory = load_inputs(args.params, args.waypoints, args.mode)
-    measurements = simulate_trajectory(robot, trajectory, args.rate, args.noise,
-                                       args.velocity_noise, args.seed)
+    try:
+        measurements = simulate_trajectory(robot, trajectory, args.rate, args.noise,
+                                           args.velocity_noise, args.seed)
+    except ValueError as error:
+        raise CliError(f'--{error}') from None
     try:
         count = write_bag(output, robot.cable_names, measurements,
                           trajectory.waypoints.frame_id, args.overwrite)
