@@ -62,8 +62,9 @@ def test_demo_and_report_refuse_bad_arguments(demo_run, tmp_path, capsys):
     _, _, out = demo_run
     assert main(['demo', '--output-dir', str(out), '--duration', '1']) == 2
     assert 'exists' in capsys.readouterr().err
-    assert main(['demo', '--duration', '0', '--output-dir', str(tmp_path / 'x')]) == 2
-    assert '--duration' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exited:
+        main(['demo', '--duration', '0', '--output-dir', str(tmp_path / 'x')])
+    assert exited.value.code == 2 and '--duration' in capsys.readouterr().err
     assert main(['report', str(tmp_path / 'nothing'), '--plot', str(tmp_path / 'a.png')]) == 2
     assert 'no such file' in capsys.readouterr().err
     assert main(['report', str(out / 'bag'), '--plot', str(tmp_path / 'a.txt')]) == 2
