@@ -100,6 +100,40 @@ def joint_state_layout(raw: bytes) -> JointStateLayout:
                             (frame_start, frame_start + len(frame_id.encode('utf-8'))))
 
 
+def header_sequence_length(raw: bytes, string_lists: int = 0) -> int:
+    """
+    Return the length of the sequence after a message's Header and ``string_lists`` lists.
+
+    That is the count of ``points`` of a trajectory_msgs/MultiDOFJointTrajectory
+    (``string_lists=1``, for ``joint_names``) or of ``poses`` of a nav_msgs/Path (0), read
+    from the serialized bytes (either byte order) without deserializing the rest, so that a
+    message too large to use is refused before any work.  Raises ValueError for bytes that
+    end too early.
+    """
+    order = '<' if raw[1:2] == b'\x01' else '>'
+    offset = 12  # encapsulation header, stamp sec and nanosec
+
+    def u32() -> int:
+        nonlocal offset
+        offset = align(offset, 4)
+        if offset + 4 > len(raw):
+            raise ValueError('message ends inside a length field')
+        value = struct.unpack_from(order + 'I', raw, offset)[0]
+        offset += 4
+        return value
+
+    def skip_string() -> None:
+        nonlocal offset
+        length = u32()
+        offset += length
+
+    skip_string()  # frame_id
+    for _ in range(string_lists):
+        for _ in range(u32()):
+            skip_string()
+    return u32()
+
+
 def row_matrix(raws: Sequence[bytes], size: int) -> np.ndarray:
     """Return messages of one serialized size as the rows of a ``uint8`` matrix."""
     return np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)

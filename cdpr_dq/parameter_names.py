@@ -26,7 +26,8 @@ NODE_PARAMETERS = {
     'cdpr_trajectory': (
         'waypoints_file', 'autostart', 'rate', 'mode', 'boundary', 'ramp', 'start_from_current',
         'frame_id', 'child_frame_id', 'planned_path_samples', 'publish_cable_setpoints',
-        'publish_tensions', 'min_cable_length', 'max_cable_length') + GEOMETRY + DYNAMICS,
+        'publish_tensions', 'min_cable_length', 'max_cable_length',
+        'max_waypoints') + GEOMETRY + DYNAMICS,
 }
 """Every parameter of each node, by node name, in declaration order."""
 

@@ -252,8 +252,10 @@ def _check_rows(array: np.ndarray, key: str, problem: str, limit: float = math.i
         raise WaypointError(int(bad[0]), key, problem)
     large = np.flatnonzero(np.any(np.abs(array) > limit, axis=1))
     if large.size:
-        raise WaypointError(int(large[0]), key, f'{quoted(array[large[0]].tolist())} is beyond '
-                            f'the sane magnitude {limit:g} {unit}')
+        values = ', '.join(f'{value:g}' for value in array[large[0]])
+        shown = values if array.shape[1] == 1 else f'({values})'
+        raise WaypointError(int(large[0]), key, f'{shown} {unit} is beyond the sane magnitude '
+                            f'{limit:g} {unit}')
 
 
 def _number(index: int, key: str, value: Any) -> float:

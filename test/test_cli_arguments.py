@@ -61,7 +61,7 @@ def simulate(tmp_path, config_dir, document, extra=()):
 
 @pytest.mark.filterwarnings('error')
 @pytest.mark.parametrize('times, extra, reason', [
-    ([0.0, 1e300], [], 'waypoint 1: time: [1e+300] is beyond the sane magnitude 1e+06 s'),
+    ([0.0, 1e300], [], 'waypoint 1: time: 1e+300 s is beyond the sane magnitude 1e+06 s'),
     ([0.0, 1e-300], [], 'waypoint 1: time: 1e-300 s is not at least 1e-06 s after the previous'),
     ([0.0, 300.0], ['--rate', '10000'], '--rate: 10000 Hz over 300 s gives 3e+06 samples, '
                                         'more than the 2000000 one run holds'),

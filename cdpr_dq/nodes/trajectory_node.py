@@ -8,15 +8,21 @@ Waypoints come from the YAML file of parameter ``waypoints_file`` (loaded at sta
 local) and, with ``publish_cable_setpoints``, ``cable_setpoints`` (JointState: lengths and
 rates; with ``publish_tensions`` also the feed-forward cable tensions in ``effort``, N, and
 trajectories no admissible tensions can drive are rejected).  Services ``start`` and ``stop``
-(std_srvs/Trigger).  A thin layer: parameters, QoS and messages; the trajectories, their checks
-and the run state are in :mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in
-:mod:`cdpr_dq.tensions`).  Run::
+(std_srvs/Trigger).  Incoming waypoints are counted in the serialized message and more than
+``max_waypoints`` are refused before any work; the rest are converted, built and checked on a
+worker thread, so that setpoints keep coming on time while a large trajectory is built, and
+the new trajectory replaces the running one only when it passed every check.  A thin layer:
+parameters, QoS and messages; the trajectories, their checks and the run state are in
+:mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in :mod:`cdpr_dq.tensions`).
+Run::
 
     ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
 """
 
 import os
 import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Mapping, Optional
 
 import numpy as np
@@ -24,12 +30,14 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from cdpr_dq import dualquat
+from cdpr_dq import cdr, dualquat
 from cdpr_dq import waypoints as wp
+from cdpr_dq.inputs import shortened
 from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
@@ -78,6 +86,8 @@ PARAMETERS = (
                   'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
     ParameterSpec('max_cable_length', 0.0, 'Reject trajectories with a longer cable, m; 0: '
                   'no limit (needs the robot geometry).', low=0.0, high=1e4, read_only=True),
+    ParameterSpec('max_waypoints', 10000, 'Reject waypoint messages and files with more '
+                  'waypoints, before reading them.', low=2, high=1_000_000, read_only=True),
 ) + ROBOT_PARAMETERS + DYNAMICS_PARAMETERS
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -173,9 +183,12 @@ class TrajectoryNode(Node):
         self.runner = runner_from_values(values)
         self.frame_id, self.child_frame_id = values['frame_id'], values['child_frame_id']
         self.path_samples = values['planned_path_samples']
+        self.max_waypoints = values['max_waypoints']
         # Observable outcome of the incoming messages (for tests and introspection).
         self.messages_handled = 0
         self.last_rejection = ''
+        self._handled_lock = threading.Lock()
+        self._builder = ThreadPoolExecutor(1, thread_name_prefix='trajectory_builder')
         self.pose_publisher = self.create_publisher(PoseStamped, 'pose_setpoint', RELIABLE)
         self.twist_publisher = self.create_publisher(TwistStamped, 'twist_setpoint', RELIABLE)
         self.path_publisher = self.create_publisher(Path, 'planned_path', LATCHED)
@@ -186,8 +199,8 @@ class TrajectoryNode(Node):
         if values['waypoints_file']:
             self._load_file(waypoint_file_path(values['waypoints_file']), values['autostart'])
         self.create_subscription(MultiDOFJointTrajectory, 'waypoints', self._on_multi_dof,
-                                 RELIABLE)
-        self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE)
+                                 RELIABLE, raw=True)
+        self.create_subscription(Path, 'waypoint_path', self._on_path, RELIABLE, raw=True)
         self.create_service(Trigger, 'start', self._on_start)
         self.create_service(Trigger, 'stop', self._on_stop)
         self.timer = self.create_timer(1.0 / values['rate'], self._publish_setpoint)
@@ -202,7 +215,7 @@ class TrajectoryNode(Node):
 
     def _load_file(self, path: str, autostart: bool) -> None:
         try:
-            waypoints = wp.load(path)
+            waypoints = wp.load(path, self.max_waypoints)
             self._check_frame(waypoints)
             if autostart:
                 now = self._now_ns()
@@ -217,29 +230,67 @@ class TrajectoryNode(Node):
 
     def _check_frame(self, waypoints: wp.Waypoints) -> None:
         if waypoints.frame_id and waypoints.frame_id != self.frame_id:
-            raise wp.WaypointError(None, 'frame_id', f'{waypoints.frame_id!r} is not the '
-                                   f'node frame_id {self.frame_id!r}')
+            raise wp.WaypointError(None, 'frame_id', f'{shortened(repr(waypoints.frame_id))} '
+                                   f'is not the node frame_id {self.frame_id!r}')
 
-    def _on_multi_dof(self, message: MultiDOFJointTrajectory) -> None:
-        self._receive(waypoints_from_multi_dof, message, "topic 'waypoints'")
+    def _on_multi_dof(self, raw: bytes) -> None:
+        self._receive(raw, 1, MultiDOFJointTrajectory, waypoints_from_multi_dof,
+                      "topic 'waypoints'")
 
-    def _on_path(self, message: Path) -> None:
-        self._receive(waypoints_from_path, message, "topic 'waypoint_path'")
+    def _on_path(self, raw: bytes) -> None:
+        self._receive(raw, 0, Path, waypoints_from_path, "topic 'waypoint_path'")
 
-    def _receive(self, convert: Any, message: Any, source: str) -> None:
+    def _receive(self, raw: bytes, string_lists: int, message_type: Any, convert: Any,
+                 source: str) -> None:
+        """Count the waypoints of a serialized message; hand the usable ones to the builder."""
         now = self._now_ns()
+        try:
+            wp.check_count(cdr.header_sequence_length(raw, string_lists), self.max_waypoints)
+        except ValueError as error:
+            self._reject(source, error)
+        else:
+            self._builder.submit(self._build, raw, message_type, convert, source,
+                                 now).add_done_callback(self._log_failure)
+
+    def _build(self, raw: bytes, message_type: Any, convert: Any, source: str,
+               now: int) -> None:
+        """Convert, build and check on the builder thread; then switch to the trajectory."""
+        try:
+            message = deserialize_message(raw, message_type)
+        except RuntimeError as error:
+            self._reject(source, f'malformed message ({error})')
+            return
         # A zero header stamp means "start now".
         origin = stamp_to_ns(message.header.stamp) or now
         try:
             waypoints = convert(message)
             self._check_frame(waypoints)
-            trajectory = self.runner.run(waypoints, self._seconds(origin), self._seconds(now))
+            trajectory = self.runner.prepare(waypoints, self._seconds(now))
         except (wp.WaypointError, TrajectoryError) as error:
-            self.last_rejection = f'rejected waypoints from {source}: {error}'
-            self.get_logger().error(f'{self.last_rejection}; the running trajectory goes on')
+            self._reject(source, error)
         else:
+            self.runner.switch(waypoints, trajectory, self._seconds(origin))
             self._started(trajectory, origin, source)
-        self.messages_handled += 1
+            self._count_handled()
+
+    def _log_failure(self, future: Any) -> None:
+        # An exception on the builder thread would otherwise vanish with its future.
+        if not future.cancelled() and future.exception() is not None:
+            self.get_logger().error(f'building a trajectory failed: {future.exception()!r}')
+
+    def _reject(self, source: str, error: Any) -> None:
+        self.last_rejection = f'rejected waypoints from {source}: {error}'
+        self.get_logger().error(f'{self.last_rejection}; the running trajectory goes on')
+        self._count_handled()
+
+    def _count_handled(self) -> None:
+        with self._handled_lock:
+            self.messages_handled += 1
+
+    def destroy_node(self) -> None:
+        """Let the builder finish the trajectory it is building, then destroy the node."""
+        self._builder.shutdown(cancel_futures=True)
+        super().destroy_node()
 
     def _started(self, trajectory: Any, origin_ns: int, source: str) -> None:
         self.get_logger().info(
