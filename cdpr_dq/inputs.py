@@ -60,6 +60,12 @@ def quoted(value: Any) -> str:
     return _REPR.repr(value)
 
 
+def quoted_names(names: list) -> str:
+    """Return the first 8 of ``names`` quoted and comma-separated, and how many more there are."""
+    more = f' and {len(names) - 8} more' if len(names) > 8 else ''
+    return ', '.join(quoted(name) for name in names[:8]) + more
+
+
 def read_yaml(path: str | os.PathLike) -> Any:
     """
     Return the parsed YAML document of the file at ``path`` (safe loader).

@@ -25,7 +25,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from cdpr_dq.inputs import CHARACTERISTIC_LENGTH_RANGE, MAX_ACCELERATION, MAX_DISTANCE
-from cdpr_dq.inputs import MAX_INERTIA, MAX_MASS, MAX_TENSION, quoted, read_yaml
+from cdpr_dq.inputs import MAX_INERTIA, MAX_MASS, MAX_TENSION, quoted, quoted_names
+from cdpr_dq.inputs import read_yaml
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 
 MIN_CABLES = 6
@@ -381,8 +382,7 @@ class CableRobot:
                                    f'expected a mapping, got {quoted(parameters)}')
         unknown = [key for key in parameters if key not in KNOWN_PARAMETERS]
         if unknown:
-            names = ', '.join(quoted(key) for key in unknown[:8]) + (
-                f' and {len(unknown) - 8} more' if len(unknown) > 8 else '')
+            names = quoted_names(unknown)
             if strict:
                 raise RobotConfigError(names, 'unknown parameter (no cdpr_dq node reads it)')
             warnings.warn(f'{source}: ignoring unknown parameters {names} (no cdpr_dq node '

@@ -1,4 +1,4 @@
-"""cdpr_dq.parameter_names: the rclpy-free names agree with the nodes' ParameterSpec tables."""
+"""The nodes' parameter tables: names as in cdpr_dq.parameter_names, ranges, unknown keys."""
 
 import pytest
 
@@ -26,3 +26,33 @@ def test_every_robot_file_key_and_rclpy_parameter_is_known(ros_context):
         assert set(node.list_parameters([], 0).names) <= KNOWN_PARAMETERS
     finally:
         node.destroy_node()
+
+
+def test_nodes_warn_about_parameters_no_node_reads(ros_context, capfd, config_dir):
+    from rclpy.parameter import Parameter
+
+    from cdpr_dq.nodes.sim_node import SimNode
+    from cdpr_dq.robot import CableRobot
+    geometry = CableRobot.from_yaml(config_dir / 'lab_frame.yaml').to_parameters()
+    given = {**geometry, 'workspace_mins': [0.0, 0.0, 0.0], 'pulley_radii': [0.05] * 8,
+             'tolerance': 1e-9, 'waypoints_file': '', 'qos_overrides./pose.publisher.depth': 5}
+    node = SimNode(context=ros_context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in given.items()])
+    node.destroy_node()
+    logged = [line for line in capfd.readouterr().err.splitlines() if 'unknown' in line]
+    assert len(logged) == 1 and logged[0].endswith(
+        "ignoring unknown parameters 'pulley_radii', 'workspace_mins' (no cdpr_dq node reads "
+        'them)')
+
+
+def test_every_numeric_node_parameter_has_a_range(ros_context):
+    from rclpy.parameter import Parameter
+
+    from cdpr_dq.nodes import fk_node, sim_node, trajectory_node
+    from cdpr_dq.nodes.params import ParameterError
+    for specs in (fk_node.ALL_PARAMETERS, sim_node.ALL_PARAMETERS, trajectory_node.PARAMETERS):
+        for spec in specs:
+            if isinstance(spec.default, (int, float)) and not isinstance(spec.default, bool):
+                assert spec.low is not None and spec.high is not None, spec.name
+    with pytest.raises(ParameterError, match="parameter 'seed'"):
+        sim_node.SimNode(context=ros_context, parameter_overrides=[Parameter('seed', value=-2)])

@@ -23,6 +23,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from cdpr_dq.inputs import quoted_names
+from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 from cdpr_dq.robot import CableRobot, RobotConfigError
 
 
@@ -112,7 +114,8 @@ def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
     Declare every parameter of ``specs`` on ``node`` and return their values by name.
 
     Values come from the parameter overrides (parameter file, ``--ros-args -p``) or the
-    defaults; unset dynamically typed parameters read as None.
+    defaults; unset dynamically typed parameters read as None.  Overrides that no cdpr_dq
+    node reads (a typo such as ``workspace_mins``) are logged as a warning naming each.
 
     Raises
     ------
@@ -132,7 +135,24 @@ def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
         if problem is not None:
             raise ParameterError(spec.name, problem)
         values[spec.name] = value
+    warn_unknown_parameters(node)
     return values
+
+
+def unknown_parameters(node: Node) -> list:
+    """Return the names of the node's parameter overrides that no cdpr_dq node reads."""
+    # rclpy has no public way to list the overrides (what --params-file and -p gave this node)
+    # other than declaring them all, which would make every typo a parameter.
+    return sorted(name for name in node._parameter_overrides
+                  if name.split('.')[0] not in KNOWN_PARAMETERS)
+
+
+def warn_unknown_parameters(node: Node) -> None:
+    """Log a warning naming each override of ``node`` that no cdpr_dq node reads."""
+    unknown = unknown_parameters(node)
+    if unknown:
+        node.get_logger().warning(f'ignoring unknown parameters {quoted_names(unknown)} (no '
+                                  'cdpr_dq node reads them)')
 
 
 def on_set_callback(specs: Sequence[ParameterSpec],
