@@ -50,14 +50,19 @@ def shortened(text: str) -> str:
     return text if len(text) <= 60 else f'{text[:28]}...{text[-28:]}'
 
 
+QUOTE_LENGTH = 120
+"""Longest quoted value in an error message, characters."""
+
+
 def quoted(value: Any) -> str:
     """
-    Return ``repr(value)`` cut to a few dozen characters (``...`` marks what is left out).
+    Return ``repr(value)`` cut to at most QUOTE_LENGTH characters (``...`` marks cuts).
 
     Costs time in the length shown, not in the size of ``value``, so a 10 MB string in a
     file gives a short message quickly.
     """
-    return _REPR.repr(value)
+    text = _REPR.repr(value)
+    return text if len(text) <= QUOTE_LENGTH else text[:QUOTE_LENGTH - 3] + '...'
 
 
 def quoted_names(names: list) -> str:
