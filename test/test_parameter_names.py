@@ -56,3 +56,9 @@ def test_every_numeric_node_parameter_has_a_range(ros_context):
                 assert spec.low is not None and spec.high is not None, spec.name
     with pytest.raises(ParameterError, match="parameter 'seed'"):
         sim_node.SimNode(context=ros_context, parameter_overrides=[Parameter('seed', value=-2)])
+
+
+def test_parameter_problems_quote_a_bounded_part_of_the_value():
+    from cdpr_dq.nodes.fk_node import SOLVER_PARAMETERS
+    twist_source = next(spec for spec in SOLVER_PARAMETERS if spec.name == 'twist_source')
+    assert len(twist_source.problem('v' * 10_000_000)) < 200

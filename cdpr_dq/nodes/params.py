@@ -23,7 +23,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from cdpr_dq.inputs import quoted_names
+from cdpr_dq.inputs import quoted, quoted_names
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 from cdpr_dq.robot import CableRobot, RobotConfigError
 
@@ -94,11 +94,11 @@ class ParameterSpec:
     def problem(self, value: Any) -> Optional[str]:
         """Return why ``value`` is not acceptable, or None when it is."""
         if self.choices and value not in self.choices:
-            return f"must be one of {', '.join(self.choices)}, got {value!r}"
+            return f"must be one of {', '.join(self.choices)}, got {quoted(value)}"
         if self.low is not None and isinstance(value, (int, float)) \
                 and not isinstance(value, bool):
             if not (math.isfinite(value) and self.low <= value <= self.high):
-                return f"must be within [{self.low}, {self.high}], got {value!r}"
+                return f"must be within [{self.low}, {self.high}], got {quoted(value)}"
         return None
 
 
