@@ -166,7 +166,12 @@ def test_length_accelerations_match_finite_differences(seed):
     second = (lengths[0] - 2 * lengths[1] + lengths[2]) / h ** 2
     np.testing.assert_allclose(dyn.length_accelerations(robot, pose, twist, accel), second,
                                rtol=1e-5, atol=1e-6)
-    first = (lengths[2] - lengths[0]) / (2 * h)
+    # A smaller step for the first derivative: its truncation error h² ℓ‴ / 6 reached 2e-8
+    # at h = 1e-4 (seed 116747), against a roundoff ε ℓ / h ~ 3e-11 at 1e-5.
+    k = 1e-5
+    ends = [robot.lengths(dq.multiply(pose, dq.exp(s * twist + 0.5 * s * s * accel)))
+            for s in (-k, k)]
+    first = (ends[1] - ends[0]) / (2 * k)
     np.testing.assert_allclose(robot.jacobian(pose) @ twist, first, rtol=1e-6, atol=1e-8)
 
 

@@ -15,11 +15,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import time
 from collections import Counter, defaultdict
 from datetime import datetime
 from pathlib import Path
+
+from cdpr_dq.cli.arguments import integer, number
+from cdpr_dq.inputs import MAX_RATE, MAX_TIME
 
 NAMESPACE = 'cdpr_dq_demo'
 BOUNDS = {
@@ -50,17 +52,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--output-dir', metavar='DIR',
                         help='where to write the bag and the plot (default: '
                              './cdpr_dq_demo_<date>_<time>; must not exist)')
-    parser.add_argument('--duration', type=float, default=None, metavar='S',
+    parser.add_argument('--duration', type=number(0.0, MAX_TIME, low_open=True), default=None,
+                        metavar='S',
                         help='how long to run, s (default: the whole waypoint tour + 0.5 s)')
     parser.add_argument('--params', metavar='ROBOT.yaml',
                         help='robot parameter file (default: the shipped lab_frame.yaml)')
     parser.add_argument('--waypoints', metavar='FILE',
                         help='waypoint file (default: the shipped waypoints/demo.yaml)')
-    parser.add_argument('--rate', type=float, default=100.0, metavar='HZ',
-                        help='cable state and setpoint rate (default: %(default)s Hz)')
-    parser.add_argument('--noise', type=float, default=0.0002, metavar='M',
+    parser.add_argument('--rate', type=number(0.0, MAX_RATE, low_open=True), default=100.0,
+                        metavar='HZ', help='cable state and setpoint rate (default: '
+                                           '%(default)s Hz)')
+    parser.add_argument('--noise', type=number(0.0, 1.0), default=0.0002, metavar='M',
                         help='standard deviation of the length noise (default: %(default)s m)')
-    parser.add_argument('--seed', type=int, default=0, help='noise seed (default: %(default)s)')
+    parser.add_argument('--seed', type=integer(0, 2 ** 63 - 1), default=0,
+                        help='noise seed (default: %(default)s)')
     parser.set_defaults(func=run)
 
 
@@ -217,6 +222,7 @@ def default_output_dir() -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo, print the table, write the outputs, check the bounds."""
+    from cdpr_dq import staging
     from cdpr_dq.cli import report
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.cli.simulate import load_inputs
@@ -225,12 +231,6 @@ def run(args: argparse.Namespace) -> int:
     waypoints = Path(args.waypoints) if args.waypoints else config_path('waypoints/demo.yaml')
     robot, trajectory = load_inputs(str(params), str(waypoints))
     duration = trajectory.duration + 0.5 if args.duration is None else args.duration
-    if not (math.isfinite(duration) and duration > 0):
-        raise CliError(f'--duration: must be a finite number > 0, got {duration}')
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise CliError(f'--rate: must be a finite number > 0, got {args.rate}')
-    if not (math.isfinite(args.noise) and args.noise >= 0):
-        raise CliError(f'--noise: must be a finite number >= 0, got {args.noise}')
     output = Path(args.output_dir) if args.output_dir else default_output_dir()
     if os.path.lexists(output):
         raise CliError(f'{output}: output directory exists; name a new one with --output-dir')
@@ -238,25 +238,25 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f'{output}: parent directory does not exist')
     print(f'demo: {params.name} + {waypoints.name}: trajectory_node -> sim_node -> fk_node '
           f'for {duration:g} s at {args.rate:g} Hz, length noise {args.noise:g} m', flush=True)
-    staging = output.absolute().parent / f'.{output.name}.partial-{os.getpid()}'
-    staging.mkdir()
+    directory = staging.create(output.absolute())
     try:
         recorder, solves = run_nodes(robot, waypoints, duration, args.rate, args.noise,
                                      args.seed)
-        bag_path = staging / 'bag'
+        bag_path = directory / 'bag'
         write_recording(bag_path, recorder, solves, robot.cable_names)
         values, rows = _evaluate(report, bag_path, recorder, solves)
-        report.plot(staging / 'demo.png', values.pop('estimated'), values.pop('truth'),
+        report.plot(directory / 'demo.png', values.pop('estimated'), values.pop('truth'),
                     values.pop('errors'), values.pop('stats'),
                     f'cdpr-dq demo: {params.name}, {waypoints.name}')
         table = report.format_table(rows)
         bounds = '\n'.join(f'  {name} <= {bound:g}' for name, bound in BOUNDS.items())
         text = (f'{table}\nbounds:\n{bounds}\n  coverage >= {MIN_COVERAGE:.0%}\n')
-        (staging / 'summary.txt').write_text(text, encoding='utf-8')
-        os.replace(staging, output)
+        (directory / 'summary.txt').write_text(text, encoding='utf-8')
+        staging.place(directory, output.absolute(), overwrite=False)
+    except staging.OutputExistsError as error:
+        raise CliError(f'{error}; name a new one with --output-dir') from None
     finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
+        staging.discard(directory)
     print(text, end='')
     print(f'demo: wrote {output}/bag, {output}/demo.png, {output}/summary.txt')
     problems = check(values)

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cdpr_dq.cli.arguments import number
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``replay`` subcommand."""
@@ -29,9 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--twist-source', default='auto', choices=('auto', 'velocity', 'poses'),
                         help='twist from the length rates, from pose differences, or auto '
                              '(rates when present; default: %(default)s)')
-    parser.add_argument('--cable-length-stddev', type=float, default=None, metavar='S',
-                        help='standard deviation of a measured length, m, for the '
-                             'covariances (default: the estimator\'s)')
+    parser.add_argument('--cable-length-stddev', type=number(1e-9, 1.0), default=None,
+                        metavar='S', help='standard deviation of a measured length, m, for '
+                                          'the covariances (default: the estimator\'s)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
     parser.set_defaults(func=run)
 
@@ -43,7 +45,7 @@ def load_robot(params: str):
     if not Path(params).is_file():
         raise CliError(f'{params}: no such robot parameter file')
     try:
-        return CableRobot.from_yaml(params)
+        return CableRobot.from_yaml(params, strict=True)
     except (ValueError, OSError) as error:
         raise CliError(f'{params}: {error}') from None
 

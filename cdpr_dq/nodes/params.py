@@ -26,6 +26,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from cdpr_dq.estimator import EstimatorSettings
+from cdpr_dq.inputs import quoted, quoted_names
+from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 from cdpr_dq.robot import CableRobot, RobotConfigError
 
 
@@ -96,11 +98,11 @@ class ParameterSpec:
     def problem(self, value: Any) -> Optional[str]:
         """Return why ``value`` is not acceptable, or None when it is."""
         if self.choices and value not in self.choices:
-            return f"must be one of {', '.join(self.choices)}, got {value!r}"
+            return f"must be one of {', '.join(self.choices)}, got {quoted(value)}"
         if self.low is not None and isinstance(value, (int, float)) \
                 and not isinstance(value, bool):
             if not (math.isfinite(value) and self.low <= value <= self.high):
-                return f"must be within [{self.low}, {self.high}], got {value!r}"
+                return f"must be within [{self.low}, {self.high}], got {quoted(value)}"
         return None
 
 
@@ -123,7 +125,8 @@ def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
 
     Values come from the parameter overrides (parameter file, ``--ros-args -p``) or the
     defaults; optional parameters (default None) that are unset, or given as ``[]``, read as
-    None and hold :data:`UNSET` on the node.
+    None and hold :data:`UNSET` on the node. Overrides that no cdpr_dq node reads (a typo
+    such as ``workspace_mins``) are logged as a warning naming each.
 
     Raises
     ------
@@ -148,6 +151,7 @@ def declare(node: Node, specs: Sequence[ParameterSpec]) -> Dict[str, Any]:
         if problem is not None:
             raise ParameterError(spec.name, problem)
         values[spec.name] = value
+    warn_unknown_parameters(node)
     return values
 
 
@@ -170,6 +174,22 @@ def _declare_optional(node: Node, spec: ParameterSpec) -> Parameter:
     value = UNSET if unset else parameter.value
     node.undeclare_parameter(spec.name)
     return node.declare_parameter(spec.name, value, descriptor, ignore_override=True)
+
+
+def unknown_parameters(node: Node) -> list:
+    """Return the names of the node's parameter overrides that no cdpr_dq node reads."""
+    # rclpy has no public way to list the overrides (what --params-file and -p gave this node)
+    # other than declaring them all, which would make every typo a parameter.
+    return sorted(name for name in node._parameter_overrides
+                  if name.split('.')[0] not in KNOWN_PARAMETERS)
+
+
+def warn_unknown_parameters(node: Node) -> None:
+    """Log a warning naming each override of ``node`` that no cdpr_dq node reads."""
+    unknown = unknown_parameters(node)
+    if unknown:
+        node.get_logger().warning(f'ignoring unknown parameters {quoted_names(unknown)} (no '
+                                  'cdpr_dq node reads them)')
 
 
 def on_set_callback(specs: Sequence[ParameterSpec],
