@@ -33,6 +33,14 @@ MAX_ACCELERATION = 1e3
 """Largest gravity component, m/s²."""
 MAX_TENSION = 1e9
 """Largest cable tension bound, N."""
+MAX_PULLEY_RADIUS = 10.0
+"""Largest pulley radius, m."""
+MAX_POSITION_SCALE = 1e3
+"""Largest metres of cable per unit of a winch reading."""
+MIN_POSITION_SCALE = 1e-9
+"""Smallest magnitude of a position scale (0 would make every length 0)."""
+MAX_STIFFNESS = 1e12
+"""Largest cable stiffness E·A, N (a 1 m² steel bar is 2e11 N)."""
 MAX_RATE = 1e4
 """Largest sample or setpoint rate, Hz (the nodes' ``rate`` parameters end there too)."""
 MAX_SAMPLES = 2_000_000

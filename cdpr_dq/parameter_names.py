@@ -9,7 +9,8 @@ definitions; test/test_parameter_names.py fails when these names and those table
 """
 
 GEOMETRY = ('cable_names', 'frame_anchors', 'platform_anchors', 'length_offsets',
-            'characteristic_length', 'workspace_min', 'workspace_max')
+            'characteristic_length', 'workspace_min', 'workspace_max', 'pulley_radii',
+            'pulley_axes', 'position_scales', 'cable_stiffness')
 """Robot geometry (``cdpr_dq.nodes.params.ROBOT_PARAMETERS``), read by every node."""
 DYNAMICS = ('platform_mass', 'platform_inertia', 'platform_com', 'actuator_inertia', 'gravity',
             'min_tension', 'max_tension')

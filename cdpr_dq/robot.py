@@ -27,7 +27,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from cdpr_dq.inputs import CHARACTERISTIC_LENGTH_RANGE, MAX_ACCELERATION, MAX_DISTANCE
-from cdpr_dq.inputs import MAX_INERTIA, MAX_MASS, MAX_TENSION, quoted, quoted_names
+from cdpr_dq.inputs import MAX_INERTIA, MAX_MASS, MAX_POSITION_SCALE, MAX_PULLEY_RADIUS
+from cdpr_dq.inputs import MAX_STIFFNESS, MAX_TENSION, MIN_POSITION_SCALE, quoted, quoted_names
 from cdpr_dq.inputs import read_yaml
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 
@@ -94,6 +95,8 @@ MAGNITUDE_LIMITS: dict[str, float] = {
     'platform_mass': MAX_MASS, 'platform_inertia': MAX_INERTIA, 'platform_com': MAX_DISTANCE,
     'actuator_inertia': MAX_MASS, 'gravity': MAX_ACCELERATION,
     'min_tension': MAX_TENSION, 'max_tension': MAX_TENSION,
+    'pulley_radii': MAX_PULLEY_RADIUS, 'pulley_axes': MAX_DISTANCE,
+    'position_scales': MAX_POSITION_SCALE, 'cable_stiffness': MAX_STIFFNESS,
 }
 """Largest magnitude of every number of each key (units of the key; see cdpr_dq.limits)."""
 
@@ -175,6 +178,47 @@ def parse_nonnegative(key: str, value: Any, n: int) -> float:
     return value
 
 
+def parse_radii(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse n pulley radii >= 0, m (0: a point anchor)."""
+    radii = parse_per_cable(key, value, n)
+    if np.any(radii < 0.0):
+        k = int(np.argmax(radii < 0.0))
+        raise RobotConfigError(key, f'element {k} is negative ({radii[k]:g} m); a radius is '
+                                    '>= 0 (0: a point anchor)')
+    return radii
+
+
+def parse_axes(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse 3n numbers into n unit axes (n, 3), each normalized; none may be zero."""
+    axes = _numbers(key, _flattened(value), 3 * n, 'x, y, z per cable').reshape(n, 3)
+    length = np.linalg.norm(axes, axis=1)
+    if np.any(length < 1e-9):
+        k = int(np.argmax(length < 1e-9))
+        raise RobotConfigError(key, f'axis {k} has zero length ({axes[k].tolist()})')
+    return axes / length[:, None]
+
+
+def parse_scales(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse n non-zero scales (metres of cable per unit of the reading)."""
+    scales = parse_per_cable(key, value, n)
+    small = np.abs(scales) < MIN_POSITION_SCALE
+    if np.any(small):
+        k = int(np.argmax(small))
+        raise RobotConfigError(key, f'element {k} is {scales[k]:g}; a scale must be non-zero '
+                                    f'(|scale| >= {MIN_POSITION_SCALE:g})')
+    return scales
+
+
+def parse_stiffness(key: str, value: Any, n: int) -> np.ndarray:
+    """Parse n cable stiffnesses E·A >= 0, N (0: rigid)."""
+    stiffness = parse_per_cable(key, value, n)
+    if np.any(stiffness < 0.0):
+        k = int(np.argmax(stiffness < 0.0))
+        raise RobotConfigError(key, f'element {k} is negative ({stiffness[k]:g} N); E·A is '
+                                    '>= 0 (0: a rigid cable)')
+    return stiffness
+
+
 def _flattened(value: Any) -> Any:
     # a matrix field re-validated after construction (dataclasses.replace) is nested lists
     if isinstance(value, (list, tuple)) and value and all(
@@ -230,9 +274,14 @@ OPTIONAL_KEYS: tuple[_Key, ...] = (
     _Key('gravity', parse_vector3),
     _Key('min_tension', parse_nonnegative),
     _Key('max_tension', parse_positive),
+    _Key('pulley_radii', parse_radii),
+    _Key('pulley_axes', parse_axes),
+    _Key('position_scales', parse_scales),
+    _Key('cable_stiffness', parse_stiffness),
 )
-# Optional keys holding one value per cable (sliced by CableRobot.subset).
-PER_CABLE_KEYS: tuple[str, ...] = ('length_offsets',)
+# Optional keys holding one value (or row) per cable (sliced by CableRobot.subset).
+PER_CABLE_KEYS: tuple[str, ...] = ('length_offsets', 'pulley_radii', 'pulley_axes',
+                                   'position_scales', 'cable_stiffness')
 
 
 def _cable_names(value: Any) -> tuple[str, ...]:
@@ -298,6 +347,19 @@ class CableRobot:
         g, world frame, m/s² (absent: (0, 0, −9.81), applied by ``cdpr_dq.dynamics``).
     min_tension, max_tension : float or None
         Admissible cable tensions, N (absent: 0 and unbounded).
+    pulley_radii : ndarray (n,) or None
+        Radius of the swivelling pulley each cable enters at a_i, m (0 or absent: a point
+        anchor).
+    pulley_axes : ndarray (n, 3) or None
+        Unit swivel axis of each pulley, world frame: the direction in which the cable
+        arrives at a_i from its winch (absent: +z).
+    position_scales : ndarray (n,) or None
+        Metres of cable per unit of the winch reading in JointState.position (and per unit
+        per second in velocity), e.g. drum radius / belt ratio for motor angles in rad
+        (absent: 1, readings in metres).
+    cable_stiffness : ndarray (n,) or None
+        E·A of each cable, N (0 or absent: rigid): a cable paid out to the unstretched length
+        ℓ₀ under tension T is ℓ₀ (1 + T/EA) long.
 
     """
 
@@ -315,6 +377,10 @@ class CableRobot:
     gravity: np.ndarray | None = None
     min_tension: float | None = None
     max_tension: float | None = None
+    pulley_radii: np.ndarray | None = None
+    pulley_axes: np.ndarray | None = None
+    position_scales: np.ndarray | None = None
+    cable_stiffness: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         """Validate every field (raising RobotConfigError) and freeze the arrays."""
@@ -333,6 +399,8 @@ class CableRobot:
                 fields[item.name] = item.parse(item.name, value, n)
         if fields.get('length_offsets') is None:
             fields['length_offsets'] = np.zeros(n)
+        if fields.get('pulley_axes') is not None and fields.get('pulley_radii') is None:
+            raise RobotConfigError('pulley_axes', 'needs pulley_radii (the axes of pulleys)')
         lo, hi = fields.get('workspace_min'), fields.get('workspace_max')
         if (lo is None) != (hi is None):
             missing = 'workspace_max' if hi is None else 'workspace_min'
@@ -470,8 +538,11 @@ class CableRobot:
     @functools.cached_property
     def kernel_model(self) -> np.ndarray:
         """Return the robot packed for the kernel (:func:`cdpr_dq.kernel.cables.pack_model`)."""
-        packed = pack_model(self.frame_anchors, self.platform_anchors, self.length_offsets,
-                            self.workspace_min, self.workspace_max, self.characteristic_length)
+        packed = pack_model(
+            self.frame_anchors, self.platform_anchors, self.length_offsets, self.workspace_min,
+            self.workspace_max, self.characteristic_length, self.pulley_radii, self.pulley_axes,
+            self.position_scales, self.cable_stiffness, self.platform_mass, self.gravity,
+            self.platform_com)
         packed.setflags(write=False)
         return packed
 
@@ -501,10 +572,10 @@ class CableRobot:
         """
         Return where each cable's straight segment leaves the frame (..., n, 3), m, world frame.
 
-        For point anchors this is a_i whatever the pose; a pulley model gives its tangent point.
+        For point anchors this is a_i whatever the pose; over a swivelling pulley, the point
+        where the cable leaves it (:func:`cdpr_dq.kernel.cables.exit_point`).
         """
-        pose = np.asarray(pose, dtype=float)
-        return np.broadcast_to(self.frame_anchors, pose.shape[:-1] + self.frame_anchors.shape)
+        return self._apply(kernel_batch.exit_points_rows, pose, (self.n, 3))
 
     def attachment_points(self, pose: np.ndarray) -> np.ndarray:
         """Return the platform anchors t + R b_i (..., n, 3), m, world frame (eq. 23)."""

@@ -186,7 +186,8 @@ def test_solve_held_on_a_bound_is_not_converged(config_dir):
     for k in range(len(truth)):
         q, t = dq.to_quaternion_translation(start[k])
         target = lengths[k] - robot.length_offsets
-        converged, loss, _ = kernel_solver.local(model, settings, cables, target, q, t, ws)
+        converged, loss, _ = kernel_solver.local(model, settings, cables, target, ws.weights,
+                                                 False, q, t, ws)
         on_bound = abs(ws.t[2] - robot.workspace_max[2]) < 1e-6
         held += on_bound
         assert not (on_bound and converged)
@@ -300,15 +301,18 @@ def test_gauss_newton_hessian_is_the_gram_of_the_jacobian(config_dir, seed, name
     rot = dq.rotation_matrix_from_quaternion(q)
     u, lengths, residual = np.empty((n, 3)), np.empty(n), np.empty(n)
     cables = np.arange(n)
-    loss = kernel_cables.evaluate(model, cables, measured - robot.length_offsets, rot, t, u,
-                                  lengths, residual)
+    weights = np.ones(n)
+    loss = kernel_cables.evaluate(model, cables, measured - robot.length_offsets, weights, rot,
+                                  t, u, lengths, residual)
     lam, grad, hess = np.empty((n, 6)), np.empty(6), np.empty((6, 6))
-    kernel_cables.loss_gradient(model, cables, u, residual, lam, grad)
+    kernel_cables.loss_gradient(model, cables, weights, u, residual, lam, grad)
     np.testing.assert_allclose(loss, robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
     np.testing.assert_allclose(lam, robot.jacobian(pose), atol=1e-12)
-    kernel_cables.loss_hessian(model, cables, u, lengths, residual, lam, False, hess)
+    kernel_cables.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
+                               False, hess)
     np.testing.assert_allclose(hess, lam.T @ lam, atol=1e-12)
-    kernel_cables.loss_hessian(model, cables, u, lengths, residual, lam, True, hess)
+    kernel_cables.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
+                               True, hess)
     np.testing.assert_allclose(hess, robot.loss_hessian(pose, measured), atol=1e-12)
 
 

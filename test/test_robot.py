@@ -163,14 +163,14 @@ def test_bad_file_structure(tmp_path):
 
 
 def test_unknown_keys_warn_naming_each_and_fail_when_strict(tmp_path):
-    params = dict(good_parameters(), workspace_mins=[0, 0, 0], pulley_radii=[0.05] * 6)
+    params = dict(good_parameters(), workspace_mins=[0, 0, 0], pulley_radius=[0.05] * 6)
     path = write_params(tmp_path, params)
     with pytest.warns(UnknownParameterWarning) as caught:
         robot = CableRobot.from_yaml(path)
     assert robot.workspace_min is None
     message = str(caught[0].message)
-    assert str(path) in message and "'workspace_mins'" in message and "'pulley_radii'" in message
-    with pytest.raises(RobotConfigError, match="'pulley_radii', 'workspace_mins': unknown"):
+    assert str(path) in message and "'workspace_mins'" in message and "'pulley_radius'" in message
+    with pytest.raises(RobotConfigError, match="'pulley_radius', 'workspace_mins': unknown"):
         CableRobot.from_yaml(path, strict=True)
     with pytest.warns(UnknownParameterWarning, match='workspace_mins'):
         CableRobot.from_parameters(params)

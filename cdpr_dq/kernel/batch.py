@@ -65,6 +65,18 @@ def unit_vectors_rows(packed, poses, out):
 
 
 @jit
+def exit_points_rows(packed, poses, out):
+    """Write where each cable's straight segment leaves the frame (N, n, 3), world frame, m."""
+    model = cable_model.model_from(packed)
+    rot, t, _, _ = _scratch(out.shape[1])
+    for row in range(poses.shape[0]):
+        pose_rotation_translation(poses[row], rot, t)
+        for i in range(out.shape[1]):
+            out[row, i, 0], out[row, i, 1], out[row, i, 2] = cable_model.exit_point(
+                model, i, rot, t)
+
+
+@jit
 def jacobian_rows(packed, poses, out):
     """Write Λ (N, n, 6) of eq. 66: Λθ = L_θ ℓ, so ℓ̇ = Λφ (eq. 67)."""
     model = cable_model.model_from(packed)
@@ -86,7 +98,7 @@ def length_hessians_rows(packed, poses, out):
         directions(model, poses[row], rot, t, u, lengths)
         for i in range(n):
             out[row, i] = 0.0
-            cable_model.cable_curvature(model, i, u[i], lengths[i], curvature)
+            cable_model.cable_curvature(model, i, rot, t, u[i], lengths[i], curvature)
             cable_model.length_hessian(model.platform_anchors[i], u[i], curvature, 1.0,
                                        out[row, i])
 
@@ -103,19 +115,21 @@ def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
     rot, t, u, lengths = _scratch(n)
     residual = np.empty(n)
     target = np.empty(n)
+    weights = np.ones(n)
     lam = np.empty((n, 6))
     everything = np.arange(n)
     for row in range(poses.shape[0]):
         pose_rotation_translation(poses[row], rot, t)
         for i in range(n):
             target[i] = measured[row, i] - model.length_offsets[i]
-        loss[row] = cable_model.evaluate(model, everything, target, rot, t, u, lengths,
-                                         residual)
+        loss[row] = cable_model.evaluate(model, everything, target, weights, rot, t, u,
+                                         lengths, residual)
         if want > 0:
-            cable_model.loss_gradient(model, everything, u, residual, lam, gradient[row])
+            cable_model.loss_gradient(model, everything, weights, u, residual, lam,
+                                      gradient[row])
         if want > 1:
-            cable_model.loss_hessian(model, everything, u, lengths, residual, lam, True,
-                                     hessian[row])
+            cable_model.loss_hessian(model, everything, weights, rot, t, u, lengths, residual,
+                                     lam, True, hessian[row])
 
 
 @jit

@@ -116,12 +116,13 @@ class Workspace(NamedTuple):
     best_t: np.ndarray
     start_q: np.ndarray
     start_t: np.ndarray
+    weights: np.ndarray
 
 
 @jit
 def workspace_size(n):
     """Return the floats a :class:`Workspace` for n cables takes (see :func:`workspace`)."""
-    return 142 + 16 * n
+    return 142 + 17 * n
 
 
 @jit
@@ -161,12 +162,14 @@ def workspace(buffer, n, inv_l2):
     best_t, at = carve(buffer, at, 3)
     start_q, at = carve(buffer, at, 4)
     start_t, at = carve(buffer, at, 3)
+    weights, at = carve(buffer, at, n)
+    weights[:] = 1.0
     metric[:3] = 1.0
     metric[3:] = inv_l2
     return Workspace(q, t, rot.reshape(3, 3), u.reshape(n, 3), lengths, residual, q_c, t_c,
                      rot_c.reshape(3, 3), u_c.reshape(n, 3), lengths_c, residual_c,
                      lam.reshape(n, 6), grad, hess.reshape(6, 6), low.reshape(6, 6), step,
-                     shift, metric, best_q, best_t, start_q, start_t)
+                     shift, metric, best_q, best_t, start_q, start_t, weights)
 
 
 @jit
@@ -290,12 +293,35 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
 
 
 @jit
-def local(model, settings, cables, target, q_start, t_start, ws):
+def lowered(loss_c, loss):
+    """Return whether ``loss_c`` is below ``loss`` beyond rounding (see NOT_WORSE)."""
+    return loss_c < (loss * NOT_WORSE if loss >= 0.0 else loss / NOT_WORSE)
+
+
+@jit
+def energy(model, cables, target, weights, elastic, rot, t, u, lengths, residual):
+    """
+    Return the loss of :func:`local`: b (eq. 77), or with ``elastic`` the potential energy.
+
+    The energy is ½ Σ w_i r_i² with w_i = EA_i/ℓ₀_i (the cables as linear springs) plus
+    the platform's weight's potential (:func:`cdpr_dq.kernel.cables.gravity_potential`).
+    """
+    loss = cable_model.evaluate(model, cables, target, weights, rot, t, u, lengths, residual)
+    if elastic:
+        loss += cable_model.gravity_potential(model, rot, t)
+    return loss
+
+
+@jit
+def local(model, settings, cables, target, weights, elastic, q_start, t_start, ws):
     """
     Run the safeguarded Newton iteration from (Q, t); return (converged, loss, iterations).
 
     The final pose is left in ``ws.q`` and ``ws.t``; ``target`` is the measured lengths
-    minus the offsets of ``cables``. The loss is that of the last evaluated iterate.
+    minus the offsets of ``cables``, ``weights`` the w_i of the loss (ones for eq. 77). The
+    loss is that of the last evaluated iterate. With ``elastic`` the loss is the potential
+    energy of :func:`energy` and H is always full: minimizing it is the elasto-geometric
+    forward kinematics, the gradient being the unbalanced wrench Λᵀ t − τ_g.
     """
     m = cables.size
     inv_l2 = model.inv_l2
@@ -313,7 +339,7 @@ def local(model, settings, cables, target, q_start, t_start, ws):
     assign(t, t_start)
     clip(model, t, 0.0)
     rotation_matrix(q, rot)
-    loss = cable_model.evaluate(model, cables, target, rot, t, u, lengths, residual)
+    loss = energy(model, cables, target, weights, elastic, rot, t, u, lengths, residual)
     mu = 0.0
     mu_start = 0.0
     fresh = True
@@ -326,7 +352,9 @@ def local(model, settings, cables, target, q_start, t_start, ws):
     while iterations < settings.max_iterations:
         iterations += 1
         if fresh:
-            cable_model.loss_gradient(model, cables, u, residual, lam, grad)
+            cable_model.loss_gradient(model, cables, weights, u, residual, lam, grad)
+            if elastic:
+                cable_model.add_gravity_gradient(model, rot, grad)
             if settled:
                 # After an undamped full Newton step the Hessian has moved by O(step): the
                 # step with its factor and the new gradient is the Newton step to relative
@@ -340,8 +368,11 @@ def local(model, settings, cables, target, q_start, t_start, ws):
                     assign(t, t_c)
                     converged = True
                     break
-            full = not (loss > far_loss and moved > NEAR_STEP)
-            cable_model.loss_hessian(model, cables, u, lengths, residual, lam, full, hess)
+            full = elastic or not (loss > far_loss and moved > NEAR_STEP)
+            cable_model.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
+                                     full, hess)
+            if elastic:
+                cable_model.add_gravity_hessian(model, rot, hess)
             fresh = False
         for j in range(6):
             shift[j] = mu * metric[j]
@@ -378,9 +409,9 @@ def local(model, settings, cables, target, q_start, t_start, ws):
             converged = not pressed
             break
         rotation_matrix(q_c, rot_c)
-        loss_c = cable_model.evaluate(model, cables, target, rot_c, t_c, u_c, lengths_c,
-                                      residual_c)
-        if loss_c < loss * NOT_WORSE:
+        loss_c = energy(model, cables, target, weights, elastic, rot_c, t_c, u_c, lengths_c,
+                        residual_c)
+        if lowered(loss_c, loss):
             q, q_c = q_c, q
             t, t_c = t_c, t
             rot, rot_c = rot_c, rot
@@ -494,12 +525,13 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
     converged, loss, iterations = False, math.inf, 0
     if has_initial:
         start_pose(initial, start_q, start_t)
-        converged, loss, iterations = local(model, settings, used, goal, start_q, start_t, ws)
+        converged, loss, iterations = local(model, settings, used, goal, ws.weights, False,
+                                            start_q, start_t, ws)
         if not converged and model.bounded and on_bound(model, ws.t):
             assign(best_q, ws.q)
             assign(best_t, ws.t)
             clip(model, start_t, INWARD)
-            retry = local(model, settings, used, goal, start_q, start_t, ws)
+            retry = local(model, settings, used, goal, ws.weights, False, start_q, start_t, ws)
             if better(retry[0], retry[1], converged, loss):
                 converged, loss, iterations = retry
             else:
@@ -513,7 +545,8 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
     box_center(model, used, goal, start_t)
     starts = settings.start_quaternions
     for s in range(starts.shape[0]):
-        outcome = local(model, settings, used, goal, starts[s], start_t, ws)
+        outcome = local(model, settings, used, goal, ws.weights, False, starts[s], start_t,
+                        ws)
         if (s == 0 and not has_initial) or better(outcome[0], outcome[1], converged, loss):
             converged, loss, iterations = outcome
             assign(best_q, ws.q)

@@ -246,6 +246,20 @@ ROBOT_PARAMETERS = (
     ParameterSpec('workspace_max', None,
                   'Optional upper bounds (x, y, z) of the platform position, m, world frame.',
                   read_only=True),
+    ParameterSpec('pulley_radii', None,
+                  'Optional n doubles: radius of the swivelling pulley at each frame anchor, m '
+                  '(0: a point anchor).', read_only=True),
+    ParameterSpec('pulley_axes', None,
+                  'Optional 3n doubles: unit swivel axis of each pulley, world frame, the '
+                  'direction the cable arrives in from its winch (default +z).',
+                  read_only=True),
+    ParameterSpec('position_scales', None,
+                  'Optional n doubles: metres of cable per unit of JointState.position (and '
+                  'velocity), e.g. drum radius / belt ratio for motor angles (default 1).',
+                  read_only=True),
+    ParameterSpec('cable_stiffness', None,
+                  'Optional n doubles: E·A of each cable, N (0: rigid); the measured length '
+                  'is the unstretched one.', read_only=True),
 )
 
 
