@@ -69,6 +69,8 @@ class DropReason(str, enum.Enum):
     """An output held NaN or infinity (never published)."""
     TOO_MANY_NAMES = "too_many_names"
     """More names than 16 per robot cable: dropped before any work."""
+    INFEASIBLE_TENSIONS = "infeasible_tensions"
+    """The elasto-geometric solve found no non-negative tensions (a cable would push)."""
 
 
 class Event(str, enum.Enum):
@@ -90,6 +92,8 @@ class Event(str, enum.Enum):
     """Velocities present but unusable (wrong length or non-finite for a used cable)."""
     EFFORT_IGNORED = "efforts_ignored"
     """Efforts present but unusable (wrong length, or a robot cable without a finite one)."""
+    INVALID_TENSION = "invalid_tensions"
+    """An elastic cable's measured tension was negative: the cable is left out (per cable)."""
     MULTISTART = "multistarts"
     """The residual exceeded what the length noise explains (a χ² bound on the n − 6
     redundant lengths): the cold multistart ran, and was kept where it fit better."""
@@ -223,8 +227,15 @@ class Estimate:
     solve_time_s : float
         Wall time of the solve(s), s.
     residuals : numpy.ndarray
-        (n,) modelled minus measured length L_i(η) − ℓ_i per robot cable, m (r of eq. 77);
-        0 for the cables not used.
+        (n,) modelled minus measured length L_i(η) + o_i − ℓ_i per robot cable, m (r of
+        eq. 77; ℓ_i is the reading times its position scale, stretched by the tension on an
+        elastic cable); 0 for the cables not used.
+    tensions : numpy.ndarray or None
+        (n,) cable tensions, N: the measured efforts, or with ``tensions_estimated`` the
+        elasto-geometric solve's; None when unknown (the wrench is then None too).
+    tensions_estimated : bool
+        The pose and the tensions come from the elasto-geometric solve (elastic cables,
+        no measured tensions, the platform's weight known).
     excluded_cables : tuple of int
         Indices of the cables that fault isolation left out (empty when none was).
 
@@ -250,6 +261,8 @@ class Estimate:
     cold_start: bool
     solve_time_s: float
     residuals: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    tensions: Optional[np.ndarray] = None
+    tensions_estimated: bool = False
     excluded_cables: tuple = ()
 
     @classmethod
@@ -297,6 +310,7 @@ _DROPS = {
     kernel.DROP_DUPLICATE_STAMP: DropReason.DUPLICATE_STAMP,
     kernel.DROP_NON_FINITE_OUTPUT: DropReason.NON_FINITE_OUTPUT,
     kernel.DROP_TOO_MANY_NAMES: DropReason.TOO_MANY_NAMES,
+    kernel.DROP_INFEASIBLE_TENSIONS: DropReason.INFEASIBLE_TENSIONS,
 }
 _EVENTS = {
     kernel.EVENT_INVALID_LENGTH: Event.INVALID_LENGTH,
@@ -308,6 +322,7 @@ _EVENTS = {
     kernel.EVENT_VELOCITY_IGNORED: Event.VELOCITY_IGNORED,
     kernel.EVENT_EFFORT_IGNORED: Event.EFFORT_IGNORED,
     kernel.EVENT_MULTISTART: Event.MULTISTART,
+    kernel.EVENT_INVALID_TENSION: Event.INVALID_TENSION,
 }
 _COUNTED = {**_DROPS, **_EVENTS}
 _SOURCES = {kernel.TWIST_VELOCITY: "velocity", kernel.TWIST_POSES: "poses"}
@@ -601,7 +616,7 @@ class CableStateEstimator:
         self._layouts: dict = {}
         self._state_floats = np.zeros(52)
         self._state_ints = np.zeros(5, dtype=np.int64)
-        self._output_widths = (kernel.F_WIDTH + robot.n, kernel.I_WIDTH + robot.n)
+        self._output_widths = (kernel.F_WIDTH + 2 * robot.n, kernel.I_WIDTH + robot.n)
         self.update_settings(settings if settings is not None else EstimatorSettings())
         self.reset()
 
@@ -770,7 +785,9 @@ class CableStateEstimator:
             cables_used=ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + n] != 0,
             degraded=ints[kernel.I_DEGRADED] != 0, cold_start=ints[kernel.I_COLD_START] != 0,
             solve_time_s=elapsed, residuals=floats[kernel.F_RESIDUALS:kernel.F_RESIDUALS + n],
-            excluded_cables=())
+            tensions=floats[kernel.F_RESIDUALS + n:kernel.F_RESIDUALS + 2 * n]
+            if has_wrench else None,
+            tensions_estimated=ints[kernel.I_ELASTIC] != 0, excluded_cables=())
 
     def _drop(self, status: int, floats: np.ndarray, ints: np.ndarray, layout: _Layout,
               positions: np.ndarray, elapsed: float) -> Drop:
@@ -788,6 +805,9 @@ class CableStateEstimator:
             text = f"{int(detail)} usable cables, need {MIN_CABLES}"
         elif reason is DropReason.SOLVER_FAILED:
             text = "no convergence from the warm start nor from a cold start"
+        elif reason is DropReason.INFEASIBLE_TENSIONS:
+            text = (f"the elasto-geometric solve needs a negative tension ({detail:.3g} N): "
+                    "no equilibrium with taut cables fits the lengths")
         elif reason is DropReason.RESIDUAL_TOO_HIGH:
             text = (f"residual RMS {detail:.3g} m above "
                     f"{self.settings.residual_threshold:.3g} m")
@@ -796,7 +816,7 @@ class CableStateEstimator:
         else:
             text = "the estimate holds a non-finite number"
         solved = reason in (DropReason.SOLVER_FAILED, DropReason.RESIDUAL_TOO_HIGH,
-                            DropReason.NON_FINITE_OUTPUT)
+                            DropReason.NON_FINITE_OUTPUT, DropReason.INFEASIBLE_TENSIONS)
         return Drop(reason=reason, stamp_ns=stamp, detail=text,
                     solve_time_s=elapsed if solved else 0.0)
 

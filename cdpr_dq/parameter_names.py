@@ -24,7 +24,8 @@ NODE_PARAMETERS = {
         'initial_pose'),
     'cdpr_sim': GEOMETRY + (
         'rate', 'length_noise', 'velocity_noise', 'seed', 'time_constant', 'dynamics',
-        'initial_pose', 'publish_markers', 'markers_rate_hz', 'world_frame',
+        'initial_pose', 'publish_efforts', 'publish_markers', 'markers_rate_hz',
+        'world_frame',
         'platform_frame') + DYNAMICS,
     'cdpr_trajectory': (
         'waypoints_file', 'autostart', 'rate', 'mode', 'boundary', 'ramp', 'start_from_current',

@@ -568,6 +568,45 @@ class CableRobot:
         """Return the cable lengths ℓ_i = L_i(η) + offset_i (..., n), m (inverse kinematics)."""
         return self._apply(kernel_batch.lengths_rows, pose, (self.n,))
 
+    def winch_readings(self, pose: np.ndarray, tensions: np.ndarray | None = None) -> np.ndarray:
+        """
+        Return the winch readings (..., n) that put the platform at ``pose``.
+
+        What the winches must pay out, in the units of JointState.position: the unstretched
+        length ℓ_i / (1 + T_i/EA_i) over the position scale, ℓ_i of :meth:`lengths` (inverse
+        kinematics of the full cable model). ``tensions`` (..., n, N) matter for elastic
+        cables only (rigid ones, or None: no stretch).
+        """
+        pose = np.asarray(pose, dtype=float)
+        tensions = np.zeros(pose.shape[:-1] + (self.n,)) if tensions is None else tensions
+        return self._apply(kernel_batch.winch_readings_rows, pose, (self.n,), tensions=tensions)
+
+    def winch_rates(self, pose: np.ndarray, twist: np.ndarray,
+                    tensions: np.ndarray | None = None) -> np.ndarray:
+        """
+        Return the rates of :meth:`winch_readings` (..., n) for the body twist φ (..., 6).
+
+        ℓ̇ = Λφ (eq. 67) unstretched and scaled as the readings are; the tensions' own rates
+        are left out.
+        """
+        pose = np.asarray(pose, dtype=float)
+        twist = np.asarray(twist, dtype=float)
+        lead = np.broadcast_shapes(pose.shape[:-1], twist.shape[:-1])
+        tensions = np.zeros(lead + (self.n,)) if tensions is None else tensions
+        rates = np.einsum('...ij,...j->...i', self.jacobian(pose), twist)
+        return self._apply(kernel_batch.winch_rates_rows, np.broadcast_to(pose, lead + (8,)),
+                           (self.n,), rates=rates, tensions=tensions)
+
+    def point_model(self) -> 'CableRobot':
+        """
+        Return this robot with point anchors, rigid cables and readings in metres.
+
+        The model of the paper's §10 and of the forward-kinematics benchmarks; everything
+        else (names, anchors, offsets, bounds, dynamics) is kept.
+        """
+        return dataclasses.replace(self, pulley_radii=None, pulley_axes=None,
+                                   position_scales=None, cable_stiffness=None)
+
     def exit_points(self, pose: np.ndarray) -> np.ndarray:
         """
         Return where each cable's straight segment leaves the frame (..., n, 3), m, world frame.

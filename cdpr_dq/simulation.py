@@ -4,9 +4,14 @@ A simulated cable robot: ground-truth platform motion and the cable measurements
 Two uses share this module: :func:`simulate_trajectory` samples a whole trajectory at once
 (``cdpr-dq simulate`` writes it to a bag), and :class:`SimulatedRobot` steps a platform that
 follows pose setpoints in real time (``sim_node``).  Measurements are what a robot's drives
-report in a sensor_msgs/JointState: cable lengths ℓ = L(η) (the inverse kinematics of
-:meth:`cdpr_dq.robot.CableRobot.lengths`) and length rates ℓ̇ = Λφ (eq. 66-67), each with
-independent Gaussian noise.  numpy only.
+report in a sensor_msgs/JointState: the winch readings that pay the cables out (the inverse
+kinematics of the full cable model, :meth:`cdpr_dq.robot.CableRobot.winch_readings`: the
+lengths over swivelling pulleys, unstretched by the tensions on elastic cables, in the
+readings' units) and their rates (Λφ, eq. 66-67, the same way), each with independent Gaussian
+noise on the unstretched length (m and m/s), and the cable tensions when they are known.
+Elastic cables are stretched by the feed-forward tensions of the motion (the platform's
+weight and inertia over the cables, :func:`cdpr_dq.tensions.feedforward_tensions`), or by
+the dynamic follower's own.
 
 The platform's motion comes from a *motion model*: :class:`KinematicFollower` (the default)
 moves the pose towards the setpoint with a first-order lag, ignoring forces.  A model is any
@@ -25,7 +30,7 @@ import numpy as np
 from cdpr_dq import dualquat as dq
 from cdpr_dq.inputs import MAX_SAMPLES
 from cdpr_dq.robot import CableRobot
-from cdpr_dq.trajectory import Trajectory, cable_setpoints
+from cdpr_dq.trajectory import Trajectory
 
 NS = 1_000_000_000
 DEFAULT_START_NS = 1_700_000_000 * NS
@@ -46,9 +51,12 @@ class Measurements:
     twists : ndarray (N, 6)
         True body twists φ = ½w + ½εv (eq. 32), platform frame.
     lengths : ndarray (N, n)
-        Measured cable lengths, m (true lengths plus noise).
+        Measured winch readings (true readings plus noise): cable lengths in metres for a
+        robot without position scales.
     velocities : ndarray (N, n)
-        Measured length rates, m/s (true rates plus noise).
+        Their rates (true rates plus noise).
+    tensions : ndarray (N, n) or None
+        The true cable tensions, N, where the robot's cables are elastic (else None).
 
     """
 
@@ -57,6 +65,7 @@ class Measurements:
     twists: np.ndarray
     lengths: np.ndarray
     velocities: np.ndarray
+    tensions: Optional[np.ndarray] = None
 
 
 def sample_times(trajectory: Trajectory, rate_hz: float) -> np.ndarray:
@@ -85,6 +94,44 @@ def noisy(values: np.ndarray, stddev: float, rng: np.random.Generator) -> np.nda
     if stddev == 0:
         return np.array(values, dtype=float)
     return values + rng.normal(0.0, stddev, np.shape(values))
+
+
+def elastic(robot: CableRobot) -> bool:
+    """Return whether some cable of ``robot`` stretches (has a stiffness)."""
+    return robot.cable_stiffness is not None and bool(np.any(robot.cable_stiffness > 0))
+
+
+def stretching_tensions(robot: CableRobot, poses: np.ndarray, twists: np.ndarray,
+                        accelerations: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
+    """
+    Return the tensions (..., n) that stretch elastic cables along motion, or None if rigid.
+
+    The feed-forward tensions of the motion (cdpr_dq.tensions.feedforward_tensions), which
+    need the platform's mass properties (a ValueError names the missing key).
+    """
+    if not elastic(robot):
+        return None
+    from cdpr_dq.dynamics import PlatformModel
+    from cdpr_dq.tensions import feedforward_tensions
+    tensions, _ = feedforward_tensions(PlatformModel.from_robot(robot), poses, twists,
+                                       accelerations)
+    return tensions
+
+
+def measured_readings(robot: CableRobot, poses: np.ndarray, twists: np.ndarray,
+                      tensions: Optional[np.ndarray], length_noise: float,
+                      velocity_noise: float, rng: np.random.Generator) -> tuple:
+    """
+    Return noisy winch readings and rates (..., n) at poses moving with twists.
+
+    The noise (m, m/s) is on the unstretched lengths, so on the readings it is divided by
+    the position scales.
+    """
+    readings = robot.winch_readings(poses, tensions)
+    rates = robot.winch_rates(poses, twists, tensions)
+    scales = robot.position_scales if robot.position_scales is not None else 1.0
+    return (readings + noisy(np.zeros(readings.shape), length_noise, rng) / scales,
+            rates + noisy(np.zeros(rates.shape), velocity_noise, rng) / scales)
 
 
 def _check_stddev(key: str, value: float) -> None:
@@ -119,11 +166,12 @@ def simulate_trajectory(robot: CableRobot, trajectory: Trajectory, rate_hz: floa
     _check_stddev('velocity_noise', velocity_noise)
     times = sample_times(trajectory, rate_hz)
     sample = trajectory.sample(times)
-    lengths, rates = cable_setpoints(robot, sample)
+    tensions = stretching_tensions(robot, sample.pose, sample.twist, sample.acceleration)
     rng = np.random.default_rng(seed)
+    readings, rates = measured_readings(robot, sample.pose, sample.twist, tensions,
+                                        length_noise, velocity_noise, rng)
     stamps = start_ns + np.round((times - trajectory.start) * NS).astype(np.int64)
-    return Measurements(stamps, sample.pose, sample.twist, noisy(lengths, length_noise, rng),
-                        noisy(rates, velocity_noise, rng))
+    return Measurements(stamps, sample.pose, sample.twist, readings, rates, tensions)
 
 
 class KinematicFollower:
@@ -197,9 +245,16 @@ class SimulatedRobot:
             raise ValueError(f'dt: must be > 0 s, got {dt!r}')
         self.pose, self.twist = self.model.step(self.pose, self.setpoint, dt)
 
-    def measure(self) -> Tuple[np.ndarray, np.ndarray]:
-        """Return noisy (lengths (n,) m, length rates (n,) m/s) at the current state."""
-        lengths = self.robot.lengths(self.pose)
-        rates = self.robot.jacobian(self.pose) @ self.twist
-        return (noisy(lengths, self.length_noise, self._rng),
-                noisy(rates, self.velocity_noise, self._rng))
+    def measure(self) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+        """
+        Return noisy winch readings (n,), their rates (n,) and the tensions at this state.
+
+        The tensions (N) are the motion model's when it has them (``tensions``, as the
+        dynamic follower), else the static ones for elastic cables, else None.
+        """
+        tensions = getattr(self.model, 'tensions', None)
+        if tensions is None:
+            tensions = stretching_tensions(self.robot, self.pose, np.zeros(6))
+        readings, rates = measured_readings(self.robot, self.pose, self.twist, tensions,
+                                            self.length_noise, self.velocity_noise, self._rng)
+        return readings, rates, tensions

@@ -650,6 +650,10 @@ class FeedforwardRunner(TrajectoryRunner):
                                            sample.acceleration)
         return tensions
 
+    def stretching_tensions(self, sample: Any) -> np.ndarray:
+        """Return the feed-forward tensions, which stretch elastic cables (see tensions)."""
+        return self.tensions(sample)
+
 
 def length_control_tensions(model: Any, pose: np.ndarray, twist: np.ndarray,
                             target_lengths: np.ndarray,

@@ -490,15 +490,20 @@ def _with_midpoint(times: np.ndarray, quaternions: np.ndarray, positions: np.nda
             np.stack([positions[0], p, positions[1]]))
 
 
-def cable_setpoints(robot: Any, sample: TrajectorySample) -> Tuple[np.ndarray, np.ndarray]:
+def cable_setpoints(robot: Any, sample: TrajectorySample,
+                    tensions: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
     """
-    Return cable lengths ℓ = L(η) (m) and velocities ℓ̇ = Λφ (m/s, eq. 67) for a sample.
+    Return the winch readings and their rates that drive the platform along a sample.
 
-    ``robot`` is a :class:`cdpr_dq.robot.CableRobot`; shapes S + (n,).
+    In the units of JointState.position (metres for a robot without ``position_scales``):
+    the cable lengths ℓ = L(η) (m) of the full cable model and their rates ℓ̇ = Λφ (eq. 67)
+    (:meth:`cdpr_dq.robot.CableRobot.winch_readings`), unstretched by ``tensions`` (S + (n,),
+    N) on elastic cables; the rates leave the tensions' own rates out. ``robot`` is a
+    :class:`cdpr_dq.robot.CableRobot`; shapes S + (n,).
     """
-    lengths = robot.lengths(sample.pose)
-    velocities = np.einsum('...ij,...j->...i', robot.jacobian(sample.pose), sample.twist)
-    return lengths, velocities
+    readings = robot.winch_readings(sample.pose, tensions)
+    rates = robot.winch_rates(sample.pose, sample.twist, tensions)
+    return readings, rates
 
 
 def check_finite(trajectory: Trajectory, samples: int = CHECK_SAMPLES) -> None:
@@ -654,10 +659,14 @@ class TrajectoryRunner:
             return self.trajectory.sample(now - self.origin)
 
     def cable_setpoints(self, sample: TrajectorySample) -> Tuple[np.ndarray, np.ndarray]:
-        """Return cable lengths (m) and rates (m/s) of a setpoint (see :func:`cable_setpoints`)."""
+        """Return the winch readings and rates of a setpoint (see :func:`cable_setpoints`)."""
         if self.robot is None:
             raise TrajectoryError('cable setpoints need the robot geometry')
-        return cable_setpoints(self.robot, sample)
+        return cable_setpoints(self.robot, sample, self.stretching_tensions(sample))
+
+    def stretching_tensions(self, sample: TrajectorySample) -> Optional[np.ndarray]:
+        """Return the tensions that stretch the cables at a setpoint; None (rigid) here."""
+        return None
 
     def _from_current(self, waypoints: Waypoints, now: float) -> Waypoints:
         current = self.setpoint(now) if self.start_from_current else None

@@ -6,6 +6,15 @@
 # z up. frame_anchors: where each cable enters its swivelling pulley; platform_anchors: centre of
 # the swivel hoist ring, platform frame. Metres.
 #
+# Cable model (issue 11), from the same sheet: each cable enters a swivelling pulley of 100 mm
+# diameter at its frame anchor (pulley_radii 0.05 m). ASSUMPTION: the swivel axes are vertical,
+# the cables arriving from the winches below going up (+z); the sheet does not give the axes.
+# The winches report motor angles (rad): drum radius 0.0675 m over a belt ratio of 3 gives
+# position_scales 0.0225 m/rad. The cables are steel, cross-section A0 = 8.2051e-6 m^2, E quoted
+# between 17 and 120 GPa: cable_stiffness E*A0 with E = 35 GPa (as Mahnke & Caverly take it),
+# 287178.5 N. cdpr_dq.robot.CableRobot.point_model() gives the robot without these (point
+# anchors, rigid cables, lengths in metres), as the forward-kinematics benchmarks use it.
+#
 # The frame anchors are nearly coplanar (z ~ 5.4 m), so the mirror image of the platform above
 # that plane fits the cable lengths almost as well as the true pose: the workspace bounds (CASPR's
 # joint bounds x in [-7, 7], y in [-5, 5], z in [0, 5] m) exclude it.
@@ -45,3 +54,16 @@
     gravity: [0.0, 0.0, -9.81]
     min_tension: 100.0
     max_tension: 5000.0
+    pulley_radii: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05]
+    pulley_axes: [
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0,
+      0.0, 0.0, 1.0]
+    position_scales: [0.0225, 0.0225, 0.0225, 0.0225, 0.0225, 0.0225, 0.0225, 0.0225]
+    cable_stiffness: [287178.5, 287178.5, 287178.5, 287178.5, 287178.5, 287178.5, 287178.5,
+                      287178.5]

@@ -17,6 +17,7 @@ cdpr_sim:
     time_constant: 0.0          # s, first-order lag behind the setpoint (0: follows it exactly)
     dynamics: false             # true: forward dynamics under controlled cable tensions
     initial_pose: []            # [x, y, z, qx, qy, qz, qw]; [] (unset): workspace centre, level
+    publish_efforts: false      # true: the true cable tensions (N) in cable_states.effort
     publish_markers: true       # RViz markers of the true robot on markers (true_* namespaces)
     markers_rate_hz: 30.0       # Hz, largest rate of the markers
     world_frame: world          # frame_id of true_pose and the markers

@@ -24,7 +24,7 @@ scipy_optimize = pytest.importorskip('scipy.optimize')
 
 @pytest.fixture(scope='module')
 def cogiro() -> CableRobot:
-    return CableRobot.from_yaml(config_path('cogiro.yaml'))
+    return CableRobot.from_yaml(config_path('cogiro.yaml')).point_model()
 
 
 @pytest.fixture(scope='module')

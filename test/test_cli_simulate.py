@@ -74,7 +74,7 @@ def test_simulated_robot_reports_its_true_lengths(robot):
     sim.set_setpoint(target)
     for _ in range(200):
         sim.step(0.01)
-    lengths, rates = sim.measure()
+    lengths, rates, _ = sim.measure()
     np.testing.assert_allclose(lengths, robot.lengths(target), atol=1e-9)
     assert np.abs(rates).max() < 1e-6
     with pytest.raises(ValueError, match='setpoint'):

@@ -327,11 +327,11 @@ def test_cholesky_solve_flags_indefinite_matrices():
     flags = []
     for k in range(5):
         shift = np.full(6, -1.0)
-        ok = kernel_linalg.cholesky(h[k] + np.eye(6), shift, 6, low)
+        ok = kernel_linalg.cholesky(h[k] + np.eye(6), shift, low)
         flags.append(ok)
         if ok:
             np.testing.assert_allclose(np.tril(low), np.linalg.cholesky(h[k]), atol=1e-12)
-            kernel_linalg.cholesky_solve(low, g[k], 6, x)
+            kernel_linalg.cholesky_solve(low, g[k], x)
             np.testing.assert_allclose(h[k] @ x, g[k], atol=1e-9)
     assert flags == [True, True, True, False, True]
 

@@ -330,10 +330,16 @@ def test_fk_node_yaml_holds_the_lab_robot():
         assert parameters.get(spec.name) == GEOMETRY.get(spec.name), spec.name
 
 
-@pytest.mark.parametrize("spin_wait", ["0.0", "0.002"])
-def test_process_runs_and_stops_cleanly_on_sigint(ros_context, repo_root, subprocess_env,
-                                                  python_executable, spin_wait):
-    """As its own process (own wait set; with spin_wait_s > 0 polling too) it publishes."""
+@pytest.mark.parametrize("spin_wait, signum", [("0.0", signal.SIGINT), ("0.002", signal.SIGTERM)],
+                         ids=["SIGINT", "SIGTERM-polling"])
+def test_process_runs_and_stops_cleanly_on_a_signal(ros_context, repo_root, subprocess_env,
+                                                    python_executable, spin_wait, signum):
+    """
+    As its own process (own wait set; with spin_wait_s > 0 polling too) it publishes.
+
+    The signal comes while messages stream in, so it may land inside a callback that is
+    publishing on a context the signal has just shut down: still exit code 0, no traceback.
+    """
     process = subprocess.Popen(
         [python_executable, "-m", "cdpr_dq.nodes.fk_node", "--ros-args", "--params-file",
          str(repo_root / "config" / "lab_frame.yaml"), "-p", f"spin_wait_s:={spin_wait}"],
@@ -355,7 +361,9 @@ def test_process_runs_and_stops_cleanly_on_sigint(ros_context, repo_root, subpro
             k += 1
             executor.spin_once(timeout_sec=0.1)
         _assert_pose(poses[0].pose, START)
-        process.send_signal(signal.SIGINT)
+        for j in range(200):
+            publisher.publish(joint_state(NAMES, ROBOT.lengths(START), stamp_ns=STAMP0 + k + j))
+        process.send_signal(signum)
         output, _ = process.communicate(timeout=20)
         assert process.returncode == 0, output
         assert "Traceback" not in output

@@ -64,8 +64,17 @@ def test_cable_segments_are_the_models_cables(robot, rpy, offset):
     np.testing.assert_allclose(geometry.cable_ends, anchors[:, :3], atol=1e-12)
     np.testing.assert_allclose(geometry.cable_starts, robot.exit_points(pose), atol=0)
     drawn = np.linalg.norm(geometry.cable_ends - geometry.cable_starts, axis=1)
-    offsets_ = robot.length_offsets if robot.length_offsets is not None else 0.0
-    np.testing.assert_allclose(drawn + offsets_, robot.lengths(pose), atol=1e-12)
+    # The straight part of each cable: from its point anchor, or tangent to its pulley of
+    # centre c = a + r u (u from the swivel axis towards the anchor), |p − c|² − r².
+    radii = robot.pulley_radii if robot.pulley_radii is not None else np.zeros(robot.n)
+    axes = robot.pulley_axes if robot.pulley_axes is not None \
+        else np.tile([0, 0, 1.0], (robot.n, 1))
+    w = geometry.cable_ends - robot.frame_anchors
+    across = w - np.einsum('ni,ni->n', w, axes)[:, None] * axes
+    centres = robot.frame_anchors + radii[:, None] * across / np.linalg.norm(
+        across, axis=1, keepdims=True)
+    free = np.sqrt(np.sum((geometry.cable_ends - centres) ** 2, axis=1) - radii ** 2)
+    np.testing.assert_allclose(drawn, free, atol=1e-12)
 
 
 @settings(max_examples=30)

@@ -265,23 +265,38 @@ def test_demo_launch_nodes_run_from_the_install(ament_prefix: Path, ros_context)
     assert len(commands) == 3
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     listener = rclpy.create_node('demo_launch_listener', context=ros_context)
-    received = {'pose': [], 'true_pose': [], 'markers': [], 'planned_path': []}
-    for topic, kind in (('pose', PoseStamped), ('true_pose', PoseStamped),
-                        ('markers', MarkerArray)):
-        listener.create_subscription(kind, topic, received[topic].append, reliable)
-    listener.create_subscription(
-        PathMessage, 'planned_path', received['planned_path'].append,
-        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(listener)
+    # Bookkeeping is O(1) per message: a listener slower than the three nodes' 250 messages/s
+    # would fall ever further behind the truth and match no estimate.
+    truth, pending = {}, {}
+    matched = []
+    namespaces = set()
+    planned = []
 
     def stamp(message) -> tuple:
         return message.header.stamp.sec, message.header.stamp.nanosec
 
-    def matched() -> list:
-        truth = {stamp(m): m.pose.position for m in received['true_pose']}
-        return [(m.pose.position, truth[stamp(m)]) for m in received['pose'] if stamp(m) in truth]
+    def on_truth(message) -> None:
+        truth[stamp(message)] = message.pose.position
+        if stamp(message) in pending:
+            matched.append((pending.pop(stamp(message)), message.pose.position))
+
+    def on_pose(message) -> None:
+        if stamp(message) in truth:
+            matched.append((message.pose.position, truth[stamp(message)]))
+        else:
+            pending[stamp(message)] = message.pose.position
+
+    listener.create_subscription(PoseStamped, 'true_pose', on_truth, reliable)
+    listener.create_subscription(PoseStamped, 'pose', on_pose, reliable)
+    listener.create_subscription(
+        MarkerArray, 'markers', lambda array: namespaces.update(m.ns for m in array.markers),
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    listener.create_subscription(
+        PathMessage, 'planned_path', planned.append,
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(listener)
 
     processes = [subprocess.Popen(command, env=env, cwd=ament_prefix, stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True) for command in commands]
@@ -301,8 +316,9 @@ def test_demo_launch_nodes_run_from_the_install(ament_prefix: Path, ros_context)
             executor.spin_once(timeout_sec=0.1)
         # Discovery of each publisher can take a second or more on a loaded machine.
         deadline = time.monotonic() + 60.0
-        while len(matched()) < 50 or not received['planned_path']:
-            assert time.monotonic() < deadline, {k: len(v) for k, v in received.items()}
+        expected = {'cables', 'platform', 'true_cables', 'true_platform'}
+        while len(matched) < 50 or not planned or not expected <= namespaces:
+            assert time.monotonic() < deadline, (len(truth), len(matched), namespaces, planned)
             assert all(process.poll() is None for process in processes), [
                 process.communicate()[0] for process in processes if process.poll() is not None]
             executor.spin_once(timeout_sec=0.05)
@@ -317,12 +333,10 @@ def test_demo_launch_nodes_run_from_the_install(ament_prefix: Path, ros_context)
         executor.shutdown()
         listener.destroy_node()
     assert [process.returncode for process in processes] == [0, 0, 0], outputs
-    errors = [np.linalg.norm([a.x - b.x, a.y - b.y, a.z - b.z]) for a, b in matched()]
+    errors = [np.linalg.norm([a.x - b.x, a.y - b.y, a.z - b.z]) for a, b in matched]
     # 0.2 mm length noise (sim_node.yaml): estimates within a few mm of the truth.
     assert max(errors) < 5e-3
-    namespaces = {marker.ns for array in received['markers'] for marker in array.markers}
-    assert {'cables', 'platform', 'true_cables', 'true_platform'} <= namespaces
-    assert len(received['planned_path'][0].poses) == 200
+    assert len(planned[0].poses) == 200
 
 
 def _launch(ament_prefix: Path, name: str, arguments: dict, seconds: float) -> str:

@@ -34,14 +34,14 @@ def test_nodes_warn_about_parameters_no_node_reads(ros_context, capfd, config_di
     from cdpr_dq.nodes.sim_node import SimNode
     from cdpr_dq.robot import CableRobot
     geometry = CableRobot.from_yaml(config_dir / 'lab_frame.yaml').to_parameters()
-    given = {**geometry, 'workspace_mins': [0.0, 0.0, 0.0], 'pulley_radii': [0.05] * 8,
+    given = {**geometry, 'workspace_mins': [0.0, 0.0, 0.0], 'pulley_radius': [0.05] * 8,
              'tolerance': 1e-9, 'waypoints_file': '', 'qos_overrides./pose.publisher.depth': 5}
     node = SimNode(context=ros_context, parameter_overrides=[
         Parameter(name, value=value) for name, value in given.items()])
     node.destroy_node()
     logged = [line for line in capfd.readouterr().err.splitlines() if 'unknown' in line]
     assert len(logged) == 1 and logged[0].endswith(
-        "ignoring unknown parameters 'pulley_radii', 'workspace_mins' (no cdpr_dq node reads "
+        "ignoring unknown parameters 'pulley_radius', 'workspace_mins' (no cdpr_dq node reads "
         'them)')
 
 

@@ -233,6 +233,8 @@ def test_pose_helpers_match_algebra(robot):
 
 
 def test_lengths_against_matrices(robot):
+    # Straight cables from point anchors (CoGiRo's pulleys: test_cable_models.py).
+    robot = robot.point_model()
     rng = np.random.default_rng(3)
     pose = random_poses(robot, rng, 50, max_angle=3.0)
     offsets = CableRobot.from_parameters(dict(robot.to_parameters(),

@@ -323,8 +323,13 @@ def test_dynamic_follower_drives_the_simulated_robot_to_its_set_point(config_dir
             simulated.step(0.02)
         assert np.abs(robot.lengths(simulated.pose) - robot.lengths(goal)).max() < 2e-3, name
         assert np.abs(simulated.twist).max() < 2e-2, name
-        lengths, rates = simulated.measure()
-        np.testing.assert_allclose(rates, robot.jacobian(simulated.pose) @ simulated.twist)
+        lengths, rates, tensions = simulated.measure()
+        # The winch rates of the full cable model (CoGiRo: scaled, stretched by the tensions).
+        np.testing.assert_array_equal(tensions, follower.tensions)
+        np.testing.assert_allclose(rates, robot.winch_rates(simulated.pose, simulated.twist,
+                                                            tensions))
+        if name == 'lab_frame':
+            np.testing.assert_allclose(rates, robot.jacobian(simulated.pose) @ simulated.twist)
         low, high = ten.tension_bounds(robot)
         assert np.all(follower.tensions >= low) and np.all(follower.tensions <= high)
 
@@ -407,10 +412,12 @@ def test_batch_enumeration_and_single_active_set_method_agree(seed, n):
     jac = robot.jacobian(poses)
     low, high = 45.0, 300.0
     # wrenches of tensions partly outside the bounds: most samples need the search, some have
-    # no solution
-    wrench = ten.cable_wrench(jac, rng.uniform(0.0, 380.0, (count, n)))
+    # no solution; the first half come from tensions within the bounds, so are feasible
+    drawn = rng.uniform(0.0, 380.0, (count, n))
+    drawn[:count // 2] = rng.uniform(low, high, (count // 2, n))
+    wrench = ten.cable_wrench(jac, drawn)
     batch = ten.distribute(jac, wrench, low, high)
-    assert batch.feasible.any()
+    assert batch.feasible[:count // 2].all()
     for k in range(count):
         single = ten.distribute(jac[k], wrench[k], low, high)
         assert single.feasible == batch.feasible[k]

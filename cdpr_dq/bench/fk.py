@@ -151,11 +151,12 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
 
 
 def _load_robot() -> Any:
-    # The trajectory and the protocol's pose box are CoGiRo's, so no other robot is offered.
+    # The trajectory and the protocol's pose box are CoGiRo's, so no other robot is offered;
+    # the protocol's cables are straight and rigid, its lengths in metres: the point model.
     from cdpr_dq.robot import CableRobot, RobotConfigError
     from cdpr_dq.resources import config_path
     try:
-        return CableRobot.from_yaml(config_path(ROBOT_FILE))
+        return CableRobot.from_yaml(config_path(ROBOT_FILE)).point_model()
     except (RobotConfigError, FileNotFoundError) as error:
         raise CliError(f'{ROBOT_FILE}: {error}') from None
 

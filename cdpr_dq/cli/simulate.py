@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--mode', default='separate',
                         choices=('separate', 'dual_quaternion', 'screw'),
                         help='interpolation between waypoints (default: %(default)s)')
+    parser.add_argument('--efforts', action='store_true',
+                        help='write the true cable tensions (N) into cable_states.effort '
+                             '(known for elastic cables)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
     parser.set_defaults(func=run)
 
@@ -70,7 +73,8 @@ def load_inputs(params: str, waypoints: str, mode: str = 'separate'):
 
 
 def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: str = 'world',
-              overwrite: bool = False, with_velocities: bool = True) -> int:
+              overwrite: bool = False, with_velocities: bool = True,
+              with_efforts: bool = False) -> int:
     """Write simulated measurements and their truth to a bag; return the message count."""
     import numpy as np
 
@@ -85,7 +89,8 @@ def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: st
         for topic, msgtype, data in (
                 (CABLE_STATES, cdr.JOINT_STATE, cdr.serialize_joint_states(
                     cable_names, stamps, measurements.lengths,
-                    measurements.velocities if with_velocities else None)),
+                    measurements.velocities if with_velocities else None,
+                    measurements.tensions if with_efforts else None)),
                 (TRUE_POSE, cdr.POSE_STAMPED, cdr.serialize_fixed(
                     cdr.fixed_layout([frame_id], 7), stamps, pose_values)),
                 (TRUE_TWIST, cdr.TWIST_STAMPED, cdr.serialize_fixed(
@@ -113,8 +118,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise CliError(f'--{error}') from None
     try:
+        if args.efforts and measurements.tensions is None:
+            raise CliError("--efforts: the robot's cables are rigid, their tensions unknown "
+                           '(give cable_stiffness)')
         count = write_bag(output, robot.cable_names, measurements,
-                          trajectory.waypoints.frame_id, args.overwrite)
+                          trajectory.waypoints.frame_id, args.overwrite,
+                          with_efforts=args.efforts)
     except BagError as error:
         raise CliError(str(error)) from None
     print(f'simulate: wrote {output}: {len(measurements.stamps_ns)} samples at {args.rate:g} Hz '

@@ -11,9 +11,10 @@ import math
 import numpy as np
 
 from . import cables as cable_model
+from .cables import ATTACH
 from .dq import rotation_matrix, translation
 from .jit import jit
-from .linalg import cholesky, cholesky_inverse, symmetric_eigenvalues
+from .linalg import cholesky, cholesky_inverse, runtime, symmetric_eigenvalues
 
 
 @jit
@@ -27,8 +28,7 @@ def pose_rotation_translation(pose, rot, t):
 def directions(model, pose, rot, t, u, lengths):
     """Write R, t, the platform-frame directions ũ_i and the geometric lengths L_i of a pose."""
     pose_rotation_translation(pose, rot, t)
-    for i in range(u.shape[0]):
-        lengths[i] = cable_model.cable_direction(model, i, rot, t, u[i])
+    cable_model.cable_directions(model, np.arange(u.shape[0]), rot, t, u, lengths)
 
 
 @jit
@@ -44,7 +44,28 @@ def lengths_rows(packed, poses, out):
     for row in range(poses.shape[0]):
         directions(model, poses[row], rot, t, u, lengths)
         for i in range(out.shape[1]):
-            out[row, i] = lengths[i] + model.length_offsets[i]
+            out[row, i] = lengths[i] + model.cables[i, cable_model.OFFSET]
+
+
+@jit
+def winch_readings_rows(packed, poses, tensions, out):
+    """Write the winch readings (N, n) that span each pose's lengths under ``tensions``."""
+    model = cable_model.model_from(packed)
+    rot, t, u, lengths = _scratch(out.shape[1])
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        for i in range(out.shape[1]):
+            out[row, i] = cable_model.winch_reading(
+                model, i, lengths[i] + model.cables[i, cable_model.OFFSET], tensions[row, i])
+
+
+@jit
+def winch_rates_rows(packed, poses, rates, tensions, out):
+    """Write the rates of the winch readings (N, n) of length rates under ``tensions``."""
+    model = cable_model.model_from(packed)
+    for row in range(poses.shape[0]):
+        for i in range(out.shape[1]):
+            out[row, i] = cable_model.winch_reading(model, i, rates[row, i], tensions[row, i])
 
 
 @jit
@@ -99,7 +120,7 @@ def length_hessians_rows(packed, poses, out):
         for i in range(n):
             out[row, i] = 0.0
             cable_model.cable_curvature(model, i, rot, t, u[i], lengths[i], curvature)
-            cable_model.length_hessian(model.platform_anchors[i], u[i], curvature, 1.0,
+            cable_model.length_hessian(model.cables[i, ATTACH:ATTACH + 3], u[i], curvature, 1.0,
                                        out[row, i])
 
 
@@ -121,7 +142,7 @@ def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
     for row in range(poses.shape[0]):
         pose_rotation_translation(poses[row], rot, t)
         for i in range(n):
-            target[i] = measured[row, i] - model.length_offsets[i]
+            target[i] = measured[row, i] - model.cables[i, cable_model.OFFSET]
         loss[row] = cable_model.evaluate(model, everything, target, weights, rot, t, u,
                                          lengths, residual)
         if want > 0:
@@ -129,7 +150,7 @@ def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
                                       gradient[row])
         if want > 1:
             cable_model.loss_hessian(model, everything, weights, rot, t, u, lengths, residual,
-                                     lam, True, hessian[row])
+                                     lam, runtime(True), hessian[row])
 
 
 @jit
@@ -162,8 +183,7 @@ def gram_rows(packed, poses, masks, out):
                 cables[m] = i
                 m += 1
         used = cables[:m]
-        for k in range(m):
-            cable_model.cable_direction(model, used[k], rot, t, u[k])
+        cable_model.cable_directions(model, used, rot, t, u, lengths)
         cable_model.jacobian(model, used, u, lam)
         cable_model.gram(lam, m, out[row])
 
@@ -174,8 +194,8 @@ def inverse_rows(matrices, out):
     low = np.empty((6, 6))
     no_shift = np.zeros(6)
     for row in range(matrices.shape[0]):
-        if cholesky(matrices[row], no_shift, 6, low):
-            cholesky_inverse(low, 6, out[row])
+        if cholesky(matrices[row], no_shift, low):
+            cholesky_inverse(low, out[row])
         else:
             out[row] = np.nan
 
@@ -185,5 +205,5 @@ def condition_rows(grams, out):
     """Write cond Λ = (λ_max / λ_min)^½ of rows of ΛᵀΛ (6×6); inf where singular."""
     values = np.empty(6)
     for row in range(grams.shape[0]):
-        symmetric_eigenvalues(grams[row], 6, values)
+        symmetric_eigenvalues(grams[row], values)
         out[row] = math.sqrt(values[5] / values[0]) if values[0] > 0.0 else math.inf

@@ -25,60 +25,59 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .jit import jit
+from .jit import jit, jit_inline
+
+
+# Columns of CableModel.cables, one row per cable.
+ANCHOR = 0       # a_i (3), m, world frame: a point anchor, or where the cable enters its pulley
+ATTACH = 3       # b_i (3), m, platform frame
+OFFSET = 6       # added to the geometric length, m
+RADIUS = 7       # swivelling pulley radius r_i, m (0: a point anchor)
+AXIS = 8         # unit swivel axis z_i (3), world frame: the direction the cable arrives in
+SCALE = 11       # metres of cable per unit of the winch reading
+STIFFNESS = 12   # E·A, N (0: rigid)
+COLUMNS = 13
+
+# Entries of CableModel.header (and of the packed array's header).
+LOWER = 3        # workspace lower bounds (3), m, world frame
+UPPER = 6        # workspace upper bounds (3)
+GRAVITY = 10     # g (3), m/s², world frame
+COM = 13         # centre of mass (3), m, platform frame
+HEADER = 16
 
 
 class CableModel(NamedTuple):
     """
     The robot as the kernel sees it (built by :meth:`cdpr_dq.robot.CableRobot.kernel_model`).
 
+    Two arrays and a few numbers: the kernel's loops call functions with the model, and numba
+    counts references of every array of a tuple it passes, so a model of eleven arrays cost
+    150 ns per call (measured; the solver makes dozens per iteration).
+
     Attributes
     ----------
-    frame_anchors : ndarray (n, 3)
-        a_i, m, world frame: a point anchor, or where the cable enters its pulley.
-    platform_anchors : ndarray (n, 3)
-        b_i, m, platform frame.
-    length_offsets : ndarray (n,)
-        Added to each geometric length, m.
-    workspace : ndarray (2, 3)
-        Lower and upper bounds of the platform position, m, world frame (used if bounded).
+    cables : ndarray (n, COLUMNS)
+        One row per cable, columns ANCHOR, ATTACH, OFFSET, RADIUS, AXIS, SCALE, STIFFNESS.
+    header : ndarray (HEADER,)
+        The packed header: the workspace bounds at LOWER and UPPER, g at GRAVITY, the centre
+        of mass at COM.
     bounded : bool
-        Whether ``workspace`` applies.
+        Whether the workspace bounds apply.
     inv_l2 : float
         l⁻² of the size (eq. 11), l the characteristic length in metres.
-    pulley_radii : ndarray (n,)
-        Swivelling pulley radii r_i, m (0: a point anchor).
-    pulley_axes : ndarray (n, 3)
-        Unit swivel axes z_i, world frame, the direction the cable arrives in at a_i.
-    position_scales : ndarray (n,)
-        Metres of cable per unit of the winch reading.
-    cable_stiffness : ndarray (n,)
-        E·A, N (0: rigid).
     mass : float
         Platform mass, kg (0: unknown).
-    gravity : ndarray (3,)
-        g, world frame, m/s².
-    com : ndarray (3,)
-        Centre of mass, platform frame, m.
+    has_pulleys : bool
+        Whether some cable runs over a pulley.
 
     """
 
-    frame_anchors: np.ndarray
-    platform_anchors: np.ndarray
-    length_offsets: np.ndarray
-    workspace: np.ndarray
+    cables: np.ndarray
+    header: np.ndarray
     bounded: bool
     inv_l2: float
-    pulley_radii: np.ndarray
-    pulley_axes: np.ndarray
-    position_scales: np.ndarray
-    cable_stiffness: np.ndarray
     mass: float
-    gravity: np.ndarray
-    com: np.ndarray
-
-
-_HEADER = 16
+    has_pulleys: bool
 
 
 def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=None,
@@ -88,54 +87,77 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
     """
     Return the robot as one float array for the kernel's entry points (see :func:`model_from`).
 
-    Layout: a header of 16 (n, bounded, l⁻², the workspace lower and upper bounds (6), the
-    mass, g (3), the centre of mass (3)), then a_i (3n), b_i (3n), the offsets (n), the pulley
-    radii (n) and axes (3n), the position scales (n) and the stiffnesses (n). Absent values
+    Layout: a header of HEADER (n, bounded, l⁻², the workspace lower and upper bounds (6),
+    the mass, g (3), the centre of mass (3)), then the (n, COLUMNS) cable rows. Absent values
     take the defaults of :class:`cdpr_dq.robot.CableRobot`. Entry points take flat arrays
-    because numba types a NamedTuple argument at every call (1.7 µs for one of 6 fields,
-    measured) and an array in 0.15 µs.
+    because numba types a NamedTuple argument at every call from Python (1.7 µs for one of 6
+    fields, measured) and an array in 0.15 µs.
     """
     n = len(frame_anchors)
     bounded = workspace_min is not None
     workspace = np.concatenate([workspace_min, workspace_max]) if bounded else np.zeros(6)
 
     def given(value, default):
-        return np.ravel(default if value is None else value)
+        return np.asarray(default if value is None else value, dtype=float)
 
     header = np.concatenate([
         [n, 1.0 if bounded else 0.0, characteristic_length ** -2.0], workspace,
         [0.0 if mass is None else mass], given(gravity, (0.0, 0.0, -9.81)),
         given(com, np.zeros(3))])
-    return np.concatenate([
-        header, np.ravel(frame_anchors), np.ravel(platform_anchors), np.ravel(length_offsets),
-        given(pulley_radii, np.zeros(n)), given(pulley_axes, np.tile((0.0, 0.0, 1.0), n)),
-        given(position_scales, np.ones(n)), given(cable_stiffness, np.zeros(n))]).astype(float)
+    rows = np.empty((n, COLUMNS))
+    rows[:, ANCHOR:ANCHOR + 3] = frame_anchors
+    rows[:, ATTACH:ATTACH + 3] = platform_anchors
+    rows[:, OFFSET] = length_offsets
+    rows[:, RADIUS] = given(pulley_radii, np.zeros(n))
+    rows[:, AXIS:AXIS + 3] = given(pulley_axes, np.tile((0.0, 0.0, 1.0), (n, 1)))
+    rows[:, SCALE] = given(position_scales, np.ones(n))
+    rows[:, STIFFNESS] = given(cable_stiffness, np.zeros(n))
+    return np.concatenate([header, rows.ravel()])
 
 
 @jit
 def model_from(packed):
     """Return the :class:`CableModel` of :func:`pack_model`'s array (views, no copies)."""
     n = int(packed[0])
-    at = _HEADER
-    anchors = packed[at:at + 3 * n].reshape(n, 3)
-    attach = packed[at + 3 * n:at + 6 * n].reshape(n, 3)
-    offsets = packed[at + 6 * n:at + 7 * n]
-    radii = packed[at + 7 * n:at + 8 * n]
-    axes = packed[at + 8 * n:at + 11 * n].reshape(n, 3)
-    scales = packed[at + 11 * n:at + 12 * n]
-    stiffness = packed[at + 12 * n:at + 13 * n]
-    return CableModel(anchors, attach, offsets, packed[3:9].reshape(2, 3), packed[1] != 0.0,
-                      packed[2], radii, axes, scales, stiffness, packed[9], packed[10:13],
-                      packed[13:16])
+    cables = packed[HEADER:HEADER + COLUMNS * n].reshape(n, COLUMNS)
+    has_pulleys = False
+    for i in range(n):
+        has_pulleys = has_pulleys or cables[i, RADIUS] > 0.0
+    return CableModel(cables, packed[:HEADER], packed[1] != 0.0, packed[2], packed[9],
+                      has_pulleys)
+
+
+@jit
+def stretched_length(model, i, reading, tension, has_tension):
+    """
+    Return the length cable i spans for a winch ``reading``: s_i · reading (1 + T_i/EA_i).
+
+    s_i is the position scale (metres per unit of the reading), and an elastic cable paid
+    out to ℓ₀ = s_i · reading spans ℓ₀ (1 + T/EA) under the tension T (when known).
+    """
+    length = model.cables[i, SCALE] * reading
+    stiffness = model.cables[i, STIFFNESS]
+    if has_tension and stiffness > 0.0:
+        length *= 1.0 + tension / stiffness
+    return length
+
+
+@jit
+def winch_reading(model, i, length, tension):
+    """Return the reading that spans ``length`` under ``tension``: the inverse of the above."""
+    stiffness = model.cables[i, STIFFNESS]
+    unstretched = length / (1.0 + tension / stiffness) if stiffness > 0.0 else length
+    return unstretched / model.cables[i, SCALE]
 
 
 @jit
 def attachment_point(model, i, rot, t):
     """Return p_i = t + R b_i, the platform anchor in the world frame (eq. 23), m."""
-    b = model.platform_anchors[i]
-    return (t[0] + rot[0, 0] * b[0] + rot[0, 1] * b[1] + rot[0, 2] * b[2],
-            t[1] + rot[1, 0] * b[0] + rot[1, 1] * b[1] + rot[1, 2] * b[2],
-            t[2] + rot[2, 0] * b[0] + rot[2, 1] * b[1] + rot[2, 2] * b[2])
+    c = model.cables
+    b0, b1, b2 = c[i, ATTACH], c[i, ATTACH + 1], c[i, ATTACH + 2]
+    return (t[0] + rot[0, 0] * b0 + rot[0, 1] * b1 + rot[0, 2] * b2,
+            t[1] + rot[1, 0] * b0 + rot[1, 1] * b1 + rot[1, 2] * b2,
+            t[2] + rot[2, 0] * b0 + rot[2, 1] * b1 + rot[2, 2] * b2)
 
 
 RHO_MIN = 1e-12
@@ -222,31 +244,19 @@ def swivel_pulley_curvature(z, r, geometry, k):
                        + m11 * z[a] * z[b] + swivel * nn[a] * nn[b])
 
 
-@jit
-def cable_direction(model, i, rot, t, u):
+@jit_inline
+def point_direction(model, i, rot, t, u):
     """
-    Write ũ_i (platform frame, along the straight segment towards the platform); return L_i.
+    Write ũ_i of a point anchor (platform frame, towards the platform); return L_i = |d_i|.
 
-    For a point anchor the segment is the chord d_i = t + R b_i − a_i, L_i = |d_i| and
-    ũ_i = Rᵀ d_i / |d_i| (inverse kinematics, §10); over a pulley, L_i and the free
-    segment's direction e_i of :func:`swivel_pulley`, ũ_i = Rᵀ e_i. Either way ∂L_i/∂p_i is
-    the unit vector of the straight segment, so Λ keeps its form (eq. 66).
+    The chord d_i = t + R b_i − a_i, ũ_i = Rᵀ d_i / |d_i| (inverse kinematics, §10), with
+    Rᵀ d_i = b_i + Rᵀ(t − a_i).
     """
-    a = model.frame_anchors
-    r = model.pulley_radii[i]
-    if r > 0.0:
-        geometry = swivel_pulley(a[i], model.pulley_axes[i], r,
-                                 attachment_point(model, i, rot, t))
-        e0, e1, e2 = geometry[9], geometry[10], geometry[11]
-        u[0] = rot[0, 0] * e0 + rot[1, 0] * e1 + rot[2, 0] * e2
-        u[1] = rot[0, 1] * e0 + rot[1, 1] * e1 + rot[2, 1] * e2
-        u[2] = rot[0, 2] * e0 + rot[1, 2] * e1 + rot[2, 2] * e2
-        return geometry[0]
-    b = model.platform_anchors
-    r0, r1, r2 = t[0] - a[i, 0], t[1] - a[i, 1], t[2] - a[i, 2]
-    d0 = rot[0, 0] * r0 + rot[1, 0] * r1 + rot[2, 0] * r2 + b[i, 0]
-    d1 = rot[0, 1] * r0 + rot[1, 1] * r1 + rot[2, 1] * r2 + b[i, 1]
-    d2 = rot[0, 2] * r0 + rot[1, 2] * r1 + rot[2, 2] * r2 + b[i, 2]
+    c = model.cables
+    r0, r1, r2 = t[0] - c[i, ANCHOR], t[1] - c[i, ANCHOR + 1], t[2] - c[i, ANCHOR + 2]
+    d0 = rot[0, 0] * r0 + rot[1, 0] * r1 + rot[2, 0] * r2 + c[i, ATTACH]
+    d1 = rot[0, 1] * r0 + rot[1, 1] * r1 + rot[2, 1] * r2 + c[i, ATTACH + 1]
+    d2 = rot[0, 2] * r0 + rot[1, 2] * r1 + rot[2, 2] * r2 + c[i, ATTACH + 2]
     length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     inv = 1.0 / length
     u[0] = d0 * inv
@@ -256,6 +266,61 @@ def cable_direction(model, i, rot, t, u):
 
 
 @jit
+def cable_directions(model, cables, rot, t, u, lengths):
+    """
+    Write ũ (m, 3) and the geometric lengths L (m,) of ``cables`` at the pose (R, t).
+
+    ũ_i is the platform-frame unit vector of the cable's straight segment (towards the
+    platform): the chord's for a point anchor (:func:`point_direction`), the free segment's
+    over a pulley (:func:`swivel_pulley`). Either way ∂L_i/∂p_i is that unit vector, so Λ
+    keeps its form (eq. 66). The pulleys are a second pass: a branch for them in the loop
+    made the point anchors' loop five times slower (measured), even with no pulley.
+    """
+    for k in range(cables.size):
+        lengths[k] = point_direction(model, cables[k], rot, t, u[k])
+    if model.has_pulleys:
+        c = model.cables
+        for k in range(cables.size):
+            i = cables[k]
+            r = c[i, RADIUS]
+            if r > 0.0:
+                lengths[k] = pulley_direction(c[i, ANCHOR:ANCHOR + 3], c[i, AXIS:AXIS + 3], r,
+                                              attachment_point(model, i, rot, t), rot, u[k])
+
+
+@jit
+def pulley_direction(a, z, r, p, rot, u):
+    """
+    Write ũ = Rᵀ e of a cable over a pulley (:func:`swivel_pulley`); return its length.
+
+    Apart from :func:`point_direction` so that the point anchors' path stays small enough for
+    the compiler to inline into every loop (passing the model to a call costs more than the
+    point-anchor arithmetic itself).
+    """
+    geometry = swivel_pulley(a, z, r, p)
+    e0, e1, e2 = geometry[9], geometry[10], geometry[11]
+    u[0] = rot[0, 0] * e0 + rot[1, 0] * e1 + rot[2, 0] * e2
+    u[1] = rot[0, 1] * e0 + rot[1, 1] * e1 + rot[2, 1] * e2
+    u[2] = rot[0, 2] * e0 + rot[1, 2] * e1 + rot[2, 2] * e2
+    return geometry[0]
+
+
+@jit
+def pulley_curvature(a, z, r, p, rot, k):
+    """Write Rᵀ K R (platform frame) of a cable over a pulley (:func:`cable_curvature`)."""
+    geometry = swivel_pulley(a, z, r, p)
+    world = np.empty((3, 3))
+    swivel_pulley_curvature(z, r, geometry, world)
+    for i in range(3):
+        for j in range(3):
+            v = 0.0
+            for c in range(3):
+                for d in range(3):
+                    v += rot[c, i] * world[c, d] * rot[d, j]
+            k[i, j] = v
+
+
+@jit_inline
 def cable_curvature(model, i, rot, t, u, length, k):
     """
     Write K_i, the Hessian of L_i in the attachment point, platform frame (3×3).
@@ -263,20 +328,11 @@ def cable_curvature(model, i, rot, t, u, length, k):
     For a point anchor (I − ũũᵀ)/L_i; over a pulley Rᵀ K R with K of
     :func:`swivel_pulley_curvature`.
     """
-    r = model.pulley_radii[i]
+    c = model.cables
+    r = c[i, RADIUS]
     if r > 0.0:
-        z = model.pulley_axes[i]
-        geometry = swivel_pulley(model.frame_anchors[i], z, r,
-                                 attachment_point(model, i, rot, t))
-        world = np.empty((3, 3))
-        swivel_pulley_curvature(z, r, geometry, world)
-        for a in range(3):
-            for b in range(3):
-                v = 0.0
-                for c in range(3):
-                    for d in range(3):
-                        v += rot[c, a] * world[c, d] * rot[d, b]
-                k[a, b] = v
+        pulley_curvature(c[i, ANCHOR:ANCHOR + 3], c[i, AXIS:AXIS + 3], r,
+                         attachment_point(model, i, rot, t), rot, k)
         return
     inv = 1.0 / length
     for r in range(3):
@@ -287,11 +343,11 @@ def cable_curvature(model, i, rot, t, u, length, k):
 @jit
 def exit_point(model, i, rot, t):
     """Return where cable i's straight segment leaves the frame, world frame: a_i or T_i."""
-    a = model.frame_anchors[i]
-    r = model.pulley_radii[i]
+    a = model.cables[i, ANCHOR:ANCHOR + 3]
+    r = model.cables[i, RADIUS]
     if not r > 0.0:
         return a[0], a[1], a[2]
-    z = model.pulley_axes[i]
+    z = model.cables[i, AXIS:AXIS + 3]
     geometry = swivel_pulley(a, z, r, attachment_point(model, i, rot, t))
     phi, u0, u1, u2 = geometry[2], geometry[6], geometry[7], geometry[8]
     # T = c + r (cos φ u + sin φ z), c = a + r u.
@@ -308,17 +364,16 @@ def evaluate(model, cables, target, weights, rot, t, u, lengths, residual):
     weights w_i are 1 for the paper's loss; stiffnesses EA_i/ℓ₀_i make it the cables'
     elastic energy (:func:`cdpr_dq.kernel.solver.solve_elastic`).
     """
+    cable_directions(model, cables, rot, t, u, lengths)
     loss = 0.0
     for k in range(cables.size):
-        length = cable_direction(model, cables[k], rot, t, u[k])
-        lengths[k] = length
-        r = length - target[k]
+        r = lengths[k] - target[k]
         residual[k] = r
         loss += weights[k] * r * r
     return 0.5 * loss
 
 
-@jit
+@jit_inline
 def jacobian_row(b, u, out):
     """Write Λ_i = 2 (b_i × ũ_i, ũ_i) (eq. 66): ℓ̇_i = Λ_i φ (eq. 67), m per unit of θ."""
     out[0] = 2.0 * (b[1] * u[2] - b[2] * u[1])
@@ -332,12 +387,12 @@ def jacobian_row(b, u, out):
 @jit
 def jacobian(model, cables, u, lam):
     """Write the rows of Λ (eq. 66) of ``cables`` from their directions ũ (m, 3)."""
-    b = model.platform_anchors
+    c = model.cables
     for k in range(cables.size):
-        jacobian_row(b[cables[k]], u[k], lam[k])
+        jacobian_row(c[cables[k], ATTACH:ATTACH + 3], u[k], lam[k])
 
 
-@jit
+@jit_inline
 def rotation_curvature(v, b, scale, out):
     """
     Add ``scale`` times 4 S(v, b) to ``out`` (6×6): the rotation's second order in v·p.
@@ -346,51 +401,100 @@ def rotation_curvature(v, b, scale, out):
     (a, b') = 2θ, so v·(a × c) is the second-order change of v·(Rᵀ(point)); as a form in θ it
     is 4 S with the a·a block ½(v bᵀ + b vᵀ) − (v·b) I and the a·b blocks ∓½[v]×. It is
     part of every length Hessian (eq. 75, v = ũ_i) and of the Hessian of the gravity
-    potential (v = g, b = the centre of mass).
+    potential (v = g, b = the centre of mass). Written out: this runs for every cable of
+    every Newton step.
     """
-    ub = v[0] * b[0] + v[1] * b[1] + v[2] * b[2]
-    s = 4.0 * scale
-    for r in range(3):
-        for c in range(3):
-            out[r, c] += s * (0.5 * (v[r] * b[c] + b[r] * v[c]) - (ub if r == c else 0.0))
     v0, v1, v2 = v[0], v[1], v[2]
-    half = ((0.0, -0.5 * v2, 0.5 * v1), (0.5 * v2, 0.0, -0.5 * v0), (-0.5 * v1, 0.5 * v0, 0.0))
-    for r in range(3):
-        for c in range(3):
-            out[r, 3 + c] -= s * half[r][c]
-            out[3 + c, r] -= s * half[r][c]
+    b0, b1, b2 = b[0], b[1], b[2]
+    s = 4.0 * scale
+    vb = v0 * b0 + v1 * b1 + v2 * b2
+    out[0, 0] += s * (v0 * b0 - vb)
+    out[1, 1] += s * (v1 * b1 - vb)
+    out[2, 2] += s * (v2 * b2 - vb)
+    e01 = s * 0.5 * (v0 * b1 + b0 * v1)
+    e02 = s * 0.5 * (v0 * b2 + b0 * v2)
+    e12 = s * 0.5 * (v1 * b2 + b1 * v2)
+    out[0, 1] += e01
+    out[1, 0] += e01
+    out[0, 2] += e02
+    out[2, 0] += e02
+    out[1, 2] += e12
+    out[2, 1] += e12
+    # −½[v]× at (a, b'), its transpose at (b', a): entries (r, 3 + c) and (3 + c, r).
+    h = 0.5 * s
+    out[0, 4] += h * v2
+    out[4, 0] += h * v2
+    out[0, 5] -= h * v1
+    out[5, 0] -= h * v1
+    out[1, 3] -= h * v2
+    out[3, 1] -= h * v2
+    out[1, 5] += h * v0
+    out[5, 1] += h * v0
+    out[2, 3] += h * v1
+    out[3, 2] += h * v1
+    out[2, 4] -= h * v0
+    out[4, 2] -= h * v0
 
 
-@jit
+@jit_inline
 def length_hessian(b, u, k, scale, out):
     """
     Add ``scale`` times ½(L_j L_k + L_k L_j) L_i (eq. 75) of one cable to ``out`` (6×6).
 
-    4 (J_iᵀ K_i J_i + S_i(ũ_i)) with J_i = [−[b_i]×, I] (see the module docstring): with
-    P = K (−[b]×), the blocks of Jᵀ K J are (−[b]×)ᵀ P, Pᵀ, P and K; S_i is
-    :func:`rotation_curvature`'s.
+    4 (J_iᵀ K_i J_i + S_i(ũ_i)) with J_i = [N, I], N = −[b_i]× (see the module docstring):
+    with P = K N and N skew, the blocks of Jᵀ K J are −N P (rotation), Pᵀ and P (mixed) and
+    K (translation); S_i is :func:`rotation_curvature`'s. Written out for speed (every cable
+    of every Newton step), one formula all the same.
     """
     b0, b1, b2 = b[0], b[1], b[2]
-    # −[b]×, the derivative of the attachment point in the rotation a (c = a × b + b').
-    n00, n01, n02 = 0.0, b2, -b1
-    n10, n11, n12 = -b2, 0.0, b0
-    n20, n21, n22 = b1, -b0, 0.0
-    p = np.empty((3, 3))
-    for r in range(3):
-        k0, k1, k2 = k[r, 0], k[r, 1], k[r, 2]
-        p[r, 0] = k0 * n00 + k1 * n10 + k2 * n20
-        p[r, 1] = k0 * n01 + k1 * n11 + k2 * n21
-        p[r, 2] = k0 * n02 + k1 * n12 + k2 * n22
+    k00, k01, k02 = k[0, 0], k[0, 1], k[0, 2]
+    k11, k12, k22 = k[1, 1], k[1, 2], k[2, 2]
+    # P = K N with N = [[0, b2, −b1], [−b2, 0, b0], [b1, −b0, 0]].
+    p00 = -k01 * b2 + k02 * b1
+    p01 = k00 * b2 - k02 * b0
+    p02 = -k00 * b1 + k01 * b0
+    p10 = -k11 * b2 + k12 * b1
+    p11 = k01 * b2 - k12 * b0
+    p12 = -k01 * b1 + k11 * b0
+    p20 = -k12 * b2 + k22 * b1
+    p21 = k02 * b2 - k22 * b0
+    p22 = -k02 * b1 + k12 * b0
+    # −N P (symmetric): row r of −N is (0, −b2, b1), (b2, 0, −b0), (−b1, b0, 0).
+    t00 = -b2 * p10 + b1 * p20
+    t01 = -b2 * p11 + b1 * p21
+    t02 = -b2 * p12 + b1 * p22
+    t11 = b2 * p01 - b0 * p21
+    t12 = b2 * p02 - b0 * p22
+    t22 = -b1 * p02 + b0 * p12
     s = 4.0 * scale
-    columns = ((n00, n10, n20), (n01, n11, n21), (n02, n12, n22))
+    out[0, 0] += s * t00
+    out[1, 1] += s * t11
+    out[2, 2] += s * t22
+    out[0, 1] += s * t01
+    out[1, 0] += s * t01
+    out[0, 2] += s * t02
+    out[2, 0] += s * t02
+    out[1, 2] += s * t12
+    out[2, 1] += s * t12
+    out[3, 3] += s * k00
+    out[4, 4] += s * k11
+    out[5, 5] += s * k22
+    out[3, 4] += s * k01
+    out[4, 3] += s * k01
+    out[3, 5] += s * k02
+    out[5, 3] += s * k02
+    out[4, 5] += s * k12
+    out[5, 4] += s * k12
+    # The mixed blocks: entry (r, 3 + c) is Pᵀ[r, c] = P[c, r], and (3 + c, r) the same.
+    mixed = ((p00, p10, p20), (p01, p11, p21), (p02, p12, p22))
     for r in range(3):
-        nr0, nr1, nr2 = columns[r]
-        for c in range(3):
-            out[r, c] += s * (nr0 * p[0, c] + nr1 * p[1, c] + nr2 * p[2, c])
-            out[3 + r, 3 + c] += s * k[r, c]
-            # The a·b blocks: Pᵀ and P.
-            out[r, 3 + c] += s * p[c, r]
-            out[3 + c, r] += s * p[c, r]
+        row = mixed[r]
+        out[r, 3] += s * row[0]
+        out[3, r] += s * row[0]
+        out[r, 4] += s * row[1]
+        out[4, r] += s * row[1]
+        out[r, 5] += s * row[2]
+        out[5, r] += s * row[2]
     rotation_curvature(u, b, scale, out)
 
 
@@ -429,17 +533,18 @@ def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full
     if not full:
         return
     curvature = np.empty((3, 3))
-    b = model.platform_anchors
+    c = model.cables
     for k in range(cables.size):
         i = cables[k]
         cable_curvature(model, i, rot, t, u[k], lengths[k], curvature)
-        length_hessian(b[i], u[k], curvature, weights[k] * residual[k], hess)
+        length_hessian(c[i, ATTACH:ATTACH + 3], u[k], curvature, weights[k] * residual[k],
+                       hess)
 
 
 @jit
 def gravity_body(model, rot):
     """Return g in the platform frame, Rᵀ g (m/s²)."""
-    g = model.gravity
+    g = model.header[GRAVITY:GRAVITY + 3]
     return (rot[0, 0] * g[0] + rot[1, 0] * g[1] + rot[2, 0] * g[2],
             rot[0, 1] * g[0] + rot[1, 1] * g[1] + rot[2, 1] * g[2],
             rot[0, 2] * g[0] + rot[1, 2] * g[1] + rot[2, 2] * g[2])
@@ -448,8 +553,8 @@ def gravity_body(model, rot):
 @jit
 def gravity_potential(model, rot, t):
     """Return the platform weight's potential U = −m g·(t + R r₀) (eq. 135), J."""
-    c = model.com
-    g = model.gravity
+    c = model.header[COM:COM + 3]
+    g = model.header[GRAVITY:GRAVITY + 3]
     height = 0.0
     for r in range(3):
         height += g[r] * (t[r] + rot[r, 0] * c[0] + rot[r, 1] * c[1] + rot[r, 2] * c[2])
@@ -468,7 +573,7 @@ def add_gravity_gradient(model, rot, grad):
     g = np.empty(3)
     g[0], g[1], g[2] = gravity_body(model, rot)
     row = np.empty(6)
-    jacobian_row(model.com, g, row)
+    jacobian_row(model.header[COM:COM + 3], g, row)
     for j in range(6):
         grad[j] -= model.mass * row[j]
 
@@ -478,7 +583,7 @@ def add_gravity_hessian(model, rot, hess):
     """Add the Lie Hessian of U, −4m S(Rᵀg, r₀) (:func:`rotation_curvature`), to ``hess``."""
     g = np.empty(3)
     g[0], g[1], g[2] = gravity_body(model, rot)
-    rotation_curvature(g, model.com, -model.mass, hess)
+    rotation_curvature(g, model.header[COM:COM + 3], -model.mass, hess)
 
 
 @jit

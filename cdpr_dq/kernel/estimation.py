@@ -28,9 +28,9 @@ import numpy as np
 from . import cables as cable_model
 from .dq import conjugate, from_quaternion_translation, log, multiply, rotation_matrix
 from .jit import jit
-from .linalg import assign, cholesky, cholesky_inverse, symmetric_eigenvalues
-from .cables import model_from
-from .solver import better, carve, solve, workspace, workspace_size
+from .linalg import assign, cholesky, cholesky_inverse, runtime, symmetric_eigenvalues
+from .cables import OFFSET, STIFFNESS, model_from
+from .solver import better, carve, local, solve, workspace, workspace_size
 from .solver import settings_from as solver_settings_from
 
 MIN_CABLES = 6
@@ -45,6 +45,7 @@ DROP_SOLVER_FAILED = 5
 DROP_DUPLICATE_STAMP = 6
 DROP_NON_FINITE_OUTPUT = 7
 DROP_TOO_MANY_NAMES = 8
+DROP_INFEASIBLE_TENSIONS = 9
 # Counted events that do not drop the message.
 EVENT_INVALID_LENGTH = 16
 EVENT_MISSING_CABLE = 17
@@ -55,6 +56,7 @@ EVENT_DEGRADED = 21
 EVENT_VELOCITY_IGNORED = 22
 EVENT_EFFORT_IGNORED = 23
 EVENT_MULTISTART = 24
+EVENT_INVALID_TENSION = 25
 COUNTS = 32
 
 # Twist sources (settings and the I_TWIST_SOURCE output).
@@ -74,8 +76,9 @@ F_FORCE = 96          # (3) N, platform frame
 F_RESIDUAL_RMS = 99   # m
 F_CONDITION = 100
 F_DETAIL = 101        # a number for a drop's message (usable cables, residual RMS)
-F_RESIDUALS = 102     # (n) L_i(η) − ℓ_i per robot cable, 0 where unused
-F_WIDTH = 102         # plus n
+F_RESIDUALS = 102     # (n) L_i(η) + o_i − ℓ_i per robot cable, 0 where unused
+#                       then (n) the tensions, N, measured or estimated (0 when unknown)
+F_WIDTH = 102         # plus 2n
 
 # Integer outputs of one message.
 I_STATUS = 0
@@ -86,8 +89,12 @@ I_HAS_WRENCH = 4
 I_DEGRADED = 5
 I_COLD_START = 6
 I_STAMP = 7
-I_CABLES_USED = 8     # (n) 0 or 1 per robot cable
-I_WIDTH = 8           # plus n
+I_ELASTIC = 8         # 1: the elasto-geometric solve gave the pose and the tensions
+I_CABLES_USED = 9     # (n) 0 or 1 per robot cable
+I_WIDTH = 9           # plus n
+
+RIGID_STIFFNESS = 1e12
+"""E·A (N) standing in for a rigid cable in the elasto-geometric solve."""
 
 UNKNOWN_VARIANCE = 1.0e6
 """Variance put on the diagonal of a covariance whose quantity is unknown (no twist yet)."""
@@ -287,84 +294,41 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
     ``F_*``, ``I_*``), counts of drops and events to ``counts``.
     """
     n = columns.size
-    floats, ints = state.floats, state.ints
     out_i[I_STAMP] = stamp
-    if name_count > 16 * n:
-        counts[DROP_TOO_MANY_NAMES] += 1
-        return DROP_TOO_MANY_NAMES
-    if name_count != position_count:
-        counts[DROP_LENGTH_MISMATCH] += 1
-        out_f[F_DETAIL] = position_count
-        return DROP_LENGTH_MISMATCH
-    if duplicate:
-        counts[DROP_DUPLICATE_NAMES] += 1
-        return DROP_DUPLICATE_NAMES
-    if stamp == 0:
-        counts[EVENT_ZERO_STAMP] += 1
-        stamp = fallback_stamp
+    status, stamp = admit(settings, n, name_count, position_count, duplicate, stamp,
+                          fallback_stamp, state, counts)
     out_i[I_STAMP] = stamp
-    if ints[S_HAS_LAST]:
-        if stamp == ints[S_LAST_STAMP]:
-            counts[DROP_DUPLICATE_STAMP] += 1
-            return DROP_DUPLICATE_STAMP
-        if stamp < ints[S_LAST_STAMP]:
-            counts[EVENT_STAMP_BACKWARDS] += 1
-            reset(settings, state)
-    ints[S_HAS_LAST] = 1
-    ints[S_LAST_STAMP] = stamp
-
-    ws, cables, target, lengths, valid, _, _, _, _, _ = scratch
-    gather(columns, positions, lengths)
-    present = 0
-    usable = 0
-    for i in range(n):
-        # Comparisons with NaN are false: a NaN length is not valid.
-        valid[i] = columns[i] >= 0 and lengths[i] > 0.0 and lengths[i] < math.inf
-        present += columns[i] >= 0
-        usable += valid[i]
-    if present < n:
-        counts[EVENT_MISSING_CABLE] += n - present
-    if usable < n:
-        counts[EVENT_INVALID_LENGTH] += present - usable
-        if usable < MIN_CABLES:
-            counts[DROP_TOO_FEW_CABLES] += 1
-            out_f[F_DETAIL] = usable
-            return DROP_TOO_FEW_CABLES
-        for i in range(n):
-            if not valid[i]:
-                lengths[i] = 0.0
-
-    warm = floats[:8]
-    has_warm = ints[S_HAS_WARM] == 1
-    converged, loss, iterations, cold, m = solve(
-        model, solver_settings, lengths, valid, has_warm, warm, settings.limit, ws, cables,
-        target)
-    if not (converged and finite(ws.q, ws.t)) and not cold:
-        converged, loss, iterations, cold, m = solve(
-            model, solver_settings, lengths, valid, False, warm, settings.limit, ws, cables,
-            target)
-    sigma = settings.cable_length_stddev
-    if converged and not cold and m > MIN_CABLES \
-            and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
-        # More residual than the length noise explains: a wrong minimum after a jump, or a
-        # bad cable. The cold multistart is kept when it fits better.
-        counts[EVENT_MULTISTART] += 1
-        kept_q, kept_t = ws.q.copy(), ws.t.copy()
-        outcome = solve(model, solver_settings, lengths, valid, False, warm, settings.limit,
-                        ws, cables, target)
-        if better(outcome[0], outcome[1], converged, loss):
-            converged, loss, iterations, cold, m = outcome
-        else:
-            assign(ws.q, kept_q)
-            assign(ws.t, kept_t)
+    if status != PUBLISHED:
+        if status == DROP_LENGTH_MISMATCH:
+            out_f[F_DETAIL] = position_count
+        return status
+    ws, cables, target, lengths, valid, _, tensions, _, _, _ = scratch
+    has_tensions = measured_tensions(model, columns, name_count, efforts, effort_count,
+                                     tensions, counts)
+    usable = measured_lengths(model, columns, positions, has_tensions, tensions, lengths,
+                              valid, counts)
+    if usable < MIN_CABLES:
+        counts[DROP_TOO_FEW_CABLES] += 1
+        out_f[F_DETAIL] = usable
+        return DROP_TOO_FEW_CABLES
+    # Elastic cables whose tensions are not measured: the elasto-geometric solve, from the
+    # rigid one, needs every cable and the platform's weight.
+    elastic = not has_tensions and usable == n and model.mass > 0.0 and any_elastic(model)
+    converged, loss, iterations, cold, m = solve_rigid(
+        model, solver_settings, settings, lengths, valid, not elastic, state, ws, cables,
+        target, counts)
     if cold:
         counts[EVENT_COLD_START] += 1
+    if converged and elastic:
+        converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
+                                                    target, ws, tensions)
     pose = out_f[F_POSE:F_POSE + 8]
     from_quaternion_translation(ws.q, ws.t, pose)
     if not (converged and finite(ws.q, ws.t)):
         counts[DROP_SOLVER_FAILED] += 1
         return DROP_SOLVER_FAILED
-    rms = math.sqrt(2.0 * loss / m)
+    rms = elastic_misfit(lengths, tensions, model, ws, cables) if elastic \
+        else math.sqrt(2.0 * loss / m)
     out_f[F_RESIDUAL_RMS] = rms
     out_f[F_DETAIL] = rms
     out_i[I_ITERATIONS] = iterations
@@ -372,19 +336,269 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
     if not rms <= settings.residual_threshold:
         counts[DROP_RESIDUAL_TOO_HIGH] += 1
         return DROP_RESIDUAL_TOO_HIGH
-    return accept(model, settings, valid, usable, lengths, velocities, velocity_count, efforts,
-                  effort_count, name_count, columns, stamp, pose, state, scratch, out_f,
-                  out_i, counts)
+    if elastic:
+        for i in range(n):
+            if tensions[i] < 0.0:
+                counts[DROP_INFEASIBLE_TENSIONS] += 1
+                out_f[F_DETAIL] = tensions[i]
+                return DROP_INFEASIBLE_TENSIONS
+    return accept(model, settings, valid, usable, lengths, velocities, velocity_count,
+                  name_count, columns, stamp, pose, has_tensions or elastic, elastic, state,
+                  scratch, out_f, out_i, counts)
 
 
 @jit
-def accept(model, settings, valid, usable, lengths, velocities, velocity_count, efforts,
-           effort_count, name_count, columns, stamp, pose, state, scratch, out_f, out_i,
-           counts):
+def admit(settings, n, name_count, position_count, duplicate, stamp, fallback_stamp, state,
+          counts):
+    """
+    Apply the input checks and the stamp rules; return (status, the stamp to use).
+
+    Checked before any work: too many names, names and positions of different lengths,
+    repeated names. Stamp zero takes the fallback; a repeated stamp is dropped; an earlier
+    one (a looping bag) resets the state.
+    """
+    ints = state.ints
+    if name_count > 16 * n:
+        counts[DROP_TOO_MANY_NAMES] += 1
+        return DROP_TOO_MANY_NAMES, stamp
+    if name_count != position_count:
+        counts[DROP_LENGTH_MISMATCH] += 1
+        return DROP_LENGTH_MISMATCH, stamp
+    if duplicate:
+        counts[DROP_DUPLICATE_NAMES] += 1
+        return DROP_DUPLICATE_NAMES, stamp
+    if stamp == 0:
+        counts[EVENT_ZERO_STAMP] += 1
+        stamp = fallback_stamp
+    if ints[S_HAS_LAST]:
+        if stamp == ints[S_LAST_STAMP]:
+            counts[DROP_DUPLICATE_STAMP] += 1
+            return DROP_DUPLICATE_STAMP, stamp
+        if stamp < ints[S_LAST_STAMP]:
+            counts[EVENT_STAMP_BACKWARDS] += 1
+            reset(settings, state)
+    ints[S_HAS_LAST] = 1
+    ints[S_LAST_STAMP] = stamp
+    return PUBLISHED, stamp
+
+
+@jit
+def any_elastic(model):
+    """Return whether some cable has a stiffness (is elastic)."""
+    for i in range(model.cables.shape[0]):
+        if model.cables[i, STIFFNESS] > 0.0:
+            return True
+    return False
+
+
+@jit
+def measured_tensions(model, columns, name_count, efforts, effort_count, tensions, counts):
+    """
+    Write the measured tension of every robot cable; return whether they are usable.
+
+    Usable: one effort per name, every robot cable named, and every tension finite; present
+    but unusable efforts are counted as ignored.
+    """
+    if effort_count == 0:
+        return False
+    usable = effort_count == name_count
+    for i in range(columns.size):
+        usable = usable and columns[i] >= 0
+    if usable:
+        gather(columns, efforts, tensions)
+        for i in range(columns.size):
+            usable = usable and math.isfinite(tensions[i])
+    if not usable:
+        counts[EVENT_EFFORT_IGNORED] += 1
+    return usable
+
+
+@jit
+def measured_lengths(model, columns, positions, has_tensions, tensions, lengths, valid,
+                     counts):
+    """
+    Write the cables' lengths from their readings and flag the usable ones; return how many.
+
+    ℓ_i = s_i · position_i (the position scales, metres per unit of the reading), stretched
+    to ℓ_i (1 + T_i/EA_i) when the cable is elastic and its tension T_i measured: the
+    geometric length the pose must explain. A reading that is missing, not finite or not a
+    positive length, or an elastic cable's negative tension, leaves the cable out (counted).
+    """
+    gather(columns, positions, lengths)
+    n = columns.size
+    present = 0
+    usable = 0
+    for i in range(n):
+        elastic = has_tensions and model.cables[i, STIFFNESS] > 0.0
+        lengths[i] = cable_model.stretched_length(model, i, lengths[i], tensions[i], elastic)
+        # Comparisons with NaN are false: a NaN length is not valid.
+        valid[i] = columns[i] >= 0 and lengths[i] > 0.0 and lengths[i] < math.inf
+        present += columns[i] >= 0
+        if valid[i] and elastic and tensions[i] < 0.0:
+            valid[i] = False
+            counts[EVENT_INVALID_TENSION] += 1
+        usable += valid[i]
+    if present < n:
+        counts[EVENT_MISSING_CABLE] += n - present
+    if usable < n:
+        counts[EVENT_INVALID_LENGTH] += present - usable
+        for i in range(n):
+            if not valid[i]:
+                lengths[i] = 0.0
+    return usable
+
+
+@jit
+def solve_rigid(model, solver_settings, settings, lengths, valid, multistart, state, ws,
+                cables, target, counts):
+    """
+    Solve the lengths as rigid cables: warm start, else cold, else the χ² multistart.
+
+    Returns :func:`cdpr_dq.kernel.solver.solve`'s (converged, loss, iterations, cold, m).
+    A warm start that fails is retried cold. With ``multistart``, a converged warm solve
+    whose residual exceeds what the length noise explains (:func:`chi2_bound` of the m − 6
+    redundant lengths at σ) is solved again from the cold multistart, which is kept when it
+    fits better (a wrong minimum after a jump).
+    """
+    floats, ints = state.floats, state.ints
+    warm = floats[:8]
+    has_warm = ints[S_HAS_WARM] == 1
+    outcome = solve(model, solver_settings, lengths, valid, has_warm, warm, settings.limit, ws,
+                    cables, target)
+    converged, loss, iterations, cold, m = outcome
+    if not (converged and finite(ws.q, ws.t)) and not cold:
+        return solve(model, solver_settings, lengths, valid, runtime(False), warm,
+                     settings.limit, ws, cables, target)
+    sigma = settings.cable_length_stddev
+    if multistart and converged and not cold and m > MIN_CABLES \
+            and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
+        counts[EVENT_MULTISTART] += 1
+        kept_q, kept_t = ws.q.copy(), ws.t.copy()
+        again = solve(model, solver_settings, lengths, valid, runtime(False), warm,
+                      settings.limit, ws, cables, target)
+        if better(again[0], again[1], converged, loss):
+            return again
+        assign(ws.q, kept_q)
+        assign(ws.t, kept_t)
+    return outcome
+
+
+@jit
+def solve_elastic(model, solver_settings, lengths, cables, target, ws, tensions):
+    """
+    Run the elasto-geometric forward kinematics from the rigid solution in ``ws``.
+
+    The pose and the tensions together: the cables are springs of stiffness
+    k_i = EA_i/ℓ₀_i about their measured unstretched lengths ℓ₀_i (L = ℓ₀ (1 + T/EA)), and
+    the platform hangs in static equilibrium under them and its weight, the minimum of the
+    potential energy ½ Σ k_i r_i² + U (r_i = L_i + o_i − ℓ₀_i, U of the weight). n length
+    equations and 6 of equilibrium for n tensions and 6 pose coordinates: the tensions
+    T_i = k_i r_i are the ones the stretched lengths imply. Returns (converged, energy,
+    iterations); the tensions go to ``tensions`` (robot order).
+    """
+    m = cables.size
+    weights = ws.weights
+    for k in range(m):
+        i = cables[k]
+        stiffness = model.cables[i, STIFFNESS]
+        # A rigid cable among elastic ones: a spring stiffer than any of theirs.
+        weights[k] = (stiffness if stiffness > 0.0 else RIGID_STIFFNESS) / lengths[i]
+    start_q, start_t = ws.q.copy(), ws.t.copy()
+    converged, loss, iterations = local(model, solver_settings, cables, target, weights,
+                                        runtime(True), start_q, start_t, ws)
+    rotation = np.empty((3, 3))
+    rotation_matrix(ws.q, rotation)
+    cable_model.cable_directions(model, cables, rotation, ws.t, ws.u, ws.lengths)
+    for k in range(m):
+        tensions[cables[k]] = weights[k] * (ws.lengths[k] - target[k])
+        weights[k] = 1.0
+    return converged, loss, iterations
+
+
+@jit
+def elastic_misfit(lengths, tensions, model, ws, cables):
+    """Return the RMS of L_i + o_i − ℓ₀_i (1 + T_i/EA_i) at the elastic solution, m."""
+    rotation = np.empty((3, 3))
+    rotation_matrix(ws.q, rotation)
+    cable_model.cable_directions(model, cables, rotation, ws.t, ws.u, ws.lengths)
+    total = 0.0
+    for k in range(cables.size):
+        i = cables[k]
+        stiffness = model.cables[i, STIFFNESS]
+        stretch = tensions[i] / stiffness if stiffness > 0.0 else 0.0
+        r = ws.lengths[k] + model.cables[i, OFFSET] - lengths[i] * (1.0 + stretch)
+        total += r * r
+    return math.sqrt(total / cables.size)
+
+
+@jit
+def covariance_rigid(lam, valid, sigma, gram, out):
+    """Write σ²(ΛᵀΛ)⁻¹ over the valid rows (the Cramér-Rao bound of eq. 77's estimate)."""
+    low = np.empty((6, 6))
+    if not cholesky(gram, np.zeros(6), low):
+        return False
+    cholesky_inverse(low, out)
+    for r in range(6):
+        for c in range(6):
+            out[r, c] *= sigma * sigma
+    return True
+
+
+@jit
+def covariance_elastic(model, cables, lengths, target, rotation, position, u, lam, tensions,
+                       sigma, out):
+    """
+    Write the covariance of the elasto-geometric pose from σ on the unstretched lengths.
+
+    At the minimum the energy's gradient vanishes, so dθ = H⁻¹ Λᵀ K' dℓ₀ with H its Lie
+    Hessian and K' = diag(k_i (1 + r_i/ℓ₀_i)), ∂(k_i r_i)/∂ℓ₀_i = −K'_i: the covariance is
+    σ² H⁻¹ Λᵀ K'² Λ H⁻¹.
+    """
+    m = cables.size
+    weights = np.empty(m)
+    residual = np.empty(m)
+    modelled = np.empty(m)
+    cable_model.cable_directions(model, cables, rotation, position, u, modelled)
+    for k in range(m):
+        i = cables[k]
+        weights[k] = (model.cables[i, STIFFNESS] if model.cables[i, STIFFNESS] > 0.0
+                      else RIGID_STIFFNESS) / lengths[i]
+        residual[k] = modelled[k] - target[k]
+    cable_model.jacobian(model, cables, u, lam)
+    hess = np.empty((6, 6))
+    cable_model.loss_hessian(model, cables, weights, rotation, position, u, modelled,
+                             residual, lam, runtime(True), hess)
+    cable_model.add_gravity_hessian(model, rotation, hess)
+    low = np.empty((6, 6))
+    if not cholesky(hess, np.zeros(6), low):
+        return False
+    inverse = np.empty((6, 6))
+    cholesky_inverse(low, inverse)
+    # G = H⁻¹ Λᵀ K', then σ² G Gᵀ.
+    g = np.zeros((6, m))
+    for k in range(m):
+        scale = weights[k] * (1.0 + residual[k] / lengths[cables[k]])
+        for r in range(6):
+            v = 0.0
+            for c in range(6):
+                v += inverse[r, c] * lam[k, c]
+            g[r, k] = v * scale
+    for r in range(6):
+        for c in range(6):
+            v = 0.0
+            for k in range(m):
+                v += g[r, k] * g[c, k]
+            out[r, c] = sigma * sigma * v
+    return True
+
+
+@jit
+def accept(model, settings, valid, usable, lengths, velocities, velocity_count, name_count,
+           columns, stamp, pose, has_tensions, elastic, state, scratch, out_f, out_i, counts):
     """Finish an accepted solve: covariance, twist, wrench, residuals; advance the state."""
     n = columns.size
     floats, ints = state.floats, state.ints
-    ws, _, _, _, _, rates, tensions, u, lam, modelled = scratch
+    ws, cables, target, _, _, rates, tensions, u, lam, modelled = scratch
     if pose[0] < 0.0:
         for j in range(8):
             pose[j] = -pose[j]
@@ -397,15 +611,18 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         # the solver's t, unchanged by the sign of η
         position[j] = ws.t[j]
     everything = np.arange(n)
-    for i in range(n):
-        modelled[i] = cable_model.cable_direction(model, i, rotation, position, u[i])
+    cable_model.cable_directions(model, everything, rotation, position, u, modelled)
     cable_model.jacobian(model, everything, u, lam)
     residuals = out_f[F_RESIDUALS:F_RESIDUALS + n]
+    out_tensions = out_f[F_RESIDUALS + n:F_RESIDUALS + 2 * n]
     for i in range(n):
-        residuals[i] = modelled[i] + model.length_offsets[i] - lengths[i] if valid[i] \
-            else 0.0
+        stretch = tensions[i] / model.cables[i, STIFFNESS] \
+            if elastic and model.cables[i, STIFFNESS] > 0.0 else 0.0
+        residuals[i] = modelled[i] + model.cables[i, OFFSET] - lengths[i] * (1.0 + stretch) \
+            if valid[i] else 0.0
+        out_tensions[i] = tensions[i] if has_tensions else 0.0
         out_i[I_CABLES_USED + i] = valid[i]
-    # σ²(ΛᵀΛ)⁻¹ over the cables used and cond Λ, from ΛᵀΛ's eigenvalues and factor.
+    # cond Λ over the cables used, from ΛᵀΛ's eigenvalues.
     gram = np.zeros((6, 6))
     for i in range(n):
         if valid[i]:
@@ -413,39 +630,36 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
                 for c in range(6):
                     gram[r, c] += lam[i, r] * lam[i, c]
     eigenvalues = np.empty(6)
-    symmetric_eigenvalues(gram, 6, eigenvalues)
-    low = np.empty((6, 6))
-    if not (eigenvalues[0] > 0.0 and cholesky(gram, np.zeros(6), 6, low)):
+    symmetric_eigenvalues(gram, eigenvalues)
+    sigma = settings.cable_length_stddev
+    covariance = np.empty((6, 6))
+    if elastic:
+        rows = np.empty((n, 6))
+        ok = covariance_elastic(model, cables[:n], lengths, target, rotation, position, u,
+                                rows, tensions, sigma, covariance)
+    else:
+        ok = covariance_rigid(lam, valid, sigma, gram, covariance)
+    if not (eigenvalues[0] > 0.0 and ok):
         # Singular: the covariance would be infinite.
         out_f[F_CONDITION] = math.inf
         counts[DROP_NON_FINITE_OUTPUT] += 1
         return DROP_NON_FINITE_OUTPUT
     condition = math.sqrt(eigenvalues[5] / eigenvalues[0])
-    gram_inverse = np.empty((6, 6))
-    cholesky_inverse(low, 6, gram_inverse)
-    sigma = settings.cable_length_stddev
-    covariance = gram_inverse * (sigma * sigma)
     out_f[F_CONDITION] = condition
+    gram_inverse = covariance / (sigma * sigma)
 
-    # Length rates and tensions, when usable (else counted).
+    # Length rates (scaled like the readings, stretched like the lengths), when usable.
     has_rates = False
     if settings.twist_source != TWIST_POSES and velocity_count > 0:
         if velocity_count == name_count:
             gather(columns, velocities, rates)
+            for i in range(n):
+                # The rate of the stretched length, the tension's own rate left out.
+                rates[i] = cable_model.stretched_length(model, i, rates[i], tensions[i],
+                                                        has_tensions)
             has_rates = all_finite(rates, valid)
         if not has_rates:
             counts[EVENT_VELOCITY_IGNORED] += 1
-    has_tensions = False
-    if effort_count > 0:
-        complete = True
-        for i in range(n):
-            complete = complete and columns[i] >= 0
-        if complete and effort_count == name_count:
-            gather(columns, efforts, tensions)
-            everyone = np.ones(n, dtype=np.bool_)
-            has_tensions = all_finite(tensions, everyone)
-        if not has_tensions:
-            counts[EVENT_EFFORT_IGNORED] += 1
 
     twist = out_f[F_TWIST:F_TWIST + 6]
     twist_covariance = np.empty((6, 6))
@@ -489,9 +703,10 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         out_f[F_TORQUE + j] = 0.5 * wrench[j]
         out_f[F_FORCE + j] = 0.5 * wrench[3 + j]
     out_i[I_HAS_WRENCH] = has_tensions
+    out_i[I_ELASTIC] = elastic
 
     total = condition
-    for j in range(F_RESIDUALS + n):
+    for j in range(F_RESIDUALS + 2 * n):
         total += out_f[j]
     if not math.isfinite(total):
         counts[DROP_NON_FINITE_OUTPUT] += 1

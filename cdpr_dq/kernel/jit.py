@@ -14,3 +14,7 @@ same in every caller.
 
 jit_parallel = numba.njit(cache=True, nogil=True, error_model='numpy', parallel=True)
 """:data:`jit` with ``numba.prange`` loops run on numba's threads (independent rows only)."""
+
+jit_inline = numba.njit(inline='always')
+"""For one-line helpers called with constants: inlined into their callers by numba itself, so
+that they are not compiled again for every literal argument (see linalg.runtime)."""

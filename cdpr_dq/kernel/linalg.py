@@ -3,8 +3,8 @@ Small dense linear algebra for the kernel: Cholesky, triangular solves, eigenval
 
 numba implements ``numpy.linalg`` through scipy's LAPACK, which is not a runtime dependency;
 and for the 6×6 systems of the solver, loops over fixed small sizes compile to a few hundred
-instructions, far less than a LAPACK call's overhead. Matrices are 2-D arrays; only their
-leading ``k × k`` block is used where a size ``k`` is passed.
+instructions, far less than a LAPACK call's overhead. Sizes come from the arrays: numba
+compiles a function once per literal integer or boolean argument value, so none is passed.
 """
 
 import math
@@ -12,6 +12,20 @@ import math
 import numpy as np
 
 from .jit import jit
+
+
+@jit
+def runtime(flag):
+    """
+    Return the boolean ``flag`` as a run-time value.
+
+    numba compiles a function once for every literal boolean or integer it is called with
+    (``f(x, True)`` and ``f(x, False)`` are two compilations, seconds each for the solver),
+    and a literal returned stays literal; one read from an array does not.
+    """
+    box = np.empty(1, dtype=np.bool_)
+    box[0] = flag
+    return box[0]
 
 
 @jit
@@ -27,13 +41,14 @@ def assign(dst, src):
 
 
 @jit
-def cholesky(a, shift, k, low):
+def cholesky(a, shift, low):
     """
-    Factor ``a + diag(shift) = L Lᵀ`` (leading k × k block); return whether a is positive definite.
+    Factor the k × k ``a + diag(shift) = L Lᵀ``; return whether it is positive definite.
 
     ``low`` receives L in its lower triangle (the upper one is left as is). Only the lower
     triangle of ``a`` is read. On failure the factor is incomplete.
     """
+    k = a.shape[0]
     for j in range(k):
         s = a[j, j] + shift[j]
         for m in range(j):
@@ -52,8 +67,9 @@ def cholesky(a, shift, k, low):
 
 
 @jit
-def cholesky_solve(low, b, k, x):
+def cholesky_solve(low, b, x):
     """Solve ``L Lᵀ x = b`` for the factor of :func:`cholesky` (``x`` may alias ``b``)."""
+    k = b.size
     for i in range(k):
         v = b[i]
         for m in range(i):
@@ -67,8 +83,9 @@ def cholesky_solve(low, b, k, x):
 
 
 @jit
-def cholesky_inverse(low, k, out):
+def cholesky_inverse(low, out):
     """Write ``(L Lᵀ)⁻¹ = L⁻ᵀ L⁻¹`` (symmetric, k × k) from the factor of :func:`cholesky`."""
+    k = low.shape[0]
     inv = np.zeros((k, k))
     for i in range(k):
         diagonal = 1.0 / low[i, i]
@@ -88,7 +105,7 @@ def cholesky_inverse(low, k, out):
 
 
 @jit
-def symmetric_eigenvalues(a, k, out):
+def symmetric_eigenvalues(a, out):
     """
     Write the eigenvalues of the symmetric k × k matrix a in ascending order.
 
@@ -96,7 +113,8 @@ def symmetric_eigenvalues(a, k, out):
     30 sweeps; 6×6 takes 4 to 6); ``a`` is not modified. Eigenvalues of symmetric matrices
     are well conditioned, so this matches LAPACK to rounding.
     """
-    m = a[:k, :k].copy()
+    k = a.shape[0]
+    m = a.copy()
     total = 0.0
     for i in range(k):
         for j in range(k):
@@ -128,5 +146,10 @@ def symmetric_eigenvalues(a, k, out):
                     m[p, r] = c * mpr - s * mqr
                     m[q, r] = s * mpr + c * mqr
     for i in range(k):
-        out[i] = m[i, i]
-    out[:k].sort()
+        # Insertion sort: k is 6, and numba's sort costs seconds of compilation.
+        value = m[i, i]
+        j = i
+        while j > 0 and out[j - 1] > value:
+            out[j] = out[j - 1]
+            j -= 1
+        out[j] = value

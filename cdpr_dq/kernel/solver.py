@@ -31,11 +31,11 @@ import numpy as np
 from numba import prange
 
 from . import cables as cable_model
-from .cables import model_from
+from .cables import ANCHOR, ATTACH, LOWER, OFFSET, UPPER, model_from
 from .dq import (from_quaternion_translation, retract, rotation_matrix, step_size,
                  translation_of)
-from .jit import jit, jit_parallel
-from .linalg import assign, cholesky, cholesky_solve
+from .jit import jit, jit_inline, jit_parallel
+from .linalg import assign, cholesky, cholesky_solve, runtime
 
 MU_UP = 8.0
 MU_DOWN = 1.0 / 8.0
@@ -125,7 +125,7 @@ def workspace_size(n):
     return 142 + 17 * n
 
 
-@jit
+@jit_inline
 def carve(buffer, start, size):
     """Return the view ``buffer[start:start + size]`` and the index after it."""
     return buffer[start:start + size], start + size
@@ -177,9 +177,9 @@ def outside(model, t):
     """Return whether the position t leaves the workspace bounds."""
     if not model.bounded:
         return False
-    w = model.workspace
+    w = model.header
     for j in range(3):
-        if t[j] < w[0, j] or t[j] > w[1, j]:
+        if t[j] < w[LOWER + j] or t[j] > w[UPPER + j]:
             return True
     return False
 
@@ -189,10 +189,10 @@ def clip(model, t, margin):
     """Clip t in place to the bounds shrunk by ``margin`` × their extent on every side."""
     if not model.bounded:
         return
-    w = model.workspace
+    w = model.header
     for j in range(3):
-        inset = margin * (w[1, j] - w[0, j])
-        t[j] = min(max(t[j], w[0, j] + inset), w[1, j] - inset)
+        inset = margin * (w[UPPER + j] - w[LOWER + j])
+        t[j] = min(max(t[j], w[LOWER + j] + inset), w[UPPER + j] - inset)
 
 
 @jit
@@ -200,9 +200,9 @@ def on_bound(model, t):
     """Return whether t is within ``ON_BOUND`` of a workspace bound."""
     if not model.bounded:
         return False
-    w = model.workspace
+    w = model.header
     for j in range(3):
-        if t[j] - w[0, j] < ON_BOUND or w[1, j] - t[j] < ON_BOUND:
+        if t[j] - w[LOWER + j] < ON_BOUND or w[UPPER + j] - t[j] < ON_BOUND:
             return True
     return False
 
@@ -228,7 +228,7 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
     Clipping the unconstrained step instead stalls on the bound while the loss still falls
     along it.
     """
-    w = model.workspace
+    w = model.header
     held = np.zeros(3, dtype=np.bool_)
     order = np.zeros(3, dtype=np.int64)
     aim = np.zeros(3)
@@ -236,9 +236,6 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
     # Row col of these is column col of C and of W.
     c = np.zeros((3, 6))
     wc = np.zeros((3, 6))
-    small = np.zeros((3, 3))
-    small_low = np.zeros((3, 3))
-    no_shift = np.zeros(3)
     gap = np.zeros(3)
     step = theta.copy()
     for _ in range(4):  # at most one pass per coordinate, then the last retraction
@@ -247,10 +244,10 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
         for j in range(3):
             if held[j]:
                 continue
-            if t_out[j] > w[1, j]:
-                aim[count] = w[1, j] - t[j]
-            elif t_out[j] < w[0, j]:
-                aim[count] = w[0, j] - t[j]
+            if t_out[j] > w[UPPER + j]:
+                aim[count] = w[UPPER + j] - t[j]
+            elif t_out[j] < w[LOWER + j]:
+                aim[count] = w[LOWER + j] - t[j]
             else:
                 continue
             held[j] = True
@@ -264,7 +261,8 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
             for r in range(3):
                 c[col, r] = 0.0
                 c[col, 3 + r] = 2.0 * rot[j, r]
-            cholesky_solve(low, c[col], 6, wc[col])
+            cholesky_solve(low, c[col], wc[col])
+        system = np.empty((count, count))
         for r in range(count):
             v = -aim[r]
             for s in range(6):
@@ -274,9 +272,10 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
                 e = 0.0
                 for s in range(6):
                     e += c[r, s] * wc[col, s]
-                small[r, col] = e
-        cholesky(small, no_shift, count, small_low)
-        cholesky_solve(small_low, gap, count, gap)
+                system[r, col] = e
+        system_low = np.empty((count, count))
+        cholesky(system, np.zeros(count), system_low)
+        cholesky_solve(system_low, gap[:count], gap[:count])
         size2 = 0.0
         for s in range(6):
             v = theta[s]
@@ -289,7 +288,7 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
             for s in range(6):
                 step[s] *= scale
     for j in range(3):
-        t_out[j] = min(max(t_out[j], w[0, j]), w[1, j])
+        t_out[j] = min(max(t_out[j], w[LOWER + j]), w[UPPER + j])
 
 
 @jit
@@ -359,7 +358,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
                 # After an undamped full Newton step the Hessian has moved by O(step): the
                 # step with its factor and the new gradient is the Newton step to relative
                 # O(step). Below the tolerance, that is the last step: take it, done.
-                cholesky_solve(low, grad, 6, step)
+                cholesky_solve(low, grad, step)
                 for j in range(6):
                     step[j] = -step[j]
                 retract(q, t, rot, step, q_c, t_c)
@@ -376,13 +375,13 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
             fresh = False
         for j in range(6):
             shift[j] = mu * metric[j]
-        while not cholesky(hess, shift, 6, low):
+        while not cholesky(hess, shift, low):
             if mu_start == 0.0:
                 mu_start = first_damping(hess, metric)
             mu = max(mu * MU_UP, mu_start)
             for j in range(6):
                 shift[j] = mu * metric[j]
-        cholesky_solve(low, grad, 6, step)
+        cholesky_solve(low, grad, step)
         size2 = 0.0
         for j in range(6):
             size2 += step[j] * step[j] * (1.0 if j < 3 else inv_l2)
@@ -462,16 +461,16 @@ def box_center(model, cables, target, out):
     Per axis, clipped to the workspace; where the boxes do not intersect, the midpoint of the
     tightest bounds all the same. ``target`` holds ℓ_i − offset_i.
     """
-    a = model.frame_anchors
-    b = model.platform_anchors
+    c = model.cables
     for j in range(3):
         low = -math.inf
         high = math.inf
         for k in range(cables.size):
             i = cables[k]
-            radius = target[k] + math.sqrt(b[i, 0] ** 2 + b[i, 1] ** 2 + b[i, 2] ** 2)
-            low = max(low, a[i, j] - radius)
-            high = min(high, a[i, j] + radius)
+            radius = target[k] + math.sqrt(c[i, ATTACH] ** 2 + c[i, ATTACH + 1] ** 2
+                                           + c[i, ATTACH + 2] ** 2)
+            low = max(low, c[i, ANCHOR + j] - radius)
+            high = min(high, c[i, ANCHOR + j] + radius)
         out[j] = 0.5 * (low + high)
     clip(model, out, 0.0)
 
@@ -519,19 +518,20 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
         return False, math.inf, 0, False, m
     used = cables[:m]
     for k in range(m):
-        target[k] = lengths[used[k]] - model.length_offsets[used[k]]
+        target[k] = lengths[used[k]] - model.cables[used[k], OFFSET]
     goal = target[:m]
     best_q, best_t, start_q, start_t = ws.best_q, ws.best_t, ws.start_q, ws.start_t
+    rigid = runtime(False)
     converged, loss, iterations = False, math.inf, 0
     if has_initial:
         start_pose(initial, start_q, start_t)
-        converged, loss, iterations = local(model, settings, used, goal, ws.weights, False,
+        converged, loss, iterations = local(model, settings, used, goal, ws.weights, rigid,
                                             start_q, start_t, ws)
         if not converged and model.bounded and on_bound(model, ws.t):
             assign(best_q, ws.q)
             assign(best_t, ws.t)
             clip(model, start_t, INWARD)
-            retry = local(model, settings, used, goal, ws.weights, False, start_q, start_t, ws)
+            retry = local(model, settings, used, goal, ws.weights, rigid, start_q, start_t, ws)
             if better(retry[0], retry[1], converged, loss):
                 converged, loss, iterations = retry
             else:
@@ -545,8 +545,7 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
     box_center(model, used, goal, start_t)
     starts = settings.start_quaternions
     for s in range(starts.shape[0]):
-        outcome = local(model, settings, used, goal, ws.weights, False, starts[s], start_t,
-                        ws)
+        outcome = local(model, settings, used, goal, ws.weights, rigid, starts[s], start_t, ws)
         if (s == 0 and not has_initial) or better(outcome[0], outcome[1], converged, loss):
             converged, loss, iterations = outcome
             assign(best_q, ws.q)
@@ -563,8 +562,7 @@ def gram_at(model, cables, q, t, ws, out):
     """Write ΛᵀΛ (eq. 66) over ``cables`` at the pose (Q, t)."""
     rot = np.empty((3, 3))
     rotation_matrix(q, rot)
-    for k in range(cables.size):
-        cable_model.cable_direction(model, cables[k], rot, t, ws.u[k])
+    cable_model.cable_directions(model, cables, rot, t, ws.u, ws.lengths)
     cable_model.jacobian(model, cables, ws.u, ws.lam)
     cable_model.gram(ws.lam, cables.size, out)
 

@@ -316,23 +316,21 @@ class FkNode(Node):
             self.tf_broadcaster.sendTransform(
                 conversions.fill_transform_stamped(self._transform, result))
         if self.marker_publisher is not None and self._marker_rate.ready():
-            self.marker_publisher.publish(self.markers(result, names, efforts))
+            self.marker_publisher.publish(self.markers(result))
 
-    def markers(self, estimate: Estimate, names: Any, efforts: Any) -> MarkerArray:
+    def markers(self, estimate: Estimate) -> MarkerArray:
         """
-        Return the RViz markers of ``estimate``; ``names``, ``efforts`` are its message's.
+        Return the RViz markers of ``estimate``.
 
-        Cables are coloured by tension when the estimate used the efforts (it has a wrench),
-        else by their length residual, orange from RESIDUAL_SCALE_SIGMAS σ on.
+        Cables are coloured by tension when the estimate has tensions (measured efforts or
+        the elasto-geometric solve's), else by their length residual, orange from
+        RESIDUAL_SCALE_SIGMAS σ on.
         """
         robot = self.estimator.robot
-        tensions = None
-        if estimate.force is not None:
-            by_name = dict(zip(names, efforts))
-            tensions = [by_name[name] for name in robot.cable_names]
         colours = cable_colours(
             robot.n, estimate.residuals,
-            RESIDUAL_SCALE_SIGMAS * self.estimator.settings.cable_length_stddev, tensions,
+            RESIDUAL_SCALE_SIGMAS * self.estimator.settings.cable_length_stddev,
+            estimate.tensions,
             used=estimate.cables_used, excluded=estimate.excluded_cables)
         return self._marker_messages.fill(self._drawing.at(estimate.pose, colours),
                                           estimate.stamp_ns, self._frame_rate.ready())

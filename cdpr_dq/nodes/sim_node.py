@@ -63,6 +63,9 @@ SIM_PARAMETERS = (
     ParameterSpec('initial_pose', None,
                   'Start pose x, y, z (m, world), qx, qy, qz, qw; default: the middle of the '
                   'workspace (or of the frame anchors), level.', read_only=True),
+    ParameterSpec('publish_efforts', False, 'Put the true cable tensions (N) into '
+                  'cable_states.effort (known for elastic cables or with dynamics).',
+                  read_only=True),
     ParameterSpec('publish_markers', True, 'Publish RViz markers of the true robot on markers '
                   '(namespaces true_*).', read_only=True),
     ParameterSpec('markers_rate_hz', 30.0, 'Largest rate of the markers, Hz.',
@@ -117,6 +120,7 @@ class SimNode(Node):
             values['length_noise'], values['velocity_noise'], None if seed < 0 else seed)
         self.world_frame = values['world_frame']
         self.platform_frame = values['platform_frame']
+        self.publish_efforts = values['publish_efforts']
         self.period_s = 1.0 / values['rate']
         self.cable_publisher = self.create_publisher(JointState, 'cable_states', QOS)
         self.pose_publisher = self.create_publisher(PoseStamped, 'true_pose', QOS)
@@ -162,10 +166,11 @@ class SimNode(Node):
 
     def _tick(self) -> None:
         self.simulation.step(self.period_s)
-        lengths, rates = self.simulation.measure()
+        readings, rates, tensions = self.simulation.measure()
         stamp_ns = self.get_clock().now().nanoseconds
+        efforts = tensions if self.publish_efforts and tensions is not None else ()
         self.cable_publisher.publish(conversions.joint_state(
-            self.robot.cable_names, lengths, rates, (), stamp_ns))
+            self.robot.cable_names, readings, rates, efforts, stamp_ns))
         quaternion, translation = dq.to_quaternion_translation(self.simulation.pose)
         pose = PoseStamped()
         pose.header.stamp = conversions.ns_to_stamp(stamp_ns)

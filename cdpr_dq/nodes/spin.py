@@ -37,6 +37,11 @@ def run_node(make_node: Callable[[], Node], node_name: str,
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # SIGINT or SIGTERM shuts the context down at once; a callback that was publishing
+        # then fails with "publisher's context is invalid": that is a clean stop too.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

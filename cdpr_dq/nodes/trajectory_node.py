@@ -119,8 +119,19 @@ def runner_from_values(values: Mapping[str, Any]) -> TrajectoryRunner:
         raise ParameterError('max_cable_length', f'must exceed min_cable_length {limits[0]}')
     settings = (values['mode'], values['boundary'], values['ramp'], values['start_from_current'],
                 robot, *limits)
-    if values['publish_tensions']:
-        return FeedforwardRunner(model_from_values(values, robot), *settings)
+    # Elastic cables stretch under their tensions: the winches must pay out less, by the
+    # feed-forward tensions of the motion.
+    stretch = values['publish_cable_setpoints'] and robot is not None \
+        and robot.cable_stiffness is not None and bool(np.any(robot.cable_stiffness > 0))
+    if values['publish_tensions'] or stretch:
+        try:
+            model = model_from_values(values, robot)
+        except ParameterError as error:
+            if values['publish_tensions']:
+                raise
+            raise ParameterError('cable_stiffness', 'elastic cables need the feed-forward '
+                                 f'tensions of the motion for their stretch ({error})') from None
+        return FeedforwardRunner(model, *settings)
     return TrajectoryRunner(*settings)
 
 
