@@ -23,12 +23,14 @@ import dataclasses
 import enum
 import functools
 import math
+import statistics
 import time
 from collections import Counter
 from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 
+from cdpr_dq import chi2
 from cdpr_dq import dualquat as dq
 from cdpr_dq.fk import ForwardKinematics
 from cdpr_dq.kernel import estimation as kernel
@@ -97,6 +99,11 @@ class Event(str, enum.Enum):
     MULTISTART = "multistarts"
     """The residual exceeded what the length noise explains (a χ² bound on the n − 6
     redundant lengths): the cold multistart ran, and was kept where it fit better."""
+    FAULT_ISOLATED = "fault_isolations"
+    """Published with one or two cables excluded by fault isolation (counted per message)."""
+    FAULT_UNISOLATED = "faults_not_isolated"
+    """The lengths failed fault isolation's χ² test and no cable (pair) could be singled out:
+    too little redundancy, or two candidates explained the misfit about equally well."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +127,16 @@ class EstimatorSettings:
         ``auto`` (velocities when present, else poses), ``velocity`` or ``poses``.
     initial_pose : numpy.ndarray or None
         Unit dual quaternion (8,) to start the first solve from; None for a cold start.
+    fault_isolation : bool
+        Test every rigid solve's residual against the length noise σ and, with at least
+        eight usable cables, exclude the one cable (two with nine or more) that explains a
+        failed test (:func:`cdpr_dq.kernel.estimation.isolate`).
+    fault_false_alarm_probability : float
+        Probability that the χ² test flags a message whose lengths carry only σ noise,
+        in (0, 0.01].
+    fault_hold_s : float
+        An exclusion that lasts this long (s, >= 0) is a persistent fault
+        (:attr:`Estimate.fault_held`).
 
     """
 
@@ -130,9 +147,22 @@ class EstimatorSettings:
     cable_velocity_stddev: float = 0.001
     twist_source: str = "auto"
     initial_pose: Optional[np.ndarray] = None
+    fault_isolation: bool = True
+    fault_false_alarm_probability: float = 1e-9
+    fault_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
         """Check every field; raise ValueError naming the first bad one."""
+        if not isinstance(self.fault_isolation, bool):
+            raise ValueError(
+                f"fault_isolation: must be true or false, got {self.fault_isolation!r}")
+        probability = self.fault_false_alarm_probability
+        if not (isinstance(probability, (int, float)) and 0.0 < probability <= 0.01):
+            raise ValueError("fault_false_alarm_probability: must be a number in (0, 0.01], "
+                             f"got {probability!r}")
+        hold = self.fault_hold_s
+        if not (isinstance(hold, (int, float)) and 0.0 <= hold <= 1e6):
+            raise ValueError(f"fault_hold_s: must be a number in [0, 1e6] s, got {hold!r}")
         for key in ("tolerance", "residual_threshold", "cable_length_stddev",
                     "cable_velocity_stddev"):
             value = getattr(self, key)
@@ -237,7 +267,13 @@ class Estimate:
         The pose and the tensions come from the elasto-geometric solve (elastic cables,
         no measured tensions, the platform's weight known).
     excluded_cables : tuple of int
-        Indices of the cables that fault isolation left out (empty when none was).
+        Indices of the cables that fault isolation left out (empty when none was); their
+        ``residuals`` are kept (the size of the fault), the covariance is that of the rest.
+    fault_held : bool
+        The same cables have been excluded for ``fault_hold_s`` or longer.
+    suspected_cables : tuple of int
+        Two used cables that best explain lengths that failed the fault test when the
+        geometry could not tell which of them is faulty (empty otherwise).
 
     """
 
@@ -264,6 +300,8 @@ class Estimate:
     tensions: Optional[np.ndarray] = None
     tensions_estimated: bool = False
     excluded_cables: tuple = ()
+    fault_held: bool = False
+    suspected_cables: tuple = ()
 
     @classmethod
     def _fast(cls, **fields) -> 'Estimate':
@@ -323,6 +361,8 @@ _EVENTS = {
     kernel.EVENT_EFFORT_IGNORED: Event.EFFORT_IGNORED,
     kernel.EVENT_MULTISTART: Event.MULTISTART,
     kernel.EVENT_INVALID_TENSION: Event.INVALID_TENSION,
+    kernel.EVENT_FAULT_ISOLATED: Event.FAULT_ISOLATED,
+    kernel.EVENT_FAULT_UNISOLATED: Event.FAULT_UNISOLATED,
 }
 _COUNTED = {**_DROPS, **_EVENTS}
 _SOURCES = {kernel.TWIST_VELOCITY: "velocity", kernel.TWIST_POSES: "poses"}
@@ -591,6 +631,23 @@ class StreamEstimates:
         return self.floats[self.rows, kernel.F_CONDITION]
 
 
+def fault_quantile(settings: EstimatorSettings) -> float:
+    """Return the standard normal quantile z = Φ⁻¹(1 − P_FA) of the fault test (0: off)."""
+    if not settings.fault_isolation:
+        return 0.0
+    return statistics.NormalDist().inv_cdf(1.0 - settings.fault_false_alarm_probability)
+
+
+@functools.lru_cache(maxsize=16)
+def _fault_bounds(probability: float) -> tuple:
+    return tuple(chi2.quantile(probability, dof) for dof in range(1, kernel.FAULT_TABLE + 1))
+
+
+def fault_bounds(settings: EstimatorSettings) -> np.ndarray:
+    """Return the fault test's χ² quantiles at 1 − P_FA of 1 .. FAULT_TABLE degrees of freedom."""
+    return np.array(_fault_bounds(float(settings.fault_false_alarm_probability)))
+
+
 class CableStateEstimator:
     """
     Stateful estimator: one measurement in, one :class:`Estimate` or :class:`Drop` out.
@@ -614,8 +671,8 @@ class CableStateEstimator:
         self.robot = robot
         self._counts = np.zeros(kernel.COUNTS, dtype=np.int64)
         self._layouts: dict = {}
-        self._state_floats = np.zeros(52)
-        self._state_ints = np.zeros(5, dtype=np.int64)
+        self._state_floats = np.zeros(kernel.STATE_FLOATS)
+        self._state_ints = np.zeros(kernel.STATE_INTS, dtype=np.int64)
         self._output_widths = (kernel.F_WIDTH + 2 * robot.n, kernel.I_WIDTH + robot.n)
         self.update_settings(settings if settings is not None else EstimatorSettings())
         self.reset()
@@ -640,7 +697,8 @@ class CableStateEstimator:
         self._settings_packed = kernel.pack_settings(
             settings.residual_threshold, sigma, settings.cable_velocity_stddev,
             _SOURCE_CODES[settings.twist_source], settings.initial_pose,
-            max(solver.residual_limit, 5.0 * sigma))
+            max(solver.residual_limit, 5.0 * sigma), fault_quantile(settings),
+            settings.fault_hold_s, fault_bounds(settings))
 
     def prepare(self) -> float:
         """
@@ -766,6 +824,7 @@ class CableStateEstimator:
         has_twist = ints[kernel.I_HAS_TWIST] != 0
         has_wrench = ints[kernel.I_HAS_WRENCH] != 0
         twist = floats[kernel.F_TWIST:kernel.F_TWIST + 6] if has_twist else None
+        cables = ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + n]
         return Estimate._fast(
             stamp_ns=int(ints[kernel.I_STAMP]), pose=floats[kernel.F_POSE:kernel.F_POSE + 8],
             position=floats[kernel.F_POSITION:kernel.F_POSITION + 3],
@@ -782,12 +841,16 @@ class CableStateEstimator:
             residual_rms=float(floats[kernel.F_RESIDUAL_RMS]),
             iterations=int(ints[kernel.I_ITERATIONS]),
             condition=float(floats[kernel.F_CONDITION]),
-            cables_used=ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + n] != 0,
+            cables_used=(cables == kernel.CABLE_USED) | (cables == kernel.CABLE_SUSPECTED),
             degraded=ints[kernel.I_DEGRADED] != 0, cold_start=ints[kernel.I_COLD_START] != 0,
             solve_time_s=elapsed, residuals=floats[kernel.F_RESIDUALS:kernel.F_RESIDUALS + n],
             tensions=floats[kernel.F_RESIDUALS + n:kernel.F_RESIDUALS + 2 * n]
             if has_wrench else None,
-            tensions_estimated=ints[kernel.I_ELASTIC] != 0, excluded_cables=())
+            tensions_estimated=ints[kernel.I_ELASTIC] != 0,
+            excluded_cables=tuple(np.flatnonzero(cables == kernel.CABLE_EXCLUDED).tolist())
+            if ints[kernel.I_DEGRADED] else (), fault_held=ints[kernel.I_FAULT_HELD] != 0,
+            suspected_cables=tuple(np.flatnonzero(cables == kernel.CABLE_SUSPECTED).tolist())
+            if self._counts[kernel.EVENT_FAULT_UNISOLATED] else ())
 
     def _drop(self, status: int, floats: np.ndarray, ints: np.ndarray, layout: _Layout,
               positions: np.ndarray, elapsed: float) -> Drop:

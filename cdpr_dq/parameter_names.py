@@ -19,7 +19,8 @@ DYNAMICS = ('platform_mass', 'platform_inertia', 'platform_com', 'actuator_inert
 NODE_PARAMETERS = {
     'cdpr_fk': GEOMETRY + (
         'tolerance', 'max_iterations', 'residual_threshold', 'cable_length_stddev',
-        'cable_velocity_stddev', 'twist_source', 'input_reliable', 'world_frame',
+        'cable_velocity_stddev', 'twist_source', 'fault_isolation',
+        'fault_false_alarm_probability', 'fault_hold_s', 'input_reliable', 'world_frame',
         'platform_frame', 'spin_wait_s', 'publish_markers', 'markers_rate_hz', 'publish_tf',
         'initial_pose'),
     'cdpr_sim': GEOMETRY + (

@@ -5,7 +5,7 @@
 # The geometry below is config/lab_frame.yaml's (a test checks that they agree); to run on
 # another robot, pass its geometry file instead (`--params-file config/cogiro.yaml`) and,
 # after it, a file with only the settings you change. Geometry is read-only at run time; the
-# solver settings (tolerance .. twist_source) can be changed with `ros2 param set`.
+# solver settings (tolerance .. fault_hold_s) can be changed with `ros2 param set`.
 cdpr_fk:
   ros__parameters:
     # Robot geometry (read-only): lab_frame, 8 crossed cables in a 4 x 3 x 2.5 m frame.
@@ -39,6 +39,9 @@ cdpr_fk:
     cable_length_stddev: 0.001  # m, sigma of a measured length (pose covariance)
     cable_velocity_stddev: 0.001  # m/s, sigma of a measured length rate (twist covariance)
     twist_source: auto          # auto | velocity | poses
+    fault_isolation: true       # exclude the one cable (two with 9+) whose length disagrees
+    fault_false_alarm_probability: 1.0e-9  # per message, of the fault test on noise alone
+    fault_hold_s: 1.0           # s, an exclusion this long is a persistent fault (ERROR)
     # Interface (read-only).
     input_reliable: false       # true: reliable QoS on cable_states instead of sensor data
     world_frame: world

@@ -462,3 +462,28 @@ def test_left_out_cables_says_which_and_why():
                            [1.0, 1.0, float("inf"), -0.5, 1.0], used, excluded=(5,))
     assert line == ("left out b (length inf), c (length -0.5 m, not positive), "
                     "e (not in the message), f (excluded by fault isolation)")
+
+
+@pytest.mark.parametrize("harness", [{"cable_length_stddev": 1e-4, "fault_hold_s": 0.002}],
+                         indirect=True)
+def test_a_faulty_cable_is_excluded_reported_and_held_as_an_error(harness, capfd):
+    capfd.readouterr()
+    for k in range(5):
+        lengths = ROBOT.lengths(_truth(k * 1e-3))
+        lengths[2] += 0.02
+        harness.send(NAMES, lengths, stamp_ns=STAMP0 + k * 1_000_000)
+    harness.spin_until(lambda: len(harness.received["pose"]) == 5)
+    for k, message in enumerate(harness.received["pose"]):
+        _, position = dq.to_quaternion_translation(_truth(k * 1e-3))
+        np.testing.assert_allclose(_vector(message.pose.position), position, atol=1e-6)
+    status, values = harness.diagnostics()
+    assert values["excluded_cables"] == "c3: 5" and values["fault_isolations"] == "5"
+    assert values["persistent_fault"] == "c3"
+    assert status.level == DiagnosticStatus.ERROR and "persistent fault on c3" in status.message
+    log = capfd.readouterr().err
+    assert log.count("fault isolation excluded c3") == 1 and "by -20.00 mm" in log
+    assert log.count("persistent cable fault: c3 excluded") == 1
+    harness.send(NAMES, ROBOT.lengths(_truth(0.01)), stamp_ns=STAMP0 + 10_000_000)
+    status, values = harness.diagnostics()
+    assert values["persistent_fault"] == "" and status.level != DiagnosticStatus.ERROR
+    assert "c3 agrees with the other cables again" in capfd.readouterr().err

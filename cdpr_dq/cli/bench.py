@@ -18,6 +18,7 @@ from cdpr_dq.cli.errors import CliError
 TOPICS = (
     'algebra',
     'dynamics',
+    'faults',
     'fk',
     'node',
     'replay',

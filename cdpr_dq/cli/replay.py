@@ -34,6 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--cable-length-stddev', type=number(1e-9, 1.0), default=None,
                         metavar='S', help='standard deviation of a measured length, m, for '
                                           'the covariances (default: the estimator\'s)')
+    parser.add_argument('--no-fault-isolation', dest='fault_isolation', action='store_false',
+                        help='do not exclude a cable whose length disagrees with the others '
+                             '(fk_node parameter fault_isolation)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
     parser.set_defaults(func=run)
 
@@ -58,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from cdpr_dq.cli.progress import Progress
     from cdpr_dq.estimator import EstimatorSettings
     robot = load_robot(args.params)
-    options = {'twist_source': args.twist_source}
+    options = {'twist_source': args.twist_source, 'fault_isolation': args.fault_isolation}
     if args.cable_length_stddev is not None:
         options['cable_length_stddev'] = args.cable_length_stddev
     try:

@@ -28,9 +28,11 @@ import numpy as np
 from . import cables as cable_model
 from .dq import conjugate, from_quaternion_translation, log, multiply, rotation_matrix
 from .jit import jit
-from .linalg import assign, cholesky, cholesky_inverse, runtime, symmetric_eigenvalues
+from .linalg import (assign, cholesky, cholesky_inverse, cholesky_solve, runtime,
+                     symmetric_eigenvalues)
 from .cables import OFFSET, STIFFNESS, model_from
-from .solver import better, carve, local, solve, workspace, workspace_size
+from .solver import (better, carve, local, solve, solve_from, start_pose, targets, workspace,
+                     workspace_size)
 from .solver import settings_from as solver_settings_from
 
 MIN_CABLES = 6
@@ -57,6 +59,8 @@ EVENT_VELOCITY_IGNORED = 22
 EVENT_EFFORT_IGNORED = 23
 EVENT_MULTISTART = 24
 EVENT_INVALID_TENSION = 25
+EVENT_FAULT_ISOLATED = 26
+EVENT_FAULT_UNISOLATED = 27
 COUNTS = 32
 
 # Twist sources (settings and the I_TWIST_SOURCE output).
@@ -90,8 +94,18 @@ I_DEGRADED = 5
 I_COLD_START = 6
 I_STAMP = 7
 I_ELASTIC = 8         # 1: the elasto-geometric solve gave the pose and the tensions
-I_CABLES_USED = 9     # (n) 0 or 1 per robot cable
-I_WIDTH = 9           # plus n
+I_FAULT_HELD = 9      # 1: the same cables have been excluded for fault_hold_s or longer
+I_CABLES_USED = 10    # (n) per robot cable: CABLE_UNUSED, CABLE_USED or CABLE_EXCLUDED
+I_WIDTH = 10          # plus n
+
+CABLE_UNUSED = 0
+"""A robot cable the message did not give a usable length for."""
+CABLE_USED = 1
+CABLE_EXCLUDED = 2
+"""A cable with a usable length that fault isolation left out (:func:`isolate`)."""
+CABLE_SUSPECTED = 3
+"""A used cable that, with one other, best explains a failed fault test that the geometry
+cannot pin on either (:func:`isolate`)."""
 
 RIGID_STIFFNESS = 1e12
 """E·A (N) standing in for a rigid cable in the elasto-geometric solve."""
@@ -103,12 +117,28 @@ MULTISTART_Z = 4.753424308822899
 """Standard normal quantile of 1 − 1e-6: a residual above the χ² bound at this level starts
 the cold multistart (:func:`chi2_bound`)."""
 
+ISOLATION_MARGIN = 25.0
+"""How much larger (in χ², (Σr²)/σ²) the second-best candidate's residual must be than the
+best's for fault isolation to exclude the best: a 5σ likelihood gap."""
+
+AGREE_Z = 3.090232306167813
+"""Standard normal quantile of 1 − 1e-3: an excluded cable whose residual, rejoined to the
+others, is within this χ² quantile agrees with them again (:func:`held_exclusion`)."""
+
+MIN_REDUNDANCY_TO_ISOLATE = 2
+"""Redundant lengths (m − 6) a fault needs to be isolated, not only detected: with one, every
+cable's fault moves the residual along the same single direction, so removing any cable
+leaves a consistent set."""
+
 
 class EstimationSettings(NamedTuple):
     """
     The estimator's settings as the kernel reads them (see EstimatorSettings).
 
     ``limit`` is the solver fallback's RMS residual limit, max(residual_limit, 5σ).
+    ``fault_z`` is the standard normal quantile of fault isolation's χ² test (0: no fault
+    isolation), ``fault_bounds`` that test's exact χ² quantiles of 1 .. FAULT_TABLE degrees
+    of freedom, ``fault_hold`` the time after which an exclusion is persistent, ns.
     """
 
     residual_threshold: float
@@ -118,27 +148,41 @@ class EstimationSettings(NamedTuple):
     has_initial_pose: bool
     initial_pose: np.ndarray
     limit: float
+    fault_z: float
+    fault_hold: float
+    fault_bounds: np.ndarray
+
+
+FAULT_TABLE = 64
+"""Degrees of freedom up to which the fault test's χ² quantiles are exact (a table)."""
 
 
 def pack_settings(residual_threshold, cable_length_stddev, cable_velocity_stddev,
-                  twist_source, initial_pose, limit) -> np.ndarray:
+                  twist_source, initial_pose, limit, fault_z=0.0, fault_hold_s=1.0,
+                  fault_bounds=None) -> np.ndarray:
     """
     Return estimation settings as one float array (see :func:`settings_from`).
 
     Layout: threshold, σ, σ_v, twist source code, has initial pose, the initial pose (8),
-    the fallback limit.
+    the fallback limit, the fault test's quantile, the fault hold time (ns), the fault
+    test's χ² quantiles of 1 .. FAULT_TABLE degrees of freedom (``fault_bounds``; without
+    them, :func:`chi2_quantile` of ``fault_z``).
     """
     has_initial = initial_pose is not None
     pose = np.asarray(initial_pose, dtype=float) if has_initial else np.zeros(8)
+    bounds = np.asarray(fault_bounds, dtype=float) if fault_bounds is not None else \
+        np.array([chi2_quantile(k, fault_z) for k in range(1, FAULT_TABLE + 1)])
     return np.concatenate([[residual_threshold, cable_length_stddev, cable_velocity_stddev,
-                            twist_source, 1.0 if has_initial else 0.0], pose, [limit]])
+                            twist_source, 1.0 if has_initial else 0.0], pose,
+                           [limit, fault_z, fault_hold_s * 1e9], bounds])
 
 
 @jit
 def settings_from(packed):
     """Return the :class:`EstimationSettings` of :func:`pack_settings`'s array."""
     return EstimationSettings(packed[0], packed[1], packed[2], int(packed[3]),
-                              packed[4] != 0.0, packed[5:13], packed[13])
+                              packed[4] != 0.0, packed[5:13], packed[13], packed[14],
+                              packed[15], packed[16:16 + FAULT_TABLE])
 
 
 class EstimatorState(NamedTuple):
@@ -147,7 +191,8 @@ class EstimatorState(NamedTuple):
 
     ``floats``: the warm start pose (8), the previous published pose (8) and its covariance
     (36). ``ints``: has warm start, has last stamp, last stamp (ns), has previous, previous
-    stamp (ns).
+    stamp (ns), the cables excluded by fault isolation (two indices, −1 for none) and the
+    stamp since which they have been (ns).
     """
 
     floats: np.ndarray
@@ -159,30 +204,65 @@ S_HAS_LAST = 1
 S_LAST_STAMP = 2
 S_HAS_PREVIOUS = 3
 S_PREVIOUS_STAMP = 4
+S_FAULT_A = 5
+S_FAULT_B = 6
+S_FAULT_SINCE = 7
+STATE_INTS = 8
+STATE_FLOATS = 52
 
 
 @jit
 def reset(settings, state):
-    """Forget the warm start (back to the initial pose, if any), last stamp and previous."""
+    """Forget the warm start (back to the initial pose, if any), last stamp, previous, fault."""
     floats, ints = state.floats, state.ints
     ints[S_HAS_WARM] = 1 if settings.has_initial_pose else 0
     if settings.has_initial_pose:
         assign(floats[:8], settings.initial_pose)
     ints[S_HAS_LAST] = 0
     ints[S_HAS_PREVIOUS] = 0
+    ints[S_FAULT_A] = -1
+    ints[S_FAULT_B] = -1
+
+
+@jit
+def chi2_quantile(dof, z):
+    """
+    Return the χ² quantile of ``dof`` ≥ 1 degrees of freedom at Φ(z) (Wilson–Hilferty).
+
+    k (1 − 2/(9k) + z √(2/(9k)))³ with z the normal quantile; within a few per cent of the
+    exact quantile for k ≥ 3 and above it for k = 1, 2 (fewer false alarms).
+    """
+    k = float(dof)
+    a = 2.0 / (9.0 * k)
+    return k * (1.0 - a + z * math.sqrt(a)) ** 3
 
 
 @jit
 def chi2_bound(dof):
-    """
-    Return the χ² quantile of ``dof`` degrees of freedom at 1 − 1e-6 (Wilson–Hilferty).
+    """Return the χ² quantile of ``dof`` degrees of freedom at 1 − 1e-6 (the multistart's)."""
+    return chi2_quantile(dof, MULTISTART_Z)
 
-    k (1 − 2/(9k) + z √(2/(9k)))³ with z the normal quantile; within a few per cent of the
-    exact quantile for k ≥ 3 and above it for k = 1, 2 (fewer needless multistarts).
+
+@jit
+def fault_bound(settings, dof):
+    """Return the fault test's χ² quantile of ``dof`` ≥ 1: the exact table, else approximate."""
+    if dof <= settings.fault_bounds.size:
+        return settings.fault_bounds[dof - 1]
+    return chi2_quantile(dof, settings.fault_z)
+
+
+@jit
+def consistent(loss, m, settings):
     """
-    k = float(dof)
-    a = 2.0 / (9.0 * k)
-    return k * (1.0 - a + MULTISTART_Z * math.sqrt(a)) ** 3
+    Return whether m lengths pass the fault test: Σr² = 2·loss ≤ σ² χ²_{m−6}(1 − P_FA).
+
+    The residual of the least-squares fit of m lengths with σ noise is σ² χ² distributed
+    with the m − 6 redundant lengths as degrees of freedom; six or fewer always fit.
+    """
+    if m <= MIN_CABLES:
+        return True
+    sigma = settings.cable_length_stddev
+    return 2.0 * loss <= sigma * sigma * fault_bound(settings, m - MIN_CABLES)
 
 
 @jit
@@ -302,7 +382,11 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
         if status == DROP_LENGTH_MISMATCH:
             out_f[F_DETAIL] = position_count
         return status
-    ws, cables, target, lengths, valid, _, tensions, _, _, _ = scratch
+    ws, cables, target, lengths, valid, _, tensions, u, lam, modelled, subset, faulty, \
+        suspects = scratch
+    for i in range(n):
+        faulty[i] = False
+    suspects[0], suspects[1] = -1, -1
     has_tensions = measured_tensions(model, columns, name_count, efforts, effort_count,
                                      tensions, counts)
     usable = measured_lengths(model, columns, positions, has_tensions, tensions, lengths,
@@ -314,9 +398,21 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
     # Elastic cables whose tensions are not measured: the elasto-geometric solve, from the
     # rigid one, needs every cable and the platform's weight.
     elastic = not has_tensions and usable == n and model.mass > 0.0 and any_elastic(model)
-    converged, loss, iterations, cold, m = solve_rigid(
-        model, solver_settings, settings, lengths, valid, not elastic, state, ws, cables,
-        target, counts)
+    excluded = 0
+    if not elastic and settings.fault_z > 0.0 and state.ints[S_FAULT_A] >= 0:
+        outcome, excluded = held_exclusion(model, solver_settings, settings, lengths, valid,
+                                           state, ws, cables, target, subset, faulty, u, lam,
+                                           modelled)
+    if excluded > 0:
+        counts[EVENT_FAULT_ISOLATED] += 1
+    else:
+        outcome = solve_rigid(model, solver_settings, settings, lengths, valid, state, ws,
+                              cables, target)
+        if not elastic:
+            outcome, excluded = checked(model, solver_settings, settings, lengths, valid,
+                                        outcome, state, ws, cables, target, subset, faulty,
+                                        suspects, counts)
+    converged, loss, iterations, cold, m = outcome
     if cold:
         counts[EVENT_COLD_START] += 1
     if converged and elastic:
@@ -342,7 +438,7 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
                 counts[DROP_INFEASIBLE_TENSIONS] += 1
                 out_f[F_DETAIL] = tensions[i]
                 return DROP_INFEASIBLE_TENSIONS
-    return accept(model, settings, valid, usable, lengths, velocities, velocity_count,
+    return accept(model, settings, valid, usable - excluded, lengths, velocities, velocity_count,
                   name_count, columns, stamp, pose, has_tensions or elastic, elastic, state,
                   scratch, out_f, out_i, counts)
 
@@ -449,38 +545,259 @@ def measured_lengths(model, columns, positions, has_tensions, tensions, lengths,
 
 
 @jit
-def solve_rigid(model, solver_settings, settings, lengths, valid, multistart, state, ws,
-                cables, target, counts):
+def solve_rigid(model, solver_settings, settings, lengths, valid, state, ws, cables, target):
     """
-    Solve the lengths as rigid cables: warm start, else cold, else the χ² multistart.
+    Solve the lengths as rigid cables: warm start, else cold.
 
     Returns :func:`cdpr_dq.kernel.solver.solve`'s (converged, loss, iterations, cold, m).
-    A warm start that fails is retried cold. With ``multistart``, a converged warm solve
-    whose residual exceeds what the length noise explains (:func:`chi2_bound` of the m − 6
-    redundant lengths at σ) is solved again from the cold multistart, which is kept when it
-    fits better (a wrong minimum after a jump).
+    A warm start that fails is retried cold.
     """
-    floats, ints = state.floats, state.ints
-    warm = floats[:8]
-    has_warm = ints[S_HAS_WARM] == 1
-    outcome = solve(model, solver_settings, lengths, valid, has_warm, warm, settings.limit, ws,
-                    cables, target)
-    converged, loss, iterations, cold, m = outcome
-    if not (converged and finite(ws.q, ws.t)) and not cold:
+    warm = state.floats[:8]
+    outcome = solve(model, solver_settings, lengths, valid, state.ints[S_HAS_WARM] == 1, warm,
+                    settings.limit, ws, cables, target)
+    if not (outcome[0] and finite(ws.q, ws.t)) and not outcome[3]:
         return solve(model, solver_settings, lengths, valid, runtime(False), warm,
                      settings.limit, ws, cables, target)
-    sigma = settings.cable_length_stddev
-    if multistart and converged and not cold and m > MIN_CABLES \
-            and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
-        counts[EVENT_MULTISTART] += 1
-        kept_q, kept_t = ws.q.copy(), ws.t.copy()
-        again = solve(model, solver_settings, lengths, valid, runtime(False), warm,
-                      settings.limit, ws, cables, target)
-        if better(again[0], again[1], converged, loss):
-            return again
-        assign(ws.q, kept_q)
-        assign(ws.t, kept_t)
     return outcome
+
+
+@jit
+def multistart(model, solver_settings, settings, lengths, valid, outcome, state, ws, cables,
+               target, counts):
+    """
+    Return the cold multistart's outcome where it fits better than the warm ``outcome``.
+
+    For a converged warm solve whose residual exceeds what the length noise explains
+    (:func:`chi2_bound` of the m − 6 redundant lengths at σ): a wrong minimum after a jump.
+    """
+    counts[EVENT_MULTISTART] += 1
+    kept_q, kept_t = ws.q.copy(), ws.t.copy()
+    again = solve(model, solver_settings, lengths, valid, runtime(False), state.floats[:8],
+                  settings.limit, ws, cables, target)
+    if better(again[0], again[1], outcome[0], outcome[1]):
+        return again
+    assign(ws.q, kept_q)
+    assign(ws.t, kept_t)
+    return outcome
+
+
+@jit
+def checked(model, solver_settings, settings, lengths, valid, outcome, state, ws, cables,
+            target, subset, faulty, suspects, counts):
+    """
+    Return (outcome, cables excluded) after the residual checks of a rigid solve.
+
+    When the residual of a converged solve is larger than the length noise explains: the
+    multistart (at the 1 − 1e-6 bound), then, when the fit still fails fault isolation's
+    test (:func:`consistent` at ``fault_z``), the search of :func:`isolate`. Excluded cables
+    are cleared in ``valid`` and set in ``faulty``; the returned outcome's pose is in ``ws``.
+    """
+    converged, loss, _, cold, m = outcome
+    if not converged or m <= MIN_CABLES:
+        return outcome, 0
+    sigma, z = settings.cable_length_stddev, settings.fault_z
+    testing = z > 0.0
+    isolating = testing and m - MIN_CABLES >= MIN_REDUNDANCY_TO_ISOLATE
+    if not cold and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
+        outcome = multistart(model, solver_settings, settings, lengths, valid, outcome, state,
+                             ws, cables, target, counts)
+    if testing and outcome[0] and not consistent(outcome[1], m, settings):
+        if isolating:
+            isolated, excluded = isolate(model, solver_settings, settings, lengths, valid,
+                                         outcome, ws, cables, target, subset, faulty,
+                                         suspects)
+            if excluded > 0:
+                counts[EVENT_FAULT_ISOLATED] += 1
+                return isolated, excluded
+        counts[EVENT_FAULT_UNISOLATED] += 1
+    return outcome, 0
+
+
+@jit
+def leave_out(valid, a, b, subset):
+    """Write ``valid`` without cables a and b (−1: none) to ``subset``."""
+    for i in range(valid.size):
+        subset[i] = valid[i] and i != a and i != b
+
+
+@jit
+def exclude(model, lengths, valid, a, b, faulty, cables, target):
+    """Move cables a and b (−1: none) from ``valid`` to ``faulty``; the targets follow."""
+    for i in (a, b):
+        if i >= 0:
+            valid[i] = False
+            faulty[i] = True
+    targets(model, valid, lengths, cables, target)
+
+
+@jit
+def held_exclusion(model, solver_settings, settings, lengths, valid, state, ws, cables,
+                   target, subset, faulty, u, lam, modelled):
+    """
+    Return (outcome, cables excluded) of leaving out the cables excluded last time, again.
+
+    A persistent fault costs one warm solve of the rest from the last pose instead of the
+    full search. Kept when the rest fits the fault test (their uniqueness was settled when
+    :func:`isolate` found them) and the excluded cables do not yet agree with them: their
+    rejoining χ² (:func:`rejoined_chi2`) is above its 1 − 1e-3 quantile (``AGREE_Z``, far
+    below the test that excluded them, so that a fault the geometry hides for a moment stays
+    excluded). Else nothing is excluded (0) and the message takes the full path.
+    """
+    nothing = (False, math.inf, 0, False, 0)
+    a, b = state.ints[S_FAULT_A], state.ints[S_FAULT_B]
+    m = 0
+    for i in range(valid.size):
+        m += valid[i]
+    size = (a >= 0) + (b >= 0)
+    if state.ints[S_HAS_WARM] == 0 or a < 0 or not valid[a] or (b >= 0 and not valid[b]) \
+            or m - size - MIN_CABLES < 1:
+        return nothing, 0
+    q, t = np.empty(4), np.empty(3)
+    start_pose(state.floats[:8], q, t)
+    leave_out(valid, a, b, subset)
+    converged, loss, iterations, left = solve_from(model, solver_settings, lengths, subset, q,
+                                                   t, ws, cables, target)
+    sigma = settings.cable_length_stddev
+    if not (converged and finite(ws.q, ws.t) and consistent(loss, left, settings)):
+        return nothing, 0
+    rotation = np.empty((3, 3))
+    rotation_matrix(ws.q, rotation)
+    rejoining = rejoined_chi2(model, lengths, subset, a, b, rotation, ws.t, u, lam, modelled,
+                              sigma)
+    if rejoining <= chi2_quantile(size, AGREE_Z):
+        return nothing, 0
+    exclude(model, lengths, valid, a, b, faulty, cables, target)
+    return (converged, loss, iterations, False, left), size
+
+
+@jit
+def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, modelled, sigma):
+    """
+    Return how much the χ² of a fit grows when cables a and b (−1: none) rejoin ``subset``.
+
+    To first order, for the fit of ``subset`` at the pose (R, t): r_Eᵀ (I + Λ_E G⁻¹ Λ_Eᵀ)⁻¹
+    r_E / σ² with r_E the rejoining cables' residuals L_i + o_i − ℓ_i there, Λ_E their rows
+    of Λ (eq. 66) and G = ΛᵀΛ over ``subset`` (the update of a least-squares fit by new
+    rows). Needs no second solve.
+    """
+    n = subset.size
+    everything = np.arange(n)
+    cable_model.cable_directions(model, everything, rotation, position, u, modelled)
+    cable_model.jacobian(model, everything, u, lam)
+    gram = np.zeros((6, 6))
+    for i in range(n):
+        if subset[i]:
+            for r in range(6):
+                for c in range(6):
+                    gram[r, c] += lam[i, r] * lam[i, c]
+    low = np.empty((6, 6))
+    if not cholesky(gram, np.zeros(6), low):
+        return math.inf
+    rejoining = np.array([a, b])
+    size = 1 if b < 0 else 2
+    solved = np.empty((2, 6))
+    coupling = np.eye(2)
+    residual = np.zeros(2)
+    for e in range(size):
+        i = rejoining[e]
+        cholesky_solve(low, lam[i].copy(), solved[e])
+        residual[e] = modelled[i] + model.cables[i, OFFSET] - lengths[i]
+    for e in range(size):
+        for f in range(size):
+            for c in range(6):
+                coupling[e, f] += lam[rejoining[e], c] * solved[f, c]
+    if size == 1:
+        return residual[0] * residual[0] / (coupling[0, 0] * sigma * sigma)
+    det = coupling[0, 0] * coupling[1, 1] - coupling[0, 1] * coupling[1, 0]
+    quadratic = (coupling[1, 1] * residual[0] ** 2 - 2.0 * coupling[0, 1] * residual[0]
+                 * residual[1] + coupling[0, 0] * residual[1] ** 2) / det
+    return quadratic / (sigma * sigma)
+
+
+@jit
+def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cables, target,
+            subset, faulty, suspects):
+    """
+    Return (outcome, cables excluded): the one cable, else pair, that explains the misfit.
+
+    Each candidate is left out in turn and the rest solved warm from the pose fitted to all
+    (:func:`cdpr_dq.kernel.solver.solve_from`). The candidate whose removal leaves the
+    smallest residual is the maximum-likelihood fault (for one outlier, its loss drop is the
+    squared normalized residual of Baarda's w-test). It is excluded when the rest fits the
+    fault test (:func:`consistent`, with a redundant length left to show it) and the
+    runner-up's χ² is at least ``ISOLATION_MARGIN`` larger: a close runner-up means the
+    geometry cannot tell the two apart at this pose, and nothing is excluded but both are
+    written to ``suspects`` (leaving both out was tried: six cables without redundancy were
+    worse, up to 15 mm off on the lab robot). Pairs (which need m ≥ 9) are tried only when
+    no single cable's removal fits.
+    """
+    m = outcome[4]
+    n = valid.size
+    sigma = settings.cable_length_stddev
+    margin = 0.5 * sigma * sigma * ISOLATION_MARGIN
+    full_q, full_t = ws.q.copy(), ws.t.copy()
+    best_q, best_t = ws.q.copy(), ws.t.copy()
+    for size in range(1, 3):
+        if m - size - MIN_CABLES < 1:
+            break
+        best, second = math.inf, math.inf
+        best_a, best_b, second_a, best_iterations, best_m = -1, -1, -1, 0, 0
+        for a in range(n):
+            for b in range(a, n):
+                if not (valid[a] and valid[b]) or (b == a) != (size == 1):
+                    continue
+                other = b if size == 2 else -1
+                leave_out(valid, a, other, subset)
+                converged, loss, iterations, left = solve_from(
+                    model, solver_settings, lengths, subset, full_q, full_t, ws, cables,
+                    target)
+                if not (converged and finite(ws.q, ws.t)):
+                    continue
+                if loss < best:
+                    second, second_a = best, best_a
+                    best, best_a, best_b = loss, a, other
+                    best_iterations, best_m = iterations, left
+                    assign(best_q, ws.q)
+                    assign(best_t, ws.t)
+                elif loss < second:
+                    second, second_a = loss, a
+        if best_a < 0 or not consistent(best, best_m, settings):
+            continue
+        if second - best >= margin:
+            assign(ws.q, best_q)
+            assign(ws.t, best_t)
+            exclude(model, lengths, valid, best_a, best_b, faulty, cables, target)
+            return (True, best, best_iterations, outcome[3], best_m), size
+        if size == 1:
+            suspects[0], suspects[1] = best_a, second_a
+        break
+    assign(ws.q, full_q)
+    assign(ws.t, full_t)
+    targets(model, valid, lengths, cables, target)
+    return outcome, 0
+
+
+@jit
+def note_fault(settings, state, faulty, stamp):
+    """
+    Record the cables excluded in this published message; return whether they are held.
+
+    Held: the same cables have been excluded in every published message for ``fault_hold``
+    or longer. A message that uses every cable (they agree again) ends the episode.
+    """
+    ints = state.ints
+    a, b = -1, -1
+    for i in range(faulty.size):
+        if faulty[i]:
+            if a < 0:
+                a = i
+            else:
+                b = i
+    if a != ints[S_FAULT_A] or b != ints[S_FAULT_B]:
+        ints[S_FAULT_A] = a
+        ints[S_FAULT_B] = b
+        ints[S_FAULT_SINCE] = stamp
+    return a >= 0 and stamp - ints[S_FAULT_SINCE] >= settings.fault_hold
 
 
 @jit
@@ -598,7 +915,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
     """Finish an accepted solve: covariance, twist, wrench, residuals; advance the state."""
     n = columns.size
     floats, ints = state.floats, state.ints
-    ws, cables, target, _, _, rates, tensions, u, lam, modelled = scratch
+    ws, cables, target, _, _, rates, tensions, u, lam, modelled, _, faulty, suspects = scratch
     if pose[0] < 0.0:
         for j in range(8):
             pose[j] = -pose[j]
@@ -619,9 +936,12 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         stretch = tensions[i] / model.cables[i, STIFFNESS] \
             if elastic and model.cables[i, STIFFNESS] > 0.0 else 0.0
         residuals[i] = modelled[i] + model.cables[i, OFFSET] - lengths[i] * (1.0 + stretch) \
-            if valid[i] else 0.0
+            if valid[i] or faulty[i] else 0.0
         out_tensions[i] = tensions[i] if has_tensions else 0.0
-        out_i[I_CABLES_USED + i] = valid[i]
+        out_i[I_CABLES_USED + i] = CABLE_EXCLUDED if faulty[i] else CABLE_UNUSED
+        if valid[i]:
+            out_i[I_CABLES_USED + i] = CABLE_SUSPECTED if i == suspects[0] or i == suspects[1] \
+                else CABLE_USED
     # cond Λ over the cables used, from ΛᵀΛ's eigenvalues.
     gram = np.zeros((6, 6))
     for i in range(n):
@@ -713,6 +1033,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         return DROP_NON_FINITE_OUTPUT
     degraded = usable < n
     out_i[I_DEGRADED] = degraded
+    out_i[I_FAULT_HELD] = note_fault(settings, state, faulty, stamp)
     if degraded:
         counts[EVENT_DEGRADED] += 1
     ints[S_HAS_WARM] = 1
@@ -726,7 +1047,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
 
 @jit
 def scratch_arrays(n, inv_l2):
-    """Return the work arrays of :func:`estimate` for n cables (three allocations)."""
+    """Return the work arrays of :func:`estimate` for n cables (five allocations)."""
     floats = np.empty(workspace_size(n) + 14 * n)
     at = workspace_size(n)
     ws = workspace(floats[:at], n, inv_l2)
@@ -737,8 +1058,10 @@ def scratch_arrays(n, inv_l2):
     u, at = carve(floats, at, 3 * n)
     lam, at = carve(floats, at, 6 * n)
     modelled, at = carve(floats, at, n)
-    return (ws, np.empty(n, dtype=np.int64), target, lengths, np.empty(n, dtype=np.bool_),
-            rates, tensions, u.reshape(n, 3), lam.reshape(n, 6), modelled)
+    flags = np.empty(3 * n, dtype=np.bool_)
+    return (ws, np.empty(n, dtype=np.int64), target, lengths, flags[:n], rates, tensions,
+            u.reshape(n, 3), lam.reshape(n, 6), modelled, flags[n:2 * n], flags[2 * n:],
+            np.empty(2, dtype=np.int64))
 
 
 @jit

@@ -487,6 +487,15 @@ def used_cables(mask, lengths, out):
 
 
 @jit
+def targets(model, mask, lengths, cables, target):
+    """Write the used cables (:func:`used_cables`) and their ℓ_i − o_i; return m."""
+    m = used_cables(mask, lengths, cables)
+    for k in range(m):
+        target[k] = lengths[cables[k]] - model.cables[cables[k], OFFSET]
+    return m
+
+
+@jit
 def start_pose(initial, q, t):
     """Write Q/|Q| and t = 2 B Q̄ (with Q normalized) of a start pose (eq. 21)."""
     eta = initial.copy()
@@ -513,12 +522,10 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
     from the box centre (:func:`box_center`), keeps the best and stops at the first good one.
     ``cold`` says whether a cold start ran.
     """
-    m = used_cables(mask, lengths, cables)
+    m = targets(model, mask, lengths, cables, target)
     if m < 6:
         return False, math.inf, 0, False, m
     used = cables[:m]
-    for k in range(m):
-        target[k] = lengths[used[k]] - model.cables[used[k], OFFSET]
     goal = target[:m]
     best_q, best_t, start_q, start_t = ws.best_q, ws.best_t, ws.start_q, ws.start_t
     rigid = runtime(False)
@@ -555,6 +562,22 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
     assign(ws.q, best_q)
     assign(ws.t, best_t)
     return converged, loss, iterations, True, m
+
+
+@jit
+def solve_from(model, settings, lengths, mask, q, t, ws, cables, target):
+    """
+    Run :func:`local` on the masked cables from (q, t); return (converged, loss, iterations, m).
+
+    One warm solve and nothing else (no retry inside the bounds, no cold start): the solves
+    of fault isolation, which start from a pose that fits all but the faulty cables.
+    """
+    m = targets(model, mask, lengths, cables, target)
+    assign(ws.start_q, q)
+    assign(ws.start_t, t)
+    converged, loss, iterations = local(model, settings, cables[:m], target[:m], ws.weights,
+                                        runtime(False), ws.start_q, ws.start_t, ws)
+    return converged, loss, iterations, m
 
 
 @jit

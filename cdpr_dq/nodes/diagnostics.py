@@ -26,7 +26,8 @@ KEYS = (
     "condition_max", "cold_starts", "degraded_solves",
     *(f"dropped_{reason.value}" for reason in DropReason),
     *(event.value for event in Event if event not in (Event.COLD_START, Event.DEGRADED)),
-    "dropped_total",
+    "dropped_total", "excluded_cables", "suspected_cables", "persistent_fault", "tensions_n",
+    "tensions_estimated",
 )
 """Every key of the status values, in order (counters are totals since start-up)."""
 
@@ -44,6 +45,11 @@ class SolveStatistics:
         self.drops: Counter = Counter()
         self.degraded = 0
         self.left_out = ""
+        self.excluded: Counter = Counter()
+        self.suspected = ""
+        self.held: tuple = ()
+        self.tensions = None
+        self.tensions_estimated = False
 
     def add(self, result, left_out: str = "") -> None:
         """Record one estimator result (an Estimate or a Drop); ``left_out`` as it says."""
@@ -53,6 +59,9 @@ class SolveStatistics:
             self.iterations.append(result.iterations)
             self.residuals.append(result.residual_rms)
             self.conditions.append(result.condition)
+            if result.tensions is not None:
+                self.tensions = result.tensions
+                self.tensions_estimated = result.tensions_estimated
             if result.degraded:
                 self.degraded += 1
                 self.left_out = left_out or self.left_out
@@ -79,10 +88,13 @@ def level_and_message(window: SolveStatistics, period_s: float) -> tuple:
     """
     Return (level, message) of one window.
 
-    ERROR when messages arrived but none gave a pose (with the commonest drop reason);
-    WARN when no message arrived, or some were dropped or solved with fewer cables;
-    OK otherwise.
+    ERROR when messages arrived but none gave a pose (with the commonest drop reason), or
+    a cable has been excluded by fault isolation for ``fault_hold_s``; WARN when no message
+    arrived, or some were dropped or solved with fewer cables, or the cable lengths failed
+    the fault test without a cable to blame; OK otherwise.
     """
+    if window.held:
+        return DiagnosticStatus.ERROR, f"persistent fault on {', '.join(window.held)}: excluded"
     if window.messages == 0:
         return DiagnosticStatus.WARN, f"no input on cable_states for {period_s:.1f} s"
     if window.published == 0:
@@ -95,6 +107,9 @@ def level_and_message(window: SolveStatistics, period_s: float) -> tuple:
     if window.degraded:
         reason = window.left_out or "fewer cables than the robot has"
         return DiagnosticStatus.WARN, f"{window.degraded} degraded solves ({reason})"
+    if window.suspected:
+        return DiagnosticStatus.WARN, (f"cable lengths disagree: {window.suspected} is faulty "
+                                       "(the geometry cannot tell which)")
     return DiagnosticStatus.OK, "estimating"
 
 
@@ -157,6 +172,13 @@ def status_message(window: SolveStatistics, counts: Counter, period_s: float,
         "cold_starts": counts[Event.COLD_START],
         "degraded_solves": counts[Event.DEGRADED],
         "dropped_total": sum(counts[reason] for reason in DropReason),
+        "excluded_cables": ", ".join(f"{name}: {count}"
+                                     for name, count in window.excluded.most_common()),
+        "suspected_cables": window.suspected,
+        "persistent_fault": ", ".join(window.held),
+        "tensions_n": "" if window.tensions is None else
+        ", ".join(f"{value:.6g}" for value in window.tensions),
+        "tensions_estimated": window.tensions_estimated,
     }
     for reason in DropReason:
         values[f"dropped_{reason.value}"] = counts[reason]

@@ -65,6 +65,16 @@ SOLVER_PARAMETERS = (
                   "Twist from JointState.velocity through Λ (velocity), from consecutive poses "
                   "(poses), or velocities when present, else poses (auto).",
                   choices=TWIST_SOURCES),
+    ParameterSpec("fault_isolation", True,
+                  "Test each solve's residual against cable_length_stddev and, with 8 or more "
+                  "usable cables, exclude the one cable (two with 9 or more) that explains a "
+                  "failed test."),
+    ParameterSpec("fault_false_alarm_probability", 1e-9,
+                  "Probability that the fault test flags a message whose lengths carry only "
+                  "cable_length_stddev noise.", low=1e-15, high=0.01),
+    ParameterSpec("fault_hold_s", 1.0,
+                  "An exclusion lasting this long (s) is a persistent fault: an ERROR "
+                  "diagnostic until the cable agrees again.", low=0.0, high=1e6),
 )
 
 INTERFACE_PARAMETERS = (
@@ -148,7 +158,10 @@ def settings_from_values(values: Mapping[str, Any]) -> EstimatorSettings:
             residual_threshold=values["residual_threshold"],
             cable_length_stddev=values["cable_length_stddev"],
             cable_velocity_stddev=values["cable_velocity_stddev"],
-            twist_source=values["twist_source"], initial_pose=pose)
+            twist_source=values["twist_source"], initial_pose=pose,
+            fault_isolation=values["fault_isolation"],
+            fault_false_alarm_probability=values["fault_false_alarm_probability"],
+            fault_hold_s=values["fault_hold_s"])
     except ValueError as error:
         name, _, problem = str(error).partition(": ")
         raise ParameterError(name, problem) from None
@@ -232,6 +245,7 @@ class FkNode(Node):
         self._window = SolveStatistics()
         self._window_start = time.monotonic()
         self._throttle = KeyedThrottle(WARN_THROTTLE_S)
+        self._held: tuple = ()
         self.pose_publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
         self.twist_publisher = self.create_publisher(TwistStamped, "twist", OUTPUT_QOS)
         self.odom_publisher = self.create_publisher(Odometry, "odom", OUTPUT_QOS)
@@ -297,6 +311,8 @@ class FkNode(Node):
                                       f"{result.detail}")
             return
         left_out = ""
+        if result.excluded_cables or result.suspected_cables or self._held:
+            self._report_faults(result, names, positions)
         if result.degraded:
             left_out = left_out_cables(self.estimator.robot.cable_names, names, positions,
                                        result.cables_used, result.excluded_cables)
@@ -335,6 +351,36 @@ class FkNode(Node):
         return self._marker_messages.fill(self._drawing.at(estimate.pose, colours),
                                           estimate.stamp_ns, self._frame_rate.ready())
 
+    def _report_faults(self, estimate: Estimate, names: Any, positions: Any) -> None:
+        """Warn of excluded and suspected cables; log a persistent fault once, as an error."""
+        cable_names = self.estimator.robot.cable_names
+        excluded = tuple(cable_names[i] for i in estimate.excluded_cables)
+        for index in estimate.excluded_cables:
+            self._window.excluded[cable_names[index]] += 1
+        if excluded:
+            sizes = ", ".join(f"{cable_names[i]} by {estimate.residuals[i] * 1e3:+.2f} mm"
+                              for i in estimate.excluded_cables)
+            self._warn(("excluded", excluded),
+                       f"fault isolation excluded {', '.join(excluded)}: its length disagrees "
+                       f"with the other {int(estimate.cables_used.sum())} cables ({sizes})")
+        if estimate.suspected_cables:
+            pair = " or ".join(cable_names[i] for i in estimate.suspected_cables)
+            self._window.suspected = pair
+            self._warn(("suspected", pair),
+                       f"cable lengths disagree beyond their noise: {pair} is faulty, and the "
+                       "geometry at this pose cannot tell which (both kept)")
+        if estimate.fault_held and excluded != self._held:
+            self._held = excluded
+            self.get_logger().error(
+                f"persistent cable fault: {', '.join(excluded)} excluded for "
+                f"{self.estimator.settings.fault_hold_s:g} s or longer; check the winch and "
+                "encoder")
+        elif not excluded and self._held:
+            self.get_logger().info(f"{', '.join(self._held)} agrees with the other cables "
+                                   "again")
+            self._held = ()
+        self._window.held = self._held
+
     def _warn(self, key: Any, text: str) -> None:
         """Log ``text`` as a warning unless a line of ``key`` went out in the last 5 s."""
         held = self._throttle.admit(key)
@@ -348,6 +394,7 @@ class FkNode(Node):
         status = status_message(self._window, self.estimator.counts, now - self._window_start,
                                 hardware_id=self.get_fully_qualified_name())
         self._window = SolveStatistics()
+        self._window.held = self._held
         self._window_start = now
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
