@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from cdpr_dq import dualquat as dq
+from cdpr_dq.bench.cable_reference import brute_force_length
 from cdpr_dq.kernel import cables as kernel_cables
 from cdpr_dq.robot import CableRobot, RobotConfigError
 
@@ -28,50 +29,6 @@ def random_poses(robot, rng, count, max_angle=0.3):
     lo, hi = robot.workspace_min + 0.1, robot.workspace_max - 0.1
     q = dq.quaternion_from_euler_zyx(*rng.uniform(-max_angle, max_angle, (3, count)))
     return dq.from_quaternion_translation(q, rng.uniform(lo, hi, (count, 3)))
-
-
-def brute_force_length(a, z, r, p):
-    """
-    Return the length of the cable from a (arriving along z) over its pulley to p.
-
-    Independent of the kernel's closed form: the pulley plane at every swivel angle γ about
-    z, the cable wrapped by ψ from a and leaving along the circle's tangent there; the
-    configurations whose tangent ray passes through p are found on a (γ, ψ) grid and refined
-    by zooming in, and the shortest, r ψ + the distance along the ray, is returned.
-    """
-    z = z / np.linalg.norm(z)
-    e1 = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(z, e1)
-
-    def rays(gamma, psi):
-        gamma, psi = np.broadcast_arrays(gamma, psi)
-        u = np.cos(gamma)[..., None] * e1 + np.sin(gamma)[..., None] * e2
-        tangent = r * (u - np.cos(psi)[..., None] * u + np.sin(psi)[..., None] * z)
-        direction = np.sin(psi)[..., None] * u + np.cos(psi)[..., None] * z
-        w = p - a - tangent
-        along = np.einsum('...i,...i->...', w, direction)
-        miss = np.linalg.norm(w - along[..., None] * direction, axis=-1)
-        return np.where(along > 0, miss, np.inf), r * psi + along
-
-    gammas = np.linspace(-math.pi, math.pi, 721)[:, None]
-    psis = np.linspace(0.0, 1.5 * math.pi, 541)[None, :]
-    miss, _ = rays(gammas, psis)
-    found = []
-    for flat in np.argsort(miss, axis=None)[:8]:
-        k, j = np.unravel_index(flat, miss.shape)
-        centre = np.array([gammas[k, 0], psis[0, j]])
-        width = np.array([gammas[1, 0] - gammas[0, 0], psis[0, 1] - psis[0, 0]])
-        for _ in range(18):
-            grid = [np.linspace(c - w, c + w, 21) for c, w in zip(centre, width)]
-            miss_local, _ = rays(grid[0][:, None], grid[1][None, :])
-            k, j = np.unravel_index(np.argmin(miss_local), miss_local.shape)
-            centre = np.array([grid[0][k], grid[1][j]])
-            width *= 0.2
-        miss_end, length = rays(centre[0], centre[1])
-        if miss_end < 1e-10:
-            found.append(float(length))
-    return min(found)
 
 
 @settings(max_examples=40)

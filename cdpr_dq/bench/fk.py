@@ -50,18 +50,18 @@ the LM baseline; batch >= 200,000 poses/s.
 """
 
 import argparse
-import gc
 import os
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
-from typing import Any, Callable, Dict, Iterator, List
+from typing import Any, Callable, Dict, List
 
 import numpy as np
 
 from cdpr_dq import dualquat
 from cdpr_dq.bench import fk_baselines, fk_protocol
+from cdpr_dq.bench.report import check_target
+from cdpr_dq.bench.timing import no_gc
 from cdpr_dq.cli.errors import CliError
 
 ROBOT_FILE = 'cogiro.yaml'
@@ -195,18 +195,6 @@ class Progress:
             self.stream.flush()
 
 
-@contextmanager
-def _no_gc() -> Iterator[None]:
-    """Pause the garbage collector, so that its pauses do not land in one solver's timings."""
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if enabled:
-            gc.enable()
-
-
 # ----------------------------------------------------------------------------------------------
 # Trajectory
 
@@ -309,7 +297,7 @@ def tracking(robot: Any, duration: float, progress: Progress) -> Dict[str, Any]:
         block = range(begin, min(begin + TRACKING_BLOCK, len(times)))
         progress.show(f'tracking: samples {begin}..{block[-1]} of {len(times)}')
         for tracker in trackers.values():
-            with _no_gc():
+            with no_gc():
                 tracker.advance(block)
     rows = {name: tracker.row(position, quaternion) for name, tracker in trackers.items()}
     ours = rows['dq_newton']['median_us']
@@ -503,7 +491,7 @@ def _ours_runner(solver: Any) -> Callable:
                  subset: np.ndarray, stddev: Any) -> tuple:
         starts = _poses(start_position, start_euler)
         stddev = stddev if solver.fallback else None
-        with _no_gc():
+        with no_gc():
             began = time.perf_counter()
             result = solver.solve_batch(lengths, starts, stddev=stddev)
             elapsed = time.perf_counter() - began
@@ -521,7 +509,7 @@ def _lm_runner(solver: fk_baselines.EulerLM) -> Callable:
     def run_lm(lengths: np.ndarray, start_position: np.ndarray, start_euler: np.ndarray,
                subset: np.ndarray, stddev: Any) -> tuple:
         starts = np.concatenate([start_position, start_euler], axis=1)
-        with _no_gc():
+        with no_gc():
             began = time.perf_counter()
             result = solver.solve(lengths, starts)
             elapsed = time.perf_counter() - began
@@ -567,7 +555,7 @@ def batch(robot: Any, count: int, loop_subset: int, seed: int,
     rows = {}
     for name, initial in starts.items():
         progress.show(f'batch: solve_batch of {count}, {name}')
-        with _no_gc():
+        with no_gc():
             began = time.perf_counter()
             result = solver.solve_batch(lengths, initial)
             elapsed = time.perf_counter() - began
@@ -603,23 +591,23 @@ def targets(results: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
     track = results['tracking']
     ours = track['solvers']['dq_newton']
     out = {
-        'tracking_median_us': _check(ours['median_us'], TARGET_MEDIAN_US, 'max'),
-        'ratio_scipy_fd': _check(track['ratio_scipy_fd'], TARGET_RATIO_FD, 'min'),
-        'ratio_scipy_analytic': _check(track['ratio_scipy_analytic'], TARGET_RATIO_ANALYTIC,
-                                       'min'),
-        'tracking_median_iterations': _check(ours['median_iterations'],
-                                             TARGET_MEDIAN_ITERATIONS, 'max'),
+        'tracking_median_us': check_target(ours['median_us'], TARGET_MEDIAN_US, 'max'),
+        'ratio_scipy_fd': check_target(track['ratio_scipy_fd'], TARGET_RATIO_FD, 'min'),
+        'ratio_scipy_analytic': check_target(track['ratio_scipy_analytic'],
+                                             TARGET_RATIO_ANALYTIC, 'min'),
+        'tracking_median_iterations': check_target(ours['median_iterations'],
+                                                   TARGET_MEDIAN_ITERATIONS, 'max'),
     }
     if 'robustness' in results:
         rows = results['robustness']['rows']
         for solver, suffix in (('dq_newton', ''), ('dq_newton+cold_start', '_with_cold_start')):
             ours_rows = [row for row in rows if row['solver'] == solver]
             clean = [row['success_pct'] for row in ours_rows if row['case'] == 'noise-free']
-            out['worst_success_pct_noise_free' + suffix] = _check(
+            out['worst_success_pct_noise_free' + suffix] = check_target(
                 min(clean), 100.0 * TARGET_SUCCESS, 'min')
             margin = min(row['success_pct'] - _lm_success(rows, row) for row in ours_rows)
-            out['worst_margin_over_lm_pct' + suffix] = _check(margin, 0.0, 'min')
-    out['batch_poses_per_s'] = _check(
+            out['worst_margin_over_lm_pct' + suffix] = check_target(margin, 0.0, 'min')
+    out['batch_poses_per_s'] = check_target(
         results['batch']['starts']['previous_sample']['batch_poses_per_s'],
         TARGET_POSES_PER_S, 'min')
     return out
@@ -628,12 +616,6 @@ def targets(results: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
 def _lm_success(rows: List[Dict[str, Any]], row: Dict[str, Any]) -> float:
     return next(other['success_pct'] for other in rows if other['solver'] == 'euler_lm'
                 and other['case'] == row['case'] and other['theta_deg'] == row['theta_deg'])
-
-
-def _check(measured: float, target: float, kind: str) -> Dict[str, Any]:
-    met = measured <= target if kind == 'max' else measured >= target
-    return {'measured': measured, 'target': ('<= ' if kind == 'max' else '>= ') + f'{target:g}',
-            'pass': bool(met)}
 
 
 def write_plot(rows: List[Dict[str, Any]], path: str) -> None:

@@ -12,7 +12,7 @@ in JSON, which has no spelling for them.
 import json
 import math
 import sys
-from typing import Any, List, Mapping, Optional, Sequence, TextIO
+from typing import Any, Dict, List, Mapping, Optional, Sequence, TextIO
 
 INDENT = '  '
 
@@ -26,6 +26,13 @@ def print_results(results: Mapping[str, Any], as_json: bool,
     else:
         stream.write('\n'.join(format_results(results)) + '\n')
     stream.flush()
+
+
+def check_target(measured: float, target: float, kind: str) -> Dict[str, Any]:
+    """Return a target row: the measured value, ``'<= target'`` or ``'>= target'``, and pass."""
+    met = measured <= target if kind == 'max' else measured >= target
+    return {'measured': measured, 'target': ('<= ' if kind == 'max' else '>= ') + f'{target:g}',
+            'pass': bool(met)}
 
 
 def to_json(results: Mapping[str, Any]) -> str:

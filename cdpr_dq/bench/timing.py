@@ -1,10 +1,12 @@
-"""Wall-clock timing shared by the benchmarks: the median of repeated runs."""
+"""Wall-clock timing shared by the benchmarks: the median of repeated runs, no GC pauses."""
 
 from __future__ import annotations
 
+import gc
 import statistics
 import time
-from typing import Callable
+from contextlib import contextmanager
+from typing import Callable, Iterator
 
 
 def median_seconds(call: Callable[[], object], repeat: int) -> float:
@@ -15,3 +17,15 @@ def median_seconds(call: Callable[[], object], repeat: int) -> float:
         call()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+@contextmanager
+def no_gc() -> Iterator[None]:
+    """Pause the garbage collector, so that its pauses do not land in one solver's timings."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()

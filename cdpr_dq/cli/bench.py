@@ -19,6 +19,7 @@ TOPICS = (
     'algebra',
     'dynamics',
     'fk',
+    'models',
     'node',
     'replay',
     'trajectory',
