@@ -43,9 +43,9 @@ def test_derivatives_equal_central_differences(results):
 
 def test_round_trips_through_the_full_model_are_exact(results):
     rows = results['round_trip']
-    assert {(row['robot'], row['fk']) for row in rows} == {
-        (robot, fk) for robot in ('cogiro', 'random')
-        for fk in ('measured tensions', 'elasto-geometric')}
+    assert {(row['robot'], row['fk'], row['start']) for row in rows} == {
+        (robot, fk, start) for robot in ('cogiro', 'random')
+        for fk in ('measured tensions', 'elasto-geometric') for start in ('warm', 'cold')}
     for row in rows:
         if row['fk'] == 'measured tensions':
             assert row['published'] == row['poses'], row
@@ -80,7 +80,7 @@ def test_noisy_case_errors_match_the_reported_covariance(results):
     for name in ('full model', 'full model, tensions measured'):
         row = models[name]
         # Errors of the size the covariance claims: NEES near 6 for a 6-dof pose.
-        assert 3.0 < row['mean_nees'] < 10.0, name
+        assert 3.0 < row['median_nees'] < 10.0, name
         assert 0.5 < row['rms_position_mm'] / row['crlb_rms_position_mm'] < 2.0, name
         assert 0.5 < row['rms_angle_deg'] / row['crlb_rms_angle_deg'] < 2.0, name
 

@@ -18,9 +18,10 @@ path) for the forward kinematics.
 3. Round trips: winch readings of the full model (pulleys, scales, stretch under the static
    tensions of the platform's weight, minimum-norm within the tension bounds) at
    ``--round-trip-poses`` statically feasible poses in the workspace (±30 deg per Euler
-   angle on CoGiRo, ±20 deg on the random robot), solved back by the estimator from a cold
-   start, once with the tensions given as efforts and once without (the elasto-geometric
-   FK). Targets: 1e-10 m and 1e-10 rad over the published estimates, none dropped.
+   angle on CoGiRo, ±20 deg on the random robot), solved back by the estimator, once with the
+   tensions given as efforts and once without (the elasto-geometric FK), each message on its
+   own from a warm start 1 cm and 0.01 rad off the truth (:func:`nearby`) and from a cold
+   start. Targets: 1e-10 m and 1e-10 rad, none dropped.
 4. The point-rigid model (same anchors, pulley radii 0, no stiffness, the same scales) on the
    full model's noise-free readings over ``--workspace-poses`` feasible CoGiRo poses: median
    and largest pose error by height and by the part of the model left out.
@@ -28,10 +29,11 @@ path) for the forward kinematics.
    protocol (r in [-6.75, 6.75] x [-4.75, 4.75] x [0, 4.75] m, ±30 deg, 100 kg at the
    platform origin, tensions within [10, 6000] N), cables stretched with E = 35 GPa,
    A0 = 8.205e-6 m² under those tensions, 5 mm Gaussian noise on the unstretched lengths, no
-   tension sensors. The full model (elasto-geometric FK) against the point-rigid model, both
-   from cold starts: share within 1 cm and 1 deg of the truth, RMS errors against the
-   Cramér-Rao bound (the full model's covariance), and the mean normalized squared error
-   (6 for an estimator whose covariance is right).
+   tension sensors. The full model (elasto-geometric FK; and for comparison with the true
+   tensions given) against the point-rigid model, each message from a warm start 1 cm and
+   0.01 rad off the truth: share within 1 cm and 1 deg of the truth (drops count as misses),
+   RMS errors against the Cramér-Rao bound (the full model's covariance), and the normalized
+   squared error (mean 6 for an estimator whose covariance is right).
 6. Cost per message: ``CableStateEstimator.process`` along the 1 kHz CoGiRo trajectory of
    ``bench fk`` for ``--duration`` s with 0.1 mm noise, warm-started message to message, for
    the full model (elasto-geometric, and with measured tensions), its geometry with rigid
@@ -62,6 +64,10 @@ ROBOT_SEED = 11
 ROUND_TRIP_ANGLE = {'cogiro': np.radians(30.0), 'random': np.radians(20.0)}
 """Largest magnitude of each sampled Euler angle of the round trips, rad."""
 
+WARM_OFFSET = 0.01
+"""Distance (m) and angle (rad) of the warm starts from the truth: the previous message of a
+motion at 1 m/s and 1 rad/s sampled at 100 Hz."""
+
 JACOBIAN_STEP = 1e-6
 """Step h of the central differences along η exp(±h e_k)."""
 
@@ -82,6 +88,9 @@ WITHIN_POSITION = 0.01
 
 WITHIN_ANGLE = np.radians(1.0)
 """Orientation error counted as a hit in the noisy case, rad."""
+
+SUCCESS_POSITION = fk_protocol.SUCCESS_POSITION
+"""Position error beyond which an estimate counts as a wrong solution, m (the protocol's)."""
 
 HEIGHT_BANDS = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
 """Edges of the height bands of the point-rigid table, m (CoGiRo's z bounds)."""
@@ -121,14 +130,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='poses per robot checked by brute force, every cable (default: 10)')
     parser.add_argument('--jacobian-poses', type=_positive_int, default=200,
                         help='poses per robot for the finite differences (default: 200)')
-    parser.add_argument('--round-trip-poses', type=_positive_int, default=500,
-                        help='feasible poses per robot of the round trips (default: 500)')
-    parser.add_argument('--workspace-poses', type=_positive_int, default=2000,
-                        help='feasible CoGiRo poses of the point-rigid table (default: 2000)')
-    parser.add_argument('--noisy-poses', type=_positive_int, default=2000,
-                        help='poses of the Mahnke-Caverly noisy case (default: 2000)')
-    parser.add_argument('--duration', type=_positive_float, default=10.0,
-                        help='length of the 1 kHz trajectory of the cost part, s (default: 10)')
+    parser.add_argument('--round-trip-poses', type=_positive_int, default=1000,
+                        help='feasible poses per robot of the round trips (default: 1000)')
+    parser.add_argument('--workspace-poses', type=_positive_int, default=5000,
+                        help='feasible CoGiRo poses of the point-rigid table (default: 5000)')
+    parser.add_argument('--noisy-poses', type=_positive_int, default=10_000,
+                        help='poses of the Mahnke-Caverly noisy case (default: 10000, as in '
+                             'the protocol)')
+    parser.add_argument('--duration', type=_positive_float, default=30.0,
+                        help='length of the 1 kHz trajectory of the cost part, s (default: 30)')
     parser.add_argument('--seed', type=int, default=2025,
                         help='seed of poses and noise (default: 2025)')
     parser.add_argument('--robot-seed', type=int, default=ROBOT_SEED,
@@ -318,22 +328,27 @@ def _estimator(robot: Any, **settings: Any) -> Any:
     return CableStateEstimator(robot, EstimatorSettings(**settings))
 
 
-def solve_cold(estimator: Any, readings: np.ndarray, efforts: Optional[np.ndarray] = None,
+def solve_each(estimator: Any, readings: np.ndarray, efforts: Optional[np.ndarray] = None,
+               starts: Optional[np.ndarray] = None,
                progress: Optional[Progress] = None) -> Dict[str, np.ndarray]:
     """
-    Estimate each row of ``readings`` (N, n) from a cold start (the estimator reset first).
+    Estimate each row of ``readings`` (N, n) on its own, the estimator reset first.
 
-    Returns position (N, 3), orientation (N, 4), pose covariance (N, 6, 6), iterations,
-    residual RMS and published flags (N,); NaN where the message was dropped, whose reasons
-    are counted under ``drops``.
+    From a cold start, or with ``starts`` (N, 8) from that initial pose (the warm start of a
+    first message). Returns position (N, 3), orientation (N, 4), pose covariance (N, 6, 6),
+    iterations, residual RMS and published flags (N,); NaN where the message was dropped,
+    whose reasons are counted under ``drops``.
     """
     from cdpr_dq.estimator import Estimate
+    settings = estimator.settings
     count, names = len(readings), estimator.robot.cable_names
     out = {'position': np.full((count, 3), np.nan), 'orientation': np.full((count, 4), np.nan),
            'covariance': np.full((count, 6, 6), np.nan), 'iterations': np.zeros(count),
            'residual_rms': np.full(count, np.nan), 'published': np.zeros(count, dtype=bool)}
     drops: Dict[str, int] = {}
     for k in range(count):
+        if starts is not None:
+            estimator.update_settings(dataclasses.replace(settings, initial_pose=starts[k]))
         estimator.reset()
         result = estimator.process(names, readings[k], (), () if efforts is None else efforts[k],
                                    stamp_ns=k + 1)
@@ -352,19 +367,33 @@ def solve_cold(estimator: Any, readings: np.ndarray, efforts: Optional[np.ndarra
     return out
 
 
+def nearby(poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Return ``poses`` moved by WARM_OFFSET m and rad in random directions (world frame)."""
+    count = len(poses)
+    step = rng.normal(size=(2, count, 3))
+    step *= WARM_OFFSET / np.linalg.norm(step, axis=-1, keepdims=True)
+    rotation = dq.quaternion_multiply(dq.quaternion_from_rotation_vector(step[0]),
+                                      dq.rotation(poses))
+    return dq.from_quaternion_translation(rotation, dq.translation(poses) + step[1])
+
+
 def round_trips(robots: Dict[str, Any], count: int,
                 rng: np.random.Generator) -> List[Dict[str, Any]]:
-    """Return the round-trip errors per robot, with and without measured tensions."""
+    """Return the round-trip errors per robot, tension path and start."""
     rows = []
-    with Progress(4 * count, 'bench models: round trips') as progress:
+    with Progress(8 * count, 'bench models: round trips') as progress:
         for name, robot in robots.items():
             poses, tensions, feasible = workspace_poses(robot, count, ROUND_TRIP_ANGLE[name], rng)
             readings = robot.winch_readings(poses, tensions)
-            for path, efforts in (('measured tensions', tensions), ('elasto-geometric', None)):
-                solved = solve_cold(_estimator(robot), readings, efforts, progress)
+            cases = [(path, start, efforts, starts)
+                     for start, starts in (('warm', nearby(poses, rng)), ('cold', None))
+                     for path, efforts in (('measured tensions', tensions),
+                                           ('elasto-geometric', None))]
+            for path, start, efforts, starts in cases:
+                solved = solve_each(_estimator(robot), readings, efforts, starts, progress)
                 position_error, angle_error = _errors(solved['position'],
                                                       solved['orientation'], poses)
-                rows.append({'robot': name, 'fk': path, 'poses': count,
+                rows.append({'robot': name, 'fk': path, 'start': start, 'poses': count,
                              'feasible_draws_pct': 100.0 * feasible,
                              'published': int(np.sum(solved['published'])),
                              'max_position_error_m': _max(position_error),
@@ -417,8 +446,8 @@ def point_rigid_error(robot: Any, count: int, rng: np.random.Generator) -> Dict[
     by_part: Dict[str, Any] = {}
     with Progress(len(models) * count, 'bench models: point-rigid model') as progress:
         for name, (model, efforts) in models.items():
-            solved = solve_cold(_estimator(model, residual_threshold=RIGID_RESIDUAL_THRESHOLD),
-                                readings, efforts, progress)
+            solved = solve_each(_estimator(model, residual_threshold=RIGID_RESIDUAL_THRESHOLD),
+                                readings, efforts, None, progress)
             errors = _errors(solved['position'], solved['orientation'], poses)
             by_part[name] = _statistics(*errors, solved['residual_rms'])
             by_part[name]['drops'] = solved['drops']
@@ -476,12 +505,13 @@ def noisy_case(robot: Any, count: int, rng: np.random.Generator) -> Dict[str, An
     models = {'full model': (robot, None),
               'full model, tensions measured': (robot, tensions),
               'point-rigid': (point_rigid(robot), None)}
+    starts = nearby(poses, rng)
     rows: Dict[str, Any] = {}
     with Progress(len(models) * count, 'bench models: noisy case') as progress:
         for name, (model, efforts) in models.items():
-            solved = solve_cold(_estimator(model, cable_length_stddev=sigma,
+            solved = solve_each(_estimator(model, cable_length_stddev=sigma,
                                            residual_threshold=NOISY_RESIDUAL_THRESHOLD),
-                                readings, efforts, progress)
+                                readings, efforts, starts, progress)
             published = solved['published']
             errors = _error_vectors(solved, poses)[published]
             position_error, angle_error = _errors(solved['position'], solved['orientation'],
@@ -491,15 +521,19 @@ def noisy_case(robot: Any, count: int, rng: np.random.Generator) -> Dict[str, An
                    'within_1cm_1deg_pct': 100.0 * float(np.mean(hits)),
                    'within_of_published_pct': 100.0 * float(np.mean(hits[published])),
                    'rms_position_mm': 1e3 * _rms(errors[:, :3]),
-                   'rms_angle_deg': float(np.degrees(_rms(errors[:, 3:])))}
+                   'rms_angle_deg': float(np.degrees(_rms(errors[:, 3:]))),
+                   'max_position_mm': 1e3 * _max(position_error),
+                   'over_10cm': int(np.sum(position_error > SUCCESS_POSITION))}
             if model is robot:
                 covariance = solved['covariance'][published]
                 row['crlb_rms_position_mm'] = 1e3 * float(np.sqrt(np.mean(
                     np.trace(covariance[:, :3, :3], axis1=1, axis2=2))))
                 row['crlb_rms_angle_deg'] = float(np.degrees(np.sqrt(np.mean(
                     np.trace(covariance[:, 3:, 3:], axis1=1, axis2=2)))))
-                row['mean_nees'] = float(np.mean(np.einsum(
-                    'ki,ki->k', errors, np.linalg.solve(covariance, errors[..., None])[..., 0])))
+                nees = np.einsum('ki,ki->k', errors,
+                                 np.linalg.solve(covariance, errors[..., None])[..., 0])
+                row['mean_nees'] = float(np.mean(nees))
+                row['median_nees'] = float(np.median(nees))
             row['drops'] = solved['drops']
             rows[name] = row
     return {'poses': count, 'feasible_draws_pct': 100.0 * feasible,
