@@ -23,8 +23,10 @@ path) for the forward kinematics.
    own from a warm start 1 cm and 0.01 rad off the truth (:func:`nearby`) and from a cold
    start. Targets: 1e-10 m and 1e-10 rad, none dropped.
 4. The point-rigid model (same anchors, pulley radii 0, no stiffness, the same scales) on the
-   full model's noise-free readings over ``--workspace-poses`` feasible CoGiRo poses: median
-   and largest pose error by height and by the part of the model left out.
+   full model's noise-free readings over ``--workspace-poses`` feasible CoGiRo poses (±30 deg),
+   each from a warm start 1 cm and 0.01 rad off the truth, as a tracking estimator would
+   solve them: median and largest pose error by height and by the part of the model left
+   out.
 5. The noisy case of Mahnke and Caverly (CableCon 2025): ``--noisy-poses`` poses of their
    protocol (r in [-6.75, 6.75] x [-4.75, 4.75] x [0, 4.75] m, ±30 deg, 100 kg at the
    platform origin, tensions within [10, 6000] N), cables stretched with E = 35 GPa,
@@ -429,7 +431,7 @@ def _statistics(position_error: np.ndarray, angle_error: np.ndarray,
 
 def point_rigid_error(robot: Any, count: int, rng: np.random.Generator) -> Dict[str, Any]:
     """
-    Solve the full model's noise-free readings with models that leave parts out.
+    Solve the full model's noise-free readings with models that leave parts out (warm starts).
 
     ``point-rigid`` leaves out pulleys and stretch (the model before issue 11),
     ``no pulleys`` only the pulleys (tensions measured, so the stretch is corrected),
@@ -437,6 +439,7 @@ def point_rigid_error(robot: Any, count: int, rng: np.random.Generator) -> Dict[
     """
     poses, tensions, feasible = workspace_poses(robot, count, fk_protocol.EULER_LIMIT, rng)
     readings = robot.winch_readings(poses, tensions)
+    starts = nearby(poses, rng)
     models = {
         'point-rigid': (point_rigid(robot), None),
         'no pulleys': (dataclasses.replace(robot, pulley_radii=None, pulley_axes=None),
@@ -447,7 +450,7 @@ def point_rigid_error(robot: Any, count: int, rng: np.random.Generator) -> Dict[
     with Progress(len(models) * count, 'bench models: point-rigid model') as progress:
         for name, (model, efforts) in models.items():
             solved = solve_each(_estimator(model, residual_threshold=RIGID_RESIDUAL_THRESHOLD),
-                                readings, efforts, None, progress)
+                                readings, efforts, starts, progress)
             errors = _errors(solved['position'], solved['orientation'], poses)
             by_part[name] = _statistics(*errors, solved['residual_rms'])
             by_part[name]['drops'] = solved['drops']
