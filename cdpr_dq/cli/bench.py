@@ -20,6 +20,7 @@ TOPICS = (
     'dynamics',
     'faults',
     'fk',
+    'models',
     'node',
     'replay',
     'trajectory',
