@@ -1,0 +1,907 @@
+"""
+Geometric calibration of a cable robot from its own recordings (numpy core, no rclpy).
+
+Cable i measures s_i q_i = L_i(η; a_i, b_i) + offset_i (:mod:`cdpr_dq.kernel.calibration`):
+q_i the recorded JointState position, L_i the geometric length at the platform pose η. Given
+N recorded poses, the free parameters p (any of ``length_offsets``, ``frame_anchors``,
+``platform_anchors``, ``position_scales``, ``pulley_radii``: :data:`FREE_KINDS`) minimize
+
+    ½ Σ_k Σ_i r_ki², r_ki = L_i(η_k; p) + offset_i − s_i q_ki,
+
+over all poses at once. With a truth (motion capture: poses in the robot's world frame of
+the platform frame) the η_k are known; without one they are unknowns too, 6 per pose, and
+only the redundancy of n > 6 cables carries information about p.
+
+The solver is Levenberg-Marquardt on the normal equations (Gauss-Newton model), with the pose
+unknowns eliminated block by block (Schur complement): per pose, U_k = Λ_kᵀΛ_k (6×6, Λ of
+eq. 66, for the perturbation η_k exp(θ_k)), W_k = Λ_kᵀ J_k (J_k the n×P parameter Jacobian),
+and the P×P reduced system (Σ J_kᵀJ_k − W_kᵀU_k⁻¹W_k) Δp = −(g_p − Σ W_kᵀU_k⁻¹ g_k); then
+θ_k = −U_k⁻¹(g_k + W_k Δp) and η_k ← η_k normalize(1 + θ_k) (eq. 79). The cost is linear in
+N: 500 poses × 8 cables × 56 parameters are a few milliseconds per iteration.
+
+Identifiability is read from the singular values of the reduced Jacobian (J_k projected off
+the span of Λ_k, columns scaled to unit norm). Without a truth, some combinations are never
+observable, whatever the data: moving or turning all frame anchors together (and the poses
+with them) only moves the world frame, and moving or turning all platform anchors together
+only moves the platform frame. Those combinations (:class:`Gauge`) are held at their nominal
+values (the step is kept orthogonal to them) and reported in plain words. Any other
+combination the data cannot determine stops the calibration, naming the parameters to drop.
+The parameters' covariance is σ̂² (JᵀJ)⁻¹ on the remaining subspace, σ̂² the residual sum of
+squares over its degrees of freedom.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from . import dualquat as dq
+from .fk import ForwardKinematics
+from .inputs import read_yaml
+from .kernel import calibration as kernel_calibration
+from .kernel import kernel_input
+from .robot import CableRobot, RobotConfigError, UnknownParameterWarning
+
+
+class CalibrationError(ValueError):
+    """A calibration that cannot be done or did not succeed; the message is one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterKind:
+    """
+    One kind of per-cable parameter that ``--free`` may name.
+
+    Attributes
+    ----------
+    name : str
+        The ``--free`` name, the robot file key and the CableRobot field.
+    per_cable : int
+        Numbers per cable (1, or 3 for a point).
+    columns : tuple of int or None
+        (start, stop) of its derivatives in the kernel's per-cable block
+        (:mod:`cdpr_dq.kernel.calibration`); None: not derived yet.
+    neutral : float or None
+        The value a robot file means by leaving the key out (an offset of 0, a scale of 1),
+        so that a calibrated file may add it; None: a file must have the key to calibrate it.
+    components : tuple of str
+        Names of the numbers of one cable (``('x', 'y', 'z')`` for points).
+    unit : str
+        Unit of the values ('m', or '' for a ratio).
+
+    """
+
+    name: str
+    per_cable: int
+    columns: Optional[tuple]
+    neutral: Optional[float]
+    components: tuple = ('',)
+    unit: str = 'm'
+
+
+FREE_KINDS = (
+    ParameterKind('length_offsets', 1, (kernel_calibration.OFFSET_COLUMN,
+                                        kernel_calibration.OFFSET_COLUMN + 1), 0.0),
+    ParameterKind('frame_anchors', 3, kernel_calibration.FRAME_ANCHOR_COLUMNS, None,
+                  ('x', 'y', 'z')),
+    ParameterKind('platform_anchors', 3, kernel_calibration.PLATFORM_ANCHOR_COLUMNS, None,
+                  ('x', 'y', 'z')),
+    ParameterKind('pulley_radii', 1, None, None),
+    ParameterKind('position_scales', 1, (kernel_calibration.SCALE_COLUMN,
+                                         kernel_calibration.SCALE_COLUMN + 1), 1.0, unit=''),
+)
+"""Every parameter kind ``--free`` accepts, in the order of the parameter vector."""
+KINDS_BY_NAME = {kind.name: kind for kind in FREE_KINDS}
+
+RANK_TOLERANCE = 1e-6
+"""Singular values (of the column-scaled reduced Jacobian) below this times the largest are
+zero: the normal equations hold the rest to ~1e-8 relative, and a direction that weak would
+have a standard deviation of metres at 0.1 mm noise."""
+GAUGE_TOLERANCE = 1e-3
+"""A gauge direction is in the null space when its distance to it is below this (unit vector)."""
+MAX_ITERATIONS = 100
+COST_TOLERANCE = 1e-12
+"""Converged when an accepted step lowers the cost by less than this fraction."""
+STEP_TOLERANCE = 1e-10
+"""Converged when no parameter and no pose coordinate moves by more than this (m, rad)."""
+MAX_DAMPING = 1e12
+MAX_RESEEDS = 10
+"""Rounds of re-solving the poses by cold-start forward kinematics after a converged fit."""
+RESEED_GAIN = 0.5
+"""A re-solved pose replaces the fitted one when its squared residual is below this fraction."""
+
+
+def free_kinds(names: Sequence[str]) -> tuple:
+    """Return the kinds named (in FREE_KINDS order); CalibrationError for an unknown name."""
+    unknown = [name for name in names if name not in KINDS_BY_NAME]
+    if unknown:
+        raise CalibrationError(f'--free: unknown parameter {", ".join(unknown)} (known: '
+                               f'{", ".join(KINDS_BY_NAME)})')
+    if not names:
+        raise CalibrationError('--free: no parameter to calibrate')
+    return tuple(kind for kind in FREE_KINDS if kind.name in names)
+
+
+def default_free(with_truth: bool) -> tuple:
+    """Return the default free kinds: length_offsets, plus frame_anchors with a truth."""
+    return free_kinds(('length_offsets', 'frame_anchors') if with_truth
+                      else ('length_offsets',))
+
+
+# ----------------------------------------------------------------------------------------------
+# The parameter vector
+
+
+_ABSENT = object()
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterLayout:
+    """
+    Where each free parameter sits in the vector p: kind by kind, cable by cable, component.
+
+    ``kinds`` are ParameterKinds, ``cable_names`` the robot's.
+    """
+
+    kinds: tuple
+    cable_names: tuple
+
+    @property
+    def n(self) -> int:
+        """Return the number of cables."""
+        return len(self.cable_names)
+
+    @property
+    def size(self) -> int:
+        """Return P, the length of p."""
+        return sum(kind.per_cable for kind in self.kinds) * self.n
+
+    def slices(self) -> dict:
+        """Return the slice of p of each kind, by name."""
+        out, start = {}, 0
+        for kind in self.kinds:
+            out[kind.name] = slice(start, start + kind.per_cable * self.n)
+            start += kind.per_cable * self.n
+        return out
+
+    def labels(self) -> list:
+        """Return one label per entry of p: ``length_offsets[c1]``, ``frame_anchors[c1].x``."""
+        return [f'{kind.name}[{cable}]' + (f'.{component}' if component else '')
+                for kind in self.kinds for cable in self.cable_names
+                for component in kind.components]
+
+    def kind_of(self) -> np.ndarray:
+        """Return the index (into ``kinds``) of each entry of p."""
+        return np.concatenate([np.full(kind.per_cable * self.n, k)
+                               for k, kind in enumerate(self.kinds)])
+
+    def cable_of(self) -> np.ndarray:
+        """Return the cable index of each entry of p."""
+        return np.concatenate([np.repeat(np.arange(self.n), kind.per_cable)
+                               for kind in self.kinds])
+
+    def values(self, robot: CableRobot) -> np.ndarray:
+        """Return p of ``robot`` (a kind the robot leaves unset takes its neutral value)."""
+        return np.concatenate([current_values(robot, kind).ravel() for kind in self.kinds])
+
+    def robot_with(self, robot: CableRobot, p: np.ndarray) -> CableRobot:
+        """Return ``robot`` with the free parameters set from ``p`` (validated again)."""
+        fields = {kind.name: p[part].reshape(self.n, kind.per_cable).squeeze(-1)
+                  if kind.per_cable == 1 else p[part].reshape(self.n, kind.per_cable)
+                  for kind, part in zip(self.kinds, self.slices().values())}
+        return dataclasses.replace(robot, **fields)
+
+    def jacobian(self, derivatives: np.ndarray) -> np.ndarray:
+        """Return ∂r/∂p (N, n, P) from the kernel's per-cable blocks (N, n, columns)."""
+        count = derivatives.shape[0]
+        out = np.zeros((count, self.n, self.size))
+        cables = np.arange(self.n)
+        for kind, part in zip(self.kinds, self.slices().values()):
+            start, stop = kind.columns
+            columns = part.start + cables[:, None] * kind.per_cable + np.arange(kind.per_cable)
+            out[:, cables[:, None], columns] = derivatives[:, :, start:stop]
+        return out
+
+
+def current_values(robot: CableRobot, kind: ParameterKind) -> np.ndarray:
+    """Return the robot's values of ``kind`` (n, per_cable), the neutral value when unset."""
+    value = getattr(robot, kind.name, _ABSENT)
+    if value is _ABSENT or value is None:
+        return np.full((robot.n, kind.per_cable), kind.neutral)
+    return np.asarray(value, dtype=float).reshape(robot.n, kind.per_cable)
+
+
+def check_free(robot: CableRobot, kinds: Sequence[ParameterKind], source: str) -> None:
+    """
+    Check that ``robot`` (read from ``source``) has every free kind; CalibrationError if not.
+
+    A kind the robot format does not know yet, or one without a neutral value that the file
+    leaves out, cannot be calibrated from this file.
+    """
+    for kind in kinds:
+        value = getattr(robot, kind.name, _ABSENT)
+        if value is _ABSENT:
+            raise CalibrationError(f'--free {kind.name}: {source} has no {kind.name} (the '
+                                   'robot format has no such key yet); drop it from --free')
+        if value is None and kind.neutral is None:
+            raise CalibrationError(f'--free {kind.name}: {source} has no {kind.name}; add it '
+                                   'to the file or drop it from --free')
+        if kind.columns is None:
+            raise CalibrationError(f'--free {kind.name}: its length derivatives are not in '
+                                   'cdpr_dq.kernel.calibration yet; drop it from --free')
+
+
+def _scales(robot: CableRobot) -> np.ndarray:
+    return kernel_input(current_values(robot, KINDS_BY_NAME['position_scales']).ravel())
+
+
+# ----------------------------------------------------------------------------------------------
+# Unobservable combinations without a truth
+
+
+@dataclasses.dataclass(frozen=True)
+class Gauge:
+    """
+    Parameter changes that moving the poses can undo exactly, so no length data determines.
+
+    ``vectors`` (P, k) are the directions in p; ``description`` says what they are.
+    """
+
+    description: str
+    vectors: np.ndarray
+
+
+def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
+    """
+    Return the gauges of the free parameters when the poses are unknown.
+
+    Shifting every frame anchor by c (with every pose t → t + c), or turning them about the
+    world origin (a_i → Ω a_i, η → Ω η), leaves every length; so does shifting every
+    platform anchor by c (t → t − R c), or turning them (b_i → Ω b_i, R → R Ωᵀ). To first
+    order δa_i = c, ω × a_i and δb_i = c, ω × b_i.
+    """
+    out = []
+    slices = layout.slices()
+    axes = np.eye(3)
+    for name, where in (('frame_anchors', 'the world frame'),
+                        ('platform_anchors', 'the platform frame')):
+        if name not in slices:
+            continue
+        points = current_values(robot, KINDS_BY_NAME[name])
+        shift = np.zeros((layout.size, 3))
+        turn = np.zeros((layout.size, 3))
+        for axis in range(3):
+            shift[slices[name], axis] = np.tile(axes[axis], layout.n)
+            turn[slices[name], axis] = np.cross(axes[axis], points).ravel()
+        out.append(Gauge(f'a common shift of all {name.replace("_", " ")} is unobservable '
+                         f'without a truth topic (it only moves {where})', shift))
+        out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} is unobservable '
+                         f'without a truth topic (it only turns {where})', turn))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Identifiability
+
+
+@dataclasses.dataclass(frozen=True)
+class Identifiability:
+    """
+    What the data determine, from the reduced Jacobian at one point of the fit.
+
+    Attributes
+    ----------
+    size : int
+        P, the number of free parameters.
+    rank : int
+        Numerical rank of the reduced Jacobian (RANK_TOLERANCE).
+    condition : float
+        Its condition number over the determined directions (columns scaled to unit norm).
+    singular_values : ndarray
+        All of them, largest first (columns scaled to unit norm).
+    unobservable : list of str
+        The gauges (held at the nominal values), in plain words.
+    undetermined : list of str
+        Other undetermined combinations, each as its leading terms (empty when identifiable).
+    drop : list of str
+        Free kinds of which dropping any one makes the problem identifiable (when undetermined).
+    weakest : str
+        The least determined combination (leading terms).
+
+    """
+
+    size: int
+    rank: int
+    condition: float
+    singular_values: np.ndarray
+    unobservable: list
+    undetermined: list
+    drop: list
+    weakest: str
+
+
+def _orthonormal(vectors: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
+    """Return an orthonormal basis (P, k) of the span of the columns of ``vectors``."""
+    if vectors.shape[1] == 0:
+        return vectors
+    left, values, _ = np.linalg.svd(vectors, full_matrices=False)
+    return left[:, values > tolerance * max(values[0], 1e-300)]
+
+
+def _remainder(vectors: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """Return an orthonormal basis of what of the unit columns ``vectors`` ``basis`` lacks."""
+    rest = vectors - basis @ (basis.T @ vectors)
+    left, values, _ = np.linalg.svd(rest, full_matrices=False)
+    return left[:, values > GAUGE_TOLERANCE]
+
+
+def _complement(basis: np.ndarray, size: int) -> np.ndarray:
+    """Return an orthonormal basis of the orthogonal complement of ``basis`` (P, k) in R^P."""
+    if basis.shape[1] == 0:
+        return np.eye(size)
+    left, _, _ = np.linalg.svd(basis, full_matrices=True)
+    return left[:, basis.shape[1]:]
+
+
+def describe(vector: np.ndarray, labels: Sequence[str], terms: int = 4) -> str:
+    """Return a combination of parameters as its leading terms, e.g. ``0.71 a − 0.71 b``."""
+    vector = vector / np.max(np.abs(vector))
+    order = [k for k in np.argsort(-np.abs(vector)) if abs(vector[k]) >= 0.2][:terms]
+    text = ''
+    for k in order:
+        sign = '-' if vector[k] < 0 else '+'
+        text += f' {sign} {abs(vector[k]):.2g} {labels[k]}' if text else \
+            f'{"-" if sign == "-" else ""}{abs(vector[k]):.2g} {labels[k]}'
+    rest = int(np.sum(np.abs(vector) >= 0.2)) - len(order)
+    return text + (f' (+{rest} smaller terms)' if rest > 0 else '')
+
+
+def _null_space(reduced: np.ndarray) -> tuple:
+    """Return (singular values, null basis (P, k), column scales) of a reduced Jacobian."""
+    scale = np.linalg.norm(reduced, axis=0)
+    scale[scale == 0.0] = 1.0
+    _, values, right = np.linalg.svd(reduced / scale, full_matrices=False)
+    null = values < RANK_TOLERANCE * values[0] if values.size and values[0] > 0 else \
+        np.ones(values.size, dtype=bool)
+    return values, right[null].T, scale
+
+
+def _explained(null: np.ndarray, scale: np.ndarray, candidates: Sequence[Gauge]) -> list:
+    """Return the gauges whose every direction lies in the null space (scaled coordinates)."""
+    out = []
+    for gauge in candidates:
+        scaled = gauge.vectors * scale[:, None]
+        scaled = scaled / np.linalg.norm(scaled, axis=0)
+        off = scaled - null @ (null.T @ scaled)
+        if null.shape[1] and np.all(np.linalg.norm(off, axis=0) < GAUGE_TOLERANCE):
+            out.append(gauge)
+    return out
+
+
+def _undetermined_basis(null: np.ndarray, scale: np.ndarray, explained: Sequence[Gauge]):
+    """Return the null directions that no gauge explains, scaled coordinates (P, k)."""
+    if not explained:
+        return null
+    held = _orthonormal(np.hstack([g.vectors * scale[:, None] for g in explained]))
+    return _remainder(null, held)
+
+
+def identifiability(reduced: np.ndarray, layout: ParameterLayout,
+                    candidates: Sequence[Gauge]) -> Identifiability:
+    """
+    Return the identifiability of the parameters from the reduced Jacobian (m, P).
+
+    ``candidates`` are the gauges that may hold (none with a truth).
+    """
+    labels = layout.labels()
+    values, null, scale = _null_space(reduced)
+    explained = _explained(null, scale, candidates)
+    undetermined = _undetermined_basis(null, scale, explained)
+    rank = values.size - null.shape[1]
+    described = [describe(undetermined[:, k] / scale, labels)
+                 for k in range(undetermined.shape[1])]
+    drop = _droppable(reduced, layout, candidates) if described else []
+    weakest = ''
+    if rank:
+        _, _, right = np.linalg.svd(reduced / scale, full_matrices=False)
+        weakest = describe(right[rank - 1] / scale, labels)
+    return Identifiability(
+        size=layout.size, rank=rank,
+        condition=float(values[0] / values[rank - 1]) if rank else math.inf,
+        singular_values=values, unobservable=[g.description for g in explained],
+        undetermined=described, drop=drop, weakest=weakest)
+
+
+def _droppable(reduced: np.ndarray, layout: ParameterLayout,
+               candidates: Sequence[Gauge]) -> list:
+    """Return the free kinds of which dropping any one leaves no undetermined combination."""
+    if len(layout.kinds) < 2:
+        return []
+    out = []
+    kind_of = layout.kind_of()
+    for k, kind in enumerate(layout.kinds):
+        keep = kind_of != k
+        sub = [Gauge(g.description, g.vectors[keep]) for g in candidates
+               if not np.any(g.vectors[~keep])]
+        _, null, scale = _null_space(reduced[:, keep])
+        if _undetermined_basis(null, scale, _explained(null, scale, sub)).shape[1] == 0:
+            out.append(kind.name)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Pose selection
+
+
+def pose_features(poses: np.ndarray, characteristic_length: float) -> np.ndarray:
+    """
+    Return points (N, 7) whose distances measure how far apart poses are, m.
+
+    The position t and 2l·Q (Q with w >= 0): for nearby orientations 2|ΔQ| is the rotation
+    angle, so 2l|ΔQ| is how far it moves a point at the characteristic length l (eq. 11).
+    """
+    quaternion, position = dq.to_quaternion_translation(poses)
+    quaternion = np.where(quaternion[:, :1] < 0.0, -quaternion, quaternion)
+    return np.hstack([position, 2.0 * characteristic_length * quaternion])
+
+
+def well_spread(features: np.ndarray, count: int) -> np.ndarray:
+    """
+    Return the indices of ``count`` well-spread rows of ``features`` (farthest-point sampling).
+
+    Starts from the row farthest from the mean, then adds the row farthest from those chosen,
+    so the chosen set covers the recorded poses evenly; sorted, deterministic.
+    """
+    total = len(features)
+    if count >= total:
+        return np.arange(total)
+    chosen = np.empty(count, dtype=np.int64)
+    chosen[0] = int(np.argmax(np.sum((features - features.mean(axis=0)) ** 2, axis=1)))
+    distance = np.sum((features - features[chosen[0]]) ** 2, axis=1)
+    for k in range(1, count):
+        chosen[k] = int(np.argmax(distance))
+        np.minimum(distance, np.sum((features - features[chosen[k]]) ** 2, axis=1),
+                   out=distance)
+    return np.sort(chosen)
+
+
+def initial_poses(robot: CableRobot, positions: np.ndarray) -> tuple:
+    """
+    Return (poses (N, 8), converged (N,)) from forward kinematics with the nominal robot.
+
+    Each row is a cold start (the rows of a subsample are far apart), within the workspace.
+    """
+    lengths = positions * _scales(robot)
+    result = ForwardKinematics(robot).solve_batch(lengths)
+    return result.pose, result.converged
+
+
+# ----------------------------------------------------------------------------------------------
+# The fit
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """
+    The result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    robot : CableRobot
+        The calibrated robot.
+    nominal : CableRobot
+        The robot it started from.
+    layout : ParameterLayout
+        What p holds (``layout.labels()`` names each entry).
+    initial, values, stddev : ndarray (P,)
+        p before and after, and the standard deviation of each calibrated value (same units).
+    rms_before, rms_after : ndarray (n,)
+        RMS residual of each cable before (nominal robot, poses fitted to it or the truth) and
+        after, m.
+    noise : float
+        σ̂, the length noise the residuals imply, m.
+    identifiability : Identifiability
+        At the solution.
+    poses : ndarray (N, 8)
+        The poses of the fit (the truth, or the fitted poses).
+    iterations : int
+        Levenberg-Marquardt iterations.
+    seconds : float
+        Wall time of the fit.
+    with_truth : bool
+        Whether the poses were known.
+    held : ndarray (P, g)
+        Orthonormal basis of the gauge directions held at the nominal values (none with a
+        truth): every change of p is orthogonal to them.
+
+    """
+
+    robot: CableRobot
+    nominal: CableRobot
+    layout: ParameterLayout
+    initial: np.ndarray
+    values: np.ndarray
+    stddev: np.ndarray
+    rms_before: np.ndarray
+    rms_after: np.ndarray
+    noise: float
+    identifiability: Identifiability
+    poses: np.ndarray
+    iterations: int
+    seconds: float
+    with_truth: bool
+    held: np.ndarray
+
+    def identifiable_part(self, change: np.ndarray) -> np.ndarray:
+        """Return a change of p (P,) without its components along the held gauges."""
+        return change - self.held @ (self.held.T @ change)
+
+
+@dataclasses.dataclass
+class _Point:
+    """One point of the fit: parameters, poses, and the residuals and Jacobians there."""
+
+    p: np.ndarray
+    poses: np.ndarray
+    robot: CableRobot
+    residual: np.ndarray
+    lam: np.ndarray
+    jacobian: np.ndarray
+
+    @property
+    def cost(self) -> float:
+        return 0.5 * float(np.sum(self.residual ** 2))
+
+
+def _evaluate(layout: ParameterLayout, nominal: CableRobot, p: np.ndarray, poses: np.ndarray,
+              positions: np.ndarray) -> _Point:
+    robot = layout.robot_with(nominal, p)
+    count, n = positions.shape
+    residual = np.empty((count, n))
+    lam = np.empty((count, n, 6))
+    derivatives = np.empty((count, n, kernel_calibration.DERIVATIVE_COLUMNS))
+    kernel_calibration.calibration_rows(kernel_input(robot.kernel_model), kernel_input(poses),
+                                        positions, _scales(robot), residual, lam, derivatives)
+    return _Point(p, poses, robot, residual, lam, layout.jacobian(derivatives))
+
+
+def _damped(matrix: np.ndarray, mu: float) -> np.ndarray:
+    """Return matrix + μ diag(matrix) (Marquardt), floored so that zero rows are damped too."""
+    diagonal = np.diagonal(matrix, axis1=-2, axis2=-1)
+    floor = 1e-12 * np.max(diagonal, axis=-1, keepdims=True) + 1e-300
+    return matrix + mu * np.einsum('...i,ij->...ij', np.maximum(diagonal, floor),
+                                   np.eye(matrix.shape[-1]))
+
+
+def _step(point: _Point, mu: float, basis: np.ndarray, with_truth: bool) -> tuple:
+    """
+    Return the damped Gauss-Newton step (Δp, θ (N, 6) or None, predicted cost decrease).
+
+    The pose blocks are eliminated by their Schur complement; Δp = basis z stays in the span
+    of ``basis`` (orthogonal to the held gauges).
+    """
+    count, n, size = point.jacobian.shape
+    flat = point.jacobian.reshape(-1, size)
+    normal = flat.T @ flat
+    gradient = flat.T @ point.residual.ravel()
+    if with_truth:
+        reduced, rhs = _damped(normal, mu), gradient
+    else:
+        lam_t = point.lam.transpose(0, 2, 1)
+        blocks = _damped(lam_t @ point.lam, mu)
+        coupling = lam_t @ point.jacobian                              # (N, 6, P)
+        pose_gradient = np.einsum('kai,ki->ka', lam_t, point.residual)  # (N, 6)
+        inverse = np.linalg.inv(blocks)
+        solved = inverse @ coupling
+        solved_gradient = np.einsum('kab,kb->ka', inverse, pose_gradient)
+        reduced = _damped(normal, mu) - coupling.reshape(-1, size).T @ solved.reshape(-1, size)
+        rhs = gradient - coupling.reshape(-1, size).T @ solved_gradient.ravel()
+    z = np.linalg.solve(basis.T @ reduced @ basis, -(basis.T @ rhs))
+    dp = basis @ z
+    theta = None
+    if not with_truth:
+        theta = -(solved_gradient + solved @ dp)
+    # The Gauss-Newton model's decrease, −gᵀδ − ½ δᵀJᵀJδ, over all unknowns.
+    change = flat @ dp
+    if theta is not None:
+        change = change + np.einsum('kia,ka->ki', point.lam, theta).ravel()
+    predicted = -(point.residual.ravel() @ change) - 0.5 * change @ change
+    return dp, theta, predicted
+
+
+def _retract(poses: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Return η normalize(1 + θ) (eq. 79) of each pose (N, 8) and step (N, 6)."""
+    return dq.multiply(poses, dq.normalize(dq.IDENTITY + dq.from_pure(theta)))
+
+
+def reduced_jacobian(point: _Point, with_truth: bool) -> np.ndarray:
+    """
+    Return the parameter Jacobian with the poses' influence projected out, (N n, P).
+
+    Row block k is (I − Λ_k (Λ_kᵀΛ_k)⁻¹ Λ_kᵀ) J_k: what a parameter change does to the
+    lengths that no pose change can undo. With a truth the poses are known: J itself.
+    """
+    count, n, size = point.jacobian.shape
+    if with_truth:
+        return point.jacobian.reshape(-1, size)
+    lam_t = point.lam.transpose(0, 2, 1)
+    solved = np.linalg.solve(lam_t @ point.lam, lam_t @ point.jacobian)
+    return (point.jacobian - point.lam @ solved).reshape(-1, size)
+
+
+def minimum_poses(n: int, size: int, with_truth: bool) -> int:
+    """
+    Return the fewest poses a fit of ``size`` parameters needs on an ``n``-cable robot.
+
+    Twice as many equations as unknowns: each pose gives n lengths, and costs 6 unknowns of
+    its own without a truth, so N (n − 6) >= 2P (N n >= 2P with a truth).
+    """
+    per_pose = n if with_truth else n - 6
+    return math.ceil(2 * size / per_pose) if per_pose > 0 else 0
+
+
+def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[ParameterKind],
+              truth: Optional[np.ndarray] = None, poses: Optional[np.ndarray] = None,
+              progress: Optional[Callable[[int, int], None]] = None,
+              max_iterations: int = MAX_ITERATIONS) -> Calibration:
+    """
+    Fit the free parameters ``kinds`` of ``robot`` to recorded cable positions (N, n).
+
+    ``truth`` (N, 8): the known platform poses (world frame); without it the poses are fitted
+    too, from ``poses`` or from forward kinematics with ``robot``. ``progress(done, total)``
+    is called after each iteration.
+
+    Raises
+    ------
+    CalibrationError
+        A kind the robot lacks, too few poses, a problem the data cannot determine (naming
+        the parameters to drop), or a fit that does not converge.
+
+    """
+    start = time.perf_counter()
+    with_truth = truth is not None
+    check_free(robot, kinds, 'the robot file')
+    positions = kernel_input(positions)
+    count, n = positions.shape
+    if n != robot.n:
+        raise ValueError(f'positions must have {robot.n} columns, got {n}')
+    layout = ParameterLayout(tuple(kinds), robot.cable_names)
+    if not with_truth and n <= 6:
+        raise CalibrationError(f'a {n}-cable robot has no redundant cable: its lengths alone '
+                               'cannot calibrate it; give a --truth-topic')
+    needed = minimum_poses(n, layout.size, with_truth)
+    if count < needed:
+        raise CalibrationError(
+            f'too few poses: {count} for {layout.size} free parameters on {n} cables; need at '
+            f'least {needed}{"" if with_truth else " without a truth topic"}')
+    if with_truth:
+        poses = kernel_input(truth)
+    elif poses is None:
+        poses = initial_poses(robot, positions)[0]
+    nominal_gauges = [] if with_truth else gauges(layout, robot)
+    point = _evaluate(layout, robot, layout.values(robot), kernel_input(poses), positions)
+    before = point
+    report = identifiability(reduced_jacobian(point, with_truth), layout, nominal_gauges)
+    if report.undetermined:
+        raise CalibrationError(_undetermined_message(report))
+    # The gauges hold the nominal values: every step is orthogonal to their nominal
+    # directions, a linear constraint transversal to the (slightly curved) unobservable set.
+    held = [g.vectors for g in nominal_gauges if g.description in report.unobservable]
+    held = _orthonormal(np.hstack(held)) if held else np.zeros((layout.size, 0))
+    basis = _complement(held, layout.size)
+    point, iterations = _fit(layout, robot, point, positions, basis, with_truth, progress,
+                             max_iterations)
+    for _ in range(0 if with_truth else MAX_RESEEDS):
+        point, more = _reseeded(layout, robot, point, positions, basis, progress,
+                                max_iterations)
+        if not more:
+            break
+        iterations += more
+    report = identifiability(reduced_jacobian(point, with_truth), layout,
+                             [] if with_truth else gauges(layout, point.robot))
+    stddev, noise = _stddev(point, basis, with_truth)
+    return Calibration(
+        robot=point.robot, nominal=robot, layout=layout, initial=before.p, values=point.p,
+        stddev=stddev, rms_before=np.sqrt(np.mean(before.residual ** 2, axis=0)),
+        rms_after=np.sqrt(np.mean(point.residual ** 2, axis=0)), noise=noise,
+        identifiability=report, poses=point.poses, iterations=iterations,
+        seconds=time.perf_counter() - start, with_truth=with_truth, held=held)
+
+
+def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
+              positions: np.ndarray, basis: np.ndarray, progress, max_iterations: int) -> tuple:
+    """
+    Return the fit again from better poses where cold-start forward kinematics finds them.
+
+    A few poses that forward kinematics with the nominal robot puts in the wrong basin
+    (10 cm off, seen at ill-conditioned poses with 20 mm offset errors) hold the joint fit
+    in a local minimum. Solved again from cold starts with the robot of that minimum, those
+    poses fit their lengths far better; the fit restarts from them. Returns (point, 0) when
+    no pose improves by half its squared residual.
+    """
+    fresh = _evaluate(layout, nominal, point.p, initial_poses(point.robot, positions)[0],
+                      positions)
+    better = np.sum(fresh.residual ** 2, axis=1) < RESEED_GAIN * np.sum(point.residual ** 2,
+                                                                         axis=1)
+    if not np.any(better):
+        return point, 0
+    poses = np.where(better[:, None], fresh.poses, point.poses)
+    start = _evaluate(layout, nominal, point.p, kernel_input(poses), positions)
+    return _fit(layout, nominal, start, positions, basis, False, progress, max_iterations)
+
+
+def _undetermined_message(report: Identifiability) -> str:
+    count = len(report.undetermined)
+    what = f'{count} combination{"s" if count > 1 else ""} of the free parameters'
+    if report.drop:
+        advice = f'drop {" or ".join(report.drop)} from --free'
+    else:
+        advice = 'drop parameters from --free or record more varied poses'
+    return (f'rank-deficient: the data cannot determine {what}, e.g. {report.undetermined[0]}; '
+            f'{advice}')
+
+
+def _fit(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions: np.ndarray,
+         basis: np.ndarray, with_truth: bool, progress, max_iterations: int) -> tuple:
+    """Run Levenberg-Marquardt from ``point``; return (solution, iterations)."""
+    mu, grow = 1e-4, 2.0
+    for iteration in range(1, max_iterations + 1):
+        while True:
+            dp, theta, predicted = _step(point, mu, basis, with_truth)
+            poses = point.poses if theta is None else _retract(point.poses, theta)
+            try:
+                trial = _evaluate(layout, nominal, point.p + dp, poses, positions)
+            except RobotConfigError:
+                trial = None
+            gain = -1.0 if trial is None or not np.isfinite(trial.cost) else \
+                (point.cost - trial.cost) / max(predicted, 1e-300)
+            if gain > 0.0:
+                break
+            mu *= grow
+            grow *= 2.0
+            if mu > MAX_DAMPING:
+                raise CalibrationError(
+                    f'the fit did not converge: no step lowers the cost after {iteration} '
+                    f'iterations (RMS residual {_rms(point) * 1e3:.3g} mm); check that the '
+                    'robot file and the recording belong together')
+        mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+        grow = 2.0
+        decrease = point.cost - trial.cost
+        moved = max(np.max(np.abs(dp), initial=0.0),
+                    0.0 if theta is None else float(np.max(np.abs(theta))))
+        point = trial
+        if progress is not None:
+            progress(iteration, max_iterations)
+        if decrease <= COST_TOLERANCE * (point.cost + decrease) or moved <= STEP_TOLERANCE:
+            return point, iteration
+    raise CalibrationError(f'the fit did not converge in {max_iterations} iterations (RMS '
+                           f'residual {_rms(point) * 1e3:.3g} mm); check that the robot file '
+                           'and the recording belong together')
+
+
+def _rms(point: _Point) -> float:
+    return float(np.sqrt(np.mean(point.residual ** 2)))
+
+
+def _stddev(point: _Point, basis: np.ndarray, with_truth: bool) -> tuple:
+    """Return (standard deviations of p from σ̂²(JᵀJ)⁻¹ on the held subspace, σ̂)."""
+    reduced = reduced_jacobian(point, with_truth) @ basis
+    count, n, _ = point.jacobian.shape
+    freedom = count * n - basis.shape[1] - (0 if with_truth else 6 * count)
+    noise = math.sqrt(2.0 * point.cost / freedom) if freedom > 0 else math.nan
+    _, values, right = np.linalg.svd(reduced, full_matrices=False)
+    covariance = noise ** 2 * basis @ (right.T / values ** 2) @ right @ basis.T
+    return np.sqrt(np.maximum(np.diagonal(covariance), 0.0)), noise
+
+
+# ----------------------------------------------------------------------------------------------
+# The calibrated robot file
+
+
+def number_text(value: float) -> str:
+    """Return a float as YAML text to 0.1 µm (0.1 ppm for scales), never in exponent form."""
+    text = f'{float(value):.7f}'.rstrip('0')
+    text = text + '0' if text.endswith('.') else text
+    return '0.0' if text in ('-0.0', '0.0') else text
+
+
+def flow_list(values: np.ndarray, per_line: int, indent: int) -> str:
+    """Return values as a YAML flow sequence, ``per_line`` numbers a line when multi-line."""
+    numbers = [number_text(v) for v in np.ravel(values)]
+    if per_line >= len(numbers):
+        return '[' + ', '.join(numbers) + ']'
+    lines = [', '.join(numbers[k:k + per_line]) for k in range(0, len(numbers), per_line)]
+    pad = ' ' * (indent + 2)
+    return '[\n' + ',\n'.join(pad + line for line in lines) + ']'
+
+
+def _parameters_node(root, path: str):
+    """Return the ``ros__parameters`` mapping node that CableRobot.from_yaml reads."""
+    if not isinstance(root, yaml.MappingNode) or not root.value:
+        raise CalibrationError(f'{path}: expected a mapping of node names to parameters')
+    sections = {key.value: value for key, value in root.value}
+    section = sections.get('/**', root.value[0][1] if len(root.value) == 1 else None)
+    if not isinstance(section, yaml.MappingNode):
+        raise CalibrationError(f'{path}: no "/**" section to write the calibration into')
+    for key, value in section.value:
+        if key.value == 'ros__parameters' and isinstance(value, yaml.MappingNode):
+            return value
+    raise CalibrationError(f'{path}: no ros__parameters mapping')
+
+
+def calibrated_file_text(text: str, path: str, updates: dict, header: Sequence[str]) -> str:
+    """
+    Return the robot file ``text`` with the values of ``updates`` (key → array) replaced.
+
+    Everything else (other keys, comments, layout) is kept byte for byte; a key the file
+    lacks is appended to its ``ros__parameters``. ``header`` lines become comments on top.
+    Per-cable points are written three numbers a line. The result is checked: it loads back
+    with CableRobot.from_yaml semantics to the same parameters but for ``updates``.
+    """
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError as error:
+        raise CalibrationError(f'{path}: cannot parse ({" ".join(str(error).split())})') \
+            from None
+    parameters = _parameters_node(root, path)
+    pairs = {key.value: (key, value) for key, value in parameters.value}
+    indent = parameters.value[0][0].start_mark.column if parameters.value else 4
+    edits = []
+    for name, values in updates.items():
+        values = np.asarray(values, dtype=float)
+        listed = flow_list(values, 3 if values.ndim == 2 else values.size, indent)
+        if name in pairs:
+            key, value = pairs[name]
+            begin, end = key.end_mark.index, value.end_mark.index
+            replaced = text[begin:end]
+            tail = ''
+            if isinstance(value, yaml.SequenceNode) and not value.flow_style:
+                tail = '\n' + replaced[replaced.rfind('\n') + 1:]
+            edits.append((begin, end, f': {listed}{tail}'))
+        else:
+            last = parameters.value[-1][1].end_mark.index
+            line_end = text.find('\n', last)
+            at = len(text) if line_end < 0 else line_end + 1
+            prefix = '' if at == 0 or text[at - 1] == '\n' else '\n'
+            edits.append((at, at, f'{prefix}{" " * indent}{name}: {listed}\n'))
+    for begin, end, replacement in sorted(edits, reverse=True):
+        text = text[:begin] + replacement + text[end:]
+    return ''.join(f'# {line}\n' if line else '#\n' for line in header) + text
+
+
+def check_calibrated_text(original: str, calibrated: str, path: str, updates: dict) -> None:
+    """Check that ``calibrated`` holds ``updates`` and, for every other key, ``original``'s."""
+    before = yaml.safe_load(original)
+    after = yaml.safe_load(calibrated)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', UnknownParameterWarning)
+        CableRobot.from_parameters(_section(after), source=path)
+    old, new = _section(before), _section(after)
+    for key in set(old) | set(new):
+        if key in updates:
+            written = np.asarray(new[key], dtype=float)
+            if written.size != np.size(updates[key]) or not np.allclose(
+                    written, np.ravel(updates[key]), rtol=0.0, atol=1e-7):
+                raise CalibrationError(f'{path}: {key} was not written back correctly')
+        elif old.get(key) != new.get(key):
+            raise CalibrationError(f'{path}: writing the calibration changed {key}')
+    del robot
+
+
+def _section(document) -> dict:
+    sections = document
+    section = sections.get('/**', next(iter(sections.values())) if len(sections) == 1 else None)
+    return section['ros__parameters']
+
+
+def read_text(path: str) -> str:
+    """Return a robot file's text (the same checks as CableRobot.from_yaml's reading)."""
+    read_yaml(path)
+    with open(path, encoding='utf-8') as stream:
+        return stream.read()

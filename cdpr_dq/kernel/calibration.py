@@ -1,0 +1,111 @@
+"""
+Derivatives of the cable-length residuals in the robot's parameters, for calibration.
+
+The measurement model of cable i at the pose η (rotation R, translation t) is
+
+    s_i q_i = ℓ_i = L_i(η; a_i, b_i) + offset_i,
+
+q_i the recorded JointState position (a length, or a winch reading that ``position_scales``
+s_i turns into one; s_i = 1 while the robot format has no scales), L_i the geometric length of
+:func:`cdpr_dq.kernel.cables.cable_direction` (|t + R b_i − a_i| for a point anchor). The
+residual r_i = L_i + offset_i − s_i q_i is modelled minus measured length (m). Each parameter
+of cable i moves r_i alone, so its derivatives are per-cable numbers: one for an offset or a
+scale, three for an anchor.
+
+The derivative block of one cable has :data:`DERIVATIVE_COLUMNS` numbers, in the order of the
+column constants below; :mod:`cdpr_dq.calibration` maps them to the free parameters (its
+``FREE_KINDS`` table). A new kind of parameter is one function here, its columns in this layout
+and :func:`calibration_rows`, and one row of that table.
+"""
+
+import numpy as np
+
+from . import cables as cable_model
+from .batch import directions
+from .jit import jit
+
+OFFSET_COLUMN = 0
+"""∂r_i/∂offset_i."""
+FRAME_ANCHOR_COLUMNS = (1, 4)
+"""∂r_i/∂a_i, x, y, z (world frame)."""
+PLATFORM_ANCHOR_COLUMNS = (4, 7)
+"""∂r_i/∂b_i, x, y, z (platform frame)."""
+SCALE_COLUMN = 7
+"""∂r_i/∂s_i."""
+DERIVATIVE_COLUMNS = 8
+"""Numbers in one cable's derivative block."""
+
+
+@jit
+def measurement_residual(length, offset, scale, position):
+    """Return r_i = L_i + offset_i − s_i q_i, modelled minus measured cable length, m."""
+    return length + offset - scale * position
+
+
+@jit
+def length_offset_derivative():
+    """Return ∂r_i/∂offset_i = 1: the offset adds to the modelled length."""
+    return 1.0
+
+
+@jit
+def frame_anchor_derivative(rot, u, out):
+    """
+    Write ∂L_i/∂a_i = −R ũ_i (world frame, m/m) of a point anchor.
+
+    L_i = |d_i|, d_i = t + R b_i − a_i, so ∂L_i/∂a_i = −d_i/|d_i| = −R ũ_i with ũ_i the
+    platform-frame unit chord of :func:`cdpr_dq.kernel.cables.cable_direction`: moving the
+    anchor towards the platform shortens the cable.
+    """
+    for r in range(3):
+        out[r] = -(rot[r, 0] * u[0] + rot[r, 1] * u[1] + rot[r, 2] * u[2])
+
+
+@jit
+def platform_anchor_derivative(u, out):
+    """
+    Write ∂L_i/∂b_i = ũ_i (platform frame, m/m) of a point anchor.
+
+    ∂|d_i|/∂b_i = Rᵀ d_i/|d_i| = ũ_i, b_i being in the platform frame.
+    """
+    for r in range(3):
+        out[r] = u[r]
+
+
+@jit
+def position_scale_derivative(position):
+    """Return ∂r_i/∂s_i = −q_i (m): a larger scale lengthens the measured cable."""
+    return -position
+
+
+@jit
+def calibration_rows(packed, poses, positions, scales, residual, lam, derivatives):
+    """
+    Write, for N poses (N, 8) and recorded positions q (N, n), the residuals and Jacobians.
+
+    ``residual`` (N, n): r_i of :func:`measurement_residual`, m; ``lam`` (N, n, 6): Λ of eq. 66,
+    ∂r_i/∂θ of the pose perturbation η exp(θ) (the same rows as the solver's); ``derivatives``
+    (N, n, DERIVATIVE_COLUMNS): each cable's parameter derivatives in the column layout of
+    this module. ``scales`` (n,) are the s_i; the offsets are the packed robot's.
+    """
+    model = cable_model.model_from(packed)
+    n = positions.shape[1]
+    rot = np.empty((3, 3))
+    t = np.empty(3)
+    u = np.empty((n, 3))
+    lengths = np.empty(n)
+    b = model.platform_anchors
+    first, last = FRAME_ANCHOR_COLUMNS
+    low, high = PLATFORM_ANCHOR_COLUMNS
+    for row in range(poses.shape[0]):
+        directions(model, poses[row], rot, t, u, lengths)
+        for i in range(n):
+            position = positions[row, i]
+            residual[row, i] = measurement_residual(lengths[i], model.length_offsets[i],
+                                                    scales[i], position)
+            cable_model.jacobian_row(b[i], u[i], lam[row, i])
+            block = derivatives[row, i]
+            block[OFFSET_COLUMN] = length_offset_derivative()
+            frame_anchor_derivative(rot, u[i], block[first:last])
+            platform_anchor_derivative(u[i], block[low:high])
+            block[SCALE_COLUMN] = position_scale_derivative(position)
