@@ -111,6 +111,8 @@ COST_TOLERANCE = 1e-12
 STEP_TOLERANCE = 1e-10
 """Converged when no parameter and no pose coordinate moves by more than this (m, rad)."""
 MAX_DAMPING = 1e12
+MAX_CANDIDATES = 20_000
+"""Recorded poses considered for the well-spread subsample (evenly thinned beyond this)."""
 MAX_RESEEDS = 10
 """Rounds of re-solving the poses by cold-start forward kinematics after a converged fit."""
 RESEED_GAIN = 0.5
@@ -313,6 +315,8 @@ class Identifiability:
         Free kinds of which dropping any one makes the problem identifiable (when undetermined).
     weakest : str
         The least determined combination (leading terms).
+    weakest_vector : ndarray (P,)
+        That combination as a unit vector of parameter changes (empty without any).
 
     """
 
@@ -324,6 +328,7 @@ class Identifiability:
     undetermined: list
     drop: list
     weakest: str
+    weakest_vector: np.ndarray
 
 
 def _orthonormal(vectors: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
@@ -407,15 +412,17 @@ def identifiability(reduced: np.ndarray, layout: ParameterLayout,
     described = [describe(undetermined[:, k] / scale, labels)
                  for k in range(undetermined.shape[1])]
     drop = _droppable(reduced, layout, candidates) if described else []
-    weakest = ''
+    weakest, weakest_vector = '', np.zeros(0)
     if rank:
         _, _, right = np.linalg.svd(reduced / scale, full_matrices=False)
-        weakest = describe(right[rank - 1] / scale, labels)
+        weakest_vector = right[rank - 1] / scale
+        weakest_vector /= np.linalg.norm(weakest_vector)
+        weakest = describe(weakest_vector, labels)
     return Identifiability(
         size=layout.size, rank=rank,
         condition=float(values[0] / values[rank - 1]) if rank else math.inf,
         singular_values=values, unobservable=[g.description for g in explained],
-        undetermined=described, drop=drop, weakest=weakest)
+        undetermined=described, drop=drop, weakest=weakest, weakest_vector=weakest_vector)
 
 
 def _droppable(reduced: np.ndarray, layout: ParameterLayout,
@@ -471,6 +478,31 @@ def well_spread(features: np.ndarray, count: int) -> np.ndarray:
     return np.sort(chosen)
 
 
+def select_poses(robot: CableRobot, positions: np.ndarray, truth: Optional[np.ndarray],
+                 count: int, progress: Optional[Callable[[int, int], None]] = None) -> tuple:
+    """
+    Return (indices, initial poses or None) of ``count`` well-spread rows of ``positions``.
+
+    The poses compared are the truth, or else forward kinematics with the nominal robot
+    (whose rows that do not converge are left out; their poses are the fit's initial poses).
+    Beyond MAX_CANDIDATES rows, rows evenly spaced in time are considered.
+    """
+    candidates = np.arange(len(positions))
+    if len(candidates) > MAX_CANDIDATES:
+        candidates = np.unique(np.linspace(0, len(positions) - 1, MAX_CANDIDATES).astype(int))
+    if truth is not None:
+        poses = truth[candidates]
+    else:
+        if progress is not None:
+            progress(0, 1)
+        poses, converged = initial_poses(robot, positions[candidates])
+        candidates, poses = candidates[converged], poses[converged]
+        if progress is not None:
+            progress(1, 1)
+    chosen = well_spread(pose_features(poses, robot.characteristic_length), count)
+    return candidates[chosen], (None if truth is not None else poses[chosen])
+
+
 def initial_poses(robot: CableRobot, positions: np.ndarray) -> tuple:
     """
     Return (poses (N, 8), converged (N,)) from forward kinematics with the nominal robot.
@@ -501,6 +533,8 @@ class Calibration:
         What p holds (``layout.labels()`` names each entry).
     initial, values, stddev : ndarray (P,)
         p before and after, and the standard deviation of each calibrated value (same units).
+    covariance : ndarray (P, P)
+        σ̂² (JᵀJ)⁻¹ of the calibrated values, on the subspace the held gauges leave.
     rms_before, rms_after : ndarray (n,)
         RMS residual of each cable before (nominal robot, poses fitted to it or the truth) and
         after, m.
@@ -528,6 +562,7 @@ class Calibration:
     initial: np.ndarray
     values: np.ndarray
     stddev: np.ndarray
+    covariance: np.ndarray
     rms_before: np.ndarray
     rms_after: np.ndarray
     noise: float
@@ -537,6 +572,10 @@ class Calibration:
     seconds: float
     with_truth: bool
     held: np.ndarray
+
+    def stddev_of(self, vector: np.ndarray) -> float:
+        """Return the standard deviation of the combination vector · p of the values."""
+        return float(np.sqrt(max(vector @ self.covariance @ vector, 0.0)))
 
     def identifiable_part(self, change: np.ndarray) -> np.ndarray:
         """Return a change of p (P,) without its components along the held gauges."""
@@ -695,23 +734,45 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
     held = [g.vectors for g in nominal_gauges if g.description in report.unobservable]
     held = _orthonormal(np.hstack(held)) if held else np.zeros((layout.size, 0))
     basis = _complement(held, layout.size)
-    point, iterations = _fit(layout, robot, point, positions, basis, with_truth, progress,
+    iterations = 0
+    scalar = tuple(kind for kind in kinds if kind.per_cable == 1)
+    if not with_truth and scalar and len(scalar) < len(kinds):
+        # Continuation: first the well-conditioned per-cable scalars (offsets, scales) with
+        # the poses, which brings the poses that forward kinematics with the nominal robot
+        # put centimetres off back to millimetres; from there the whole geometry.
+        stage_layout = ParameterLayout(scalar, robot.cable_names)
+        stage = _evaluate(stage_layout, robot, stage_layout.values(robot), point.poses,
+                          positions)
+        stage, iterations = _solve(stage_layout, robot, stage, positions,
+                                   np.eye(stage_layout.size), False, progress, max_iterations)
+        point = _evaluate(layout, robot, layout.values(stage.robot), stage.poses, positions)
+    point, more = _solve(layout, robot, point, positions, basis, with_truth, progress,
+                         max_iterations)
+    iterations += more
+    report = identifiability(reduced_jacobian(point, with_truth), layout,
+                             [] if with_truth else gauges(layout, point.robot))
+    covariance, noise = _covariance(point, basis, with_truth)
+    return Calibration(
+        robot=point.robot, nominal=robot, layout=layout, initial=before.p, values=point.p,
+        stddev=np.sqrt(np.maximum(np.diagonal(covariance), 0.0)), covariance=covariance,
+        rms_before=np.sqrt(np.mean(before.residual ** 2, axis=0)),
+        rms_after=np.sqrt(np.mean(point.residual ** 2, axis=0)), noise=noise,
+        identifiability=report, poses=point.poses, iterations=iterations,
+        seconds=time.perf_counter() - start, with_truth=with_truth, held=held)
+
+
+def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions: np.ndarray,
+           basis: np.ndarray, with_truth: bool, progress, max_iterations: int) -> tuple:
+    """Return (solution, iterations) of the fit from ``point``, re-seeding stuck poses."""
+    point, iterations = _fit(layout, nominal, point, positions, basis, with_truth, progress,
                              max_iterations)
     for _ in range(0 if with_truth else MAX_RESEEDS):
-        point, more = _reseeded(layout, robot, point, positions, basis, progress,
+        point, more = _reseeded(layout, nominal, point, positions, basis, progress,
                                 max_iterations)
         if not more:
             break
         iterations += more
-    report = identifiability(reduced_jacobian(point, with_truth), layout,
-                             [] if with_truth else gauges(layout, point.robot))
-    stddev, noise = _stddev(point, basis, with_truth)
-    return Calibration(
-        robot=point.robot, nominal=robot, layout=layout, initial=before.p, values=point.p,
-        stddev=stddev, rms_before=np.sqrt(np.mean(before.residual ** 2, axis=0)),
-        rms_after=np.sqrt(np.mean(point.residual ** 2, axis=0)), noise=noise,
-        identifiability=report, poses=point.poses, iterations=iterations,
-        seconds=time.perf_counter() - start, with_truth=with_truth, held=held)
+    return point, iterations
 
 
 def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
@@ -752,8 +813,13 @@ def _fit(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions:
     """Run Levenberg-Marquardt from ``point``; return (solution, iterations)."""
     mu, grow = 1e-4, 2.0
     for iteration in range(1, max_iterations + 1):
+        first = True
         while True:
             dp, theta, predicted = _step(point, mu, basis, with_truth)
+            if first and mu <= 1.0 and predicted <= COST_TOLERANCE * point.cost:
+                # Even the (nearly undamped) Gauss-Newton model predicts no decrease.
+                return point, iteration - 1
+            first = False
             poses = point.poses if theta is None else _retract(point.poses, theta)
             try:
                 trial = _evaluate(layout, nominal, point.p + dp, poses, positions)
@@ -789,19 +855,21 @@ def _rms(point: _Point) -> float:
     return float(np.sqrt(np.mean(point.residual ** 2)))
 
 
-def _stddev(point: _Point, basis: np.ndarray, with_truth: bool) -> tuple:
-    """Return (standard deviations of p from σ̂²(JᵀJ)⁻¹ on the held subspace, σ̂)."""
+def _covariance(point: _Point, basis: np.ndarray, with_truth: bool) -> tuple:
+    """Return (σ̂²(JᵀJ)⁻¹ of p on the subspace spanned by ``basis``, σ̂)."""
     reduced = reduced_jacobian(point, with_truth) @ basis
     count, n, _ = point.jacobian.shape
     freedom = count * n - basis.shape[1] - (0 if with_truth else 6 * count)
     noise = math.sqrt(2.0 * point.cost / freedom) if freedom > 0 else math.nan
     _, values, right = np.linalg.svd(reduced, full_matrices=False)
-    covariance = noise ** 2 * basis @ (right.T / values ** 2) @ right @ basis.T
-    return np.sqrt(np.maximum(np.diagonal(covariance), 0.0)), noise
+    return noise ** 2 * basis @ (right.T / values ** 2) @ right @ basis.T, noise
 
 
 # ----------------------------------------------------------------------------------------------
 # The calibrated robot file
+
+
+FILE_LINE_LENGTH = 99
 
 
 def number_text(value: float) -> str:
@@ -814,8 +882,10 @@ def number_text(value: float) -> str:
 def flow_list(values: np.ndarray, per_line: int, indent: int) -> str:
     """Return values as a YAML flow sequence, ``per_line`` numbers a line when multi-line."""
     numbers = [number_text(v) for v in np.ravel(values)]
-    if per_line >= len(numbers):
-        return '[' + ', '.join(numbers) + ']'
+    single = '[' + ', '.join(numbers) + ']'
+    if per_line >= len(numbers) and indent + len(single) <= FILE_LINE_LENGTH - 20:
+        return single
+    per_line = min(per_line, 4)
     lines = [', '.join(numbers[k:k + per_line]) for k in range(0, len(numbers), per_line)]
     pad = ' ' * (indent + 2)
     return '[\n' + ',\n'.join(pad + line for line in lines) + ']'
@@ -891,7 +961,6 @@ def check_calibrated_text(original: str, calibrated: str, path: str, updates: di
                 raise CalibrationError(f'{path}: {key} was not written back correctly')
         elif old.get(key) != new.get(key):
             raise CalibrationError(f'{path}: writing the calibration changed {key}')
-    del robot
 
 
 def _section(document) -> dict:

@@ -11,6 +11,11 @@ this one checked), and then renames the finished directory over the empty claime
 the other fails with :class:`OutputExistsError`, leaving nothing behind.  SIGINT and SIGTERM
 are held back (and delivered afterwards) while the move and the clean-up run, so that a
 signal cannot leave a half-moved or half-removed directory.
+
+Single files (a calibrated robot file, its plot) are written the same way: to a hidden
+``.NAME.partial-PID-XXXXXXXX`` beside the target (:func:`create_file`), synced, then linked to
+the target name, which fails when anything exists there, or renamed over it with
+``overwrite`` (:func:`place_file`).
 """
 
 from __future__ import annotations
@@ -88,3 +93,60 @@ def discard(staging: Path) -> None:
     """Remove ``staging`` and everything in it, if it exists (signals held back meanwhile)."""
     with signals_deferred():
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def create_file(target: Path) -> Path:
+    """Create and return a new, empty hidden staging file beside ``target``."""
+    staging = target.parent / f'.{target.name}.partial-{os.getpid()}-{secrets.token_hex(4)}'
+    os.close(os.open(staging, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+    return staging
+
+
+def write_file(staging: Path, data: bytes) -> None:
+    """Write ``data`` to the staging file and sync it to disk before it is placed."""
+    with open(staging, 'wb') as stream:
+        stream.write(data)
+        stream.flush()
+        os.fsync(stream.fileno())
+
+
+def place_file(staging: Path, target: Path, overwrite: bool) -> None:
+    """
+    Move the finished ``staging`` file to ``target``.
+
+    Without ``overwrite`` the file is hard-linked to the target name (which fails if anything
+    is there, atomically) and its staging name removed; a file system without hard links gets
+    the target claimed by an exclusive create and then replaced. With ``overwrite`` it is
+    renamed over the target.
+
+    Raises
+    ------
+    OutputExistsError
+        ``target`` exists and ``overwrite`` is false; ``staging`` is left to the caller.
+
+    """
+    with signals_deferred():
+        if overwrite:
+            os.replace(staging, target)
+            return
+        try:
+            os.link(staging, target)
+        except FileExistsError:
+            raise OutputExistsError(f'{target}: output exists (another run wrote it while '
+                                    'this one ran)') from None
+        except OSError:
+            try:
+                os.close(os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+            except FileExistsError:
+                raise OutputExistsError(f'{target}: output exists (another run wrote it '
+                                        'while this one ran)') from None
+            os.replace(staging, target)
+            return
+        os.unlink(staging)
+
+
+def discard_file(staging: Path) -> None:
+    """Remove the staging file if it exists (signals held back meanwhile)."""
+    with signals_deferred():
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(staging)

@@ -23,6 +23,7 @@ SUBCOMMANDS = (
     'report',
     'demo',
     'play',
+    'calibrate',
 )
 
 PROG = 'cdpr-dq'

@@ -17,6 +17,7 @@ from cdpr_dq.cli.errors import CliError
 
 TOPICS = (
     'algebra',
+    'calibrate',
     'dynamics',
     'fk',
     'node',

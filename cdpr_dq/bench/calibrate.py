@@ -1,0 +1,206 @@
+"""
+Calibration from simulated recordings: recovered parameters, estimator errors, run time.
+
+For the lab robot and CoGiRo a true robot is drawn from the shipped file (``--seed``): every
+frame and platform anchor moved by up to ±``--anchor-error`` per axis, every length offset by
+up to ±``--offset-error`` (uniform). A tour through ``--waypoints`` random poses of the inner
+workspace (rotations up to ±20° for the lab robot, ±15° for CoGiRo) is simulated with the
+true robot at ``--rate`` Hz with ``--noise`` m of length noise and written to a bag, which is
+read back as ``cdpr-dq calibrate`` reads it; ``--poses`` well-spread poses are calibrated
+from the shipped (nominal) file in four cases: with the truth topic and without, each with
+every perturbed parameter free and with the command's default ``--free``.
+
+Reported per case: the largest error of the calibrated offsets and anchors against the truth
+(the anchors' identifiable part: without a truth the common shift and rotation of each anchor
+set are held at the nominal values, so that part of the perturbation is not recoverable and
+is taken out), the largest error over its standard deviation from the fit covariance, the
+estimator's pose errors (RMS, on a second simulated tour, solved with the nominal and with
+the calibrated robot) and their ratio, and the run time (``fit_s``: the least-squares fit;
+``total_s``: reading the bag, choosing the poses and their forward kinematics, the fit).
+Issue targets: offsets within 0.2 mm, anchors within 1 mm where identifiable, pose RMS >= 10x
+lower after calibration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_dq import calibration
+from cdpr_dq import dualquat as dq
+
+ROBOTS = {
+    # name: (fraction of the workspace half-extents toured, largest roll/pitch/yaw in degrees)
+    'lab_frame': (0.9, 20.0),
+    'cogiro': (0.6, 15.0),
+}
+CASES = (
+    ('truth, all perturbed free', True, ('length_offsets', 'frame_anchors', 'platform_anchors')),
+    ('truth, default free', True, None),
+    ('no truth, all perturbed free', False,
+     ('length_offsets', 'frame_anchors', 'platform_anchors')),
+    ('no truth, default free', False, None),
+)
+OFFSET_TARGET_MM = 0.2
+ANCHOR_TARGET_MM = 1.0
+POSE_RATIO_TARGET = 10.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the benchmark options (all with defaults)."""
+    parser.add_argument('--robots', default='lab_frame,cogiro',
+                        help='comma-separated shipped robots (default: %(default)s)')
+    parser.add_argument('--poses', type=int, default=500,
+                        help='well-spread poses calibrated (default: %(default)s)')
+    parser.add_argument('--waypoints', type=int, default=80,
+                        help='random waypoints of the simulated tour (default: %(default)s)')
+    parser.add_argument('--rate', type=float, default=20.0,
+                        help='sample rate of the tour, Hz (default: %(default)s)')
+    parser.add_argument('--noise', type=float, default=1e-4,
+                        help='length noise, m (default: %(default)s)')
+    parser.add_argument('--anchor-error', type=float, default=5e-3,
+                        help='largest anchor perturbation per axis, m (default: %(default)s)')
+    parser.add_argument('--offset-error', type=float, default=0.02,
+                        help='largest length-offset perturbation, m (default: %(default)s)')
+    parser.add_argument('--seed', type=int, default=1, help='seed (default: %(default)s)')
+
+
+def _check(args: argparse.Namespace) -> None:
+    from cdpr_dq.cli.errors import CliError
+    unknown = [name for name in args.robots.split(',') if name not in ROBOTS]
+    if unknown:
+        raise CliError(f'--robots: unknown {", ".join(unknown)} (known: {", ".join(ROBOTS)})')
+    for name in ('poses', 'waypoints'):
+        if getattr(args, name) < 2:
+            raise CliError(f'--{name} must be at least 2, got {getattr(args, name)}')
+    for name in ('rate', 'noise', 'anchor_error', 'offset_error'):
+        value = getattr(args, name)
+        if not (np.isfinite(value) and value >= 0.0) or (name == 'rate' and value <= 0.0):
+            raise CliError(f'--{name.replace("_", "-")} must be a finite number '
+                           f'{"> 0" if name == "rate" else ">= 0"}, got {value}')
+
+
+def tour(robot, count: int, fraction: float, max_angle_deg: float, seed: int,
+         step_s: float = 2.0):
+    """
+    Return waypoints through ``count`` random poses that excite every parameter direction.
+
+    Positions uniform in the workspace box shrunk to ``fraction`` of its half-extents about
+    its centre, roll, pitch and yaw uniform in ±``max_angle_deg``, one every ``step_s`` s.
+    """
+    from cdpr_dq.waypoints import make_waypoints
+    rng = np.random.default_rng(seed)
+    low, high = robot.workspace_min, robot.workspace_max
+    centre, half = 0.5 * (low + high), 0.5 * (high - low) * fraction
+    positions = rng.uniform(centre - half, centre + half, (count, 3))
+    angles = np.radians(rng.uniform(-max_angle_deg, max_angle_deg, (count, 3)))
+    quaternions = dq.quaternion_from_rpy(angles[:, 0], angles[:, 1], angles[:, 2])
+    return make_waypoints(np.arange(count) * step_s, quaternions, positions)
+
+
+def perturbed(robot, anchor_error: float, offset_error: float, seed: int):
+    """Return ``robot`` with anchors and length offsets moved by uniform random amounts."""
+    rng = np.random.default_rng(seed)
+    n = robot.n
+    return dataclasses.replace(
+        robot,
+        frame_anchors=robot.frame_anchors + rng.uniform(-anchor_error, anchor_error, (n, 3)),
+        platform_anchors=robot.platform_anchors + rng.uniform(-anchor_error, anchor_error,
+                                                              (n, 3)),
+        length_offsets=robot.length_offsets + rng.uniform(-offset_error, offset_error, n))
+
+
+def _simulate(robot, waypoints, rate: float, noise: float, seed: int, path: Path) -> None:
+    from cdpr_dq.cli.simulate import write_bag
+    from cdpr_dq.simulation import simulate_trajectory
+    from cdpr_dq.trajectory import Trajectory
+    measurements = simulate_trajectory(robot, Trajectory(waypoints), rate, noise, 0.0, seed)
+    write_bag(path, robot.cable_names, measurements, with_velocities=False)
+
+
+def _pose_errors(robot, true_robot, poses: np.ndarray, noise: float, seed: int) -> tuple:
+    """Return the RMS position (mm) and orientation (deg) errors of FK with ``robot``."""
+    from cdpr_dq.fk import ForwardKinematics
+    rng = np.random.default_rng(seed)
+    lengths = true_robot.lengths(poses) + rng.normal(0.0, noise, (len(poses), robot.n))
+    estimate = ForwardKinematics(robot).solve_batch(lengths).pose
+    position = np.linalg.norm(dq.translation(estimate) - dq.translation(poses), axis=1)
+    dot = np.abs(np.sum(estimate[:, :4] * poses[:, :4], axis=1))
+    angle = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    return (float(np.sqrt(np.mean(position ** 2)) * 1e3),
+            float(np.degrees(np.sqrt(np.mean(angle ** 2)))))
+
+
+def _calibrate(nominal, path: Path, with_truth: bool, free, poses: int):
+    """Calibrate from a bag as the command does; return (result, total seconds)."""
+    from cdpr_dq import bag
+    from cdpr_dq.cli import calibrate as command
+    start = time.perf_counter()
+    states = bag.read_joint_states(path)
+    stamps, positions = command.cable_positions(states, nominal.cable_names)
+    truth = None
+    if with_truth:
+        matched, truth = command.truth_at(stamps, *command.read_truth(path, '/true_pose'))
+        positions, truth = positions[matched], truth[matched]
+    chosen, initial = calibration.select_poses(nominal, positions, truth, poses)
+    kinds = calibration.default_free(with_truth) if free is None else \
+        calibration.free_kinds(free)
+    result = calibration.calibrate(nominal, positions[chosen], kinds,
+                                   None if truth is None else truth[chosen], initial)
+    return result, time.perf_counter() - start
+
+
+def _errors(result, true_robot) -> dict:
+    """Return the largest offset and anchor errors (mm) and the largest error / std."""
+    layout = result.layout
+    error = result.identifiable_part(result.values - layout.values(true_robot))
+    out = {}
+    for name, part in layout.slices().items():
+        key = 'offset' if name == 'length_offsets' else name.split('_')[0] + '_anchor'
+        out[f'{key}_max_error_mm'] = float(np.max(np.abs(error[part])) * 1e3)
+    out['max_error_over_std'] = float(np.max(np.abs(error) / result.stddev))
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Run every robot and case; return the results table."""
+    from cdpr_dq.resources import config_path
+    from cdpr_dq.robot import CableRobot
+    _check(args)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix='cdpr_dq_bench_calibrate_') as scratch:
+        for name in args.robots.split(','):
+            fraction, angle = ROBOTS[name]
+            nominal = CableRobot.from_yaml(config_path(name + '.yaml'))
+            true_robot = perturbed(nominal, args.anchor_error, args.offset_error, args.seed)
+            path = Path(scratch) / name
+            _simulate(true_robot, tour(nominal, args.waypoints, fraction, angle, args.seed),
+                      args.rate, args.noise, args.seed, path)
+            check = tour(nominal, 500, fraction, angle, args.seed + 1).poses
+            before = _pose_errors(nominal, true_robot, check, args.noise, args.seed + 2)
+            for label, with_truth, free in CASES:
+                result, total = _calibrate(nominal, path, with_truth, free, args.poses)
+                after = _pose_errors(result.robot, true_robot, check, args.noise,
+                                     args.seed + 2)
+                rows.append({
+                    'robot': name, 'case': label,
+                    'free': ','.join(kind.name.split('_')[0] for kind in result.layout.kinds),
+                    'rank': f'{result.identifiability.rank}/{result.identifiability.size}',
+                    **_errors(result, true_robot),
+                    'position_rms_before_mm': before[0], 'position_rms_after_mm': after[0],
+                    'orientation_rms_before_deg': before[1],
+                    'orientation_rms_after_deg': after[1],
+                    'position_ratio': before[0] / after[0],
+                    'fit_s': result.seconds, 'total_s': total})
+    return {'calibrate': rows,
+            'settings': {'poses': args.poses, 'noise_m': args.noise,
+                         'anchor_error_m': args.anchor_error,
+                         'offset_error_m': args.offset_error, 'seed': args.seed},
+            'targets': {'offset_max_error_mm': OFFSET_TARGET_MM,
+                        'anchor_max_error_mm': ANCHOR_TARGET_MM,
+                        'position_ratio': POSE_RATIO_TARGET}}
