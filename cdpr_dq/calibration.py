@@ -111,6 +111,12 @@ COST_TOLERANCE = 1e-12
 STEP_TOLERANCE = 1e-10
 """Converged when no parameter and no pose coordinate moves by more than this (m, rad)."""
 MAX_DAMPING = 1e12
+SEARCH_MARGIN = 0.1
+"""Initial poses are searched in the workspace grown by this fraction of its extent."""
+OUTLIER_FACTOR = 6.0
+"""A pose whose RMS residual exceeds this times the median after a fit is left out (a glitch,
+or a pose in a wrong basin); with Gaussian noise on 8 cables that is beyond 1e-9 odds."""
+MAX_OUTLIER_ROUNDS = 3
 MAX_CANDIDATES = 20_000
 """Recorded poses considered for the well-spread subsample (evenly thinned beyond this)."""
 MAX_RESEEDS = 10
@@ -507,9 +513,15 @@ def initial_poses(robot: CableRobot, positions: np.ndarray) -> tuple:
     """
     Return (poses (N, 8), converged (N,)) from forward kinematics with the nominal robot.
 
-    Each row is a cold start (the rows of a subsample are far apart), within the workspace.
+    Each row is a cold start (the rows of a subsample are far apart), within the workspace
+    grown by SEARCH_MARGIN of its extent on every side: recordings pass the nominal bounds
+    (a spline overshoots its waypoints), and a pose held on a bound would be a wrong one.
     """
     lengths = positions * _scales(robot)
+    if robot.workspace_min is not None:
+        margin = SEARCH_MARGIN * (robot.workspace_max - robot.workspace_min)
+        robot = dataclasses.replace(robot, workspace_min=robot.workspace_min - margin,
+                                    workspace_max=robot.workspace_max + margin)
     result = ForwardKinematics(robot).solve_batch(lengths)
     return result.pose, result.converged
 
@@ -553,6 +565,11 @@ class Calibration:
     held : ndarray (P, g)
         Orthonormal basis of the gauge directions held at the nominal values (none with a
         truth): every change of p is orthogonal to them.
+    kept : ndarray (M,) int
+        The rows of the input the fit kept (the others were outliers); ``poses`` and the
+        residual RMS are over these.
+    count : int
+        The number of input rows.
 
     """
 
@@ -572,6 +589,8 @@ class Calibration:
     seconds: float
     with_truth: bool
     held: np.ndarray
+    kept: np.ndarray
+    count: int
 
     def stddev_of(self, vector: np.ndarray) -> float:
         """Return the standard deviation of the combination vector · p of the values."""
@@ -749,16 +768,33 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
     point, more = _solve(layout, robot, point, positions, basis, with_truth, progress,
                          max_iterations)
     iterations += more
+    kept = np.arange(count)
+    for _ in range(MAX_OUTLIER_ROUNDS):
+        pose_rms = np.sqrt(np.mean(point.residual ** 2, axis=1))
+        outliers = pose_rms > OUTLIER_FACTOR * np.median(pose_rms)
+        if not np.any(outliers):
+            break
+        kept, positions = kept[~outliers], kernel_input(positions[~outliers])
+        if len(kept) < needed:
+            raise CalibrationError(
+                f'too few poses: {len(kept)} of {count} fit the model (the rest have residuals '
+                f'above {OUTLIER_FACTOR:g} times the median); need at least {needed}')
+        point = _evaluate(layout, robot, point.p, kernel_input(point.poses[~outliers]),
+                          positions)
+        point, more = _solve(layout, robot, point, positions, basis, with_truth, progress,
+                             max_iterations)
+        iterations += more
     report = identifiability(reduced_jacobian(point, with_truth), layout,
                              [] if with_truth else gauges(layout, point.robot))
     covariance, noise = _covariance(point, basis, with_truth)
     return Calibration(
         robot=point.robot, nominal=robot, layout=layout, initial=before.p, values=point.p,
         stddev=np.sqrt(np.maximum(np.diagonal(covariance), 0.0)), covariance=covariance,
-        rms_before=np.sqrt(np.mean(before.residual ** 2, axis=0)),
+        rms_before=np.sqrt(np.mean(before.residual[kept] ** 2, axis=0)),
         rms_after=np.sqrt(np.mean(point.residual ** 2, axis=0)), noise=noise,
         identifiability=report, poses=point.poses, iterations=iterations,
-        seconds=time.perf_counter() - start, with_truth=with_truth, held=held)
+        seconds=time.perf_counter() - start, with_truth=with_truth, held=held, kept=kept,
+        count=count)
 
 
 def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions: np.ndarray,
@@ -788,8 +824,8 @@ def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
     """
     fresh = _evaluate(layout, nominal, point.p, initial_poses(point.robot, positions)[0],
                       positions)
-    better = np.sum(fresh.residual ** 2, axis=1) < RESEED_GAIN * np.sum(point.residual ** 2,
-                                                                         axis=1)
+    fitted = np.sum(point.residual ** 2, axis=1)
+    better = np.sum(fresh.residual ** 2, axis=1) < RESEED_GAIN * fitted
     if not np.any(better):
         return point, 0
     poses = np.where(better[:, None], fresh.poses, point.poses)

@@ -35,9 +35,10 @@ from cdpr_dq import calibration
 from cdpr_dq import dualquat as dq
 
 ROBOTS = {
-    # name: (fraction of the workspace half-extents toured, largest roll/pitch/yaw in degrees)
-    'lab_frame': (0.9, 20.0),
-    'cogiro': (0.6, 15.0),
+    # name: (fractions of the workspace half-extents of the calibration tour and of the
+    # estimator check, largest roll, pitch and yaw in degrees)
+    'lab_frame': (0.95, 0.8, 20.0),
+    'cogiro': (0.6, 0.5, 15.0),
 }
 CASES = (
     ('truth, all perturbed free', True, ('length_offsets', 'frame_anchors', 'platform_anchors')),
@@ -123,17 +124,68 @@ def _simulate(robot, waypoints, rate: float, noise: float, seed: int, path: Path
     write_bag(path, robot.cable_names, measurements, with_velocities=False)
 
 
+def _check_poses(nominal, fraction: float, angle: float, seed: int) -> np.ndarray:
+    """
+    Return the poses of a second tour (30 waypoints, sampled at 10 Hz), (M, 8).
+
+    Only the samples 2 cm inside the workspace: the spline overshoots its waypoints, and
+    the estimator holds positions within the bounds.
+    """
+    from cdpr_dq.simulation import sample_times
+    from cdpr_dq.trajectory import Trajectory
+    trajectory = Trajectory(tour(nominal, 30, fraction, angle, seed))
+    poses = trajectory.pose(sample_times(trajectory, 10.0))
+    return poses[nominal.in_workspace(poses, margin=-0.02)]
+
+
 def _pose_errors(robot, true_robot, poses: np.ndarray, noise: float, seed: int) -> tuple:
-    """Return the RMS position (mm) and orientation (deg) errors of FK with ``robot``."""
+    """
+    Return the RMS position (mm) and orientation (deg) errors of the estimator with ``robot``.
+
+    The lengths of ``poses`` (true robot, noisy) solved in order, each warm-started from the
+    previous solution as fk_node does (the first one cold).
+    """
     from cdpr_dq.fk import ForwardKinematics
     rng = np.random.default_rng(seed)
     lengths = true_robot.lengths(poses) + rng.normal(0.0, noise, (len(poses), robot.n))
-    estimate = ForwardKinematics(robot).solve_batch(lengths).pose
+    solver = ForwardKinematics(robot)
+    estimate = np.empty_like(poses)
+    previous = None
+    for k, row in enumerate(lengths):
+        previous = estimate[k] = solver.solve(row, previous).pose
     position = np.linalg.norm(dq.translation(estimate) - dq.translation(poses), axis=1)
     dot = np.abs(np.sum(estimate[:, :4] * poses[:, :4], axis=1))
     angle = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
     return (float(np.sqrt(np.mean(position ** 2)) * 1e3),
             float(np.degrees(np.sqrt(np.mean(angle ** 2)))))
+
+
+def _rigid_fit(source: np.ndarray, target: np.ndarray) -> tuple:
+    """Return (R, t) minimizing Σ |R s_i + t − t_i|² (Kabsch)."""
+    mean_s, mean_t = source.mean(axis=0), target.mean(axis=0)
+    left, _, right = np.linalg.svd((target - mean_t).T @ (source - mean_s))
+    sign = np.sign(np.linalg.det(left @ right))
+    rotation = left @ np.diag([1.0, 1.0, sign]) @ right
+    return rotation, mean_t - rotation @ mean_s
+
+
+def aligned(result, true_robot):
+    """
+    Return the calibrated robot moved along its unobservable gauges to best match the truth.
+
+    Without a truth the world and platform frames of a calibration are those of the nominal
+    anchors (held); a rigid motion of the frame anchors, or of the platform anchors, changes
+    no length. This robot is the calibrated one with each free anchor set moved by the rigid
+    motion that best fits it to the true anchors: the estimator then gives poses in the true
+    frames, and its errors are what the calibration determined.
+    """
+    fields = {}
+    for name in ('frame_anchors', 'platform_anchors'):
+        if name in result.layout.slices():
+            points = getattr(result.robot, name)
+            rotation, shift = _rigid_fit(points, getattr(true_robot, name))
+            fields[name] = points @ rotation.T + shift
+    return dataclasses.replace(result.robot, **fields)
 
 
 def _calibrate(nominal, path: Path, with_truth: bool, free, poses: int):
@@ -167,36 +219,51 @@ def _errors(result, true_robot) -> dict:
     return out
 
 
+def _row(name: str, scenario: str, label: str, result, true_robot, total: float,
+         before: tuple, after: tuple, after_aligned: tuple) -> dict:
+    return {'robot': name, 'perturbed': scenario, 'case': label,
+            'free': ','.join(kind.name.split('_')[0] for kind in result.layout.kinds),
+            'rank': f'{result.identifiability.rank}/{result.identifiability.size}',
+            **_errors(result, true_robot),
+            'position_rms_before_mm': before[0], 'position_rms_after_mm': after[0],
+            'orientation_rms_before_deg': before[1], 'orientation_rms_after_deg': after[1],
+            'position_ratio': before[0] / after[0],
+            'position_rms_after_aligned_mm': after_aligned[0],
+            'aligned_ratio': before[0] / after_aligned[0], 'fit_s': result.seconds,
+            'total_s': total}
+
+
 def run(args: argparse.Namespace) -> dict:
-    """Run every robot and case; return the results table."""
+    """Run every robot, perturbation and case; return the results table."""
     from cdpr_dq.resources import config_path
     from cdpr_dq.robot import CableRobot
     _check(args)
     rows = []
+    scenarios = (('anchors+offsets', args.anchor_error, CASES),
+                 ('offsets', 0.0, tuple(case for case in CASES if case[2] is None)))
     with tempfile.TemporaryDirectory(prefix='cdpr_dq_bench_calibrate_') as scratch:
         for name in args.robots.split(','):
-            fraction, angle = ROBOTS[name]
+            fraction, check_fraction, angle = ROBOTS[name]
             nominal = CableRobot.from_yaml(config_path(name + '.yaml'))
-            true_robot = perturbed(nominal, args.anchor_error, args.offset_error, args.seed)
-            path = Path(scratch) / name
-            _simulate(true_robot, tour(nominal, args.waypoints, fraction, angle, args.seed),
-                      args.rate, args.noise, args.seed, path)
-            check = tour(nominal, 500, fraction, angle, args.seed + 1).poses
-            before = _pose_errors(nominal, true_robot, check, args.noise, args.seed + 2)
-            for label, with_truth, free in CASES:
-                result, total = _calibrate(nominal, path, with_truth, free, args.poses)
-                after = _pose_errors(result.robot, true_robot, check, args.noise,
-                                     args.seed + 2)
-                rows.append({
-                    'robot': name, 'case': label,
-                    'free': ','.join(kind.name.split('_')[0] for kind in result.layout.kinds),
-                    'rank': f'{result.identifiability.rank}/{result.identifiability.size}',
-                    **_errors(result, true_robot),
-                    'position_rms_before_mm': before[0], 'position_rms_after_mm': after[0],
-                    'orientation_rms_before_deg': before[1],
-                    'orientation_rms_after_deg': after[1],
-                    'position_ratio': before[0] / after[0],
-                    'fit_s': result.seconds, 'total_s': total})
+            check = _check_poses(nominal, check_fraction, angle, args.seed + 1)
+            for scenario, anchor_error, cases in scenarios:
+                true_robot = perturbed(nominal, anchor_error, args.offset_error, args.seed)
+                path = Path(scratch) / f'{name}_{scenario}'
+                _simulate(true_robot, tour(nominal, args.waypoints, fraction, angle,
+                                           args.seed), args.rate, args.noise, args.seed, path)
+                # Untimed: loads the compiled kernels (about a second) before the timings.
+                _calibrate(nominal, path, True, None, 50)
+                _calibrate(nominal, path, False, None, 50)
+                before = _pose_errors(nominal, true_robot, check, args.noise, args.seed + 2)
+                for label, with_truth, free in cases:
+                    result, total = _calibrate(nominal, path, with_truth, free, args.poses)
+                    after = _pose_errors(result.robot, true_robot, check, args.noise,
+                                         args.seed + 2)
+                    after_aligned = after if not result.held.shape[1] else _pose_errors(
+                        aligned(result, true_robot), true_robot, check, args.noise,
+                        args.seed + 2)
+                    rows.append(_row(name, scenario, label, result, true_robot, total, before,
+                                     after, after_aligned))
     return {'calibrate': rows,
             'settings': {'poses': args.poses, 'noise_m': args.noise,
                          'anchor_error_m': args.anchor_error,

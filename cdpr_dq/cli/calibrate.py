@@ -180,14 +180,18 @@ def _table(header: list, rows: list) -> list:
 
 def format_report(result, source: str) -> str:
     """Return the printed report: fit, residuals per cable, parameters, identifiability."""
-    from cdpr_dq.calibration import number_text
+    from cdpr_dq.calibration import OUTLIER_FACTOR, number_text
     ident = result.identifiability
-    lines = [source,
-             f'fit: converged in {result.iterations} iterations, {result.seconds:.2f} s; '
-             f'residual RMS {_rms(result.rms_before) * 1e3:.4g} mm before, '
-             f'{_rms(result.rms_after) * 1e3:.4g} mm after; length noise estimate '
-             f'{result.noise * 1e3:.3g} mm',
-             'residual RMS per cable (mm):']
+    lines = [source]
+    left_out = result.count - len(result.kept)
+    if left_out:
+        lines.append(f'left out {left_out} of {result.count} poses as outliers (RMS residual '
+                     f'above {OUTLIER_FACTOR:g} times the median after the fit)')
+    lines += [f'fit: converged in {result.iterations} iterations, {result.seconds:.2f} s; '
+              f'residual RMS {_rms(result.rms_before) * 1e3:.4g} mm before, '
+              f'{_rms(result.rms_after) * 1e3:.4g} mm after; length noise estimate '
+              f'{result.noise * 1e3:.3g} mm',
+              'residual RMS per cable (mm):']
     lines += _table(['cable', 'before', 'after'],
                     [[name, f'{b * 1e3:.4g}', f'{a * 1e3:.4g}'] for name, b, a in zip(
                         result.robot.cable_names, result.rms_before, result.rms_after)])
