@@ -509,20 +509,30 @@ def select_poses(robot: CableRobot, positions: np.ndarray, truth: Optional[np.nd
     return candidates[chosen], (None if truth is not None else poses[chosen])
 
 
-def initial_poses(robot: CableRobot, positions: np.ndarray) -> tuple:
+def _search_solver(robot: CableRobot) -> ForwardKinematics:
     """
-    Return (poses (N, 8), converged (N,)) from forward kinematics with the nominal robot.
+    Return forward kinematics of ``robot`` within its workspace grown by SEARCH_MARGIN.
 
-    Each row is a cold start (the rows of a subsample are far apart), within the workspace
-    grown by SEARCH_MARGIN of its extent on every side: recordings pass the nominal bounds
-    (a spline overshoots its waypoints), and a pose held on a bound would be a wrong one.
+    Recordings pass the nominal bounds (a spline overshoots its waypoints), and a pose held
+    on a bound would be a wrong one.
     """
-    lengths = positions * _scales(robot)
     if robot.workspace_min is not None:
         margin = SEARCH_MARGIN * (robot.workspace_max - robot.workspace_min)
         robot = dataclasses.replace(robot, workspace_min=robot.workspace_min - margin,
                                     workspace_max=robot.workspace_max + margin)
-    result = ForwardKinematics(robot).solve_batch(lengths)
+    return ForwardKinematics(robot)
+
+
+def initial_poses(robot: CableRobot, positions: np.ndarray,
+                  starts: Optional[np.ndarray] = None) -> tuple:
+    """
+    Return (poses (N, 8), converged (N,)) from forward kinematics with ``robot``.
+
+    Each row is a cold start (the rows of a subsample are far apart), or warm-started from
+    ``starts`` (N, 8), within the workspace grown by SEARCH_MARGIN.
+    """
+    lengths = positions * _scales(robot)
+    result = _search_solver(robot).solve_batch(lengths, starts)
     return result.pose, result.converged
 
 
@@ -768,22 +778,9 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
     point, more = _solve(layout, robot, point, positions, basis, with_truth, progress,
                          max_iterations)
     iterations += more
-    kept = np.arange(count)
-    for _ in range(MAX_OUTLIER_ROUNDS):
-        pose_rms = np.sqrt(np.mean(point.residual ** 2, axis=1))
-        outliers = pose_rms > OUTLIER_FACTOR * np.median(pose_rms)
-        if not np.any(outliers):
-            break
-        kept, positions = kept[~outliers], kernel_input(positions[~outliers])
-        if len(kept) < needed:
-            raise CalibrationError(
-                f'too few poses: {len(kept)} of {count} fit the model (the rest have residuals '
-                f'above {OUTLIER_FACTOR:g} times the median); need at least {needed}')
-        point = _evaluate(layout, robot, point.p, kernel_input(point.poses[~outliers]),
-                          positions)
-        point, more = _solve(layout, robot, point, positions, basis, with_truth, progress,
-                             max_iterations)
-        iterations += more
+    point, kept, more = _without_outliers(layout, robot, point, positions, basis, with_truth,
+                                          progress, max_iterations, needed)
+    iterations += more
     report = identifiability(reduced_jacobian(point, with_truth), layout,
                              [] if with_truth else gauges(layout, point.robot))
     covariance, noise = _covariance(point, basis, with_truth)
@@ -795,6 +792,44 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
         identifiability=report, poses=point.poses, iterations=iterations,
         seconds=time.perf_counter() - start, with_truth=with_truth, held=held, kept=kept,
         count=count)
+
+
+def _without_outliers(layout: ParameterLayout, nominal: CableRobot, point: _Point,
+                      positions: np.ndarray, basis: np.ndarray, with_truth: bool, progress,
+                      max_iterations: int, needed: int) -> tuple:
+    """
+    Return (solution, kept rows, iterations) after leaving out the poses that do not fit.
+
+    A pose whose RMS residual exceeds OUTLIER_FACTOR times the median of the kept ones is
+    left out and the fit repeated; every pose is judged again against each new fit (the
+    left-out poses re-solved by forward kinematics warm-started where they were), so that
+    poses a glitch dragged off with it come back once it is gone.
+    """
+    count = len(positions)
+    kept = np.arange(count)
+    poses = point.poses.copy()
+    iterations = 0
+    for _ in range(MAX_OUTLIER_ROUNDS):
+        poses[kept] = point.poses
+        rest = np.setdiff1d(np.arange(count), kept)
+        if rest.size and not with_truth:
+            poses[rest] = initial_poses(point.robot, positions[rest], poses[rest])[0]
+        residual = _evaluate(layout, nominal, point.p, kernel_input(poses), positions).residual
+        pose_rms = np.sqrt(np.mean(residual ** 2, axis=1))
+        fits = np.flatnonzero(pose_rms <= OUTLIER_FACTOR * np.median(pose_rms[kept]))
+        if np.array_equal(fits, kept):
+            break
+        if len(fits) < needed:
+            raise CalibrationError(
+                f'too few poses: {len(fits)} of {count} fit the model (the rest have residuals '
+                f'above {OUTLIER_FACTOR:g} times the median); need at least {needed}')
+        kept = fits
+        point = _evaluate(layout, nominal, point.p, kernel_input(poses[kept]),
+                          kernel_input(positions[kept]))
+        point, more = _solve(layout, nominal, point, kernel_input(positions[kept]), basis,
+                             with_truth, progress, max_iterations)
+        iterations += more
+    return point, kept, iterations
 
 
 def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions: np.ndarray,
@@ -814,21 +849,34 @@ def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, position
 def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
               positions: np.ndarray, basis: np.ndarray, progress, max_iterations: int) -> tuple:
     """
-    Return the fit again from better poses where cold-start forward kinematics finds them.
+    Return the fit again from better poses where forward kinematics finds them.
 
     A few poses that forward kinematics with the nominal robot puts in the wrong basin
-    (10 cm off, seen at ill-conditioned poses with 20 mm offset errors) hold the joint fit
-    in a local minimum. Solved again from cold starts with the robot of that minimum, those
-    poses fit their lengths far better; the fit restarts from them. Returns (point, 0) when
-    no pose improves by half its squared residual.
+    (10 cm to 80 cm off, seen at ill-conditioned poses with 20 mm offset errors) hold the
+    joint fit in a local minimum. Solved again with the robot of that minimum, from cold
+    starts and, for the poses that fit worst, warm-started from the fitted pose of the pose
+    whose recorded lengths are nearest, they fit their lengths far better; the fit restarts
+    from them. Returns (point, 0) when no pose improves by half its squared residual.
     """
-    fresh = _evaluate(layout, nominal, point.p, initial_poses(point.robot, positions)[0],
-                      positions)
     fitted = np.sum(point.residual ** 2, axis=1)
-    better = np.sum(fresh.residual ** 2, axis=1) < RESEED_GAIN * fitted
+    candidates = [initial_poses(point.robot, positions)[0]]
+    worst = fitted > OUTLIER_FACTOR ** 2 * np.median(fitted)
+    if np.any(worst) and not np.all(worst):
+        good = np.flatnonzero(~worst)
+        distance = np.linalg.norm(positions[worst][:, None, :] - positions[good][None], axis=2)
+        warm = point.poses.copy()
+        warm[worst] = initial_poses(point.robot, positions[worst],
+                                    point.poses[good[np.argmin(distance, axis=1)]])[0]
+        candidates.append(warm)
+    fits = np.array([np.sum(_evaluate(layout, nominal, point.p, kernel_input(poses),
+                                      positions).residual ** 2, axis=1)
+                     for poses in candidates])
+    choice = np.argmin(fits, axis=0)
+    better = fits[choice, np.arange(len(fitted))] < RESEED_GAIN * fitted
     if not np.any(better):
         return point, 0
-    poses = np.where(better[:, None], fresh.poses, point.poses)
+    poses = np.where(better[:, None], np.stack(candidates)[choice, np.arange(len(fitted))],
+                     point.poses)
     start = _evaluate(layout, nominal, point.p, kernel_input(poses), positions)
     return _fit(layout, nominal, start, positions, basis, False, progress, max_iterations)
 

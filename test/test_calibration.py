@@ -288,6 +288,9 @@ def test_offsets_alone_are_recovered_without_truth(cogiro):
     positions = true_robot.lengths(poses) + np.random.default_rng(24).normal(
         0.0, 1e-4, (200, cogiro.n))
     result = cal.calibrate(cogiro, positions, cal.default_free(with_truth=False))
+    # Forward kinematics with the nominal robot puts three of these poses 60-80 cm off; the
+    # re-seeded fit brings every one back (none is left out as an outlier).
+    np.testing.assert_array_equal(result.kept, np.arange(200))
     error = result.values - true_robot.length_offsets
     assert np.max(np.abs(error)) < 0.2e-3
     assert np.max(np.abs(error) / result.stddev) < 4.5
@@ -295,6 +298,19 @@ def test_offsets_alone_are_recovered_without_truth(cogiro):
     # The fitted poses are the true ones to the noise level.
     assert np.max(np.linalg.norm(dq.translation(result.poses) - dq.translation(poses),
                                  axis=1)) < 2e-3
+
+
+def test_a_glitch_is_left_out(lab):
+    true_robot = perturbed(lab, 31)
+    poses = random_poses(lab, 200, 32)
+    positions = true_robot.lengths(poses) + np.random.default_rng(33).normal(
+        0.0, 1e-4, (200, lab.n))
+    positions[17, 3] += 0.05  # an encoder glitch: one cable 5 cm off in one message
+    result = cal.calibrate(lab, positions, cal.free_kinds(ALL), truth=poses)
+    np.testing.assert_array_equal(result.kept, np.delete(np.arange(200), 17))
+    assert result.count == 200
+    error = result.values - result.layout.values(true_robot)
+    assert np.max(np.abs(error) / result.stddev) < 4.5
 
 
 def test_whole_geometry_without_truth_is_recovered_up_to_the_gauges(lab):
