@@ -8,8 +8,8 @@ N recorded poses, the free parameters p (any of ``length_offsets``, ``frame_anch
 
     ½ Σ_k Σ_i r_ki², r_ki = L_i(η_k; p) + offset_i − s_i q_ki,
 
-over all poses at once. With a truth (motion capture: poses in the robot's world frame of
-the platform frame) the η_k are known; without one they are unknowns too, 6 per pose, and
+over all poses at once. With a truth (motion capture: poses of the platform frame in the
+robot's world frame) the η_k are known; without one they are unknowns too, 6 per pose, and
 only the redundancy of n > 6 cables carries information about p.
 
 The solver is Levenberg-Marquardt on the normal equations (Gauss-Newton model), with the pose
@@ -28,6 +28,12 @@ values (the step is kept orthogonal to them) and reported in plain words. Any ot
 combination the data cannot determine stops the calibration, naming the parameters to drop.
 The parameters' covariance is σ̂² (JᵀJ)⁻¹ on the remaining subspace, σ̂² the residual sum of
 squares over its degrees of freedom.
+
+Without a truth the poses start from forward kinematics with the nominal robot, and a few
+land in wrong basins; three safeguards keep them from holding the fit in a local minimum: the
+per-cable scalars are fitted first (continuation), poses that fit badly are solved again
+with the robot of each converged fit (re-seeding), and poses that still do not fit are left
+out (outliers), each judged again after every refit.
 """
 
 from __future__ import annotations
@@ -120,7 +126,7 @@ MAX_OUTLIER_ROUNDS = 3
 MAX_CANDIDATES = 20_000
 """Recorded poses considered for the well-spread subsample (evenly thinned beyond this)."""
 MAX_RESEEDS = 10
-"""Rounds of re-solving the poses by cold-start forward kinematics after a converged fit."""
+"""Rounds of re-solving the poses by forward kinematics after a converged fit."""
 RESEED_GAIN = 0.5
 """A re-solved pose replaces the fitted one when its squared residual is below this fraction."""
 
@@ -188,11 +194,6 @@ class ParameterLayout:
         """Return the index (into ``kinds``) of each entry of p."""
         return np.concatenate([np.full(kind.per_cable * self.n, k)
                                for k, kind in enumerate(self.kinds)])
-
-    def cable_of(self) -> np.ndarray:
-        """Return the cable index of each entry of p."""
-        return np.concatenate([np.repeat(np.arange(self.n), kind.per_cable)
-                               for kind in self.kinds])
 
     def values(self, robot: CableRobot) -> np.ndarray:
         """Return p of ``robot`` (a kind the robot leaves unset takes its neutral value)."""
