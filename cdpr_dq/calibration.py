@@ -152,9 +152,6 @@ def default_free(with_truth: bool) -> tuple:
 # The parameter vector
 
 
-_ABSENT = object()
-
-
 @dataclasses.dataclass(frozen=True)
 class ParameterLayout:
     """
@@ -220,8 +217,8 @@ class ParameterLayout:
 
 def current_values(robot: CableRobot, kind: ParameterKind) -> np.ndarray:
     """Return the robot's values of ``kind`` (n, per_cable), the neutral value when unset."""
-    value = getattr(robot, kind.name, _ABSENT)
-    if value is _ABSENT or value is None:
+    value = getattr(robot, kind.name)
+    if value is None:
         return np.full((robot.n, kind.per_cable), kind.neutral)
     return np.asarray(value, dtype=float).reshape(robot.n, kind.per_cable)
 
@@ -230,14 +227,11 @@ def check_free(robot: CableRobot, kinds: Sequence[ParameterKind], source: str) -
     """
     Check that ``robot`` (read from ``source``) has every free kind; CalibrationError if not.
 
-    A kind the robot format does not know yet, or one without a neutral value that the file
-    leaves out, cannot be calibrated from this file.
+    A kind without a neutral value that the file leaves out (pulley radii), or one whose
+    derivatives the kernel does not have, cannot be calibrated from this file.
     """
     for kind in kinds:
-        value = getattr(robot, kind.name, _ABSENT)
-        if value is _ABSENT:
-            raise CalibrationError(f'--free {kind.name}: {source} has no {kind.name} (the '
-                                   'robot format has no such key yet); drop it from --free')
+        value = getattr(robot, kind.name)
         if value is None and kind.neutral is None:
             raise CalibrationError(f'--free {kind.name}: {source} has no {kind.name}; add it '
                                    'to the file or drop it from --free')
@@ -259,11 +253,13 @@ class Gauge:
     """
     Parameter changes that moving the poses can undo exactly, so no length data determines.
 
-    ``vectors`` (P, k) are the directions in p; ``description`` says what they are.
+    ``vectors`` (P, k) are the directions in p; ``description`` says what they are. An
+    ``always`` gauge is held whether or not the data leave it undetermined to first order.
     """
 
     description: str
     vectors: np.ndarray
+    always: bool = False
 
 
 def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
@@ -292,6 +288,20 @@ def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
                          f'without a truth topic (it only moves {where})', shift))
         out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} is unobservable '
                          f'without a truth topic (it only turns {where})', turn))
+    scaled = ('frame_anchors', 'platform_anchors', 'position_scales')
+    offsets = current_values(robot, KINDS_BY_NAME['length_offsets'])
+    offsets_follow = 'length_offsets' in slices or not np.any(offsets)
+    if all(name in slices for name in scaled) and offsets_follow:
+        # Scaling the whole geometry, the offsets and the scales by c scales every residual
+        # by c: noise-free data cannot tell c, and noisy data pull it to 0 (a shrinking
+        # robot fits better), so this one is always held.
+        size = np.zeros((layout.size, 1))
+        for name in scaled + ('length_offsets',):
+            if name in slices:
+                size[slices[name], 0] = current_values(robot, KINDS_BY_NAME[name]).ravel()
+        out.append(Gauge('a common scale of the anchors, offsets and position scales is '
+                         'unobservable without a truth topic (it only changes the unit of '
+                         'length)', size, always=True))
     return out
 
 
@@ -388,6 +398,9 @@ def _explained(null: np.ndarray, scale: np.ndarray, candidates: Sequence[Gauge])
     """Return the gauges whose every direction lies in the null space (scaled coordinates)."""
     out = []
     for gauge in candidates:
+        if gauge.always:
+            out.append(gauge)
+            continue
         scaled = gauge.vectors * scale[:, None]
         scaled = scaled / np.linalg.norm(scaled, axis=0)
         off = scaled - null @ (null.T @ scaled)
@@ -441,7 +454,7 @@ def _droppable(reduced: np.ndarray, layout: ParameterLayout,
     kind_of = layout.kind_of()
     for k, kind in enumerate(layout.kinds):
         keep = kind_of != k
-        sub = [Gauge(g.description, g.vectors[keep]) for g in candidates
+        sub = [Gauge(g.description, g.vectors[keep], g.always) for g in candidates
                if not np.any(g.vectors[~keep])]
         _, null, scale = _null_space(reduced[:, keep])
         if _undetermined_basis(null, scale, _explained(null, scale, sub)).shape[1] == 0:
@@ -636,7 +649,7 @@ def _evaluate(layout: ParameterLayout, nominal: CableRobot, p: np.ndarray, poses
     lam = np.empty((count, n, 6))
     derivatives = np.empty((count, n, kernel_calibration.DERIVATIVE_COLUMNS))
     kernel_calibration.calibration_rows(kernel_input(robot.kernel_model), kernel_input(poses),
-                                        positions, _scales(robot), residual, lam, derivatives)
+                                        positions, residual, lam, derivatives)
     return _Point(p, poses, robot, residual, lam, layout.jacobian(derivatives))
 
 

@@ -48,7 +48,7 @@ def perturbed(robot, seed, anchors=5e-3, offsets=0.02):
         length_offsets=robot.length_offsets + rng.uniform(-offsets, offsets, n))
 
 
-def kernel_rows(robot, poses, positions, scales=None):
+def kernel_rows(robot, poses, positions):
     """Return (residual, Λ, derivative blocks) of the kernel's calibration rows."""
     count, n = positions.shape
     residual = np.empty((count, n))
@@ -56,22 +56,30 @@ def kernel_rows(robot, poses, positions, scales=None):
     blocks = np.empty((count, n, kernel_calibration.DERIVATIVE_COLUMNS))
     kernel_calibration.calibration_rows(
         kernel_input(robot.kernel_model), kernel_input(poses), kernel_input(positions),
-        kernel_input(np.ones(n) if scales is None else scales), residual, lam, blocks)
+        residual, lam, blocks)
     return residual, lam, blocks
+
+
+def pulley_robot(robot, radius=0.05):
+    """Return ``robot`` with swivelling pulleys, axes up at the top anchors, down below."""
+    axes = np.where(robot.frame_anchors[:, 2:] > 1.0, 1.0, -1.0) * np.array([0, 0, 1.0])
+    return dataclasses.replace(robot, pulley_radii=np.full(robot.n, radius), pulley_axes=axes)
 
 
 # ----------------------------------------------------------------------------------------------
 # Derivatives against finite differences
 
 
-@pytest.mark.parametrize('name', ['lab', 'cogiro'])
-def test_parameter_derivatives_match_central_differences(name, request):
+@pytest.mark.parametrize('name, pulleys', [('lab', False), ('cogiro', False), ('lab', True)])
+def test_parameter_derivatives_match_central_differences(name, pulleys, request):
     robot = perturbed(request.getfixturevalue(name), 3)
+    robot = pulley_robot(robot) if pulleys else robot
     poses = random_poses(robot, 7, 4)
     rng = np.random.default_rng(5)
     positions = robot.lengths(poses) + rng.normal(0.0, 0.01, (7, robot.n))
     scales = 1.0 + rng.uniform(-0.01, 0.01, robot.n)
-    residual, lam, blocks = kernel_rows(robot, poses, positions, scales)
+    robot = dataclasses.replace(robot, position_scales=scales)
+    residual, lam, blocks = kernel_rows(robot, poses, positions)
     np.testing.assert_allclose(residual, robot.lengths(poses) - scales * positions, atol=1e-12)
     np.testing.assert_allclose(lam, robot.jacobian(poses), atol=1e-14)
     step = 1e-6
@@ -95,7 +103,8 @@ def test_parameter_derivatives_match_central_differences(name, request):
         np.testing.assert_allclose(blocks[:, i, kernel_calibration.OFFSET_COLUMN], numeric,
                                    atol=1e-8)
     # r_i = L_i + offset_i − s_i q_i is linear in s_i: the derivative is exactly −q_i.
-    bumped, _, _ = kernel_rows(robot, poses, positions, scales + step)
+    bumped, _, _ = kernel_rows(dataclasses.replace(robot, position_scales=scales + step), poses,
+                               positions)
     np.testing.assert_allclose(blocks[:, :, kernel_calibration.SCALE_COLUMN],
                                (bumped - residual) / step, atol=1e-8)
 
@@ -329,6 +338,39 @@ def test_whole_geometry_without_truth_is_recovered_up_to_the_gauges(lab):
     assert result.noise == pytest.approx(1e-4, rel=0.1)
 
 
+def test_position_scales_and_pulley_anchors_are_recovered_with_truth(lab):
+    nominal = pulley_robot(lab)
+    rng = np.random.default_rng(34)
+    true_robot = dataclasses.replace(
+        perturbed(nominal, 35), position_scales=1.0 + rng.uniform(-0.002, 0.002, lab.n))
+    poses = random_poses(lab, 300, 36)
+    # What the winches read: lengths over the scales.
+    positions = (true_robot.lengths(poses) + rng.normal(0.0, 1e-4, (300, lab.n))) \
+        / true_robot.position_scales
+    names = ALL + ('position_scales',)
+    result = cal.calibrate(nominal, positions, cal.free_kinds(names), truth=poses)
+    error = result.values - result.layout.values(true_robot)
+    assert np.max(np.abs(error) / result.stddev) < 4.5
+    scales = result.layout.slices()['position_scales']
+    assert np.max(np.abs(error[scales])) < 1e-4
+    np.testing.assert_array_equal(result.robot.pulley_radii, nominal.pulley_radii)
+
+
+def test_the_common_scale_is_held_without_truth(lab):
+    true_robot = perturbed(lab, 37)
+    poses = random_poses(lab, 300, 38)
+    positions = true_robot.lengths(poses) + np.random.default_rng(39).normal(
+        0.0, 1e-4, (300, lab.n))
+    result = cal.calibrate(lab, positions, cal.free_kinds(ALL + ('position_scales',)))
+    assert result.identifiability.unobservable[-1].startswith(
+        'a common scale of the anchors, offsets and position scales is unobservable')
+    assert result.held.shape[1] == 13
+    # Held: the robot does not shrink to fit the noise (the scales stay near 1).
+    scales = result.values[result.layout.slices()['position_scales']]
+    assert np.max(np.abs(scales - 1.0)) < 1e-3
+    assert result.noise == pytest.approx(1e-4, rel=0.15)
+
+
 def test_too_few_poses_and_a_non_redundant_robot_are_refused(lab):
     poses = random_poses(lab, 20, 28)
     with pytest.raises(cal.CalibrationError, match='too few poses: 20 for 56 free parameters '
@@ -348,11 +390,16 @@ def test_a_fit_that_cannot_finish_says_so(lab):
 
 
 def test_free_parameters_the_robot_lacks_are_refused(lab):
-    with pytest.raises(cal.CalibrationError, match='--free position_scales: lab.yaml has no '
-                                                   'position_scales'):
-        cal.check_free(lab, cal.free_kinds(('position_scales',)), 'lab.yaml')
-    with pytest.raises(cal.CalibrationError, match='has no pulley_radii'):
+    with pytest.raises(cal.CalibrationError, match='--free pulley_radii: lab.yaml has no '
+                                                   'pulley_radii'):
         cal.check_free(lab, cal.free_kinds(('pulley_radii',)), 'lab.yaml')
+    with pytest.raises(cal.CalibrationError, match='pulley_radii: its length derivatives are '
+                                                   'not in cdpr_dq.kernel.calibration yet'):
+        cal.check_free(pulley_robot(lab), cal.free_kinds(('pulley_radii',)), 'lab.yaml')
+    # A file without scales means scales of 1: they may be calibrated (and the key added).
+    cal.check_free(lab, cal.free_kinds(('position_scales',)), 'lab.yaml')
+    np.testing.assert_array_equal(
+        cal.current_values(lab, cal.KINDS_BY_NAME['position_scales']), np.ones((8, 1)))
     with pytest.raises(cal.CalibrationError, match='unknown parameter anchors'):
         cal.free_kinds(('anchors',))
     assert [k.name for k in cal.default_free(True)] == ['length_offsets', 'frame_anchors']

@@ -153,8 +153,7 @@ def one_orientation(tmp_path_factory, lab):
                                          'geometry_msgs/msg/PoseStamped or nav_msgs/msg/Odometry'),
     (['--free', ALL, '--poses', '20'], 'too few poses: 20 for 56 free parameters on 8 cables; '
                                        'need at least 56 without a truth topic'),
-    (['--free', 'length_offsets,position_scales'], '--free position_scales: '),
-    (['--free', 'pulley_radii'], 'has no pulley_radii'),
+    (['--free', 'length_offsets,pulley_radii'], '--free pulley_radii: '),
     (['--free', 'offsets'], '--free: unknown parameter offsets'),
     (['--free', ' , '], '--free: no parameter to calibrate'),
 ])

@@ -5,12 +5,18 @@ The measurement model of cable i at the pose η (rotation R, translation t) is
 
     s_i q_i = ℓ_i = L_i(η; a_i, b_i) + offset_i,
 
-q_i the recorded JointState position (a length, or a winch reading that ``position_scales``
-s_i turns into one; s_i = 1 while the robot format has no scales), L_i the geometric length of
-:func:`cdpr_dq.kernel.cables.cable_direction` (|t + R b_i − a_i| for a point anchor). The
-residual r_i = L_i + offset_i − s_i q_i is modelled minus measured length (m). Each parameter
-of cable i moves r_i alone, so its derivatives are per-cable numbers: one for an offset or a
-scale, three for an anchor.
+q_i the recorded JointState position (a length, or a winch reading that the robot's
+``position_scales`` s_i turn into one), L_i the geometric length of
+:func:`cdpr_dq.kernel.cables.cable_direction` (|t + R b_i − a_i| for a point anchor, the arc
+and free segment over a swivelling pulley). The residual r_i = L_i + offset_i − s_i q_i is
+modelled minus measured length (m). Each parameter of cable i moves r_i alone, so its
+derivatives are per-cable numbers: one for an offset or a scale, three for an anchor.
+
+Anchors: ũ_i, the platform-frame unit vector of the free segment, is ∂L_i/∂p_i of the
+attachment point p_i = t + R b_i (world frame: R ũ_i). Moving a_i moves the whole pulley with
+it (its axis fixed), which changes L_i as moving p_i the opposite way does, so
+∂L_i/∂a_i = −R ũ_i; and ∂L_i/∂b_i = Rᵀ ∂L_i/∂p_i = ũ_i. Both hold for point anchors and
+pulleys alike.
 
 The derivative block of one cable has :data:`DERIVATIVE_COLUMNS` numbers, in the order of the
 column constants below; :mod:`cdpr_dq.calibration` maps them to the free parameters (its
@@ -51,11 +57,12 @@ def length_offset_derivative():
 @jit
 def frame_anchor_derivative(rot, u, out):
     """
-    Write ∂L_i/∂a_i = −R ũ_i (world frame, m/m) of a point anchor.
+    Write ∂L_i/∂a_i = −R ũ_i (world frame, m/m).
 
-    L_i = |d_i|, d_i = t + R b_i − a_i, so ∂L_i/∂a_i = −d_i/|d_i| = −R ũ_i with ũ_i the
-    platform-frame unit chord of :func:`cdpr_dq.kernel.cables.cable_direction`: moving the
-    anchor towards the platform shortens the cable.
+    For a point anchor L_i = |d_i|, d_i = t + R b_i − a_i, so ∂L_i/∂a_i = −d_i/|d_i|; over a
+    pulley by translation invariance (module docstring). ũ_i is the platform-frame free-segment
+    direction of :func:`cdpr_dq.kernel.cables.cable_direction`: moving the anchor towards the
+    platform shortens the cable.
     """
     for r in range(3):
         out[r] = -(rot[r, 0] * u[0] + rot[r, 1] * u[1] + rot[r, 2] * u[2])
@@ -64,9 +71,10 @@ def frame_anchor_derivative(rot, u, out):
 @jit
 def platform_anchor_derivative(u, out):
     """
-    Write ∂L_i/∂b_i = ũ_i (platform frame, m/m) of a point anchor.
+    Write ∂L_i/∂b_i = ũ_i (platform frame, m/m).
 
-    ∂|d_i|/∂b_i = Rᵀ d_i/|d_i| = ũ_i, b_i being in the platform frame.
+    ∂L_i/∂b_i = Rᵀ ∂L_i/∂p_i = ũ_i, b_i being in the platform frame (for a point anchor
+    ∂|d_i|/∂b_i = Rᵀ d_i/|d_i|).
     """
     for r in range(3):
         out[r] = u[r]
@@ -79,14 +87,14 @@ def position_scale_derivative(position):
 
 
 @jit
-def calibration_rows(packed, poses, positions, scales, residual, lam, derivatives):
+def calibration_rows(packed, poses, positions, residual, lam, derivatives):
     """
     Write, for N poses (N, 8) and recorded positions q (N, n), the residuals and Jacobians.
 
     ``residual`` (N, n): r_i of :func:`measurement_residual`, m; ``lam`` (N, n, 6): Λ of eq. 66,
     ∂r_i/∂θ of the pose perturbation η exp(θ) (the same rows as the solver's); ``derivatives``
     (N, n, DERIVATIVE_COLUMNS): each cable's parameter derivatives in the column layout of
-    this module. ``scales`` (n,) are the s_i; the offsets are the packed robot's.
+    this module. The offsets and the scales s_i are the packed robot's.
     """
     model = cable_model.model_from(packed)
     n = positions.shape[1]
@@ -102,7 +110,7 @@ def calibration_rows(packed, poses, positions, scales, residual, lam, derivative
         for i in range(n):
             position = positions[row, i]
             residual[row, i] = measurement_residual(lengths[i], model.length_offsets[i],
-                                                    scales[i], position)
+                                                    model.position_scales[i], position)
             cable_model.jacobian_row(b[i], u[i], lam[row, i])
             block = derivatives[row, i]
             block[OFFSET_COLUMN] = length_offset_derivative()
