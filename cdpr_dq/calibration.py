@@ -384,14 +384,38 @@ def describe(vector: np.ndarray, labels: Sequence[str], terms: int = 4) -> str:
     return text + (f' (+{rest} smaller terms)' if rest > 0 else '')
 
 
-def _null_space(reduced: np.ndarray) -> tuple:
-    """Return (singular values, null basis (P, k), column scales) of a reduced Jacobian."""
+def _gram(a: np.ndarray, b: Optional[np.ndarray] = None) -> np.ndarray:
+    """
+    Return aᵀb of tall matrices (m, P) and (m, Q) (b = a by default), or aᵀb of a vector b.
+
+    einsum's own loops rather than BLAS: OpenBLAS's threaded dgemm took 77 ms for the
+    4000×56 Gram of a 500-pose fit on the 2 shared cores under load (0.6 ms single-threaded,
+    19 ms this way), and its threaded SVD of the same matrix 394 ms (13 ms single-threaded).
+    """
+    b = a if b is None else b
+    return np.einsum('ki,k...->i...', a, b)
+
+
+def _spectrum(reduced: np.ndarray) -> tuple:
+    """
+    Return (singular values, right singular vectors (P, P), column scales), largest first.
+
+    Of the reduced Jacobian with its columns scaled to unit norm, from the eigenvalues of its
+    Gram matrix (:func:`_gram`): exact to ~1e-8 of the largest, below RANK_TOLERANCE.
+    """
     scale = np.linalg.norm(reduced, axis=0)
     scale[scale == 0.0] = 1.0
-    _, values, right = np.linalg.svd(reduced / scale, full_matrices=False)
+    scaled = reduced / scale
+    eigenvalues, vectors = np.linalg.eigh(_gram(scaled))
+    return np.sqrt(np.maximum(eigenvalues[::-1], 0.0)), vectors[:, ::-1], scale
+
+
+def _null_space(reduced: np.ndarray) -> tuple:
+    """Return (singular values, null basis (P, k), column scales) of a reduced Jacobian."""
+    values, vectors, scale = _spectrum(reduced)
     null = values < RANK_TOLERANCE * values[0] if values.size and values[0] > 0 else \
         np.ones(values.size, dtype=bool)
-    return values, right[null].T, scale
+    return values, vectors[:, null], scale
 
 
 def _explained(null: np.ndarray, scale: np.ndarray, candidates: Sequence[Gauge]) -> list:
@@ -425,7 +449,8 @@ def identifiability(reduced: np.ndarray, layout: ParameterLayout,
     ``candidates`` are the gauges that may hold (none with a truth).
     """
     labels = layout.labels()
-    values, null, scale = _null_space(reduced)
+    values, vectors, scale = _spectrum(reduced)
+    _, null, _ = _null_space(reduced)
     explained = _explained(null, scale, candidates)
     undetermined = _undetermined_basis(null, scale, explained)
     rank = values.size - null.shape[1]
@@ -434,8 +459,7 @@ def identifiability(reduced: np.ndarray, layout: ParameterLayout,
     drop = _droppable(reduced, layout, candidates) if described else []
     weakest, weakest_vector = '', np.zeros(0)
     if rank:
-        _, _, right = np.linalg.svd(reduced / scale, full_matrices=False)
-        weakest_vector = right[rank - 1] / scale
+        weakest_vector = vectors[:, rank - 1] / scale
         weakest_vector /= np.linalg.norm(weakest_vector)
         weakest = describe(weakest_vector, labels)
     return Identifiability(
@@ -670,8 +694,8 @@ def _step(point: _Point, mu: float, basis: np.ndarray, with_truth: bool) -> tupl
     """
     count, n, size = point.jacobian.shape
     flat = point.jacobian.reshape(-1, size)
-    normal = flat.T @ flat
-    gradient = flat.T @ point.residual.ravel()
+    normal = _gram(flat)
+    gradient = _gram(flat, point.residual.ravel())
     if with_truth:
         reduced, rhs = _damped(normal, mu), gradient
     else:
@@ -682,15 +706,16 @@ def _step(point: _Point, mu: float, basis: np.ndarray, with_truth: bool) -> tupl
         inverse = np.linalg.inv(blocks)
         solved = inverse @ coupling
         solved_gradient = np.einsum('kab,kb->ka', inverse, pose_gradient)
-        reduced = _damped(normal, mu) - coupling.reshape(-1, size).T @ solved.reshape(-1, size)
-        rhs = gradient - coupling.reshape(-1, size).T @ solved_gradient.ravel()
+        stacked = coupling.reshape(-1, size)
+        reduced = _damped(normal, mu) - _gram(stacked, solved.reshape(-1, size))
+        rhs = gradient - _gram(stacked, solved_gradient.ravel())
     z = np.linalg.solve(basis.T @ reduced @ basis, -(basis.T @ rhs))
     dp = basis @ z
     theta = None
     if not with_truth:
         theta = -(solved_gradient + solved @ dp)
     # The Gauss-Newton model's decrease, −gᵀδ − ½ δᵀJᵀJδ, over all unknowns.
-    change = flat @ dp
+    change = np.einsum('kp,p->k', flat, dp)
     if theta is not None:
         change = change + np.einsum('kia,ka->ki', point.lam, theta).ravel()
     predicted = -(point.residual.ravel() @ change) - 0.5 * change @ change
@@ -955,12 +980,12 @@ def _rms(point: _Point) -> float:
 
 def _covariance(point: _Point, basis: np.ndarray, with_truth: bool) -> tuple:
     """Return (σ̂²(JᵀJ)⁻¹ of p on the subspace spanned by ``basis``, σ̂)."""
-    reduced = reduced_jacobian(point, with_truth) @ basis
+    gram = basis.T @ _gram(reduced_jacobian(point, with_truth)) @ basis
     count, n, _ = point.jacobian.shape
     freedom = count * n - basis.shape[1] - (0 if with_truth else 6 * count)
     noise = math.sqrt(2.0 * point.cost / freedom) if freedom > 0 else math.nan
-    _, values, right = np.linalg.svd(reduced, full_matrices=False)
-    return noise ** 2 * basis @ (right.T / values ** 2) @ right @ basis.T, noise
+    values, vectors = np.linalg.eigh(gram)
+    return noise ** 2 * basis @ (vectors / values) @ vectors.T @ basis.T, noise
 
 
 # ----------------------------------------------------------------------------------------------

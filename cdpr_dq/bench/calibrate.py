@@ -16,7 +16,8 @@ set are held at the nominal values, so that part of the perturbation is not reco
 is taken out), the largest error over its standard deviation from the fit covariance, the
 estimator's pose errors (RMS, on a second simulated tour, solved with the nominal and with
 the calibrated robot) and their ratio, and the run time (``fit_s``: the least-squares fit;
-``total_s``: reading the bag, choosing the poses and their forward kinematics, the fit).
+``total_s``: reading the bag, choosing the poses and their forward kinematics, the fit;
+medians of ``--repeat`` runs).
 Issue targets: offsets within 0.2 mm, anchors within 1 mm where identifiable, pose RMS >= 10x
 lower after calibration.
 """
@@ -69,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--offset-error', type=float, default=0.02,
                         help='largest length-offset perturbation, m (default: %(default)s)')
     parser.add_argument('--seed', type=int, default=1, help='seed (default: %(default)s)')
+    parser.add_argument('--repeat', type=int, default=3,
+                        help='calibrations per case whose median times are reported (the '
+                             'results are the same every time; default: %(default)s)')
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -76,6 +80,8 @@ def _check(args: argparse.Namespace) -> None:
     unknown = [name for name in args.robots.split(',') if name not in ROBOTS]
     if unknown:
         raise CliError(f'--robots: unknown {", ".join(unknown)} (known: {", ".join(ROBOTS)})')
+    if args.repeat < 1:
+        raise CliError(f'--repeat must be at least 1, got {args.repeat}')
     for name in ('poses', 'waypoints'):
         if getattr(args, name) < 2:
             raise CliError(f'--{name} must be at least 2, got {getattr(args, name)}')
@@ -256,7 +262,11 @@ def run(args: argparse.Namespace) -> dict:
                 _calibrate(nominal, path, False, None, 50)
                 before = _pose_errors(nominal, true_robot, check, args.noise, args.seed + 2)
                 for label, with_truth, free in cases:
-                    result, total = _calibrate(nominal, path, with_truth, free, args.poses)
+                    runs = [_calibrate(nominal, path, with_truth, free, args.poses)
+                            for _ in range(args.repeat)]
+                    result = dataclasses.replace(
+                        runs[0][0], seconds=float(np.median([r.seconds for r, _ in runs])))
+                    total = float(np.median([seconds for _, seconds in runs]))
                     after = _pose_errors(result.robot, true_robot, check, args.noise,
                                          args.seed + 2)
                     after_aligned = after if not result.held.shape[1] else _pose_errors(
