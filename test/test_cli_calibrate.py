@@ -199,7 +199,7 @@ def test_bench_reports_every_case(lab):
     parser = __import__('argparse').ArgumentParser()
     bench.add_arguments(parser)
     args = parser.parse_args(['--robots', 'lab_frame', '--poses', '120', '--waypoints', '25',
-                              '--rate', '5'])
+                              '--rate', '5', '--repeat', '1'])
     results = bench.run(args)
     rows = results['calibrate']
     assert [(row['perturbed'], row['case']) for row in rows] == [
