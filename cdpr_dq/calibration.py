@@ -1,12 +1,14 @@
 """
 Geometric calibration of a cable robot from its own recordings (numpy core, no rclpy).
 
-Cable i measures s_i q_i = L_i(η; a_i, b_i) + offset_i (:mod:`cdpr_dq.kernel.calibration`):
-q_i the recorded JointState position, L_i the geometric length at the platform pose η. Given
-N recorded poses, the free parameters p (any of ``length_offsets``, ``frame_anchors``,
-``platform_anchors``, ``position_scales``, ``pulley_radii``: :data:`FREE_KINDS`) minimize
+Cable i measures ℓ_i = s_i q_i (1 + T_i/EA_i) = L_i(η; a_i, b_i) + offset_i
+(:mod:`cdpr_dq.kernel.calibration`): q_i the recorded JointState position, T_i the recorded
+effort (the tension, which stretches an elastic cable; the estimator's formula), L_i the
+geometric length at the platform pose η. Given N recorded poses, the free parameters p (any
+of ``length_offsets``, ``frame_anchors``, ``platform_anchors``, ``position_scales``,
+``pulley_radii``: :data:`FREE_KINDS`) minimize
 
-    ½ Σ_k Σ_i r_ki², r_ki = L_i(η_k; p) + offset_i − s_i q_ki,
+    ½ Σ_k Σ_i r_ki², r_ki = L_i(η_k; p) + offset_i − ℓ_ki,
 
 over all poses at once. With a truth (motion capture: poses of the platform frame in the
 robot's world frame) the η_k are known; without one they are unknowns too, 6 per pose, and
@@ -34,6 +36,12 @@ land in wrong basins; three safeguards keep them from holding the fit in a local
 per-cable scalars are fitted first (continuation), poses that fit badly are solved again
 with the robot of each converged fit (re-seeding), and poses that still do not fit are left
 out (outliers), each judged again after every refit.
+
+Elastic cables (``cable_stiffness``) need the recorded tensions: without them the stretch
+(ℓ T/EA, centimetres on a large robot) is known only through the platform's static
+equilibrium, which itself depends on the offsets being calibrated (an offset error δ changes
+a tension by δ EA/ℓ) and on the platform's mass properties; a fit that ignored it would put
+the stretch into the offsets and scales. :func:`check_stretch` refuses that case.
 """
 
 from __future__ import annotations
@@ -53,6 +61,7 @@ from .inputs import read_yaml
 from .kernel import calibration as kernel_calibration
 from .kernel import kernel_input
 from .robot import CableRobot, RobotConfigError, UnknownParameterWarning
+from .simulation import elastic
 
 
 class CalibrationError(ValueError):
@@ -240,8 +249,57 @@ def check_free(robot: CableRobot, kinds: Sequence[ParameterKind], source: str) -
                                    'cdpr_dq.kernel.calibration yet; drop it from --free')
 
 
-def _scales(robot: CableRobot) -> np.ndarray:
-    return kernel_input(current_values(robot, KINDS_BY_NAME['position_scales']).ravel())
+def check_stretch(robot: CableRobot, tensions: Optional[np.ndarray], source: str) -> None:
+    """
+    Refuse elastic cables without recorded tensions (CalibrationError naming the cure).
+
+    ``source`` names where the readings come from. See the module docstring for why the
+    stretch cannot be left out, nor recovered from the lengths alone by this fit.
+    """
+    if tensions is None and elastic(robot):
+        raise CalibrationError(
+            f'{source}: no tensions (JointState.effort) but the robot\'s cables are elastic '
+            '(cable_stiffness): their stretch would go into the calibrated offsets; record '
+            'the tensions, or calibrate a copy of the robot file without cable_stiffness '
+            'knowing that the offsets then absorb the stretch')
+
+
+@dataclasses.dataclass(frozen=True)
+class Readings:
+    """
+    Recorded winch readings and tensions, row by row (N, n), as C arrays for the kernel.
+
+    ``tensions`` are zeros when none were recorded (``measured`` false): no stretch.
+    """
+
+    positions: np.ndarray
+    tensions: np.ndarray
+    measured: bool
+
+    @classmethod
+    def of(cls, positions: np.ndarray, tensions: Optional[np.ndarray] = None) -> 'Readings':
+        """Return the readings of ``positions`` and ``tensions`` (N, n; None: not recorded)."""
+        positions = kernel_input(np.asarray(positions, dtype=float))
+        if tensions is None:
+            return cls(positions, np.zeros(positions.shape), False)
+        tensions = kernel_input(np.asarray(tensions, dtype=float))
+        if tensions.shape != positions.shape:
+            raise ValueError(f'tensions must have the shape of the positions {positions.shape}, '
+                             f'got {tensions.shape}')
+        return cls(positions, tensions, True)
+
+    def __len__(self) -> int:
+        """Return the number of rows."""
+        return len(self.positions)
+
+    def __getitem__(self, rows) -> 'Readings':
+        """Return the readings of ``rows`` (an index array or mask)."""
+        return Readings(kernel_input(self.positions[rows]), kernel_input(self.tensions[rows]),
+                        self.measured)
+
+    def lengths(self, robot: CableRobot) -> np.ndarray:
+        """Return the lengths they measure with ``robot``, m (``robot.measured_lengths``)."""
+        return robot.measured_lengths(self.positions, self.tensions if self.measured else None)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -269,25 +327,34 @@ def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
     Shifting every frame anchor by c (with every pose t → t + c), or turning them about the
     world origin (a_i → Ω a_i, η → Ω η), leaves every length; so does shifting every
     platform anchor by c (t → t − R c), or turning them (b_i → Ω b_i, R → R Ωᵀ). To first
-    order δa_i = c, ω × a_i and δb_i = c, ω × b_i.
+    order δa_i = c, ω × a_i and δb_i = c, ω × b_i. The swivel axes of pulleys are not
+    calibrated, so only turns about axes they all share (ω × z_i = 0: :func:`shared_axes`)
+    leave the lengths over them; CoGiRo's vertical axes leave the turn about the vertical.
     """
     out = []
     slices = layout.slices()
-    axes = np.eye(3)
-    for name, where in (('frame_anchors', 'the world frame'),
-                        ('platform_anchors', 'the platform frame')):
+    for name, where, axes in (('frame_anchors', 'the world frame', shared_axes(robot)),
+                              ('platform_anchors', 'the platform frame', np.eye(3))):
         if name not in slices:
             continue
         points = current_values(robot, KINDS_BY_NAME[name])
         shift = np.zeros((layout.size, 3))
-        turn = np.zeros((layout.size, 3))
+        turn = np.zeros((layout.size, len(axes)))
         for axis in range(3):
-            shift[slices[name], axis] = np.tile(axes[axis], layout.n)
-            turn[slices[name], axis] = np.cross(axes[axis], points).ravel()
+            shift[slices[name], axis] = np.tile(np.eye(3)[axis], layout.n)
+        for k, axis in enumerate(axes):
+            turn[slices[name], k] = np.cross(axis, points).ravel()
         out.append(Gauge(f'a common shift of all {name.replace("_", " ")} is unobservable '
                          f'without a truth topic (it only moves {where})', shift))
-        out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} is unobservable '
-                         f'without a truth topic (it only turns {where})', turn))
+        if len(axes) == 3:
+            out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} is '
+                             f'unobservable without a truth topic (it only turns {where})',
+                             turn))
+        elif len(axes):
+            direction = ' '.join(f'{value:.3g}' for value in axes[0] + 0.0)
+            out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} about the '
+                             f'pulleys\' swivel axis ({direction}) is unobservable without a '
+                             f'truth topic (it only turns {where})', turn))
     scaled = ('frame_anchors', 'platform_anchors', 'position_scales')
     offsets = current_values(robot, KINDS_BY_NAME['length_offsets'])
     offsets_follow = 'length_offsets' in slices or not np.any(offsets)
@@ -303,6 +370,26 @@ def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
                          'unobservable without a truth topic (it only changes the unit of '
                          'length)', size, always=True))
     return out
+
+
+def shared_axes(robot: CableRobot, tolerance: float = 1e-9) -> np.ndarray:
+    """
+    Return an orthonormal basis (k, 3) of the rotation axes ω with ω × z_i = 0 for every pulley.
+
+    z_i the swivel axes of the cables with a pulley (radius > 0): every axis (the identity)
+    without pulleys, the common axis when they are all parallel, none otherwise.
+    """
+    if robot.pulley_radii is None or not np.any(robot.pulley_radii > 0):
+        return np.eye(3)
+    axes = np.asarray(robot.pulley_axes, dtype=float)[robot.pulley_radii > 0]
+    # ω × z = −[z]× ω: the common null space of the stacked cross-product matrices.
+    cross = np.concatenate([np.cross(np.eye(3), z).T for z in axes])
+    _, values, right = np.linalg.svd(cross)
+    values = np.concatenate([values, np.zeros(3 - values.size)])
+    shared = right[values < tolerance * max(values[0], 1.0)]
+    # Each axis with its largest component positive, so that the report reads the same.
+    return shared * np.where(shared[np.arange(len(shared)), np.argmax(np.abs(shared), axis=1)]
+                             < 0.0, -1.0, 1.0)[:, None]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -523,9 +610,12 @@ def well_spread(features: np.ndarray, count: int) -> np.ndarray:
 
 
 def select_poses(robot: CableRobot, positions: np.ndarray, truth: Optional[np.ndarray],
-                 count: int, progress: Optional[Callable[[int, int], None]] = None) -> tuple:
+                 count: int, progress: Optional[Callable[[int, int], None]] = None,
+                 tensions: Optional[np.ndarray] = None) -> tuple:
     """
     Return (indices, initial poses or None) of ``count`` well-spread rows of ``positions``.
+
+    ``tensions`` (N, n): the recorded tensions, which stretch elastic cables.
 
     The poses compared are the truth, or else forward kinematics with the nominal robot
     (whose rows that do not converge are left out; their poses are the fit's initial poses).
@@ -539,7 +629,8 @@ def select_poses(robot: CableRobot, positions: np.ndarray, truth: Optional[np.nd
     else:
         if progress is not None:
             progress(0, 1)
-        poses, converged = initial_poses(robot, positions[candidates])
+        check_stretch(robot, tensions, 'the readings')
+        poses, converged = initial_poses(robot, Readings.of(positions, tensions)[candidates])
         candidates, poses = candidates[converged], poses[converged]
         if progress is not None:
             progress(1, 1)
@@ -561,16 +652,15 @@ def _search_solver(robot: CableRobot) -> ForwardKinematics:
     return ForwardKinematics(robot)
 
 
-def initial_poses(robot: CableRobot, positions: np.ndarray,
+def initial_poses(robot: CableRobot, readings: Readings,
                   starts: Optional[np.ndarray] = None) -> tuple:
     """
-    Return (poses (N, 8), converged (N,)) from forward kinematics with ``robot``.
+    Return (poses (N, 8), converged (N,)) from forward kinematics of ``readings`` with ``robot``.
 
     Each row is a cold start (the rows of a subsample are far apart), or warm-started from
     ``starts`` (N, 8), within the workspace grown by SEARCH_MARGIN.
     """
-    lengths = positions * _scales(robot)
-    result = _search_solver(robot).solve_batch(lengths, starts)
+    result = _search_solver(robot).solve_batch(readings.lengths(robot), starts)
     return result.pose, result.converged
 
 
@@ -666,14 +756,15 @@ class _Point:
 
 
 def _evaluate(layout: ParameterLayout, nominal: CableRobot, p: np.ndarray, poses: np.ndarray,
-              positions: np.ndarray) -> _Point:
+              readings: Readings) -> _Point:
     robot = layout.robot_with(nominal, p)
-    count, n = positions.shape
+    count, n = readings.positions.shape
     residual = np.empty((count, n))
     lam = np.empty((count, n, 6))
     derivatives = np.empty((count, n, kernel_calibration.DERIVATIVE_COLUMNS))
     kernel_calibration.calibration_rows(kernel_input(robot.kernel_model), kernel_input(poses),
-                                        positions, residual, lam, derivatives)
+                                        readings.positions, readings.tensions, residual,
+                                        lam, derivatives)
     return _Point(p, poses, robot, residual, lam, layout.jacobian(derivatives))
 
 
@@ -756,26 +847,30 @@ def minimum_poses(n: int, size: int, with_truth: bool) -> int:
 def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[ParameterKind],
               truth: Optional[np.ndarray] = None, poses: Optional[np.ndarray] = None,
               progress: Optional[Callable[[int, int], None]] = None,
-              max_iterations: int = MAX_ITERATIONS) -> Calibration:
+              max_iterations: int = MAX_ITERATIONS,
+              tensions: Optional[np.ndarray] = None) -> Calibration:
     """
     Fit the free parameters ``kinds`` of ``robot`` to recorded cable positions (N, n).
 
     ``truth`` (N, 8): the known platform poses (world frame); without it the poses are fitted
     too, from ``poses`` or from forward kinematics with ``robot``. ``progress(done, total)``
-    is called after each iteration.
+    is called after each iteration. ``tensions`` (N, n): the recorded tensions, N, which
+    stretch elastic cables; an elastic robot without them is refused (:func:`check_stretch`).
 
     Raises
     ------
     CalibrationError
-        A kind the robot lacks, too few poses, a problem the data cannot determine (naming
-        the parameters to drop), or a fit that does not converge.
+        A kind the robot lacks, elastic cables without tensions, too few poses, a problem
+        the data cannot determine (naming the parameters to drop), or a fit that does not
+        converge.
 
     """
     start = time.perf_counter()
     with_truth = truth is not None
     check_free(robot, kinds, 'the robot file')
-    positions = kernel_input(positions)
-    count, n = positions.shape
+    check_stretch(robot, tensions, 'the readings')
+    readings = Readings.of(positions, tensions)
+    count, n = readings.positions.shape
     if n != robot.n:
         raise ValueError(f'positions must have {robot.n} columns, got {n}')
     layout = ParameterLayout(tuple(kinds), robot.cable_names)
@@ -790,9 +885,9 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
     if with_truth:
         poses = kernel_input(truth)
     elif poses is None:
-        poses = initial_poses(robot, positions)[0]
+        poses = initial_poses(robot, readings)[0]
     nominal_gauges = [] if with_truth else gauges(layout, robot)
-    point = _evaluate(layout, robot, layout.values(robot), kernel_input(poses), positions)
+    point = _evaluate(layout, robot, layout.values(robot), kernel_input(poses), readings)
     before = point
     report = identifiability(reduced_jacobian(point, with_truth), layout, nominal_gauges)
     if report.undetermined:
@@ -810,14 +905,14 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
         # put centimetres off back to millimetres; from there the whole geometry.
         stage_layout = ParameterLayout(scalar, robot.cable_names)
         stage = _evaluate(stage_layout, robot, stage_layout.values(robot), point.poses,
-                          positions)
-        stage, iterations = _solve(stage_layout, robot, stage, positions,
+                          readings)
+        stage, iterations = _solve(stage_layout, robot, stage, readings,
                                    np.eye(stage_layout.size), False, progress, max_iterations)
-        point = _evaluate(layout, robot, layout.values(stage.robot), stage.poses, positions)
-    point, more = _solve(layout, robot, point, positions, basis, with_truth, progress,
+        point = _evaluate(layout, robot, layout.values(stage.robot), stage.poses, readings)
+    point, more = _solve(layout, robot, point, readings, basis, with_truth, progress,
                          max_iterations)
     iterations += more
-    point, kept, more = _without_outliers(layout, robot, point, positions, basis, with_truth,
+    point, kept, more = _without_outliers(layout, robot, point, readings, basis, with_truth,
                                           progress, max_iterations, needed)
     iterations += more
     report = identifiability(reduced_jacobian(point, with_truth), layout,
@@ -834,7 +929,7 @@ def calibrate(robot: CableRobot, positions: np.ndarray, kinds: Sequence[Paramete
 
 
 def _without_outliers(layout: ParameterLayout, nominal: CableRobot, point: _Point,
-                      positions: np.ndarray, basis: np.ndarray, with_truth: bool, progress,
+                      readings: Readings, basis: np.ndarray, with_truth: bool, progress,
                       max_iterations: int, needed: int) -> tuple:
     """
     Return (solution, kept rows, iterations) after leaving out the poses that do not fit.
@@ -844,7 +939,7 @@ def _without_outliers(layout: ParameterLayout, nominal: CableRobot, point: _Poin
     left-out poses re-solved by forward kinematics warm-started where they were), so that
     poses a glitch dragged off with it come back once it is gone.
     """
-    count = len(positions)
+    count = len(readings)
     kept = np.arange(count)
     poses = point.poses.copy()
     iterations = 0
@@ -852,8 +947,8 @@ def _without_outliers(layout: ParameterLayout, nominal: CableRobot, point: _Poin
         poses[kept] = point.poses
         rest = np.setdiff1d(np.arange(count), kept)
         if rest.size and not with_truth:
-            poses[rest] = initial_poses(point.robot, positions[rest], poses[rest])[0]
-        residual = _evaluate(layout, nominal, point.p, kernel_input(poses), positions).residual
+            poses[rest] = initial_poses(point.robot, readings[rest], poses[rest])[0]
+        residual = _evaluate(layout, nominal, point.p, kernel_input(poses), readings).residual
         pose_rms = np.sqrt(np.mean(residual ** 2, axis=1))
         fits = np.flatnonzero(pose_rms <= OUTLIER_FACTOR * np.median(pose_rms[kept]))
         if np.array_equal(fits, kept):
@@ -864,20 +959,20 @@ def _without_outliers(layout: ParameterLayout, nominal: CableRobot, point: _Poin
                 f'above {OUTLIER_FACTOR:g} times the median); need at least {needed}')
         kept = fits
         point = _evaluate(layout, nominal, point.p, kernel_input(poses[kept]),
-                          kernel_input(positions[kept]))
-        point, more = _solve(layout, nominal, point, kernel_input(positions[kept]), basis,
+                          readings[kept])
+        point, more = _solve(layout, nominal, point, readings[kept], basis,
                              with_truth, progress, max_iterations)
         iterations += more
     return point, kept, iterations
 
 
-def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions: np.ndarray,
+def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, readings: Readings,
            basis: np.ndarray, with_truth: bool, progress, max_iterations: int) -> tuple:
     """Return (solution, iterations) of the fit from ``point``, re-seeding stuck poses."""
-    point, iterations = _fit(layout, nominal, point, positions, basis, with_truth, progress,
+    point, iterations = _fit(layout, nominal, point, readings, basis, with_truth, progress,
                              max_iterations)
     for _ in range(0 if with_truth else MAX_RESEEDS):
-        point, more = _reseeded(layout, nominal, point, positions, basis, progress,
+        point, more = _reseeded(layout, nominal, point, readings, basis, progress,
                                 max_iterations)
         if not more:
             break
@@ -886,7 +981,7 @@ def _solve(layout: ParameterLayout, nominal: CableRobot, point: _Point, position
 
 
 def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
-              positions: np.ndarray, basis: np.ndarray, progress, max_iterations: int) -> tuple:
+              readings: Readings, basis: np.ndarray, progress, max_iterations: int) -> tuple:
     """
     Return the fit again from better poses where forward kinematics finds them.
 
@@ -898,17 +993,18 @@ def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
     from them. Returns (point, 0) when no pose improves by half its squared residual.
     """
     fitted = np.sum(point.residual ** 2, axis=1)
-    candidates = [initial_poses(point.robot, positions)[0]]
+    candidates = [initial_poses(point.robot, readings)[0]]
     worst = fitted > OUTLIER_FACTOR ** 2 * np.median(fitted)
     if np.any(worst) and not np.all(worst):
         good = np.flatnonzero(~worst)
-        distance = np.linalg.norm(positions[worst][:, None, :] - positions[good][None], axis=2)
+        distance = np.linalg.norm(readings.positions[worst][:, None, :]
+                                  - readings.positions[good][None], axis=2)
         warm = point.poses.copy()
-        warm[worst] = initial_poses(point.robot, positions[worst],
+        warm[worst] = initial_poses(point.robot, readings[worst],
                                     point.poses[good[np.argmin(distance, axis=1)]])[0]
         candidates.append(warm)
     fits = np.array([np.sum(_evaluate(layout, nominal, point.p, kernel_input(poses),
-                                      positions).residual ** 2, axis=1)
+                                      readings).residual ** 2, axis=1)
                      for poses in candidates])
     choice = np.argmin(fits, axis=0)
     better = fits[choice, np.arange(len(fitted))] < RESEED_GAIN * fitted
@@ -916,8 +1012,8 @@ def _reseeded(layout: ParameterLayout, nominal: CableRobot, point: _Point,
         return point, 0
     poses = np.where(better[:, None], np.stack(candidates)[choice, np.arange(len(fitted))],
                      point.poses)
-    start = _evaluate(layout, nominal, point.p, kernel_input(poses), positions)
-    return _fit(layout, nominal, start, positions, basis, False, progress, max_iterations)
+    start = _evaluate(layout, nominal, point.p, kernel_input(poses), readings)
+    return _fit(layout, nominal, start, readings, basis, False, progress, max_iterations)
 
 
 def _undetermined_message(report: Identifiability) -> str:
@@ -931,7 +1027,7 @@ def _undetermined_message(report: Identifiability) -> str:
             f'{advice}')
 
 
-def _fit(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions: np.ndarray,
+def _fit(layout: ParameterLayout, nominal: CableRobot, point: _Point, readings: Readings,
          basis: np.ndarray, with_truth: bool, progress, max_iterations: int) -> tuple:
     """Run Levenberg-Marquardt from ``point``; return (solution, iterations)."""
     mu, grow = 1e-4, 2.0
@@ -945,7 +1041,7 @@ def _fit(layout: ParameterLayout, nominal: CableRobot, point: _Point, positions:
             first = False
             poses = point.poses if theta is None else _retract(point.poses, theta)
             try:
-                trial = _evaluate(layout, nominal, point.p + dp, poses, positions)
+                trial = _evaluate(layout, nominal, point.p + dp, poses, readings)
             except RobotConfigError:
                 trial = None
             gain = -1.0 if trial is None or not np.isfinite(trial.cost) else \

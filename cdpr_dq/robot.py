@@ -581,6 +581,25 @@ class CableRobot:
         tensions = np.zeros(pose.shape[:-1] + (self.n,)) if tensions is None else tensions
         return self._apply(kernel_batch.winch_readings_rows, pose, (self.n,), tensions=tensions)
 
+    def measured_lengths(self, readings: np.ndarray,
+                         tensions: np.ndarray | None = None) -> np.ndarray:
+        """
+        Return the cable lengths (..., n) that winch readings (..., n) measure, m.
+
+        s_i q_i (1 + T_i/EA_i), as the estimator reads a JointState: the position scale, and
+        on elastic cables the stretch by the measured ``tensions`` (..., n, N; None: none
+        measured, no stretch). The inverse of :meth:`winch_readings`.
+        """
+        readings = np.asarray(readings, dtype=float)
+        has_tensions = tensions is not None
+        _, (rows, tensions), lead = _rows(
+            np.zeros(readings.shape[:-1] + (8,)), self.n, readings=readings,
+            tensions=np.zeros(self.n) if tensions is None else tensions)
+        out = np.empty(rows.shape)
+        kernel_batch.stretched_lengths_rows(self.kernel_model, rows, tensions, has_tensions,
+                                            out)
+        return out.reshape(lead + (self.n,))
+
     def winch_rates(self, pose: np.ndarray, twist: np.ndarray,
                     tensions: np.ndarray | None = None) -> np.ndarray:
         """

@@ -11,6 +11,7 @@ from cdpr_dq import dualquat as dq
 from cdpr_dq.kernel import calibration as kernel_calibration
 from cdpr_dq.kernel import kernel_input
 from cdpr_dq.robot import CableRobot
+from cdpr_dq.simulation import measured_readings, stretching_tensions
 
 ALL = ('length_offsets', 'frame_anchors', 'platform_anchors')
 
@@ -48,16 +49,25 @@ def perturbed(robot, seed, anchors=5e-3, offsets=0.02):
         length_offsets=robot.length_offsets + rng.uniform(-offsets, offsets, n))
 
 
-def kernel_rows(robot, poses, positions):
+def kernel_rows(robot, poses, positions, tensions=None):
     """Return (residual, Λ, derivative blocks) of the kernel's calibration rows."""
     count, n = positions.shape
     residual = np.empty((count, n))
     lam = np.empty((count, n, 6))
     blocks = np.empty((count, n, kernel_calibration.DERIVATIVE_COLUMNS))
+    tensions = np.zeros((count, n)) if tensions is None else tensions
     kernel_calibration.calibration_rows(
         kernel_input(robot.kernel_model), kernel_input(poses), kernel_input(positions),
-        residual, lam, blocks)
+        kernel_input(tensions), residual, lam, blocks)
     return residual, lam, blocks
+
+
+def static_readings(robot, poses, noise, seed):
+    """Return (winch readings, tensions) of ``robot`` held still at ``poses``, noisy lengths."""
+    tensions = stretching_tensions(robot, poses, np.zeros((len(poses), 6)))
+    readings, _ = measured_readings(robot, poses, np.zeros((len(poses), 6)), tensions, noise,
+                                    0.0, np.random.default_rng(seed))
+    return readings, tensions
 
 
 def pulley_robot(robot, radius=0.05):
@@ -70,17 +80,25 @@ def pulley_robot(robot, radius=0.05):
 # Derivatives against finite differences
 
 
-@pytest.mark.parametrize('name, pulleys', [('lab', False), ('cogiro', False), ('lab', True)])
-def test_parameter_derivatives_match_central_differences(name, pulleys, request):
+@pytest.mark.parametrize('name, pulleys, elastic', [
+    ('lab', False, False), ('cogiro', False, False), ('lab', True, False),
+    ('cogiro', False, True)])
+def test_parameter_derivatives_match_central_differences(name, pulleys, elastic, request):
     robot = perturbed(request.getfixturevalue(name), 3)
     robot = pulley_robot(robot) if pulleys else robot
+    if not elastic:
+        robot = dataclasses.replace(robot, cable_stiffness=None)
     poses = random_poses(robot, 7, 4)
     rng = np.random.default_rng(5)
     positions = robot.lengths(poses) + rng.normal(0.0, 0.01, (7, robot.n))
+    tensions = rng.uniform(100.0, 2000.0, (7, robot.n)) if elastic else None
     scales = 1.0 + rng.uniform(-0.01, 0.01, robot.n)
     robot = dataclasses.replace(robot, position_scales=scales)
-    residual, lam, blocks = kernel_rows(robot, poses, positions)
-    np.testing.assert_allclose(residual, robot.lengths(poses) - scales * positions, atol=1e-12)
+    residual, lam, blocks = kernel_rows(robot, poses, positions, tensions)
+    # The measured length s q (1 + T/EA), written out independently of the kernel.
+    stretch = 1.0 if tensions is None else 1.0 + tensions / robot.cable_stiffness
+    np.testing.assert_allclose(residual, robot.lengths(poses) - scales * positions * stretch,
+                               atol=1e-12)
     np.testing.assert_allclose(lam, robot.jacobian(poses), atol=1e-14)
     step = 1e-6
     for name, (start, stop) in (('frame_anchors', kernel_calibration.FRAME_ANCHOR_COLUMNS),
@@ -102,9 +120,10 @@ def test_parameter_derivatives_match_central_differences(name, pulleys, request)
                    - robot.lengths(poses))[:, i] / step
         np.testing.assert_allclose(blocks[:, i, kernel_calibration.OFFSET_COLUMN], numeric,
                                    atol=1e-8)
-    # r_i = L_i + offset_i − s_i q_i is linear in s_i: the derivative is exactly −q_i.
+    # r_i = L_i + offset_i − s_i q_i (1 + T_i/EA_i) is linear in s_i: a finite difference is
+    # exact.
     bumped, _, _ = kernel_rows(dataclasses.replace(robot, position_scales=scales + step), poses,
-                               positions)
+                               positions, tensions)
     np.testing.assert_allclose(blocks[:, :, kernel_calibration.SCALE_COLUMN],
                                (bumped - residual) / step, atol=1e-8)
 
@@ -115,7 +134,8 @@ def test_layout_jacobian_is_the_derivative_of_the_residual_vector(lab):
     poses = random_poses(robot, 5, 9)
     positions = robot.lengths(poses) + 0.003
     p = layout.values(robot)
-    point = cal._evaluate(layout, robot, p, kernel_input(poses), kernel_input(positions))
+    positions = cal.Readings.of(positions)
+    point = cal._evaluate(layout, robot, p, kernel_input(poses), positions)
     assert point.jacobian.shape == (5, robot.n, layout.size)
     step = 1e-6
     for k in range(layout.size):
@@ -134,7 +154,7 @@ def test_schur_step_equals_the_dense_damped_solve(lab):
     robot = perturbed(lab, 10)
     layout = cal.ParameterLayout(cal.free_kinds(ALL), robot.cable_names)
     poses = random_poses(robot, 12, 11)
-    positions = kernel_input(robot.lengths(poses) + np.random.default_rng(12).normal(
+    positions = cal.Readings.of(robot.lengths(poses) + np.random.default_rng(12).normal(
         0, 1e-3, (12, robot.n)))
     point = cal._evaluate(layout, lab, layout.values(lab), kernel_input(poses), positions)
     mu = 0.3
@@ -159,7 +179,7 @@ def test_reduced_jacobian_is_blind_to_pose_changes(lab):
     layout = cal.ParameterLayout(cal.free_kinds(ALL), lab.cable_names)
     poses = random_poses(lab, 6, 13)
     point = cal._evaluate(layout, lab, layout.values(lab), kernel_input(poses),
-                          kernel_input(lab.lengths(poses)))
+                          cal.Readings.of(lab.lengths(poses)))
     reduced = cal.reduced_jacobian(point, with_truth=False).reshape(6, lab.n, -1)
     assert np.abs(np.einsum('kia,kip->kap', point.lam, reduced)).max() < 1e-12
     np.testing.assert_array_equal(cal.reduced_jacobian(point, with_truth=True),
@@ -173,7 +193,7 @@ def test_reduced_jacobian_is_blind_to_pose_changes(lab):
 def _identifiability(robot, poses, names, with_truth):
     layout = cal.ParameterLayout(cal.free_kinds(names), robot.cable_names)
     point = cal._evaluate(layout, robot, layout.values(robot), kernel_input(poses),
-                          kernel_input(robot.lengths(poses)))
+                          cal.Readings.of(robot.lengths(poses)))
     gauges = [] if with_truth else cal.gauges(layout, robot)
     return layout, cal.identifiability(cal.reduced_jacobian(point, with_truth), layout, gauges)
 
@@ -195,11 +215,32 @@ def test_common_frame_anchor_motion_is_unobservable_without_truth(lab):
     assert np.isfinite(known.condition) and known.condition >= 1.0
 
 
-def test_both_anchor_sets_have_twelve_gauges_without_truth(cogiro):
-    layout, report = _identifiability(cogiro, random_poses(cogiro, 150, 15, fraction=0.5),
-                                      ALL, False)
+def test_both_anchor_sets_have_twelve_gauges_without_truth(lab):
+    layout, report = _identifiability(lab, random_poses(lab, 150, 15), ALL, False)
     assert report.rank == layout.size - 12
     assert len(report.unobservable) == 4
+    assert report.undetermined == []
+    assert any('platform anchors' in text and 'shift' in text for text in report.unobservable)
+    assert report.singular_values[report.rank - 1] > 1e3 * report.singular_values[report.rank]
+
+
+def test_pulleys_leave_only_the_turn_about_their_common_axis(cogiro):
+    # CoGiRo's swivel axes are all vertical: tilting every frame anchor tilts the frame
+    # against them, which the lengths over the pulleys see; the turn about the vertical
+    # stays a gauge. Ten gauges, not twelve, and nothing else undetermined.
+    np.testing.assert_allclose(cal.shared_axes(cogiro), [[0.0, 0.0, 1.0]])
+    tilted = dataclasses.replace(cogiro, pulley_axes=np.tile([0.0, 0.6, 0.8], (8, 1)))
+    np.testing.assert_allclose(cal.shared_axes(tilted), [[0.0, 0.6, 0.8]], atol=1e-12)
+    skew = cogiro.pulley_axes.copy()
+    skew[0] = (0.6, 0.0, 0.8)
+    assert cal.shared_axes(dataclasses.replace(cogiro, pulley_axes=skew)).shape == (0, 3)
+    layout, report = _identifiability(cogiro, random_poses(cogiro, 150, 15, fraction=0.5),
+                                      ALL, False)
+    assert report.rank == layout.size - 10
+    assert report.undetermined == []
+    assert len(report.unobservable) == 4
+    assert 'a common rotation of all frame anchors about the pulleys\' swivel axis (0 0 1) ' \
+        'is unobservable' in report.unobservable[1]
     assert any('platform anchors' in text and 'shift' in text for text in report.unobservable)
     assert report.singular_values[report.rank - 1] > 1e3 * report.singular_values[report.rank]
 
@@ -292,11 +333,15 @@ def test_truth_recovers_every_perturbed_parameter_within_its_stddev(lab):
 
 
 def test_offsets_alone_are_recovered_without_truth(cogiro):
+    # CoGiRo's full model: pulleys, winch readings in radians, cables stretched by their
+    # tensions (centimetres), which the recording holds as efforts.
     true_robot = perturbed(cogiro, 22, anchors=0.0)
     poses = random_poses(cogiro, 200, 23, max_angle=0.25, fraction=0.5)
-    positions = true_robot.lengths(poses) + np.random.default_rng(24).normal(
-        0.0, 1e-4, (200, cogiro.n))
-    result = cal.calibrate(cogiro, positions, cal.default_free(with_truth=False))
+    positions, tensions = static_readings(true_robot, poses, 1e-4, 24)
+    stretch = true_robot.lengths(poses) * (1.0 - 1.0 / (1.0 + tensions / cogiro.cable_stiffness))
+    assert np.max(stretch) > 0.01
+    result = cal.calibrate(cogiro, positions, cal.default_free(with_truth=False),
+                           tensions=tensions)
     # Forward kinematics with the nominal robot puts three of these poses 60-80 cm off; the
     # re-seeded fit brings every one back (none is left out as an outlier).
     np.testing.assert_array_equal(result.kept, np.arange(200))
@@ -387,6 +432,25 @@ def test_a_fit_that_cannot_finish_says_so(lab):
     positions = perturbed(lab, 30).lengths(poses)
     with pytest.raises(cal.CalibrationError, match='did not converge in 1 iterations'):
         cal.calibrate(lab, positions, cal.free_kinds(ALL), truth=poses, max_iterations=1)
+
+
+def test_elastic_cables_need_their_tensions(config_dir):
+    robot = CableRobot.from_yaml(config_dir / 'lab_pulleys.yaml')
+    true_robot = perturbed(robot, 40, anchors=0.0)
+    poses = random_poses(robot, 150, 41)
+    positions, tensions = static_readings(true_robot, poses, 1e-4, 42)
+    offsets = cal.free_kinds(('length_offsets',))
+    with pytest.raises(cal.CalibrationError, match=r'^the readings: no tensions '
+                       r'\(JointState.effort\) but the robot.s cables are elastic'):
+        cal.calibrate(robot, positions, offsets, truth=poses)
+    result = cal.calibrate(robot, positions, offsets, truth=poses, tensions=tensions)
+    error = result.values - true_robot.length_offsets
+    assert np.max(np.abs(error)) < 0.1e-3
+    assert np.max(np.abs(error) / result.stddev) < 4.5
+    # Why: the same fit with the stretch left out puts it into the offsets.
+    rigid = dataclasses.replace(robot, cable_stiffness=None)
+    ignored = cal.calibrate(rigid, positions, offsets, truth=poses)
+    assert np.max(np.abs(ignored.values - true_robot.length_offsets)) > 1e-3
 
 
 def test_free_parameters_the_robot_lacks_are_refused(lab):

@@ -5,17 +5,21 @@ For the lab robot and CoGiRo a true robot is drawn from the shipped file (``--se
 frame and platform anchor moved by up to ±``--anchor-error`` per axis, every length offset by
 up to ±``--offset-error`` (uniform). A tour through ``--waypoints`` random poses of the inner
 workspace (rotations up to ±20° for the lab robot, ±15° for CoGiRo) is simulated with the
-true robot at ``--rate`` Hz with ``--noise`` m of length noise and written to a bag, which is
-read back as ``cdpr-dq calibrate`` reads it; ``--poses`` well-spread poses are calibrated
-from the shipped (nominal) file in four cases: with the truth topic and without, each with
+true robot's full cable model at ``--rate`` Hz
+(:func:`cdpr_dq.simulation.simulate_trajectory`: CoGiRo's swivelling pulleys, winch position
+scales and elastic cables stretched by the feed-forward tensions of the motion, recorded as
+efforts) with ``--noise`` m of length noise and written to a bag, which is read back as
+``cdpr-dq calibrate`` reads it; ``--poses`` well-spread poses are calibrated from the shipped
+(nominal) file in four cases: with the truth topic and without, each with
 every perturbed parameter free and with the command's default ``--free``.
 
 Reported per case: the largest error of the calibrated offsets and anchors against the truth
 (the anchors' identifiable part: without a truth the common shift and rotation of each anchor
 set are held at the nominal values, so that part of the perturbation is not recoverable and
 is taken out), the largest error over its standard deviation from the fit covariance, the
-estimator's pose errors (RMS, on a second simulated tour, solved with the nominal and with
-the calibrated robot) and their ratio, and the run time (``fit_s``: the least-squares fit;
+estimator's pose errors (RMS, on a second tour simulated the same way, estimated by
+:func:`cdpr_dq.estimator.estimate_batch` as fk_node would, with the nominal and with the
+calibrated robot) and their ratio, and the run time (``fit_s``: the least-squares fit;
 ``total_s``: reading the bag, choosing the poses and their forward kinematics, the fit;
 medians of ``--repeat`` runs).
 Issue targets: offsets within 0.2 mm, anchors within 1 mm where identifiable, pose RMS >= 10x
@@ -127,12 +131,13 @@ def _simulate(robot, waypoints, rate: float, noise: float, seed: int, path: Path
     from cdpr_dq.simulation import simulate_trajectory
     from cdpr_dq.trajectory import Trajectory
     measurements = simulate_trajectory(robot, Trajectory(waypoints), rate, noise, 0.0, seed)
-    write_bag(path, robot.cable_names, measurements, with_velocities=False)
+    write_bag(path, robot.cable_names, measurements, with_velocities=False,
+              with_efforts=measurements.tensions is not None)
 
 
-def _check_poses(nominal, fraction: float, angle: float, seed: int) -> np.ndarray:
+def _check_samples(nominal, fraction: float, angle: float, seed: int):
     """
-    Return the poses of a second tour (30 waypoints, sampled at 10 Hz), (M, 8).
+    Return the poses, twists and accelerations of a second tour (30 waypoints, 10 Hz).
 
     Only the samples 2 cm inside the workspace: the spline overshoots its waypoints, and
     the estimator holds positions within the bounds.
@@ -140,25 +145,46 @@ def _check_poses(nominal, fraction: float, angle: float, seed: int) -> np.ndarra
     from cdpr_dq.simulation import sample_times
     from cdpr_dq.trajectory import Trajectory
     trajectory = Trajectory(tour(nominal, 30, fraction, angle, seed))
-    poses = trajectory.pose(sample_times(trajectory, 10.0))
-    return poses[nominal.in_workspace(poses, margin=-0.02)]
+    sample = trajectory.sample(sample_times(trajectory, 10.0))
+    inside = nominal.in_workspace(sample.pose, margin=-0.02)
+    return sample.pose[inside], sample.twist[inside], sample.acceleration[inside]
 
 
-def _pose_errors(robot, true_robot, poses: np.ndarray, noise: float, seed: int) -> tuple:
+def check_readings(true_robot, samples: tuple, noise: float, seed: int) -> tuple:
+    """
+    Return (poses, readings, tensions or None) of the true robot at the check samples.
+
+    Measured as :func:`cdpr_dq.simulation.simulate_trajectory` measures: the full cable model,
+    elastic cables stretched by the motion's feed-forward tensions, ``noise`` m on the lengths.
+    """
+    from cdpr_dq.simulation import measured_readings, stretching_tensions
+    poses, twists, accelerations = samples
+    tensions = stretching_tensions(true_robot, poses, twists, accelerations)
+    readings, _ = measured_readings(true_robot, poses, twists, tensions, noise, 0.0,
+                                    np.random.default_rng(seed))
+    return poses, readings, tensions
+
+
+def _pose_errors(robot, check: tuple, noise: float) -> tuple:
     """
     Return the RMS position (mm) and orientation (deg) errors of the estimator with ``robot``.
 
-    The lengths of ``poses`` (true robot, noisy) solved in order, each warm-started from the
-    previous solution as fk_node does (the first one cold).
+    The readings (and tensions) of :func:`check_readings` estimated in order by
+    :func:`cdpr_dq.estimator.estimate_batch` as fk_node would (warm starts; the tensions
+    stretch elastic cables), at σ = ``noise`` and with no residual threshold (the nominal
+    robot's residuals are centimetres). A dropped message is an error.
     """
-    from cdpr_dq.fk import ForwardKinematics
-    rng = np.random.default_rng(seed)
-    lengths = true_robot.lengths(poses) + rng.normal(0.0, noise, (len(poses), robot.n))
-    solver = ForwardKinematics(robot)
-    estimate = np.empty_like(poses)
-    previous = None
-    for k, row in enumerate(lengths):
-        previous = estimate[k] = solver.solve(row, previous).pose
+    from cdpr_dq.estimator import Estimate, EstimatorSettings, estimate_batch
+    poses, readings, tensions = check
+    settings = EstimatorSettings(residual_threshold=1.0, cable_length_stddev=max(noise, 1e-6))
+    results, _ = estimate_batch(robot, settings, [robot.cable_names] * len(poses), readings,
+                                efforts=tensions,
+                                stamps_ns=np.arange(1, len(poses) + 1) * 100_000_000)
+    dropped = sum(not isinstance(result, Estimate) for result in results)
+    if dropped:
+        raise RuntimeError(f'bench calibrate: the estimator dropped {dropped} of '
+                           f'{len(results)} check messages')
+    estimate = np.array([result.pose for result in results])
     position = np.linalg.norm(dq.translation(estimate) - dq.translation(poses), axis=1)
     dot = np.abs(np.sum(estimate[:, :4] * poses[:, :4], axis=1))
     angle = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
@@ -198,18 +224,23 @@ def _calibrate(nominal, path: Path, with_truth: bool, free, poses: int):
     """Calibrate from a bag as the command does; return (result, total seconds)."""
     from cdpr_dq import bag
     from cdpr_dq.cli import calibrate as command
+    from cdpr_dq.simulation import elastic
     start = time.perf_counter()
     states = bag.read_joint_states(path)
-    stamps, positions = command.cable_positions(states, nominal.cable_names)
+    stamps, positions, tensions = command.cable_readings(states, nominal.cable_names,
+                                                         elastic(nominal))
     truth = None
     if with_truth:
         matched, truth = command.truth_at(stamps, *command.read_truth(path, '/true_pose'))
         positions, truth = positions[matched], truth[matched]
-    chosen, initial = calibration.select_poses(nominal, positions, truth, poses)
+        tensions = None if tensions is None else tensions[matched]
+    chosen, initial = calibration.select_poses(nominal, positions, truth, poses, None,
+                                               tensions)
     kinds = calibration.default_free(with_truth) if free is None else \
         calibration.free_kinds(free)
     result = calibration.calibrate(nominal, positions[chosen], kinds,
-                                   None if truth is None else truth[chosen], initial)
+                                   None if truth is None else truth[chosen], initial,
+                                   tensions=None if tensions is None else tensions[chosen])
     return result, time.perf_counter() - start
 
 
@@ -251,7 +282,7 @@ def run(args: argparse.Namespace) -> dict:
         for name in args.robots.split(','):
             fraction, check_fraction, angle = ROBOTS[name]
             nominal = CableRobot.from_yaml(config_path(name + '.yaml'))
-            check = _check_poses(nominal, check_fraction, angle, args.seed + 1)
+            samples = _check_samples(nominal, check_fraction, angle, args.seed + 1)
             for scenario, anchor_error, cases in scenarios:
                 true_robot = perturbed(nominal, anchor_error, args.offset_error, args.seed)
                 path = Path(scratch) / f'{name}_{scenario}'
@@ -260,18 +291,17 @@ def run(args: argparse.Namespace) -> dict:
                 # Untimed: loads the compiled kernels (about a second) before the timings.
                 _calibrate(nominal, path, True, None, 50)
                 _calibrate(nominal, path, False, None, 50)
-                before = _pose_errors(nominal, true_robot, check, args.noise, args.seed + 2)
+                check = check_readings(true_robot, samples, args.noise, args.seed + 2)
+                before = _pose_errors(nominal, check, args.noise)
                 for label, with_truth, free in cases:
                     runs = [_calibrate(nominal, path, with_truth, free, args.poses)
                             for _ in range(args.repeat)]
                     result = dataclasses.replace(
                         runs[0][0], seconds=float(np.median([r.seconds for r, _ in runs])))
                     total = float(np.median([seconds for _, seconds in runs]))
-                    after = _pose_errors(result.robot, true_robot, check, args.noise,
-                                         args.seed + 2)
+                    after = _pose_errors(result.robot, check, args.noise)
                     after_aligned = after if not result.held.shape[1] else _pose_errors(
-                        aligned(result, true_robot), true_robot, check, args.noise,
-                        args.seed + 2)
+                        aligned(result, true_robot), check, args.noise)
                     rows.append(_row(name, scenario, label, result, true_robot, total, before,
                                      after, after_aligned))
     return {'calibrate': rows,

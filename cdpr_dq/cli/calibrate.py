@@ -57,29 +57,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 # Reading the recording
 
 
-def cable_positions(states, cable_names) -> tuple:
+def cable_readings(states, cable_names, with_tensions: bool = False) -> tuple:
     """
-    Return (stamps (M,), positions (M, n)) of the messages that hold every cable finitely.
+    Return (stamps (M,), positions (M, n), tensions (M, n) or None) of the usable messages.
 
-    Columns in the robot's cable order, whatever each message's name order.
+    Usable: every cable's position finite and, ``with_tensions``, one finite non-negative
+    effort (tension, N) per name as well, as the estimator needs them to stretch elastic
+    cables (without: the tensions are None). Columns in the robot's cable order, whatever
+    each message's name order.
     """
-    rows, blocks = [], []
+    rows, blocks, forces = [], [], []
     for index, names in enumerate(states.names):
         where = {name: k for k, name in enumerate(names)}
         if not all(name in where for name in cable_names):
             continue
         columns = np.array([where[name] for name in cable_names])
-        chosen = np.flatnonzero((states.name_index == index)
-                                & (states.position_counts == len(names)))
+        usable = (states.name_index == index) & (states.position_counts == len(names))
+        if with_tensions:
+            usable &= states.effort_counts == len(names)
+        chosen = np.flatnonzero(usable)
         values = states.positions[chosen][:, columns]
+        efforts = states.efforts[chosen][:, columns]
         keep = np.all(np.isfinite(values), axis=1)
+        if with_tensions:
+            keep &= np.all(efforts >= 0.0, axis=1)  # NaN compares false
         rows.append(chosen[keep])
         blocks.append(values[keep])
+        forces.append(efforts[keep])
+    n = len(cable_names)
     if not rows:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, len(cable_names)))
+        return (np.zeros(0, dtype=np.int64), np.zeros((0, n)),
+                np.zeros((0, n)) if with_tensions else None)
     order = np.argsort(np.concatenate(rows), kind='stable')
     rows = np.concatenate(rows)[order]
-    return states.stamps[rows], np.concatenate(blocks)[order]
+    tensions = np.concatenate(forces)[order] if with_tensions else None
+    return states.stamps[rows], np.concatenate(blocks)[order], tensions
 
 
 def read_truth(path: str, topic: str) -> tuple:
@@ -289,6 +301,7 @@ def run(args: argparse.Namespace) -> int:
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.cli.progress import Progress
     from cdpr_dq.cli.replay import load_robot
+    from cdpr_dq.simulation import elastic
 
     output = Path(args.output)
     plot = Path(args.plot) if args.plot else output.with_suffix('.png')
@@ -306,31 +319,40 @@ def run(args: argparse.Namespace) -> int:
     try:
         states = bag.read_joint_states(args.bag, args.input_topic)
         bag.check_cable_names(states.names, robot.cable_names, args.bag)
-        stamps, positions = cable_positions(states, robot.cable_names)
+        stretch = elastic(robot)
+        stamps, positions, tensions = cable_readings(states, robot.cable_names, stretch)
+        if stretch and not np.any(states.effort_counts):
+            tensions = None
+        calibration.check_stretch(robot, tensions, f'{args.bag}: {args.input_topic}')
         truth = None
         if args.truth_topic is not None:
             matched, truth = truth_at(stamps, *read_truth(args.bag, args.truth_topic))
             stamps, positions, truth = stamps[matched], positions[matched], truth[matched]
+            tensions = None if tensions is None else tensions[matched]
     except bag.BagError as error:
+        raise CliError(str(error)) from None
+    except calibration.CalibrationError as error:
         raise CliError(str(error)) from None
     if len(positions) == 0:
         raise CliError(f'{args.bag}: too few poses: no message on {args.input_topic} holds '
-                       'every cable' + ('' if truth is None else
-                                        f' and has a pose on {args.truth_topic} at its stamp '
-                                        f'(within {MAX_TRUTH_GAP_S * 1e3:g} ms)'))
+                       'every cable' + (' with its tension' if stretch else '')
+                       + ('' if truth is None else
+                          f' and has a pose on {args.truth_topic} at its stamp '
+                          f'(within {MAX_TRUTH_GAP_S * 1e3:g} ms)'))
     try:
         with Progress(1, 'calibrate: initial poses') as bar:
             chosen, initial = calibration.select_poses(robot, positions, truth, args.poses,
-                                                       bar.set)
+                                                       bar.set, tensions)
         with Progress(calibration.MAX_ITERATIONS, 'calibrate: fit') as bar:
             result = calibration.calibrate(
                 robot, positions[chosen], kinds, None if truth is None else truth[chosen],
-                initial, bar.set)
+                initial, bar.set, tensions=None if tensions is None else tensions[chosen])
     except calibration.CalibrationError as error:
         raise CliError(f'{args.bag}: {error}') from None
     source = (f'calibrate: {args.bag}: {len(chosen)} well-spread poses of {len(states)} '
               f'messages on {args.input_topic}'
               + (f', truth {args.truth_topic}' if truth is not None else ', no truth topic')
+              + ('; elastic cables stretched by the recorded tensions' if stretch else '')
               + f'; free {", ".join(kind.name for kind in kinds)} ({result.layout.size} '
               'parameters)')
     print(format_report(result, source))

@@ -60,6 +60,21 @@ def winch_readings_rows(packed, poses, tensions, out):
 
 
 @jit
+def stretched_lengths_rows(packed, readings, tensions, has_tensions, out):
+    """
+    Write the lengths (N, n) that winch readings (N, n) measure, m: s_i q_i (1 + T_i/EA_i).
+
+    The estimator's (:func:`cdpr_dq.kernel.cables.stretched_length`), stretched by
+    ``tensions`` (N, n) when ``has_tensions``.
+    """
+    model = cable_model.model_from(packed)
+    for row in range(readings.shape[0]):
+        for i in range(out.shape[1]):
+            out[row, i] = cable_model.stretched_length(model, i, readings[row, i],
+                                                       tensions[row, i], has_tensions)
+
+
+@jit
 def winch_rates_rows(packed, poses, rates, tensions, out):
     """Write the rates of the winch readings (N, n) of length rates under ``tensions``."""
     model = cable_model.model_from(packed)

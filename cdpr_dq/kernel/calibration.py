@@ -3,12 +3,14 @@ Derivatives of the cable-length residuals in the robot's parameters, for calibra
 
 The measurement model of cable i at the pose η (rotation R, translation t) is
 
-    s_i q_i = ℓ_i = L_i(η; a_i, b_i) + offset_i,
+    ℓ_i(q_i, T_i) = s_i q_i (1 + T_i/EA_i) = L_i(η; a_i, b_i) + offset_i,
 
 q_i the recorded JointState position (a length, or a winch reading that the robot's
-``position_scales`` s_i turn into one), L_i the geometric length of
-:func:`cdpr_dq.kernel.cables.cable_direction` (|t + R b_i − a_i| for a point anchor, the arc
-and free segment over a swivelling pulley). The residual r_i = L_i + offset_i − s_i q_i is
+``position_scales`` s_i turn into one), stretched by the recorded tension T_i (the effort) on
+an elastic cable exactly as the estimator stretches it
+(:func:`cdpr_dq.kernel.cables.stretched_length`), and L_i the geometric length of
+:func:`cdpr_dq.kernel.cables.cable_directions` (|t + R b_i − a_i| for a point anchor, the arc
+and free segment over a swivelling pulley). The residual r_i = L_i + offset_i − ℓ_i is
 modelled minus measured length (m). Each parameter of cable i moves r_i alone, so its
 derivatives are per-cable numbers: one for an offset or a scale, three for an anchor.
 
@@ -29,6 +31,7 @@ import numpy as np
 from . import cables as cable_model
 from .batch import directions
 from .jit import jit
+from .linalg import runtime
 
 OFFSET_COLUMN = 0
 """∂r_i/∂offset_i."""
@@ -43,9 +46,9 @@ DERIVATIVE_COLUMNS = 8
 
 
 @jit
-def measurement_residual(length, offset, scale, position):
-    """Return r_i = L_i + offset_i − s_i q_i, modelled minus measured cable length, m."""
-    return length + offset - scale * position
+def measurement_residual(length, offset, measured):
+    """Return r_i = L_i + offset_i − ℓ_i, modelled minus measured cable length, m."""
+    return length + offset - measured
 
 
 @jit
@@ -61,7 +64,7 @@ def frame_anchor_derivative(rot, u, out):
 
     For a point anchor L_i = |d_i|, d_i = t + R b_i − a_i, so ∂L_i/∂a_i = −d_i/|d_i|; over a
     pulley by translation invariance (module docstring). ũ_i is the platform-frame free-segment
-    direction of :func:`cdpr_dq.kernel.cables.cable_direction`: moving the anchor towards the
+    direction of :func:`cdpr_dq.kernel.cables.cable_directions`: moving the anchor towards the
     platform shortens the cable.
     """
     for r in range(3):
@@ -81,39 +84,48 @@ def platform_anchor_derivative(u, out):
 
 
 @jit
-def position_scale_derivative(position):
-    """Return ∂r_i/∂s_i = −q_i (m): a larger scale lengthens the measured cable."""
-    return -position
+def position_scale_derivative(measured, scale):
+    """
+    Return ∂r_i/∂s_i = −q_i (1 + T_i/EA_i) = −ℓ_i/s_i (m): a larger scale lengthens ℓ_i.
+
+    ℓ_i is linear in s_i (module docstring), so its derivative is ℓ_i over s_i.
+    """
+    return -measured / scale
 
 
 @jit
-def calibration_rows(packed, poses, positions, residual, lam, derivatives):
+def calibration_rows(packed, poses, positions, tensions, residual, lam, derivatives):
     """
     Write, for N poses (N, 8) and recorded positions q (N, n), the residuals and Jacobians.
 
-    ``residual`` (N, n): r_i of :func:`measurement_residual`, m; ``lam`` (N, n, 6): Λ of eq. 66,
-    ∂r_i/∂θ of the pose perturbation η exp(θ) (the same rows as the solver's); ``derivatives``
-    (N, n, DERIVATIVE_COLUMNS): each cable's parameter derivatives in the column layout of
-    this module. The offsets and the scales s_i are the packed robot's.
+    ``tensions`` (N, n): the recorded tensions T_i, N, which stretch the elastic cables' lengths
+    (zeros: no stretch; rigid cables ignore them). ``residual`` (N, n): r_i of
+    :func:`measurement_residual`, m; ``lam`` (N, n, 6): Λ of eq. 66, ∂r_i/∂θ of the pose
+    perturbation η exp(θ) (the solver's rows, :func:`cdpr_dq.kernel.cables.jacobian`);
+    ``derivatives`` (N, n, DERIVATIVE_COLUMNS): each cable's parameter derivatives in the
+    column layout of this module. Offsets, scales and stiffnesses are the packed robot's.
     """
     model = cable_model.model_from(packed)
+    c = model.cables
     n = positions.shape[1]
     rot = np.empty((3, 3))
     t = np.empty(3)
     u = np.empty((n, 3))
     lengths = np.empty(n)
-    b = model.platform_anchors
+    everything = np.arange(n)
+    stretch = runtime(True)
     first, last = FRAME_ANCHOR_COLUMNS
     low, high = PLATFORM_ANCHOR_COLUMNS
     for row in range(poses.shape[0]):
         directions(model, poses[row], rot, t, u, lengths)
+        cable_model.jacobian(model, everything, u, lam[row])
         for i in range(n):
-            position = positions[row, i]
-            residual[row, i] = measurement_residual(lengths[i], model.length_offsets[i],
-                                                    model.position_scales[i], position)
-            cable_model.jacobian_row(b[i], u[i], lam[row, i])
+            measured = cable_model.stretched_length(model, i, positions[row, i],
+                                                    tensions[row, i], stretch)
+            residual[row, i] = measurement_residual(lengths[i], c[i, cable_model.OFFSET],
+                                                    measured)
             block = derivatives[row, i]
             block[OFFSET_COLUMN] = length_offset_derivative()
             frame_anchor_derivative(rot, u[i], block[first:last])
             platform_anchor_derivative(u[i], block[low:high])
-            block[SCALE_COLUMN] = position_scale_derivative(position)
+            block[SCALE_COLUMN] = position_scale_derivative(measured, c[i, cable_model.SCALE])
