@@ -327,33 +327,37 @@ def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
     Shifting every frame anchor by c (with every pose t → t + c), or turning them about the
     world origin (a_i → Ω a_i, η → Ω η), leaves every length; so does shifting every
     platform anchor by c (t → t − R c), or turning them (b_i → Ω b_i, R → R Ωᵀ). To first
-    order δa_i = c, ω × a_i and δb_i = c, ω × b_i. The swivel axes of pulleys are not
-    calibrated, so only turns about axes they all share (ω × z_i = 0: :func:`shared_axes`)
-    leave the lengths over them; CoGiRo's vertical axes leave the turn about the vertical.
+    order δa_i = c, ω × a_i and δb_i = c, ω × b_i.
+
+    Swivelling pulleys break the turn of the frame anchors: their axes (not calibrated) stay
+    put, so a turn about any axis but one they all share changes the lengths, by the pulley
+    arcs only. The data see it too weakly to fit (fitted on a simulated CoGiRo, 200 poses:
+    the frame anchors came out 10 cm off, the estimator's poses 4 cm), so it is held at the
+    drawing's (``always``), as a lab keeps its world frame's vertical from the drawing.
     """
     out = []
     slices = layout.slices()
-    for name, where, axes in (('frame_anchors', 'the world frame', shared_axes(robot)),
-                              ('platform_anchors', 'the platform frame', np.eye(3))):
+    axes = np.eye(3)
+    pulleys = robot.pulley_radii is not None and bool(np.any(robot.pulley_radii > 0))
+    for name, where in (('frame_anchors', 'the world frame'),
+                        ('platform_anchors', 'the platform frame')):
         if name not in slices:
             continue
         points = current_values(robot, KINDS_BY_NAME[name])
         shift = np.zeros((layout.size, 3))
-        turn = np.zeros((layout.size, len(axes)))
+        turn = np.zeros((layout.size, 3))
         for axis in range(3):
-            shift[slices[name], axis] = np.tile(np.eye(3)[axis], layout.n)
-        for k, axis in enumerate(axes):
-            turn[slices[name], k] = np.cross(axis, points).ravel()
-        out.append(Gauge(f'a common shift of all {name.replace("_", " ")} is unobservable '
-                         f'without a truth topic (it only moves {where})', shift))
-        if len(axes) == 3:
-            out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} is '
-                             f'unobservable without a truth topic (it only turns {where})',
-                             turn))
-        elif len(axes):
-            direction = ' '.join(f'{value:.3g}' for value in axes[0] + 0.0)
-            out.append(Gauge(f'a common rotation of all {name.replace("_", " ")} about the '
-                             f'pulleys\' swivel axis ({direction}) is unobservable without a '
+            shift[slices[name], axis] = np.tile(axes[axis], layout.n)
+            turn[slices[name], axis] = np.cross(axes[axis], points).ravel()
+        words = name.replace('_', ' ')
+        out.append(Gauge(f'a common shift of all {words} is unobservable without a truth '
+                         f'topic (it only moves {where})', shift))
+        if pulleys and name == 'frame_anchors':
+            out.append(Gauge(f'a common rotation of all {words} is nearly unobservable '
+                             f'without a truth topic (it turns {where}; only the pulleys\' '
+                             'fixed swivel axes see it, weakly)', turn, always=True))
+        else:
+            out.append(Gauge(f'a common rotation of all {words} is unobservable without a '
                              f'truth topic (it only turns {where})', turn))
     scaled = ('frame_anchors', 'platform_anchors', 'position_scales')
     offsets = current_values(robot, KINDS_BY_NAME['length_offsets'])
@@ -370,26 +374,6 @@ def gauges(layout: ParameterLayout, robot: CableRobot) -> list:
                          'unobservable without a truth topic (it only changes the unit of '
                          'length)', size, always=True))
     return out
-
-
-def shared_axes(robot: CableRobot, tolerance: float = 1e-9) -> np.ndarray:
-    """
-    Return an orthonormal basis (k, 3) of the rotation axes ω with ω × z_i = 0 for every pulley.
-
-    z_i the swivel axes of the cables with a pulley (radius > 0): every axis (the identity)
-    without pulleys, the common axis when they are all parallel, none otherwise.
-    """
-    if robot.pulley_radii is None or not np.any(robot.pulley_radii > 0):
-        return np.eye(3)
-    axes = np.asarray(robot.pulley_axes, dtype=float)[robot.pulley_radii > 0]
-    # ω × z = −[z]× ω: the common null space of the stacked cross-product matrices.
-    cross = np.concatenate([np.cross(np.eye(3), z).T for z in axes])
-    _, values, right = np.linalg.svd(cross)
-    values = np.concatenate([values, np.zeros(3 - values.size)])
-    shared = right[values < tolerance * max(values[0], 1.0)]
-    # Each axis with its largest component positive, so that the report reads the same.
-    return shared * np.where(shared[np.arange(len(shared)), np.argmax(np.abs(shared), axis=1)]
-                             < 0.0, -1.0, 1.0)[:, None]
 
 
 # ----------------------------------------------------------------------------------------------

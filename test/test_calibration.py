@@ -224,25 +224,19 @@ def test_both_anchor_sets_have_twelve_gauges_without_truth(lab):
     assert report.singular_values[report.rank - 1] > 1e3 * report.singular_values[report.rank]
 
 
-def test_pulleys_leave_only_the_turn_about_their_common_axis(cogiro):
-    # CoGiRo's swivel axes are all vertical: tilting every frame anchor tilts the frame
-    # against them, which the lengths over the pulleys see; the turn about the vertical
-    # stays a gauge. Ten gauges, not twelve, and nothing else undetermined.
-    np.testing.assert_allclose(cal.shared_axes(cogiro), [[0.0, 0.0, 1.0]])
-    tilted = dataclasses.replace(cogiro, pulley_axes=np.tile([0.0, 0.6, 0.8], (8, 1)))
-    np.testing.assert_allclose(cal.shared_axes(tilted), [[0.0, 0.6, 0.8]], atol=1e-12)
-    skew = cogiro.pulley_axes.copy()
-    skew[0] = (0.6, 0.0, 0.8)
-    assert cal.shared_axes(dataclasses.replace(cogiro, pulley_axes=skew)).shape == (0, 3)
+def test_pulleys_see_the_tilt_of_the_frame_anchors_weakly_and_it_is_held(cogiro):
+    # CoGiRo's swivel axes are all vertical and not calibrated: a turn of every frame anchor
+    # about the vertical is still a gauge, a tilt changes the lengths over the pulleys (by
+    # their arcs, weakly). Ten exact gauges, and the whole turn held all the same.
     layout, report = _identifiability(cogiro, random_poses(cogiro, 150, 15, fraction=0.5),
                                       ALL, False)
     assert report.rank == layout.size - 10
     assert report.undetermined == []
     assert len(report.unobservable) == 4
-    assert 'a common rotation of all frame anchors about the pulleys\' swivel axis (0 0 1) ' \
-        'is unobservable' in report.unobservable[1]
-    assert any('platform anchors' in text and 'shift' in text for text in report.unobservable)
-    assert report.singular_values[report.rank - 1] > 1e3 * report.singular_values[report.rank]
+    assert report.unobservable[1].startswith('a common rotation of all frame anchors is '
+                                             'nearly unobservable without a truth topic')
+    tilts = [g for g in cal.gauges(layout, cogiro) if 'nearly' in g.description]
+    assert len(tilts) == 1 and tilts[0].always and tilts[0].vectors.shape == (layout.size, 3)
 
 
 def test_offsets_alone_are_identifiable_without_truth(lab):

@@ -100,6 +100,34 @@ def test_default_free_without_truth_is_the_offsets(capsys, tmp_path, lab, config
     np.testing.assert_array_equal(calibrated.frame_anchors, lab.frame_anchors)
 
 
+def test_elastic_cables_are_stretched_by_the_recorded_efforts(capsys, tmp_path, config_dir):
+    # lab_pulleys: pulleys, winch readings in radians, 50 kN cables stretched millimetres by
+    # the motion's tensions, which the bag records as efforts.
+    nominal = CableRobot.from_yaml(config_dir / 'lab_pulleys.yaml')
+    true_robot = bench.perturbed(nominal, 0.0, 0.02, 15)
+    waypoints = bench.tour(nominal, 30, 0.95, 20.0, 16)
+    measurements = simulate_trajectory(true_robot, Trajectory(waypoints), 5.0, 1e-4, 0.0, 17)
+    assert measurements.tensions is not None
+    with_efforts, without = tmp_path / 'with', tmp_path / 'without'
+    write_bag(with_efforts, nominal.cable_names, measurements, with_efforts=True)
+    write_bag(without, nominal.cable_names, measurements)
+    output = tmp_path / 'out' / 'calibrated.yaml'
+    output.parent.mkdir()
+    code, out, err = run(capsys, without, '--params', config_dir / 'lab_pulleys.yaml',
+                         '--output', output)
+    assert code == 2
+    assert err.count('\n') == 1
+    assert (f'{without}: /cable_states: no tensions (JointState.effort) but the robot\'s '
+            'cables are elastic (cable_stiffness)') in err
+    assert list(output.parent.iterdir()) == []
+    code, out, err = run(capsys, with_efforts, '--params', config_dir / 'lab_pulleys.yaml',
+                         '--output', output, '--poses', 100)
+    assert code == 0, err
+    assert 'elastic cables stretched by the recorded tensions' in out
+    calibrated = CableRobot.from_yaml(output, strict=True)
+    assert np.abs(calibrated.length_offsets - true_robot.length_offsets).max() < 0.2e-3
+
+
 def test_odometry_truth_at_other_stamps_is_interpolated(capsys, tmp_path, lab, true_robot,
                                                         config_dir):
     trajectory = Trajectory(bench.tour(lab, 30, 0.95, 20.0, 13))

@@ -365,3 +365,23 @@ def test_wrench_power_balance(robot):
     rate = np.einsum('kni,ki->kn', central_jacobian(robot, pose), phi)
     np.testing.assert_allclose(dq.work_rate(robot.wrench(pose, tensions), phi),
                                -np.sum(tensions * rate, axis=-1), rtol=1e-6)
+
+
+def test_measured_lengths_invert_the_winch_readings(robot):
+    # s q (1 + T/EA) written out, and the round trip through winch_readings (CoGiRo: scales
+    # and elastic cables; the lab robot: readings in metres, rigid).
+    rng = np.random.default_rng(44)
+    poses = random_poses(robot, rng, 6)
+    tensions = rng.uniform(10.0, 3000.0, (6, robot.n))
+    readings = robot.winch_readings(poses, tensions)
+    np.testing.assert_allclose(robot.measured_lengths(readings, tensions), robot.lengths(poses),
+                               rtol=1e-14, atol=1e-14)
+    scales = 1.0 if robot.position_scales is None else robot.position_scales
+    stiffness = robot.cable_stiffness
+    stretch = 1.0 if stiffness is None else 1.0 + tensions / stiffness
+    np.testing.assert_allclose(robot.measured_lengths(readings, tensions),
+                               scales * readings * stretch, rtol=1e-15)
+    np.testing.assert_allclose(robot.measured_lengths(readings), scales * readings, rtol=1e-15)
+    assert robot.measured_lengths(readings[0], tensions[0]).shape == (robot.n,)
+    with pytest.raises(ValueError, match='readings must have shape'):
+        robot.measured_lengths(readings[:, :3])
