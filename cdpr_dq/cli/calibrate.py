@@ -1,12 +1,14 @@
 """
 ``cdpr-dq calibrate``: identify a robot's geometry from a recording of its cable lengths.
 
-Reads the JointState messages of ``--input-topic`` from BAG and, with ``--truth-topic``, the
-platform poses (geometry_msgs/PoseStamped or nav_msgs/Odometry, world frame, matched to the
-cable states by header stamp), picks ``--poses`` well-spread poses, fits the ``--free``
-parameters of ROBOT.yaml to them (:func:`cdpr_dq.calibration.calibrate`), prints the report
-and writes CALIBRATED.yaml (ROBOT.yaml with the calibrated values and a comment header) and a
-plot of the report, both atomically and only when everything succeeded.
+Reads the JointState messages of ``--input-topic`` from BAG (positions, and for a robot with
+elastic cables the tensions in ``effort``, which stretch them as the estimator stretches them)
+and, with ``--truth-topic``, the platform poses (geometry_msgs/PoseStamped or
+nav_msgs/Odometry, world frame, matched to the cable states by header stamp), picks
+``--poses`` well-spread poses, fits the ``--free`` parameters of ROBOT.yaml to them
+(:func:`cdpr_dq.calibration.calibrate`), prints the report and writes CALIBRATED.yaml
+(ROBOT.yaml with the calibrated values and a comment header) and a plot of the report, both
+atomically and only when everything succeeded.
 """
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         metavar='N', help='use N well-spread poses of the bag (default: '
                                           '%(default)s; all of them when it has fewer)')
     parser.add_argument('--input-topic', default='/cable_states',
-                        help='JointState topic of the cable lengths (default: %(default)s)')
+                        help='JointState topic of the cable lengths (and, for elastic '
+                             'cables, their tensions in effort; default: %(default)s)')
     parser.add_argument('--plot', metavar='FILE.png',
                         help='report plot to write (default: CALIBRATED.png beside the output)')
     parser.add_argument('--overwrite', action='store_true', help='replace existing outputs')
