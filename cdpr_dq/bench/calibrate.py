@@ -172,11 +172,14 @@ def _pose_errors(robot, check: tuple, noise: float) -> tuple:
     The readings (and tensions) of :func:`check_readings` estimated in order by
     :func:`cdpr_dq.estimator.estimate_batch` as fk_node would (warm starts; the tensions
     stretch elastic cables), at σ = ``noise`` and with no residual threshold (the nominal
-    robot's residuals are centimetres). A dropped message is an error.
+    robot's residuals are centimetres). Fault isolation is off: the figure is the error of
+    the geometry, not of cables excluded for disagreeing with it (the node, on a robot this
+    far off, would flag faults). A dropped message is an error.
     """
     from cdpr_dq.estimator import Estimate, EstimatorSettings, estimate_batch
     poses, readings, tensions = check
-    settings = EstimatorSettings(residual_threshold=1.0, cable_length_stddev=max(noise, 1e-6))
+    settings = EstimatorSettings(residual_threshold=1.0, cable_length_stddev=max(noise, 1e-6),
+                                 fault_isolation=False)
     results, _ = estimate_batch(robot, settings, [robot.cable_names] * len(poses), readings,
                                 efforts=tensions,
                                 stamps_ns=np.arange(1, len(poses) + 1) * 100_000_000)

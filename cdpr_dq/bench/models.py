@@ -326,8 +326,9 @@ def derivatives(robots: Dict[str, Any], count: int, rng: np.random.Generator) ->
 
 
 def _estimator(robot: Any, **settings: Any) -> Any:
+    """Return an estimator without fault isolation: the figures are the models' own."""
     from cdpr_dq.estimator import CableStateEstimator, EstimatorSettings
-    return CableStateEstimator(robot, EstimatorSettings(**settings))
+    return CableStateEstimator(robot, EstimatorSettings(fault_isolation=False, **settings))
 
 
 def solve_each(estimator: Any, readings: np.ndarray, efforts: Optional[np.ndarray] = None,

@@ -415,7 +415,10 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
     converged, loss, iterations, cold, m = outcome
     if cold:
         counts[EVENT_COLD_START] += 1
-    if converged and elastic:
+    # The rigid fit of unstretched lengths lies above the stretched pose, near the anchors'
+    # plane beyond the workspace bound: held there (not converged), it still starts the
+    # elastic solve, whose minimum is inside.
+    if elastic and (converged or (m == n and finite(ws.q, ws.t))):
         converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
                                                     target, ws, tensions)
     pose = out_f[F_POSE:F_POSE + 8]
