@@ -671,7 +671,7 @@ class CableStateEstimator:
         self.robot = robot
         self._counts = np.zeros(kernel.COUNTS, dtype=np.int64)
         self._layouts: dict = {}
-        self._state_floats = np.zeros(kernel.STATE_FLOATS)
+        self._state_floats = np.zeros(kernel.STATE_FLOATS + robot.n)
         self._state_ints = np.zeros(kernel.STATE_INTS, dtype=np.int64)
         self._output_widths = (kernel.F_WIDTH + 2 * robot.n, kernel.I_WIDTH + robot.n)
         self.update_settings(settings if settings is not None else EstimatorSettings())

@@ -267,3 +267,27 @@ def test_two_faults_are_isolated_with_ten_cables():
 def test_bad_fault_settings_name_the_setting(changes, name):
     with pytest.raises(ValueError, match=f"^{name}: "):
         EstimatorSettings(**changes)
+
+
+def test_a_persistent_fault_the_geometry_hides_is_isolated_by_evidence_over_time():
+    # From the centre, where a jump on c1 fits about as well with another cable left out, the
+    # platform moves away: the evidence of the failed tests, summed, singles out c1 before
+    # any one message can, and never another cable.
+    count, jump = 400, 0.005
+    t = np.arange(count) * 1e-3
+    positions = np.stack([0.4 * t, 0.2 * t, 1.25 + 0.3 * t], axis=1)
+    poses = dq.from_translation(positions)
+    lengths = LAB.lengths(poses) + np.random.default_rng(11).normal(0.0, SIGMA, (count, LAB.n))
+    lengths[:, 0] += jump
+    gaps = [_gap(LAB, pose, (0,), jump) for pose in poses[::40]]
+    assert gaps[0][1] < kernel.ISOLATION_MARGIN / 2
+    estimator = _estimator(poses[0])
+    results = [estimator.process(LAB.cable_names, row, (), (), k + 1)
+               for k, row in enumerate(lengths)]
+    excluded = [r.excluded_cables for r in results]
+    first = next(k for k, cables in enumerate(excluded) if cables)
+    assert results[0].excluded_cables == () and 0 in results[0].suspected_cables
+    assert all(cables in ((), (0,)) for cables in excluded)
+    assert excluded[first:] == [(0,)] * (count - first)
+    # Sooner than any single message would allow: the one-message gap is still small there.
+    assert _gap(LAB, poses[first], (0,), jump)[1] < kernel.ISOLATION_MARGIN

@@ -19,6 +19,7 @@ search over every cable).
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -117,7 +118,9 @@ def _classes(stream: Stream, readings: np.ndarray, cable: int, start: int,
     wrong = published & excluded.any(axis=1) & ~isolated
     suspected = published & ~excluded.any(axis=1) & (codes[:, cable] == kernel.CABLE_SUSPECTED)
     count = len(published)
+    first = np.flatnonzero(isolated)
     return {'isolated': isolated.sum() / count, 'wrong': wrong.sum() / count,
+            'to_isolate_ms': first[0] * 1e3 / RATE_HZ if first.size else math.inf,
             'suspected': suspected.sum() / count,
             'missed': (published.sum() - isolated.sum() - wrong.sum() - suspected.sum()) / count,
             'dropped': 1.0 - published.sum() / count}
@@ -134,10 +137,13 @@ def _jump_rows(stream: Stream, jumps_mm: list, stddev: float, progress) -> list:
             per_cable.append(_classes(stream, readings, cable, start, stddev))
             progress()
         isolated = [entry['isolated'] for entry in per_cable]
+        delays = [entry.pop('to_isolate_ms') for entry in per_cable]
         rows.append({
             'jump_mm': jump,
             **{key: float(np.mean([entry[key] for entry in per_cable]))
                for key in per_cable[0]},
+            'to_isolate_median_ms': float(np.median(delays)),
+            'to_isolate_max_ms': float(max(delays)),
             'worst_cable': robot.cable_names[int(np.argmin(isolated))],
             'worst_isolated': float(min(isolated)),
             'best_isolated': float(max(isolated)),
@@ -164,13 +170,22 @@ def _false_alarms(robot, count: int, stddev: float, rng: np.random.Generator) ->
             'false_suspicions': suspected}
 
 
-def _median_us(estimator: CableStateEstimator, messages: list) -> float:
+def _times(estimator: CableStateEstimator, messages: list) -> list:
     times = []
     for message in messages:
         start = time.perf_counter()
         estimator.process(*message)
         times.append(time.perf_counter() - start)
-    return float(np.median(times) * 1e6)
+    return times
+
+
+def _medians_us(make: dict, messages: dict, rounds: int = 3) -> dict:
+    """Return the median µs per message of each case, its rounds interleaved with the others'."""
+    times: dict = {name: [] for name in make}
+    for _ in range(rounds):
+        for name, factory in make.items():
+            times[name] += _times(factory(), messages[name])
+    return {name: float(np.median(values) * 1e6) for name, values in times.items()}
 
 
 def _isolable_fault(stream: Stream, stddev: float) -> np.ndarray:
@@ -190,11 +205,19 @@ def _costs(stream: Stream, stddev: float, calls: int) -> dict:
     """Return process() medians, µs: clean with and without isolation, a held fault, onsets."""
     count = min(calls, len(stream.poses))
     clean = [stream.message(stream.readings, k) for k in range(count)]
-    baseline = _median_us(_estimator(stream, stddev, isolation=False), clean)
-    tested = _median_us(_estimator(stream, stddev), clean)
     readings = _isolable_fault(stream, stddev)
-    estimator = _estimator(stream, stddev)
-    estimator.process(*stream.message(stream.readings, 0))
+
+    def held_estimator():
+        estimator = _estimator(stream, stddev)
+        estimator.process(*stream.message(readings, 0))
+        return estimator
+
+    medians = _medians_us(
+        {'baseline': lambda: _estimator(stream, stddev, isolation=False),
+         'clean': lambda: _estimator(stream, stddev), 'held': held_estimator},
+        {'baseline': clean, 'clean': clean,
+         'held': [stream.message(readings, k) for k in range(1, count)]})
+    baseline, tested, held = medians['baseline'], medians['clean'], medians['held']
     onsets = []
     for k in range(1, min(200, count)):
         fresh = _estimator(stream, stddev)
@@ -202,7 +225,6 @@ def _costs(stream: Stream, stddev: float, calls: int) -> dict:
         start = time.perf_counter()
         fresh.process(*stream.message(readings, k))
         onsets.append(time.perf_counter() - start)
-    held = _median_us(estimator, [stream.message(readings, k) for k in range(1, count)])
     return {'clean_without_isolation_us': baseline, 'clean_us': tested,
             'clean_ratio': tested / baseline, 'held_fault_us': held,
             'held_fault_ratio': held / baseline,

@@ -190,9 +190,10 @@ class EstimatorState(NamedTuple):
     What the estimator carries from one message to the next.
 
     ``floats``: the warm start pose (8), the previous published pose (8) and its covariance
-    (36). ``ints``: has warm start, has last stamp, last stamp (ns), has previous, previous
-    stamp (ns), the cables excluded by fault isolation (two indices, −1 for none) and the
-    stamp since which they have been (ns).
+    (36), then per cable the fault evidence of :func:`isolate` (n). ``ints``: has warm start,
+    has last stamp, last stamp (ns), has previous, previous stamp (ns), the cables excluded by
+    fault isolation (two indices, −1 for none), the stamp since which they have been (ns),
+    and whether there is evidence.
     """
 
     floats: np.ndarray
@@ -207,8 +208,10 @@ S_PREVIOUS_STAMP = 4
 S_FAULT_A = 5
 S_FAULT_B = 6
 S_FAULT_SINCE = 7
-STATE_INTS = 8
+S_EVIDENCE = 8
+STATE_INTS = 9
 STATE_FLOATS = 52
+"""Floats of the state before the fault evidence (n more)."""
 
 
 @jit
@@ -222,6 +225,15 @@ def reset(settings, state):
     ints[S_HAS_PREVIOUS] = 0
     ints[S_FAULT_A] = -1
     ints[S_FAULT_B] = -1
+    forget_evidence(state)
+
+
+@jit
+def forget_evidence(state):
+    """Zero the fault evidence (the lengths agree, or the stream starts over)."""
+    for i in range(STATE_FLOATS, state.floats.size):
+        state.floats[i] = 0.0
+    state.ints[S_EVIDENCE] = 0
 
 
 @jit
@@ -604,15 +616,18 @@ def checked(model, solver_settings, settings, lengths, valid, outcome, state, ws
     if not cold and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
         outcome = multistart(model, solver_settings, settings, lengths, valid, outcome, state,
                              ws, cables, target, counts)
-    if testing and outcome[0] and not consistent(outcome[1], m, settings):
-        if isolating:
-            isolated, excluded = isolate(model, solver_settings, settings, lengths, valid,
-                                         outcome, ws, cables, target, subset, faulty,
-                                         suspects)
-            if excluded > 0:
-                counts[EVENT_FAULT_ISOLATED] += 1
-                return isolated, excluded
-        counts[EVENT_FAULT_UNISOLATED] += 1
+    if testing and outcome[0]:
+        if not consistent(outcome[1], m, settings):
+            if isolating:
+                isolated, excluded = isolate(model, solver_settings, settings, lengths, valid,
+                                             outcome, state, ws, cables, target, subset,
+                                             faulty, suspects)
+                if excluded > 0:
+                    counts[EVENT_FAULT_ISOLATED] += 1
+                    return isolated, excluded
+            counts[EVENT_FAULT_UNISOLATED] += 1
+        elif state.ints[S_EVIDENCE]:
+            forget_evidence(state)
     return outcome, 0
 
 
@@ -718,8 +733,8 @@ def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, mode
 
 
 @jit
-def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cables, target,
-            subset, faulty, suspects):
+def isolate(model, solver_settings, settings, lengths, valid, outcome, state, ws, cables,
+            target, subset, faulty, suspects):
     """
     Return (outcome, cables excluded): the one cable, else pair, that explains the misfit.
 
@@ -728,11 +743,17 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cable
     smallest residual is the maximum-likelihood fault (for one outlier, its loss drop is the
     squared normalized residual of Baarda's w-test). It is excluded when the rest fits the
     fault test (:func:`consistent`, with a redundant length left to show it) and the
-    runner-up's χ² is at least ``ISOLATION_MARGIN`` larger: a close runner-up means the
-    geometry cannot tell the two apart at this pose, and nothing is excluded but both are
-    written to ``suspects`` (leaving both out was tried: six cables without redundancy were
-    worse, up to 15 mm off on the lab robot). Pairs (which need m ≥ 9) are tried only when
-    no single cable's removal fits.
+    runner-up's χ² is at least ``ISOLATION_MARGIN`` larger.
+
+    A close runner-up means the geometry cannot tell the two apart at this pose. A fault
+    that persists while the platform moves is told apart over time: each failed test adds
+    to every cable's evidence the χ² its removal leaves above the best candidate's (the log
+    likelihood ratio against it, summed over messages, as in a sequential test), and the
+    cable whose evidence leads all others' by ``ISOLATION_MARGIN`` is excluded when the rest
+    fits. Otherwise nothing is excluded and the two candidates go to ``suspects`` (leaving
+    both out was tried: six cables without redundancy were worse, up to 15 mm off on the lab
+    robot). A message that passes the test forgets the evidence. Pairs (which need m ≥ 9)
+    are tried only when no single cable's removal fits.
     """
     m = outcome[4]
     n = valid.size
@@ -740,6 +761,7 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cable
     margin = 0.5 * sigma * sigma * ISOLATION_MARGIN
     full_q, full_t = ws.q.copy(), ws.t.copy()
     best_q, best_t = ws.q.copy(), ws.t.copy()
+    losses = np.full(n, math.inf)
     for size in range(1, 3):
         if m - size - MIN_CABLES < 1:
             break
@@ -756,6 +778,8 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cable
                     target)
                 if not (converged and finite(ws.q, ws.t)):
                     continue
+                if size == 1:
+                    losses[a] = loss
                 if loss < best:
                     second, second_a = best, best_a
                     best, best_a, best_b = loss, a, other
@@ -764,6 +788,8 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cable
                     assign(best_t, ws.t)
                 elif loss < second:
                     second, second_a = loss, a
+        if size == 1 and best_a >= 0:
+            add_evidence(state, losses, best, sigma)
         if best_a < 0 or not consistent(best, best_m, settings):
             continue
         if second - best >= margin:
@@ -772,12 +798,46 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, ws, cable
             exclude(model, lengths, valid, best_a, best_b, faulty, cables, target)
             return (True, best, best_iterations, outcome[3], best_m), size
         if size == 1:
+            chosen = evident(state, valid)
+            if chosen >= 0 and consistent(losses[chosen], best_m, settings):
+                leave_out(valid, chosen, -1, subset)
+                converged, loss, iterations, left = solve_from(
+                    model, solver_settings, lengths, subset, full_q, full_t, ws, cables,
+                    target)
+                if converged and finite(ws.q, ws.t):
+                    exclude(model, lengths, valid, chosen, -1, faulty, cables, target)
+                    return (True, loss, iterations, outcome[3], left), 1
             suspects[0], suspects[1] = best_a, second_a
         break
     assign(ws.q, full_q)
     assign(ws.t, full_t)
     targets(model, valid, lengths, cables, target)
     return outcome, 0
+
+
+@jit
+def add_evidence(state, losses, best, sigma):
+    """Add each cable's χ² gap 2(loss_i − best)/σ² to its fault evidence (solved ones only)."""
+    evidence = state.floats[STATE_FLOATS:]
+    for i in range(losses.size):
+        if losses[i] < math.inf:
+            evidence[i] += 2.0 * (losses[i] - best) / (sigma * sigma)
+    state.ints[S_EVIDENCE] = 1
+
+
+@jit
+def evident(state, valid):
+    """Return the cable whose evidence leads every other's by ISOLATION_MARGIN, else −1."""
+    evidence = state.floats[STATE_FLOATS:]
+    first, second, chosen = math.inf, math.inf, -1
+    for i in range(valid.size):
+        if not valid[i]:
+            continue
+        if evidence[i] < first:
+            first, second, chosen = evidence[i], first, i
+        elif evidence[i] < second:
+            second = evidence[i]
+    return chosen if second - first >= ISOLATION_MARGIN else -1
 
 
 @jit
