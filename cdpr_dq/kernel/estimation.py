@@ -407,32 +407,28 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
         counts[DROP_TOO_FEW_CABLES] += 1
         out_f[F_DETAIL] = usable
         return DROP_TOO_FEW_CABLES
-    # Elastic cables whose tensions are not measured: the elasto-geometric solve, from the
-    # rigid one, needs every cable and the platform's weight.
+    # Elastic cables whose tensions are not measured: the elasto-geometric solve needs every
+    # cable and the platform's weight.
     elastic = not has_tensions and usable == n and model.mass > 0.0 and any_elastic(model)
     excluded = 0
-    if not elastic and settings.fault_z > 0.0 and state.ints[S_FAULT_A] >= 0:
+    if elastic:
+        outcome = elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
+                                  cables, target, tensions)
+    elif settings.fault_z > 0.0 and state.ints[S_FAULT_A] >= 0:
         outcome, excluded = held_exclusion(model, solver_settings, settings, lengths, valid,
                                            state, ws, cables, target, subset, faulty, u, lam,
                                            modelled)
     if excluded > 0:
         counts[EVENT_FAULT_ISOLATED] += 1
-    else:
+    elif not elastic:
         outcome = solve_rigid(model, solver_settings, settings, lengths, valid, state, ws,
                               cables, target)
-        if not elastic:
-            outcome, excluded = checked(model, solver_settings, settings, lengths, valid,
-                                        outcome, state, ws, cables, target, subset, faulty,
-                                        suspects, counts)
+        outcome, excluded = checked(model, solver_settings, settings, lengths, valid, outcome,
+                                    state, ws, cables, target, subset, faulty, suspects,
+                                    counts)
     converged, loss, iterations, cold, m = outcome
     if cold:
         counts[EVENT_COLD_START] += 1
-    # The rigid fit of unstretched lengths lies above the stretched pose, near the anchors'
-    # plane beyond the workspace bound: held there (not converged), it still starts the
-    # elastic solve, whose minimum is inside.
-    if elastic and (converged or (m == n and finite(ws.q, ws.t))):
-        converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
-                                                    target, ws, tensions)
     pose = out_f[F_POSE:F_POSE + 8]
     from_quaternion_translation(ws.q, ws.t, pose)
     if not (converged and finite(ws.q, ws.t)):
@@ -861,6 +857,35 @@ def note_fault(settings, state, faulty, stamp):
         ints[S_FAULT_B] = b
         ints[S_FAULT_SINCE] = stamp
     return a >= 0 and stamp - ints[S_FAULT_SINCE] >= settings.fault_hold
+
+
+@jit
+def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws, cables,
+                    target, tensions):
+    """
+    Return (converged, energy, iterations, cold, m) of the elasto-geometric FK, pose in ws.
+
+    From the last pose when there is one (tracking: it is nearer than the rigid fit of the
+    unstretched lengths, which lies 1-10 cm above the stretched pose on CoGiRo, and it keeps
+    the solve in the equilibrium it follows); else, or when that fails, from the rigid fit,
+    kept even when held on a workspace bound (near the anchors' plane it lies beyond it, the
+    elastic minimum inside).
+    """
+    if state.ints[S_HAS_WARM] == 1:
+        m = targets(model, valid, lengths, cables, target)
+        start_pose(state.floats[:8], ws.q, ws.t)
+        converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
+                                                    target, ws, tensions)
+        if converged and finite(ws.q, ws.t):
+            return converged, loss, iterations, False, m
+    outcome = solve_rigid(model, solver_settings, settings, lengths, valid, state, ws, cables,
+                          target)
+    converged, _, _, cold, m = outcome
+    if not (converged or (m == valid.size and finite(ws.q, ws.t))):
+        return outcome
+    converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
+                                                target, ws, tensions)
+    return converged, loss, iterations, cold, m
 
 
 @jit
