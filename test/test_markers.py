@@ -287,6 +287,27 @@ def test_fk_node_markers_show_the_estimate(ros_context):
                                                      markers.TENSION_COLOURS), rtol=1e-6)
 
 
+def test_fk_node_draws_the_cable_fault_isolation_excluded_in_red(ros_context):
+    harness = _fk_harness(ros_context, markers_rate_hz=1000.0, cable_length_stddev=1e-4)
+    try:
+        faulty = LAB.lengths(POSE)
+        faulty[2] += 0.02
+        harness.publisher.publish(conversions.joint_state(LAB.cable_names, faulty,
+                                                          stamp_ns=STAMP0))
+        harness.spin_until(lambda: len(harness.markers) > 0)
+        harness.spin_until(lambda: len(harness.poses) > 0)
+    finally:
+        harness.close()
+    assert harness.node.estimator.counts['fault_isolations'] == 1
+    (cables,) = _by_namespace(harness.markers[0])['cables']
+    colours = np.array([[c.r, c.g, c.b] for c in cables.colors[0::2]])
+    np.testing.assert_allclose(colours[2], markers.EXCLUDED, rtol=1e-6)
+    assert not np.allclose(np.delete(colours, 2, axis=0), markers.EXCLUDED)
+    # The excluded cable is still drawn where the model puts it, at the pose of the others.
+    points = _xyz(cables.points)
+    np.testing.assert_allclose(points[1::2], LAB.attachment_points(POSE), atol=1e-6)
+
+
 def test_fk_node_markers_are_rate_limited_and_can_be_turned_off(ros_context):
     harness = _fk_harness(ros_context, markers_rate_hz=0.5)
     try:
