@@ -470,7 +470,7 @@ class CableRobot:
     def from_yaml(cls, path: str | os.PathLike, node_name: str | None = None,
                   strict: bool = False) -> 'CableRobot':
         """
-        Load a robot from a ROS 2 parameter file (format in README.md, "Robot geometry files").
+        Load a robot from a ROS 2 parameter file (format: docs/robot_file.md).
 
         The parameters are taken from the ``/**`` section, or from the section of ``node_name``
         (with or without its leading ``/``) when given and present; a file with a single section

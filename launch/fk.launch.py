@@ -1,7 +1,7 @@
 """
 fk_node on a robot: ``ros2 launch cdpr_dq fk.launch.py robot:=cogiro.yaml [params:=FILE]``.
 
-``robot`` is a robot parameter file (README "Robot geometry files"): a path, or the name of a
+``robot`` is a robot parameter file (docs/robot_file.md): a path, or the name of a
 file in the package's config/ (lab_frame.yaml, the default, or cogiro.yaml). ``params`` is an
 optional parameter file of fk_node settings, applied after it.
 """

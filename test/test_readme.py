@@ -2,8 +2,10 @@
 README.md stays true to the code: the quick start runs what CI runs, every command is documented.
 
 The quick start must be exactly two commands, the second being the test command that
-``.ci/run`` executes; the command-line reference must name every registered ``cdpr-dq``
-subcommand and benchmark topic; the ROS 2 section must name every node executable.
+``.ci/run`` executes; the ROS workflow must build with colcon and run a node; every node
+executable has a row in the README's table; the command-line reference (docs/bags_and_cli.md)
+names every registered ``cdpr-dq`` subcommand, and docs/benchmarks.md every benchmark topic.
+The README's layout beyond that is free.
 """
 
 import re
@@ -56,21 +58,27 @@ def test_quick_start_main_job_is_a_registered_command(readme: dict):
         assert main_job[2] in bench.TOPICS + (bench.ALL,)
 
 
-def test_every_subcommand_is_in_the_command_line_reference(readme: dict):
-    reference = readme['Command line reference']
+@pytest.fixture(scope='module')
+def docs(repo_root: Path) -> dict:
+    """Return the text of each docs/ page by file name."""
+    return {path.name: path.read_text() for path in (repo_root / 'docs').glob('*.md')}
+
+
+def test_every_subcommand_is_in_the_command_line_reference(docs: dict):
+    reference = docs['bags_and_cli.md'].split('## Command line reference', 1)[1]
     missing = [name for name in cli.SUBCOMMANDS if f'`cdpr-dq {name}' not in reference]
-    assert not missing, f'README "Command line reference" lacks: {missing}'
+    assert not missing, f'docs/bags_and_cli.md "Command line reference" lacks: {missing}'
 
 
-def test_every_benchmark_topic_is_documented(readme: dict):
-    text = readme['Command line reference'] + readme['Benchmarks (measured figures)']
-    missing = [topic for topic in bench.TOPICS if f'bench {topic}' not in text]
-    assert not missing, f'README lacks the benchmark topics: {missing}'
+def test_every_benchmark_topic_is_documented(docs: dict):
+    missing = [topic for topic in bench.TOPICS if f'bench {topic}' not in docs['benchmarks.md']]
+    assert not missing, f'docs/benchmarks.md lacks the benchmark topics: {missing}'
 
 
-def test_ros_section_names_every_node_executable(readme: dict):
-    section = readme['Using it with ROS 2']
+def test_ros_workflow_builds_runs_and_names_every_node_executable(readme: dict):
+    section = readme['ROS workflow']
     assert 'colcon build' in section and 'source install/setup.bash' in section
     assert re.search(r'ros2 run cdpr_dq \w+ --ros-args --params-file \S+', section)
-    missing = [name for name in NODE_EXECUTABLES if f'`{name}`' not in section]
+    assert 'ros2 launch cdpr_dq' in section
+    missing = [name for name in NODE_EXECUTABLES if f'`{name}`' not in readme['Executables']]
     assert not missing

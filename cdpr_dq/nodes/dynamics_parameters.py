@@ -1,10 +1,11 @@
 """
 Node parameters of the platform's mass properties and tension bounds (``cdpr_dq.dynamics``).
 
-The same optional keys as the robot parameter files (README "Dynamics and tensions"), declared
-by the nodes that need them: ``trajectory_node`` with ``publish_tensions`` and ``sim_node`` with
-``dynamics: true``.  :func:`model_from_values` turns them and the robot geometry into a
-:class:`cdpr_dq.dynamics.PlatformModel`, raising ParameterError naming the parameter.
+The same optional keys as the robot parameter files (docs/algorithms.md "Dynamics and
+tensions"), declared by the nodes that need them: ``trajectory_node`` with
+``publish_tensions`` and ``sim_node`` with ``dynamics: true``.  :func:`model_from_values`
+turns them and the robot geometry into a :class:`cdpr_dq.dynamics.PlatformModel`, raising
+ParameterError naming the parameter.
 """
 
 from typing import Any, Mapping

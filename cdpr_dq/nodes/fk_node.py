@@ -108,7 +108,7 @@ TRANSPORT_DEFAULT = "DEFAULT?sockets_size=4MB"
 """Fast DDS builtin transports (shared memory and UDP) with 4 MB socket buffers. With the
 defaults a 1 kHz stream here loses samples on the shared-memory path, which the reliable
 protocol repairs only after 100-340 ms; with this setting that became rare, not impossible
-(README "Benchmarks → node"). UDP alone avoided it too but the echo baseline then lost
+(docs/benchmarks.md "node"). UDP alone avoided it too but the echo baseline then lost
 messages from 3 kHz on."""
 
 USER_TRANSPORT_VARIABLES = (TRANSPORT_VARIABLE, "FASTDDS_DEFAULT_PROFILES_FILE",
@@ -212,7 +212,7 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
 
 
 class FkNode(Node):
-    """The forward-kinematics node; see the module docstring and README "fk_node"."""
+    """The forward-kinematics node; see the module docstring and docs/fk_node.md."""
 
     def __init__(self, own_executor: bool = False, **kwargs: Any) -> None:
         """

@@ -106,6 +106,44 @@ class ParameterSpec:
         return None
 
 
+def markdown_table(specs: Sequence[ParameterSpec]) -> str:
+    """
+    Return the Markdown table of ``specs``: name, type, default, range, changeable, meaning.
+
+    The docs' parameter tables (docs/fk_node.md ...) are this function's output, kept in
+    sync by test/test_docs.py (``.ci/sync_docs.py`` rewrites them).
+    """
+    rows = ["| parameter | type | default | range | at run time | meaning |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for spec in specs:
+        if spec.low is not None:
+            allowed = f"[{spec.low:g}, {spec.high:g}]"
+        else:
+            allowed = ", ".join(f"`{choice}`" for choice in spec.choices)
+        if spec.default is None:
+            default = "unset"
+        elif spec.default == "":
+            default = '`""`'
+        else:
+            shown = str(spec.default).lower() if isinstance(spec.default, bool) \
+                else spec.default
+            default = f"`{shown}`"
+        changeable = "read-only" if spec.read_only else "yes"
+        description = spec.description.replace("|", "\\|")
+        rows.append(f"| `{spec.name}` | {_type_name(spec.default)} | {default} | {allowed} | "
+                    f"{changeable} | {description} |")
+    return "\n".join(rows) + "\n"
+
+
+def _type_name(default: Any) -> str:
+    if default is None:
+        return "array"
+    for kind, name in ((bool, "bool"), (int, "int"), (float, "double"), (str, "string")):
+        if isinstance(default, kind):
+            return name
+    return "array"
+
+
 UNSET: list = []
 """Value of an optional parameter that is not given: ``ros2 param dump`` writes it as ``[]``,
 which loads back (rcl reads ``[]`` as not set), where a NOT_SET parameter would be dumped as

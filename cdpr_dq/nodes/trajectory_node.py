@@ -54,8 +54,8 @@ NODE_NAME = 'cdpr_trajectory'
 NS_PER_S = 1_000_000_000
 
 PARAMETERS = (
-    ParameterSpec('waypoints_file', '', 'Waypoint YAML file loaded at start-up (README '
-                  '"Trajectories and trajectory_node"); a relative path that does not exist is '
+    ParameterSpec('waypoints_file', '', 'Waypoint YAML file loaded at start-up (format: '
+                  'docs/trajectory_node.md); a relative path that does not exist is '
                   "looked up in the package's config/ (e.g. waypoints/demo.yaml); empty for "
                   'none.', read_only=True),
     ParameterSpec('autostart', True, 'Run the waypoints_file trajectory at start-up; false: '
@@ -186,7 +186,7 @@ def _fill_pose(target: Any, pose: np.ndarray) -> None:
 
 
 class TrajectoryNode(Node):
-    """The trajectory node; see the module docstring and README "Trajectories"."""
+    """The trajectory node; see the module docstring and docs/trajectory_node.md."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)

@@ -1,6 +1,6 @@
 # Demo tour for the lab robot (config/lab_frame.yaml: workspace x -1.2..1.2 m, y -0.8..0.8 m,
 # z 0.6..1.9 m). Starts and ends at rest at the centre; orientations stay within 15 degrees,
-# where the lab frame keeps every cable taut. Format: README "Trajectories and trajectory_node".
+# where the lab frame keeps every cable taut. Format: docs/trajectory_node.md.
 frame_id: world
 waypoints:
   - time: 0.0
