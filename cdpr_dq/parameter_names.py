@@ -22,7 +22,7 @@ NODE_PARAMETERS = {
         'cable_velocity_stddev', 'twist_source', 'fault_isolation',
         'fault_false_alarm_probability', 'fault_hold_s', 'input_reliable', 'world_frame',
         'platform_frame', 'spin_wait_s', 'publish_markers', 'markers_rate_hz', 'publish_tf',
-        'initial_pose'),
+        'initial_pose') + DYNAMICS,
     'cdpr_sim': GEOMETRY + (
         'rate', 'length_noise', 'velocity_noise', 'seed', 'time_constant', 'dynamics',
         'initial_pose', 'publish_efforts', 'publish_markers', 'markers_rate_hz',

@@ -77,6 +77,28 @@ def test_demo_bag_records_what_the_live_publishers_offered(demo_run):
     assert counts['/planned_path'] == 1
 
 
+def test_the_pulley_robot_demo_estimates_pose_and_tensions(tmp_path, config_dir):
+    # lab_pulleys: swivelling pulleys, drum angles, elastic cables and no tension sensors, so
+    # fk_node solves the elasto-geometric forward kinematics from the lengths alone.
+    out = tmp_path / 'run'
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        code = main(['demo', '--duration', '3', '--output-dir', str(out),
+                     '--params', str(config_dir / 'lab_pulleys.yaml')])
+    assert code == 0 and 'demo: all bounds hold' in buffer.getvalue(), buffer.getvalue()
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    with AnyReader([out / 'bag'], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        connections = [c for c in reader.connections if c.topic.endswith('wrench')]
+        forces = [reader.deserialize(raw, c.msgtype).wrench.force
+                  for c, _, raw in reader.messages(connections=connections)]
+    assert len(forces) > 100
+    # The estimated tensions carry the 2.5 kg platform: |force| = m g, give or take the
+    # accelerations of the slow demo tour.
+    magnitudes = [np.linalg.norm([f.x, f.y, f.z]) for f in forces]
+    assert np.median(magnitudes) == pytest.approx(2.5 * 9.81, rel=0.05)
+
+
 def test_demo_and_report_refuse_bad_arguments(demo_run, tmp_path, capsys):
     _, _, out = demo_run
     assert main(['demo', '--output-dir', str(out), '--duration', '1']) == 2

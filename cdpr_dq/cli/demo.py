@@ -41,6 +41,7 @@ RECORDED = (
     ('pose', 'geometry_msgs/msg/PoseStamped'),
     ('twist', 'geometry_msgs/msg/TwistStamped'),
     ('odom', 'nav_msgs/msg/Odometry'),
+    ('wrench', 'geometry_msgs/msg/WrenchStamped'),
 )
 
 
@@ -139,11 +140,14 @@ def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: 
     from rclpy.executors import SingleThreadedExecutor
 
     from cdpr_dq.nodes.fk_node import FkNode
+    from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS
     from cdpr_dq.nodes.params import ROBOT_PARAMETERS
     from cdpr_dq.nodes.sim_node import SimNode
     from cdpr_dq.nodes.trajectory_node import TrajectoryNode
+    # The mass properties too: elastic cables are stretched (sim_node) and solved (fk_node)
+    # under the platform's weight.
     geometry = {k: v for k, v in robot.to_parameters().items()
-                if k in {spec.name for spec in ROBOT_PARAMETERS}}
+                if k in {spec.name for spec in ROBOT_PARAMETERS + DYNAMICS_PARAMETERS}}
     context = Context()
     rclpy.init(args=[], context=context)
     nodes = []

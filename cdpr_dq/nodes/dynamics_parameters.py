@@ -11,8 +11,8 @@ ParameterError naming the parameter.
 from typing import Any, Mapping
 
 from cdpr_dq.dynamics import PlatformModel
-from cdpr_dq.nodes.params import ParameterError, ParameterSpec, given_values
-from cdpr_dq.nodes.params import robot_from_parameters
+from cdpr_dq.nodes.params import (ROBOT_PARAMETERS, ParameterError, ParameterSpec,
+                                  given_values, robot_from_parameters)
 from cdpr_dq.robot import CableRobot
 
 DYNAMICS_PARAMETERS = (
@@ -31,6 +31,24 @@ DYNAMICS_PARAMETERS = (
     ParameterSpec('max_tension', None, 'Largest admissible cable tension, N; default '
                   'unbounded.', read_only=True),
 )
+
+
+def robot_with_dynamics(values: Mapping[str, Any]) -> CableRobot:
+    """
+    Return the CableRobot of the geometry and the (optional) dynamics parameters given.
+
+    The mass properties are what the elastic cables need: fk_node's elasto-geometric solve
+    balances the platform's weight, and sim_node stretches the cables by the tensions that
+    carry it.
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter that is missing or wrong.
+
+    """
+    return robot_from_parameters({**given_values(values, ROBOT_PARAMETERS),
+                                  **given_values(values, DYNAMICS_PARAMETERS)})
 
 
 def model_from_values(values: Mapping[str, Any], robot: CableRobot) -> PlatformModel:

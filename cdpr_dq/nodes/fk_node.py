@@ -34,7 +34,8 @@ from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_message
 from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
-from cdpr_dq.nodes.params import on_set_callback, pose_from_parameter, robot_from_values
+from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, robot_with_dynamics
+from cdpr_dq.nodes.params import on_set_callback, pose_from_parameter
 from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.nodes.tf import tf_broadcaster
@@ -101,7 +102,10 @@ INTERFACE_PARAMETERS = (
                   " unset for a cold start.", read_only=True),
 )
 
-ALL_PARAMETERS = ROBOT_PARAMETERS + SOLVER_PARAMETERS + INTERFACE_PARAMETERS
+ALL_PARAMETERS = ROBOT_PARAMETERS + SOLVER_PARAMETERS + INTERFACE_PARAMETERS + \
+    DYNAMICS_PARAMETERS
+"""The mass properties come last: the elasto-geometric solve (elastic cables without measured
+tensions) balances the platform's weight, and is off without ``platform_mass``."""
 
 TRANSPORT_VARIABLE = "FASTDDS_BUILTIN_TRANSPORTS"
 TRANSPORT_DEFAULT = "DEFAULT?sockets_size=4MB"
@@ -226,7 +230,7 @@ class FkNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         try:
             self._values = declare(self, ALL_PARAMETERS)
-            robot = robot_from_values(self._values)
+            robot = robot_with_dynamics(self._values)
             self.estimator = CableStateEstimator(robot, settings_from_values(self._values))
         except ParameterError:
             self.destroy_node()

@@ -29,10 +29,11 @@ from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import EstimatorSettings
 from cdpr_dq.markers import RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
-from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
+from cdpr_dq.nodes.dynamics_parameters import (DYNAMICS_PARAMETERS, model_from_values,
+                                               robot_with_dynamics)
 from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
-from cdpr_dq.nodes.params import pose_from_parameter, robot_from_values
+from cdpr_dq.nodes.params import pose_from_parameter
 from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.nodes.throttle import RateLimit
@@ -113,7 +114,7 @@ class SimNode(Node):
         """Declare the parameters, build the simulation, publishers, subscription and timer."""
         super().__init__(NODE_NAME, **kwargs)
         values = declare(self, ALL_PARAMETERS)
-        self.robot = robot_from_values(values)
+        self.robot = robot_with_dynamics(values)
         seed = values['seed']
         self.simulation = SimulatedRobot(
             self.robot, initial_pose(values, self.robot), motion_model(values, self.robot),
