@@ -12,7 +12,7 @@
 # The winches report motor angles (rad): drum radius 0.0675 m over a belt ratio of 3 gives
 # position_scales 0.0225 m/rad. The cables are steel, cross-section A0 = 8.2051e-6 m^2, E quoted
 # between 17 and 120 GPa: cable_stiffness E*A0 with E = 35 GPa (as Mahnke & Caverly take it),
-# 287178.5 N. cdpr_dq.robot.CableRobot.point_model() gives the robot without these (point
+# 287178.5 N. cdpr_dq.model.robot.CableRobot.point_model() gives the robot without these (point
 # anchors, rigid cables, lengths in metres), as the forward-kinematics benchmarks use it.
 #
 # The frame anchors are nearly coplanar (z ~ 5.4 m), so the mirror image of the platform above

@@ -50,7 +50,7 @@ def translations(draw, shape=None):
 @st.composite
 def poses(draw, shape=None):
     """Draw unit dual quaternions (poses), shape + (8,)."""
-    from cdpr_dq import dualquat as dq
+    from cdpr_dq.algebra import dualquat as dq
     shape = draw(SHAPES) if shape is None else shape
     q = draw(quaternions(shape))
     t = draw(translations(shape))

@@ -1,4 +1,4 @@
-"""Tests of cdpr_dq.bag: bulk JointState decoding, bulk CDR output, MCAP writing, bad bags."""
+"""Tests of cdpr_dq.bags.reader: bulk JointState decoding, CDR output, MCAP writing, bad bags."""
 
 import os
 from pathlib import Path
@@ -11,7 +11,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from cdpr_dq import bag, cdr, mcap_writer
+from cdpr_dq.bags import cdr, mcap_writer, reader as bag
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 JointState = TYPESTORE.types['sensor_msgs/msg/JointState']

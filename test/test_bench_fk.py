@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from cdpr_dq import dualquat
+from cdpr_dq.algebra import dualquat
 from cdpr_dq.bench import fk as bench_fk
 from cdpr_dq.bench import fk_baselines, fk_protocol
 from cdpr_dq.cli.errors import CliError
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 scipy_optimize = pytest.importorskip('scipy.optimize')
 

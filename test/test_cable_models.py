@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.bench.cable_reference import brute_force_length
 from cdpr_dq.kernel import cables as kernel_cables
-from cdpr_dq.robot import CableRobot, RobotConfigError
+from cdpr_dq.model.robot import CableRobot, RobotConfigError
 
 
 def pulley_robot(config_dir, radius=0.05, seed=None):

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_dq import calibration as cal
-from cdpr_dq import dualquat as dq
+from cdpr_dq.estimation import calibration as cal
+from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.kernel import calibration as kernel_calibration
 from cdpr_dq.kernel import kernel_input
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.simulation import measured_readings, stretching_tensions
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.simulation import measured_readings, stretching_tensions
 
 ALL = ('length_offsets', 'frame_anchors', 'platform_anchors')
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_dq import cdr, mcap_writer
+from cdpr_dq.bags import cdr, mcap_writer
 from cdpr_dq.cli import main
 from cdpr_dq.cli.arguments import integer, number
 

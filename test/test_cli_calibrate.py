@@ -4,14 +4,16 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_dq import cdr, dualquat as dq, mcap_writer
+from cdpr_dq.algebra import dualquat as dq
+
+from cdpr_dq.bags import cdr, mcap_writer
 from cdpr_dq.bench import calibrate as bench
 from cdpr_dq.cli import main
 from cdpr_dq.cli.simulate import write_bag
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.simulation import simulate_trajectory
-from cdpr_dq.trajectory import Trajectory
-from cdpr_dq.waypoints import make_waypoints
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.simulation import simulate_trajectory
+from cdpr_dq.motion.trajectory import Trajectory
+from cdpr_dq.motion.waypoints import make_waypoints
 
 ALL = 'length_offsets,frame_anchors,platform_anchors'
 

@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_dq import bag, dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
+
+from cdpr_dq.bags import reader as bag
 from cdpr_dq.cli import demo, main, report
 
 
@@ -136,7 +138,7 @@ def test_sim_node_follows_the_setpoint_and_reports_lengths(request):
     from cdpr_dq.nodes.params import ROBOT_PARAMETERS
     from cdpr_dq.nodes.params import ParameterError
     from cdpr_dq.nodes.sim_node import SimNode
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     robot = CableRobot.from_yaml(Path(request.config.rootpath) / 'config' / 'lab_frame.yaml')
     geometry = [Parameter(k, value=v) for k, v in robot.to_parameters().items()
                 if k in {s.name for s in ROBOT_PARAMETERS}]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_dq import bag, cdr
+from cdpr_dq.bags import cdr, reader as bag
 from cdpr_dq.cli import main
 
 WAYPOINTS = {'waypoints': [{'time': 0.0, 'position': [0.0, 0.0, 1.2]},
@@ -40,7 +40,7 @@ def test_play_into_a_live_fk_node(simulated, subprocess_env, capsys):
 
     from cdpr_dq.nodes.fk_node import FkNode
     from cdpr_dq.nodes.params import ROBOT_PARAMETERS
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     path, params = simulated
     capsys.readouterr()
     robot = CableRobot.from_yaml(params)

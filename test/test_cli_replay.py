@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from cdpr_dq import bag, cdr, mcap_writer
+from cdpr_dq.bags import cdr, mcap_writer, reader as bag
 from cdpr_dq.cli import main
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -108,7 +108,7 @@ def test_output_bag_opens_in_rosbags_and_mcap(files):
 
 def stream_estimates(robot, settings, states):
     """Return the replay's estimates of decoded messages (one process_stream call)."""
-    from cdpr_dq.estimator import CableStateEstimator
+    from cdpr_dq.estimation.estimator import CableStateEstimator
     estimator = CableStateEstimator(robot, settings)
     return estimator, estimator.process_stream(
         states.names, states.name_index, states.positions, states.position_counts,
@@ -119,8 +119,8 @@ def stream_estimates(robot, settings, states):
 @pytest.mark.parametrize('twist_source', ['auto', 'poses', 'velocity'])
 def test_replay_equals_the_node_estimator(files, twist_source):
     """The replay's kernel stream gives the node's per-message outputs bit for bit."""
-    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.estimation.estimator import CableStateEstimator, Estimate, EstimatorSettings
+    from cdpr_dq.model.robot import CableRobot
     robot = CableRobot.from_yaml(files['params'])
     states = bag.read_joint_states(files['sim'])
     settings = EstimatorSettings(twist_source=twist_source)
@@ -207,8 +207,8 @@ def test_irregular_stream_replays_as_the_node_processes_it(files, tmp_path, caps
     """Missing cables, NaN lengths, shuffled names, repeated and zero stamps, efforts."""
     from rosbags.rosbag2 import Writer
 
-    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.estimation.estimator import CableStateEstimator, Estimate, EstimatorSettings
+    from cdpr_dq.model.robot import CableRobot
     robot = CableRobot.from_yaml(files['params'])
     clean = bag.read_joint_states(files['sim'])
     JointState = TYPESTORE.types['sensor_msgs/msg/JointState']
@@ -280,7 +280,7 @@ def test_blockwise_replay_equals_the_one_block_replay(files, tmp_path, monkeypat
     """Streaming in blocks (read twice, state carried across blocks) changes nothing."""
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from cdpr_dq import bag_replay
+    from cdpr_dq.bags import replay as bag_replay
     source = tmp_path / 'sqlite'
     with Reader(files['sim']) as reader, \
             Writer(source, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:

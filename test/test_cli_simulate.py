@@ -1,4 +1,4 @@
-"""``cdpr-dq simulate`` and the simulation core (cdpr_dq.simulation)."""
+"""``cdpr-dq simulate`` and the simulation core (cdpr_dq.motion.simulation)."""
 
 from pathlib import Path
 
@@ -7,12 +7,14 @@ import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import bag, dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
+
+from cdpr_dq.bags import reader as bag
 from cdpr_dq.cli import main
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.simulation import KinematicFollower, SimulatedRobot, simulate_trajectory
-from cdpr_dq.trajectory import Trajectory
-from cdpr_dq.waypoints import make_waypoints
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.simulation import KinematicFollower, SimulatedRobot, simulate_trajectory
+from cdpr_dq.motion.trajectory import Trajectory
+from cdpr_dq.motion.waypoints import make_waypoints
 
 
 @pytest.fixture(scope='module')

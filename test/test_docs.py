@@ -4,9 +4,10 @@ The docs stay true to the code, and the package keeps its layers.
 docs/ pages: the node parameter tables are generated from the nodes' ParameterSpecs
 (cdpr_dq.nodes.docs_tables), every relative link of the README and the pages leads to a file,
 the operations table names functions that exist, and the README's library example runs.
-Layers, lowest first: the compiled kernel (cdpr_dq/kernel), the core (cdpr_dq/*.py), then the
-ROS nodes and the command line, then the benchmarks; nothing imports from a layer above its
-own, and the core never loads rclpy.
+Layers, lowest first: the compiled kernel (cdpr_dq/kernel), the core (cdpr_dq/algebra, model,
+estimation, motion, bags and the top-level modules), then the ROS nodes and the command line,
+then the benchmarks; nothing imports from a layer above its own, and the core never loads
+rclpy.
 """
 
 import ast
@@ -70,10 +71,12 @@ def test_the_readme_library_example_runs(capsys):
 
 
 def _core_modules():
-    modules = [f'cdpr_dq.{path.stem}' for path in PACKAGE.glob('*.py')
-               if path.stem != '__init__']
-    modules += [f'cdpr_dq.kernel.{path.stem}' for path in (PACKAGE / 'kernel').glob('*.py')
-                if path.stem != '__init__']
+    modules = []
+    for path in PACKAGE.rglob('*.py'):
+        parts = path.relative_to(ROOT).with_suffix('').parts
+        if len(parts) > 2 and parts[1] in ('nodes', 'cli', 'bench'):
+            continue
+        modules.append('.'.join(parts[:-1] if parts[-1] == '__init__' else parts))
     return sorted(modules)
 
 
@@ -124,3 +127,18 @@ def test_nodes_and_command_line_keep_apart():
     # Same layer, different jobs: the nodes never reach into the command line.
     for path in (PACKAGE / 'nodes').glob('*.py'):
         assert not any(name.startswith('cdpr_dq.cli') for name in _imports(path)), path.name
+
+
+@pytest.mark.parametrize('old', ['cdpr_dq.dualquat', 'cdpr_dq.estimator', 'cdpr_dq.bag'])
+def test_old_module_paths_give_the_moved_module_with_a_warning(old):
+    from cdpr_dq.moved import MOVED
+    sys.modules.pop(old, None)
+    with pytest.warns(DeprecationWarning, match=f'{old} is now {MOVED[old]}'):
+        module = importlib.import_module(old)
+    assert module is importlib.import_module(MOVED[old])
+
+
+def test_every_moved_path_names_an_existing_module():
+    from cdpr_dq.moved import MOVED
+    for new in MOVED.values():
+        assert (ROOT / (new.replace('.', '/') + '.py')).is_file(), new

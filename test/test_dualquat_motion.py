@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 
 EXAMPLES = settings(max_examples=40, deadline=None)
 VECTORS = hnp.arrays(float, (3,), elements=st.floats(-3.0, 3.0, allow_subnormal=False))

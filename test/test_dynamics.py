@@ -1,5 +1,5 @@
 """
-Tests of cdpr_dq.dynamics: the equation of motion τ = μ + Mα (paper §13) and its integration.
+Tests of cdpr_dq.motion.dynamics: the equation of motion τ = μ + Mα (§13) and its integration.
 
 Each formula is checked against something written independently here: Newton–Euler for a rigid
 body with an offset centre of mass, Theorem 4 with Lie derivatives by central differences along
@@ -12,10 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq import dynamics as dyn
-from cdpr_dq import lie
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.motion import dynamics as dyn
+from cdpr_dq.algebra import lie
+from cdpr_dq.model.robot import CableRobot
 
 COGIRO_FRAME = np.array([
     [-7.1775, -5.4361, 5.3911], [-7.4594, -5.1504, 5.3999], [-7.3911, 5.1940, 5.3976],
@@ -359,7 +359,7 @@ def test_elastic_cable_pendulum_conserves_energy():
 
 
 def test_simulator_holds_the_platform_with_static_tensions():
-    from cdpr_dq.tensions import feedforward_tensions
+    from cdpr_dq.motion.tensions import feedforward_tensions
     model = cogiro_model()
     pose = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.02, 0.0, 0.1),
                                           np.array([1.0, -0.5, 2.5]))
@@ -456,7 +456,7 @@ def base_parameters():
     ({'min_tension': 100.0, 'max_tension': 50.0}, 'max_tension'),
 ])
 def test_bad_dynamics_fields_name_their_key(extra, key):
-    from cdpr_dq.robot import RobotConfigError
+    from cdpr_dq.model.robot import RobotConfigError
     with pytest.raises(RobotConfigError, match=f'^{key}:'):
         CableRobot.from_parameters({**base_parameters(), **extra})
 

@@ -8,10 +8,10 @@ sim_node (``dynamics: true``); its model must be the one the robot file describe
 import numpy as np
 import pytest
 
-from cdpr_dq import dynamics as dyn
+from cdpr_dq.motion import dynamics as dyn
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 
 def values_of(robot):
@@ -89,7 +89,7 @@ def test_trajectory_node_publishes_feedforward_tensions_and_rejects_infeasible_m
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-    from cdpr_dq import tensions as ten
+    from cdpr_dq.motion import tensions as ten
     from cdpr_dq.nodes.conversions import stamp_to_ns
     from cdpr_dq.nodes.trajectory_node import TrajectoryNode
     robot = CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
@@ -144,7 +144,7 @@ def test_sim_node_with_dynamics_moves_the_platform_to_the_setpoint(ros_context, 
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from cdpr_dq import dualquat as dq
+    from cdpr_dq.algebra import dualquat as dq
     from cdpr_dq.nodes.sim_node import SimNode
     robot = CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
     sim = SimNode(context=ros_context, parameter_overrides=_overrides({

@@ -2,7 +2,7 @@
 The estimator on elastic cables: measured tensions, and the elasto-geometric solve without them.
 
 Truths are built independently of the estimator: static tensions by the tension distribution
-(cdpr_dq.tensions), the readings a winch would report for them (L = ℓ₀(1 + T/EA), over the
+(cdpr_dq.motion.tensions), the readings a winch would report for them (L = ℓ₀(1 + T/EA), over the
 pulleys, in motor units), and the equilibrium checked by a direct balance of the weight
 against the wrench the estimate reports.
 """
@@ -10,12 +10,13 @@ against the wrench the estimate reports.
 import numpy as np
 import pytest
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import CableStateEstimator, Drop, DropReason, Estimate, EstimatorSettings
-from cdpr_dq.estimator import Event
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
+                                          EstimatorSettings)
+from cdpr_dq.estimation.estimator import Event
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.tensions import feedforward_tensions
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.tensions import feedforward_tensions
 
 COGIRO = CableRobot.from_yaml(config_path("cogiro.yaml"))
 POSES = [

@@ -1,5 +1,5 @@
 """
-Tests of cdpr_dq.estimator: the JointState-level estimation shared by fk_node and replay.
+Tests of cdpr_dq.estimation.estimator: the JointState-level estimation of fk_node and replay.
 
 Truths are built independently of the estimator: lengths from known poses by inverse
 kinematics, length rates by central differences of the lengths along a known motion, twists
@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import (TWIST_SOURCES, CableStateEstimator, Drop, DropReason, Estimate,
-                               EstimatorSettings, Event, StreamEstimates, estimate_batch,
-                               twist_from_poses)
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import (
+    TWIST_SOURCES, CableStateEstimator, Drop, DropReason, Estimate, EstimatorSettings, Event,
+    StreamEstimates, estimate_batch, twist_from_poses)
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 STAMP0 = 1_700_000_000_000_000_000
 TENSION = 40.0
@@ -381,7 +381,7 @@ def test_batch_equals_per_message_path(source):
 
 
 def _stream_arrays(messages):
-    """Lay messages out as the arrays of a decoded bag (cdpr_dq.bag.JointStates)."""
+    """Lay messages out as the arrays of a decoded bag (cdpr_dq.bags.reader.JointStates)."""
     names = sorted({tuple(m[0]) for m in messages})
     width = max(max(len(m[1]), len(m[2]), len(m[3])) for m in messages)
 

@@ -14,13 +14,13 @@ from statistics import NormalDist
 import numpy as np
 import pytest
 
-from cdpr_dq import chi2
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import (CableStateEstimator, Estimate, EstimatorSettings, Event,
-                               fault_bounds, fault_quantile)
+from cdpr_dq.estimation import chi2
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import (CableStateEstimator, Estimate, EstimatorSettings, Event,
+                                          fault_bounds, fault_quantile)
 from cdpr_dq.kernel import estimation as kernel
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 from test_estimator import _stream_arrays
 
 LAB = CableRobot.from_yaml(config_path("lab_frame.yaml"))

@@ -1,16 +1,16 @@
-"""Tests of cdpr_dq.fk: Newton-Raphson forward kinematics on unit dual quaternions."""
+"""Tests of cdpr_dq.estimation.fk: Newton-Raphson forward kinematics on unit dual quaternions."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.kernel import batch as kernel_batch
 from cdpr_dq.kernel import cables as kernel_cables
 from cdpr_dq.kernel import linalg as kernel_linalg
 from cdpr_dq.kernel import solver as kernel_solver
-from cdpr_dq.fk import ForwardKinematics
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.estimation.fk import ForwardKinematics
+from cdpr_dq.model.robot import CableRobot
 
 ROBOTS = ('lab_frame', 'cogiro')
 

@@ -24,9 +24,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
-                               EstimatorSettings)
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
+                                          EstimatorSettings)
 from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, level_and_message
 from cdpr_dq.nodes.fk_node import (TRANSPORT_DEFAULT, TRANSPORT_VARIABLE, FkNode,
@@ -34,7 +34,7 @@ from cdpr_dq.nodes.fk_node import (TRANSPORT_DEFAULT, TRANSPORT_VARIABLE, FkNode
 from cdpr_dq.nodes.params import ROBOT_PARAMETERS, ParameterError
 from cdpr_dq.nodes.throttle import KeyedThrottle
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 LAB = config_path("lab_frame.yaml")
 ROBOT = CableRobot.from_yaml(LAB)

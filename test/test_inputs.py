@@ -1,11 +1,11 @@
-"""cdpr_dq.inputs (bounded quoting, YAML files) and the sane ranges of the pose inputs."""
+"""cdpr_dq.model.inputs (bounded quoting, YAML files) and the sane ranges of the pose inputs."""
 
 import numpy as np
 import pytest
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import EstimatorSettings
-from cdpr_dq.inputs import quoted, read_yaml, shortened
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import EstimatorSettings
+from cdpr_dq.model.inputs import quoted, read_yaml, shortened
 
 
 def test_quoted_and_shortened_are_bounded_and_keep_short_values():

@@ -20,8 +20,8 @@ PACKAGE = Path(__file__).resolve().parent.parent / 'cdpr_dq'
 PROBE = '''
 import sys
 import numpy as np
-from cdpr_dq import dualquat as dq
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.model.robot import CableRobot
 dq.prepare()
 robot = CableRobot.from_yaml(sys.argv[1])
 points = dq.transform_points(dq.IDENTITY, robot.platform_anchors)
@@ -61,7 +61,7 @@ def test_processes_compiling_at_once_all_succeed_and_leave_a_sound_cache(
     together = [run_probe(root, config_dir, subprocess_env) for _ in range(3)]
     lengths = {finished(process) for process in together}
     assert len(lengths) == 1
-    assert list((root / 'cdpr_dq' / '__pycache__').glob('*.nbi'))
+    assert list((root / 'cdpr_dq' / 'algebra' / '__pycache__').glob('*.nbi'))
     assert finished(run_probe(root, config_dir, subprocess_env)) in lengths
 
 

@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq import lie
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.algebra import lie
 
 EXAMPLES = settings(max_examples=25, deadline=None)
 MATRICES = hnp.arrays(float, (8, 8), elements=st.floats(-1.0, 1.0, allow_subnormal=False))

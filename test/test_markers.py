@@ -1,7 +1,7 @@
 """
 RViz markers and TF: the geometry against the robot model, the messages, the nodes' outputs.
 
-The core geometry (cdpr_dq.markers) is checked against independent constructions: attachment
+The core geometry (cdpr_dq.model.markers) is checked against independent constructions: attachment
 points by 4×4 homogeneous matrices, cable lengths of the drawn segments against the model's
 lengths, the platform box against the anchors in the platform frame.  Then the MarkerArray
 conversion, and fk_node and sim_node publishing markers to a second node.
@@ -23,16 +23,16 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq import markers
-from cdpr_dq.estimator import CableStateEstimator, EstimatorSettings
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.model import markers
+from cdpr_dq.estimation.estimator import CableStateEstimator, EstimatorSettings
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.fk_node import FkNode
 from cdpr_dq.nodes.markers import MarkerMessages
 from cdpr_dq.nodes.sim_node import SimNode
 from cdpr_dq.nodes.throttle import RateLimit
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 LAB = CableRobot.from_yaml(config_path('lab_frame.yaml'))
 COGIRO = CableRobot.from_yaml(config_path('cogiro.yaml'))

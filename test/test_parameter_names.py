@@ -3,7 +3,7 @@
 import pytest
 
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS, NODE_PARAMETERS
-from cdpr_dq.robot import OPTIONAL_KEYS
+from cdpr_dq.model.robot import OPTIONAL_KEYS
 
 rclpy = pytest.importorskip('rclpy', reason='the node modules need rclpy')
 
@@ -32,7 +32,7 @@ def test_nodes_warn_about_parameters_no_node_reads(ros_context, capfd, config_di
     from rclpy.parameter import Parameter
 
     from cdpr_dq.nodes.sim_node import SimNode
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     geometry = CableRobot.from_yaml(config_dir / 'lab_frame.yaml').to_parameters()
     given = {**geometry, 'workspace_mins': [0.0, 0.0, 0.0], 'pulley_radius': [0.05] * 8,
              'tolerance': 1e-9, 'waypoints_file': '', 'qos_overrides./pose.publisher.depth': 5}

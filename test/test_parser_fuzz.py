@@ -19,9 +19,10 @@ import pytest
 import yaml
 from hypothesis import given, HealthCheck, settings, strategies as st
 
-from cdpr_dq import waypoints as wp
-from cdpr_dq.robot import CableRobot, OPTIONAL_KEYS, RobotConfigError, UnknownParameterWarning
-from cdpr_dq.trajectory import TrajectoryError, TrajectoryRunner
+from cdpr_dq.motion import waypoints as wp
+from cdpr_dq.model.robot import (CableRobot, OPTIONAL_KEYS, RobotConfigError,
+                                 UnknownParameterWarning)
+from cdpr_dq.motion.trajectory import TrajectoryError, TrajectoryRunner
 
 FUZZ = settings(max_examples=150, derandomize=True, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

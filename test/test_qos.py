@@ -24,7 +24,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
 
-from cdpr_dq import mcap_writer, qos
+from cdpr_dq import qos
+
+from cdpr_dq.bags import mcap_writer
 from cdpr_dq.nodes.qos import PLAY_DEPTH, playback_profile, profile, recorded_offer
 
 # rosbag2_storage/qos.cpp, version 9, for a reliable transient-local publisher that sets no
@@ -203,7 +205,7 @@ def test_play_without_recorded_offers_is_reliable(tmp_path, subprocess_env, ros_
 
 def test_replay_copies_the_input_topic_with_its_recorded_offers(tmp_path, config_dir):
     """The copy of the input keeps the QoS it was recorded with, not the table's."""
-    from cdpr_dq import bag, cdr
+    from cdpr_dq.bags import cdr, reader as bag
     from cdpr_dq.cli import main
     sim, recorded, replayed = tmp_path / 'sim', tmp_path / 'recorded', tmp_path / 'replayed'
     assert main(['simulate', '--params', str(config_dir / 'lab_frame.yaml'), '--waypoints',

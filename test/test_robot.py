@@ -1,4 +1,4 @@
-"""Tests of cdpr_dq.robot: parameter files, inverse kinematics, Λ, Hessians and wrenches."""
+"""Tests of cdpr_dq.model.robot: parameter files, inverse kinematics, Λ, Hessians and wrenches."""
 
 import warnings
 
@@ -7,10 +7,10 @@ import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq import lie
-from cdpr_dq.robot import (CableRobot, RobotConfigError, UnknownParameterWarning,
-                           rotation_translation)
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.algebra import lie
+from cdpr_dq.model.robot import (CableRobot, RobotConfigError, UnknownParameterWarning,
+                                 rotation_translation)
 
 ROBOTS = ('lab_frame', 'cogiro')
 

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 
 from cdpr_dq.nodes.sim_node import SIM_PARAMETERS, SimNode
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 LAB = config_path('lab_frame.yaml')
 SHIPPED = config_path('sim_node.yaml')

@@ -1,5 +1,5 @@
 """
-Tests of cdpr_dq.tensions: minimum-norm tension distribution and feed-forward tensions.
+Tests of cdpr_dq.motion.tensions: minimum-norm tension distribution and feed-forward tensions.
 
 Independent checks: a static force and moment balance written from the anchor geometry, the
 Karush–Kuhn–Tucker conditions of the quadratic programme (sufficient for optimality of a convex
@@ -12,10 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq import dynamics as dyn
-from cdpr_dq import tensions as ten
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.motion import dynamics as dyn
+from cdpr_dq.motion import tensions as ten
+from cdpr_dq.model.robot import CableRobot
 from test_dynamics import cogiro_model, random_pose
 
 
@@ -266,8 +266,8 @@ def test_length_controller_brings_the_simulated_platform_to_its_set_point():
 
 def planned(duration):
     """Return a CoGiRo trajectory over 1.5 m with a yaw of 0.3 rad taking ``duration`` s."""
-    from cdpr_dq.trajectory import Trajectory
-    from cdpr_dq.waypoints import make_waypoints
+    from cdpr_dq.motion.trajectory import Trajectory
+    from cdpr_dq.motion.waypoints import make_waypoints
     quaternions = [dq.quaternion_from_rpy(0.0, 0.0, yaw) for yaw in (0.0, 0.15, 0.3)]
     positions = [[0.0, 0.0, 2.0], [0.75, 0.2, 2.3], [1.5, 0.0, 2.0]]
     return Trajectory(make_waypoints([0.0, duration / 2, duration], quaternions, positions))
@@ -284,7 +284,7 @@ def test_check_feasible_accepts_slow_motions_and_names_the_time_of_fast_ones():
     # 1.5 m in 0.3 s needs accelerations beyond what 5000 N per cable can give
     with pytest.raises(ten.TensionError, match=r'within \[100, 5000\] N .* at t = \d'):
         ten.check_feasible(slow, planned(0.3), samples=201)
-    from cdpr_dq.trajectory import TrajectoryError
+    from cdpr_dq.motion.trajectory import TrajectoryError
     assert issubclass(ten.TensionError, TrajectoryError)
     sample = planned(10.0).sample(np.linspace(0.0, 10.0, 51))
     tensions, feasible = ten.feedforward_tensions(slow, *sample)
@@ -309,7 +309,7 @@ def test_bench_dynamics_runs_and_agrees_with_its_baseline():
 
 
 def test_dynamic_follower_drives_the_simulated_robot_to_its_set_point(config_dir):
-    from cdpr_dq.simulation import SimulatedRobot
+    from cdpr_dq.motion.simulation import SimulatedRobot
     for name in ('cogiro', 'lab_frame'):
         robot = CableRobot.from_yaml(config_dir / f'{name}.yaml')
         model = dyn.PlatformModel.from_robot(robot)
@@ -373,8 +373,8 @@ def test_batches_with_active_bounds_match_single_samples(smooth):
 
 
 def test_feedforward_runner_rejects_infeasible_trajectories_and_gives_tensions():
-    from cdpr_dq.trajectory import TrajectoryError
-    from cdpr_dq.waypoints import make_waypoints
+    from cdpr_dq.motion.trajectory import TrajectoryError
+    from cdpr_dq.motion.waypoints import make_waypoints
     model = cogiro_model()
     robot = CableRobot.from_parameters({**model.robot.to_parameters(),
                                         'platform_mass': model.mass,

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import dualquat
-from cdpr_dq import trajectory as tr
+from cdpr_dq.algebra import dualquat
+from cdpr_dq.motion import trajectory as tr
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.waypoints import make_waypoints, Waypoints
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.waypoints import make_waypoints, Waypoints
 
 SPLINE_MODES = ('separate', 'dual_quaternion')
 ALL = [(mode, boundary, ramp) for mode in tr.MODES for boundary in tr.BOUNDARIES

@@ -28,14 +28,14 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq import waypoints as wp
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.motion import waypoints as wp
 from cdpr_dq.nodes.conversions import ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.params import ParameterError
 from cdpr_dq.nodes.trajectory_node import TrajectoryNode
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.trajectory import Trajectory
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.trajectory import Trajectory
 
 LAB = config_path('lab_frame.yaml')
 ROBOT = CableRobot.from_yaml(LAB)

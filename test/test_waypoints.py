@@ -5,10 +5,10 @@ import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
 
-from cdpr_dq import dualquat
-from cdpr_dq import waypoints as wp
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.trajectory import Trajectory, check_cable_lengths
+from cdpr_dq.algebra import dualquat
+from cdpr_dq.motion import waypoints as wp
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.trajectory import Trajectory, check_cable_lengths
 
 
 def write(tmp_path, document):

@@ -20,12 +20,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cdpr_dq import bag, cdr, mcap_writer, staging
+from cdpr_dq import staging
+
+from cdpr_dq.bags import cdr, mcap_writer, reader as bag
 from cdpr_dq.cli.simulate import write_bag
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.simulation import simulate_trajectory
-from cdpr_dq.trajectory import Trajectory
-from cdpr_dq.waypoints import parse
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.simulation import simulate_trajectory
+from cdpr_dq.motion.trajectory import Trajectory
+from cdpr_dq.motion.waypoints import parse
 
 WAYPOINTS = {'waypoints': [
     {'time': 0.0, 'position': [0.0, 0.0, 1.2]},
@@ -38,7 +40,7 @@ import sys
 import time
 from pathlib import Path
 
-from cdpr_dq import mcap_writer
+from cdpr_dq.bags import mcap_writer
 from cdpr_dq.cli import main
 
 release = Path(sys.argv[1])

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.bench.timing import median_seconds
 
 BATCH_PRODUCTS_PER_S_TARGET = 5e6

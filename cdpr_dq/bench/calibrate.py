@@ -6,7 +6,7 @@ frame and platform anchor moved by up to ±``--anchor-error`` per axis, every le
 up to ±``--offset-error`` (uniform). A tour through ``--waypoints`` random poses of the inner
 workspace (rotations up to ±20° for the lab robot, ±15° for CoGiRo) is simulated with the
 true robot's full cable model at ``--rate`` Hz
-(:func:`cdpr_dq.simulation.simulate_trajectory`: CoGiRo's swivelling pulleys, winch position
+(:func:`cdpr_dq.motion.simulation.simulate_trajectory`: CoGiRo's swivelling pulleys, winch position
 scales and elastic cables stretched by the feed-forward tensions of the motion, recorded as
 efforts) with ``--noise`` m of length noise and written to a bag, which is read back as
 ``cdpr-dq calibrate`` reads it; ``--poses`` well-spread poses are calibrated from the shipped
@@ -18,7 +18,7 @@ Reported per case: the largest error of the calibrated offsets and anchors again
 set are held at the nominal values, so that part of the perturbation is not recoverable and
 is taken out), the largest error over its standard deviation from the fit covariance, the
 estimator's pose errors (RMS, on a second tour simulated the same way, estimated by
-:func:`cdpr_dq.estimator.estimate_batch` as fk_node would, with the nominal and with the
+:func:`cdpr_dq.estimation.estimator.estimate_batch` as fk_node would, with the nominal and with the
 calibrated robot) and their ratio, and the run time (``fit_s``: the least-squares fit;
 ``total_s``: reading the bag, choosing the poses and their forward kinematics, the fit;
 medians of ``--repeat`` runs).
@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_dq import calibration
-from cdpr_dq import dualquat as dq
+from cdpr_dq.estimation import calibration
+from cdpr_dq.algebra import dualquat as dq
 
 ROBOTS = {
     # name: (fractions of the workspace half-extents of the calibration tour and of the
@@ -104,7 +104,7 @@ def tour(robot, count: int, fraction: float, max_angle_deg: float, seed: int,
     Positions uniform in the workspace box shrunk to ``fraction`` of its half-extents about
     its centre, roll, pitch and yaw uniform in ±``max_angle_deg``, one every ``step_s`` s.
     """
-    from cdpr_dq.waypoints import make_waypoints
+    from cdpr_dq.motion.waypoints import make_waypoints
     rng = np.random.default_rng(seed)
     low, high = robot.workspace_min, robot.workspace_max
     centre, half = 0.5 * (low + high), 0.5 * (high - low) * fraction
@@ -128,8 +128,8 @@ def perturbed(robot, anchor_error: float, offset_error: float, seed: int):
 
 def _simulate(robot, waypoints, rate: float, noise: float, seed: int, path: Path) -> None:
     from cdpr_dq.cli.simulate import write_bag
-    from cdpr_dq.simulation import simulate_trajectory
-    from cdpr_dq.trajectory import Trajectory
+    from cdpr_dq.motion.simulation import simulate_trajectory
+    from cdpr_dq.motion.trajectory import Trajectory
     measurements = simulate_trajectory(robot, Trajectory(waypoints), rate, noise, 0.0, seed)
     write_bag(path, robot.cable_names, measurements, with_velocities=False,
               with_efforts=measurements.tensions is not None)
@@ -142,8 +142,8 @@ def _check_samples(nominal, fraction: float, angle: float, seed: int):
     Only the samples 2 cm inside the workspace: the spline overshoots its waypoints, and
     the estimator holds positions within the bounds.
     """
-    from cdpr_dq.simulation import sample_times
-    from cdpr_dq.trajectory import Trajectory
+    from cdpr_dq.motion.simulation import sample_times
+    from cdpr_dq.motion.trajectory import Trajectory
     trajectory = Trajectory(tour(nominal, 30, fraction, angle, seed))
     sample = trajectory.sample(sample_times(trajectory, 10.0))
     inside = nominal.in_workspace(sample.pose, margin=-0.02)
@@ -154,10 +154,11 @@ def check_readings(true_robot, samples: tuple, noise: float, seed: int) -> tuple
     """
     Return (poses, readings, tensions or None) of the true robot at the check samples.
 
-    Measured as :func:`cdpr_dq.simulation.simulate_trajectory` measures: the full cable model,
+    Measured as :func:`cdpr_dq.motion.simulation.simulate_trajectory` measures: the full cable
+    model,
     elastic cables stretched by the motion's feed-forward tensions, ``noise`` m on the lengths.
     """
-    from cdpr_dq.simulation import measured_readings, stretching_tensions
+    from cdpr_dq.motion.simulation import measured_readings, stretching_tensions
     poses, twists, accelerations = samples
     tensions = stretching_tensions(true_robot, poses, twists, accelerations)
     readings, _ = measured_readings(true_robot, poses, twists, tensions, noise, 0.0,
@@ -170,13 +171,13 @@ def _pose_errors(robot, check: tuple, noise: float) -> tuple:
     Return the RMS position (mm) and orientation (deg) errors of the estimator with ``robot``.
 
     The readings (and tensions) of :func:`check_readings` estimated in order by
-    :func:`cdpr_dq.estimator.estimate_batch` as fk_node would (warm starts; the tensions
+    :func:`cdpr_dq.estimation.estimator.estimate_batch` as fk_node would (warm starts; the tensions
     stretch elastic cables), at σ = ``noise`` and with no residual threshold (the nominal
     robot's residuals are centimetres). Fault isolation is off: the figure is the error of
     the geometry, not of cables excluded for disagreeing with it (the node, on a robot this
     far off, would flag faults). A dropped message is an error.
     """
-    from cdpr_dq.estimator import Estimate, EstimatorSettings, estimate_batch
+    from cdpr_dq.estimation.estimator import Estimate, EstimatorSettings, estimate_batch
     poses, readings, tensions = check
     settings = EstimatorSettings(residual_threshold=1.0, cable_length_stddev=max(noise, 1e-6),
                                  fault_isolation=False)
@@ -225,9 +226,9 @@ def aligned(result, true_robot):
 
 def _calibrate(nominal, path: Path, with_truth: bool, free, poses: int):
     """Calibrate from a bag as the command does; return (result, total seconds)."""
-    from cdpr_dq import bag
+    from cdpr_dq.bags import reader as bag
     from cdpr_dq.cli import calibrate as command
-    from cdpr_dq.simulation import elastic
+    from cdpr_dq.motion.simulation import elastic
     start = time.perf_counter()
     states = bag.read_joint_states(path)
     stamps, positions, tensions = command.cable_readings(states, nominal.cable_names,
@@ -276,7 +277,7 @@ def _row(name: str, scenario: str, label: str, result, true_robot, total: float,
 def run(args: argparse.Namespace) -> dict:
     """Run every robot, perturbation and case; return the results table."""
     from cdpr_dq.resources import config_path
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     _check(args)
     rows = []
     scenarios = (('anchors+offsets', args.anchor_error, CASES),

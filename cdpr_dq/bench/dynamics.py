@@ -1,9 +1,10 @@
 """
-Inverse dynamics plus tension distribution per trajectory sample (``cdpr_dq.tensions``).
+Inverse dynamics plus tension distribution per trajectory sample (``cdpr_dq.motion.tensions``).
 
 A planned trajectory of the chosen robot (``--robot``, default CoGiRo with its published mass
 properties and 100..5000 N bounds) is sampled at ``--samples`` times.  Timed, as medians of
-``--repeat`` runs: :func:`cdpr_dq.tensions.feedforward_tensions` on one sample per call (a loop
+``--repeat`` runs: :func:`cdpr_dq.motion.tensions.feedforward_tensions` on one sample per call (a
+loop
 of ``--calls`` calls) and on all samples at once, with the batched stages (Λ, inverse dynamics,
 distribution) separately, both for the robot's own bounds and for a raised minimum tension
 (the 20th percentile of the unbounded least-norm tensions) under which many samples need the
@@ -21,9 +22,9 @@ import time
 
 import numpy as np
 
-from cdpr_dq import dynamics as dyn
-from cdpr_dq import dualquat as dq
-from cdpr_dq import tensions as ten
+from cdpr_dq.motion import dynamics as dyn
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.motion import tensions as ten
 from cdpr_dq.bench.timing import median_seconds
 
 SINGLE_US_TARGET = 200.0
@@ -58,7 +59,7 @@ def _check(args: argparse.Namespace) -> None:
 def _robot(name: str):
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.resources import config_path
-    from cdpr_dq.robot import CableRobot, RobotConfigError
+    from cdpr_dq.model.robot import CableRobot, RobotConfigError
     try:
         path = name if name.endswith('.yaml') else config_path(name + '.yaml')
         robot = CableRobot.from_yaml(path)
@@ -68,8 +69,8 @@ def _robot(name: str):
 
 
 def _trajectory(model: dyn.PlatformModel):
-    from cdpr_dq.trajectory import Trajectory
-    from cdpr_dq.waypoints import make_waypoints
+    from cdpr_dq.motion.trajectory import Trajectory
+    from cdpr_dq.motion.waypoints import make_waypoints
     robot = model.robot
     if robot.workspace_min is not None:
         low, high = robot.workspace_min, robot.workspace_max

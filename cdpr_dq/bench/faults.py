@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import CableStateEstimator, EstimatorSettings
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import CableStateEstimator, EstimatorSettings
 from cdpr_dq.kernel import estimation as kernel
 
 RATE_HZ = 1000.0
@@ -76,7 +76,7 @@ class Stream:
 
     def __init__(self, robot, poses: np.ndarray, stddev: float, rng: np.random.Generator):
         """Simulate the readings (the full model) and, for an elastic robot, the tensions."""
-        from cdpr_dq import simulation
+        from cdpr_dq.motion import simulation
         self.robot = robot
         self.poses = poses
         self.tensions = simulation.stretching_tensions(robot, poses, np.zeros((len(poses), 6)))

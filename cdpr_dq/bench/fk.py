@@ -9,7 +9,7 @@ baseline runs next to the solver under test, so that ratios compare like with li
    1 m/s and the peak angular rate 1 rad/s), cable lengths by inverse kinematics, each solve
    warm-started from the previous result (the first from the true pose). Reported: µs per
    solve (median, p99), iterations (median, max), worst position and orientation error
-   against the truth, for :class:`cdpr_dq.fk.ForwardKinematics` and for
+   against the truth, for :class:`cdpr_dq.estimation.fk.ForwardKinematics` and for
    ``scipy.optimize.least_squares(method='lm')`` on (rotation vector, translation) with the
    same warm starts, once with its finite-difference Jacobian and once with the analytic one
    of :class:`cdpr_dq.bench.fk_baselines.RotationVectorProblem`. The three take turns over
@@ -58,7 +58,7 @@ from typing import Any, Callable, Dict, List
 
 import numpy as np
 
-from cdpr_dq import dualquat
+from cdpr_dq.algebra import dualquat
 from cdpr_dq.bench import fk_baselines, fk_protocol
 from cdpr_dq.bench.report import check_target
 from cdpr_dq.bench.timing import no_gc
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
 def _load_robot() -> Any:
     # The trajectory and the protocol's pose box are CoGiRo's, so no other robot is offered;
     # the protocol's cables are straight and rigid, its lengths in metres: the point model.
-    from cdpr_dq.robot import CableRobot, RobotConfigError
+    from cdpr_dq.model.robot import CableRobot, RobotConfigError
     from cdpr_dq.resources import config_path
     try:
         return CableRobot.from_yaml(config_path(ROBOT_FILE)).point_model()
@@ -162,7 +162,7 @@ def _load_robot() -> Any:
 
 
 def _solver(robot: Any, **options: Any) -> Any:
-    from cdpr_dq.fk import ForwardKinematics
+    from cdpr_dq.estimation.fk import ForwardKinematics
     return ForwardKinematics(robot, **options)
 
 

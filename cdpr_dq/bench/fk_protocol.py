@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_dq import dualquat
+from cdpr_dq.algebra import dualquat
 
 GRAVITY = 9.81
 """Gravitational acceleration, m/s^2, along -z of the world frame."""

@@ -5,8 +5,9 @@ Runs on CoGiRo as shipped (``config/cogiro.yaml``: swivelling pulleys of 0.05 m,
 readings, E·A of 35 GPa steel) and on a held-back random pulley robot
 (:func:`random_pulley_robot`, fixed ``--robot-seed``: random anchors, radii, swivel axes,
 scales and stiffnesses). Everything goes through the public core: ``CableRobot`` for the
-inverse kinematics, Λ and the Hessians, ``cdpr_dq.tensions`` for the tensions that stretch
-the cables, ``cdpr_dq.simulation`` for noisy readings and ``CableStateEstimator`` (the node's
+inverse kinematics, Λ and the Hessians, ``cdpr_dq.motion.tensions`` for the tensions that stretch
+the cables, ``cdpr_dq.motion.simulation`` for noisy readings and ``CableStateEstimator`` (the
+node's
 path) for the forward kinematics.
 
 1. Pulley IK: ``CableRobot.lengths`` at ``--pulley-poses`` random poses of each robot, every
@@ -51,7 +52,7 @@ from typing import Any, Dict, List, Optional
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.bench import fk_protocol
 from cdpr_dq.bench.cable_reference import brute_force_length
 from cdpr_dq.bench.report import check_target
@@ -168,7 +169,7 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
 
 def _load_robot() -> Any:
     from cdpr_dq.resources import config_path
-    from cdpr_dq.robot import CableRobot, RobotConfigError
+    from cdpr_dq.model.robot import CableRobot, RobotConfigError
     try:
         return CableRobot.from_yaml(config_path(ROBOT_FILE))
     except (RobotConfigError, FileNotFoundError) as error:
@@ -186,7 +187,7 @@ def random_pulley_robot(seed: int) -> Any:
     [5e4, 5e5] N; 15 kg with its centre of mass up to 3 cm off the origin; tensions within
     [5, 3000] N.
     """
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     rng = np.random.default_rng(seed)
     sx = np.array([1, -1, -1, 1, 1, -1, -1, 1], dtype=float)
     sy = np.array([1, 1, -1, -1, 1, 1, -1, -1], dtype=float)
@@ -232,7 +233,8 @@ def workspace_poses(robot: Any, count: int, angle: float, rng: np.random.Generat
 
     Positions uniform within the robot's bounds, 3-2-1 Euler angles uniform within ±angle;
     kept where the platform's weight has a tension distribution within the robot's bounds
-    (:func:`cdpr_dq.tensions.feedforward_tensions`, minimum norm). Returns (poses (count, 8),
+    (:func:`cdpr_dq.motion.tensions.feedforward_tensions`, minimum norm). Returns (poses (count,
+    8),
     tensions (count, n), the feasible fraction of the draws).
     """
     return _feasible(robot, count, rng, robot.workspace_min, robot.workspace_max, angle)
@@ -240,7 +242,7 @@ def workspace_poses(robot: Any, count: int, angle: float, rng: np.random.Generat
 
 def _feasible(robot: Any, count: int, rng: np.random.Generator, low: np.ndarray,
               high: np.ndarray, angle: float, chunk: int = 2000) -> tuple:
-    from cdpr_dq.tensions import feedforward_tensions
+    from cdpr_dq.motion.tensions import feedforward_tensions
     poses: List[np.ndarray] = []
     tensions: List[np.ndarray] = []
     kept = drawn = 0
@@ -327,7 +329,7 @@ def derivatives(robots: Dict[str, Any], count: int, rng: np.random.Generator) ->
 
 def _estimator(robot: Any, **settings: Any) -> Any:
     """Return an estimator without fault isolation: the figures are the models' own."""
-    from cdpr_dq.estimator import CableStateEstimator, EstimatorSettings
+    from cdpr_dq.estimation.estimator import CableStateEstimator, EstimatorSettings
     return CableStateEstimator(robot, EstimatorSettings(fault_isolation=False, **settings))
 
 
@@ -342,7 +344,7 @@ def solve_each(estimator: Any, readings: np.ndarray, efforts: Optional[np.ndarra
     iterations, residual RMS and published flags (N,); NaN where the message was dropped,
     whose reasons are counted under ``drops``.
     """
-    from cdpr_dq.estimator import Estimate
+    from cdpr_dq.estimation.estimator import Estimate
     settings = estimator.settings
     count, names = len(readings), estimator.robot.cable_names
     out = {'position': np.full((count, 3), np.nan), 'orientation': np.full((count, 4), np.nan),
@@ -499,7 +501,7 @@ def _error_vectors(solved: Dict[str, np.ndarray], truth: np.ndarray) -> np.ndarr
 
 def noisy_case(robot: Any, count: int, rng: np.random.Generator) -> Dict[str, Any]:
     """Return hit rates and RMS errors of the full and point-rigid models, and the CRLB."""
-    from cdpr_dq.simulation import measured_readings
+    from cdpr_dq.motion.simulation import measured_readings
     robot = noisy_robot(robot)
     poses, tensions, feasible = _feasible(robot, count, rng, fk_protocol.POSITION_LOW,
                                           fk_protocol.POSITION_HIGH, fk_protocol.EULER_LIMIT)
@@ -556,7 +558,7 @@ def _rms(vectors: np.ndarray) -> float:
 def cost(robot: Any, duration: float, rng: np.random.Generator) -> Dict[str, Any]:
     """Time ``process`` per message and ``process_stream`` for the full and point models."""
     from cdpr_dq.bench.fk import trajectory
-    from cdpr_dq.simulation import stretching_tensions
+    from cdpr_dq.motion.simulation import stretching_tensions
     _, position, euler = trajectory(duration)
     count = len(position)
     if count < 2:
@@ -609,7 +611,7 @@ class _Tracker:
         self.iterations = np.zeros(count)
 
     def advance(self, indices: range) -> None:
-        from cdpr_dq.estimator import Estimate
+        from cdpr_dq.estimation.estimator import Estimate
         clock, process, names = time.perf_counter_ns, self.estimator.process, \
             self.robot.cable_names
         for k in indices:

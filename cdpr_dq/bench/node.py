@@ -33,9 +33,9 @@ from typing import List, Optional
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 MESSAGES_PER_CIRCLE = 2000
 SETTLE_S = 1.0
@@ -92,7 +92,7 @@ def estimator_cost_us(robot: CableRobot, count: int = 2000) -> dict:
     messages at 1 kHz; on this machine (a virtual one) the first microseconds after a sleep
     run much slower, so the ratio is what the live node pays for waking up.
     """
-    from cdpr_dq.estimator import CableStateEstimator
+    from cdpr_dq.estimation.estimator import CableStateEstimator
     lengths, rates = trajectory_messages(robot, count)
     names = list(robot.cable_names)
     lengths, rates = lengths.tolist(), rates.tolist()
@@ -125,7 +125,7 @@ def stream_throughput(robot: CableRobot, count: int = 4000) -> dict:
     run the same compiled kernel (replay uses the stream), so the ratio is the per-call
     overhead of the Python API.
     """
-    from cdpr_dq.estimator import CableStateEstimator
+    from cdpr_dq.estimation.estimator import CableStateEstimator
     lengths, rates = trajectory_messages(robot, count)
     lengths = lengths + np.random.default_rng(0).normal(0.0, 1e-4, lengths.shape)
     names = list(robot.cable_names)

@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _waypoints():
-    from cdpr_dq.waypoints import make_waypoints
+    from cdpr_dq.motion.waypoints import make_waypoints
     times = np.array([0.0, 2.5, 5.0, 7.5, 10.0])
     yaw = np.radians([0.0, 10.0, -10.0, 5.0, 0.0]) / 2
     quaternions = np.stack([np.cos(yaw), 0 * yaw, 0 * yaw, np.sin(yaw)], axis=1)
@@ -43,8 +43,8 @@ def _waypoints():
 def make_bag(path: Path, seconds: float, robot) -> int:
     """Simulate ``seconds`` s of 8-cable states at 1 kHz into ``path``; return the count."""
     from cdpr_dq.cli.simulate import write_bag
-    from cdpr_dq.simulation import Measurements, simulate_trajectory
-    from cdpr_dq.trajectory import Trajectory
+    from cdpr_dq.motion.simulation import Measurements, simulate_trajectory
+    from cdpr_dq.motion.trajectory import Trajectory
     trajectory = Trajectory(_waypoints())
     loops = int(np.ceil(seconds / trajectory.duration))
     parts = [simulate_trajectory(robot, trajectory, 1000.0, 2e-4, 1e-3, seed=k,
@@ -80,9 +80,9 @@ def _rosbags_baselines(path: Path) -> dict:
 
 def _stages(path: Path, output: Path, robot, settings) -> dict:
     """Time the stages of one replay run one after the other (no overlap)."""
-    from cdpr_dq import bag, mcap_writer
-    from cdpr_dq.estimate_topics import EstimateTopics
-    from cdpr_dq.estimator import CableStateEstimator
+    from cdpr_dq.bags import mcap_writer, reader as bag
+    from cdpr_dq.bags.topics import EstimateTopics
+    from cdpr_dq.estimation.estimator import CableStateEstimator
     start = time.perf_counter()
     raws, times, _ = bag.read_raw(path, '/cable_states')
     read = time.perf_counter()
@@ -102,10 +102,10 @@ def _stages(path: Path, output: Path, robot, settings) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Generate the bag, time the baselines, the stages and the end-to-end replays."""
-    from cdpr_dq.bag_replay import replay
-    from cdpr_dq.estimator import EstimatorSettings
+    from cdpr_dq.bags.replay import replay
+    from cdpr_dq.estimation.estimator import EstimatorSettings
     from cdpr_dq.resources import config_path
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     robot = CableRobot.from_yaml(config_path('lab_frame.yaml'))
     settings = EstimatorSettings()
     with tempfile.TemporaryDirectory(prefix='cdpr_dq_bench_replay_') as directory:

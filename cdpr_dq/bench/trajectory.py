@@ -16,9 +16,9 @@ from typing import Any, Callable, Dict
 
 import numpy as np
 
-from cdpr_dq import dualquat
-from cdpr_dq import trajectory as tr
-from cdpr_dq.waypoints import make_waypoints
+from cdpr_dq.algebra import dualquat
+from cdpr_dq.motion import trajectory as tr
+from cdpr_dq.motion.waypoints import make_waypoints
 from cdpr_dq.bench.timing import median_seconds
 
 TARGET_SAMPLES_PER_S = 1e6

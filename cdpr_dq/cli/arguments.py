@@ -11,7 +11,7 @@ import argparse
 import math
 from typing import Callable
 
-from cdpr_dq.inputs import shortened
+from cdpr_dq.model.inputs import shortened
 
 
 def number(low: float, high: float, low_open: bool = False) -> Callable[[str], float]:

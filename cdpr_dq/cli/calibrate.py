@@ -6,7 +6,7 @@ elastic cables the tensions in ``effort``, which stretch them as the estimator s
 and, with ``--truth-topic``, the platform poses (geometry_msgs/PoseStamped or
 nav_msgs/Odometry, world frame, matched to the cable states by header stamp), picks
 ``--poses`` well-spread poses, fits the ``--free`` parameters of ROBOT.yaml to them
-(:func:`cdpr_dq.calibration.calibrate`), prints the report and writes CALIBRATED.yaml
+(:func:`cdpr_dq.estimation.calibration.calibrate`), prints the report and writes CALIBRATED.yaml
 (ROBOT.yaml with the calibrated values and a comment header) and a plot of the report, both
 atomically and only when everything succeeded.
 """
@@ -107,7 +107,8 @@ def read_truth(path: str, topic: str) -> tuple:
         The topic is missing, of another type, empty or corrupt.
 
     """
-    from cdpr_dq import bag, cdr, dualquat as dq
+    from cdpr_dq.algebra import dualquat as dq
+    from cdpr_dq.bags import cdr, reader as bag
     with bag.open_reader(path) as reader:
         types = {c.msgtype for c in reader.connections if c.topic == topic}
     msgtype = cdr.ODOMETRY if types == {cdr.ODOMETRY} else cdr.POSE_STAMPED
@@ -142,7 +143,7 @@ def truth_at(stamps: np.ndarray, truth_stamps: np.ndarray, truth_poses: np.ndarr
     Equal stamps match exactly; otherwise the truth is interpolated along the screw motion
     (eq. 93) between the truth poses on either side when both are within MAX_TRUTH_GAP_S.
     """
-    from cdpr_dq import dualquat as dq
+    from cdpr_dq.algebra import dualquat as dq
     poses = np.zeros((len(stamps), 8))
     matched = np.zeros(len(stamps), dtype=bool)
     if len(truth_stamps) == 0:
@@ -195,7 +196,7 @@ def _table(header: list, rows: list) -> list:
 
 def format_report(result, source: str) -> str:
     """Return the printed report: fit, residuals per cable, parameters, identifiability."""
-    from cdpr_dq.calibration import OUTLIER_FACTOR, number_text
+    from cdpr_dq.estimation.calibration import OUTLIER_FACTOR, number_text
     ident = result.identifiability
     lines = [source]
     left_out = result.count - len(result.kept)
@@ -236,7 +237,7 @@ def draw(result, title: str):
     matplotlib.use('Agg')
     from matplotlib import pyplot
 
-    from cdpr_dq.calibration import RANK_TOLERANCE
+    from cdpr_dq.estimation.calibration import RANK_TOLERANCE
     figure, (residual_axes, change_axes, value_axes) = pyplot.subplots(
         3, 1, figsize=(10, 11), gridspec_kw={'height_ratios': [1, 1.3, 1]})
     names = result.robot.cable_names
@@ -291,7 +292,7 @@ def _check_output(path: Path, overwrite: bool, what: str) -> None:
 
 
 def _free(args: argparse.Namespace):
-    from cdpr_dq import calibration
+    from cdpr_dq.estimation import calibration
     if args.free is None:
         return calibration.default_free(args.truth_topic is not None)
     names = [name.strip() for name in args.free.split(',') if name.strip()]
@@ -300,11 +301,12 @@ def _free(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate, print the report, write the robot file and its plot."""
-    from cdpr_dq import bag, calibration
+    from cdpr_dq.bags import reader as bag
+    from cdpr_dq.estimation import calibration
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.cli.progress import Progress
     from cdpr_dq.cli.replay import load_robot
-    from cdpr_dq.simulation import elastic
+    from cdpr_dq.motion.simulation import elastic
 
     output = Path(args.output)
     plot = Path(args.plot) if args.plot else output.with_suffix('.png')

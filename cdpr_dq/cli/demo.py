@@ -21,7 +21,7 @@ from datetime import datetime
 from pathlib import Path
 
 from cdpr_dq.cli.arguments import integer, number
-from cdpr_dq.inputs import MAX_RATE, MAX_TIME
+from cdpr_dq.model.inputs import MAX_RATE, MAX_TIME
 
 NAMESPACE = 'cdpr_dq_demo'
 BOUNDS = {
@@ -189,8 +189,8 @@ def write_recording(path: Path, recorder: _Recorder, solves: _Solves, cable_name
     """Write the recorded topics (names without the namespace) and /fk_stats to a bag."""
     import numpy as np
 
-    from cdpr_dq import cdr, mcap_writer
-    from cdpr_dq.estimate_topics import STATS_NAMES, STATS_TOPIC
+    from cdpr_dq.bags import cdr, mcap_writer
+    from cdpr_dq.bags.topics import STATS_NAMES, STATS_TOPIC
     with mcap_writer.BagWriter(path) as writer:
         blocks = []
         for topic, msgtype in RECORDED:
@@ -276,7 +276,7 @@ def _evaluate(report, bag_path, recorder, solves):
     """Return the measured values (and the arrays to plot) and the table rows."""
     import numpy as np
 
-    from cdpr_dq.bag import BagError
+    from cdpr_dq.bags.reader import BagError
     from cdpr_dq.cli.errors import CliError
     try:
         estimated = report.read_poses(bag_path, report.POSE)

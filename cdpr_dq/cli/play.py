@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 from cdpr_dq.cli.arguments import number
-from cdpr_dq.inputs import MAX_TIME
+from cdpr_dq.model.inputs import MAX_TIME
 
 CLOCK_PERIOD_S = 0.01
 ACK_TIMEOUT_S = 2.0
@@ -60,7 +60,7 @@ def parse_remaps(items: List[str]) -> Dict[str, str]:
     from rclpy.validate_full_topic_name import validate_full_topic_name
 
     from cdpr_dq.cli.errors import CliError
-    from cdpr_dq.inputs import quoted
+    from cdpr_dq.model.inputs import quoted
     remaps = {}
     for item in items:
         old, separator, new = item.partition(':=')
@@ -101,7 +101,8 @@ def select_topics(reader, path: Path, topics: Optional[List[str]]) -> list:
 
 def run(args: argparse.Namespace) -> int:
     """Play the bag (once, or in a loop until Ctrl-C) and print what was published."""
-    from cdpr_dq import bag, qos
+    from cdpr_dq import qos
+    from cdpr_dq.bags import reader as bag
     from cdpr_dq.cli.errors import CliError
     remaps = parse_remaps(args.remap)
     path = Path(args.input)
@@ -131,7 +132,7 @@ def _play(path: Path, args: argparse.Namespace, types: Dict[str, str],
     from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from cdpr_dq import bag, cdr
+    from cdpr_dq.bags import cdr, reader as bag
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.nodes.qos import PLAY_DEPTH, playback_profile
     context = Context()

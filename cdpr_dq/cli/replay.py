@@ -3,9 +3,9 @@
 
 Reads the JointState messages of ``--input-topic`` from INPUT (a rosbag2 directory with MCAP
 or SQLite3 storage, or a bare .mcap), runs them through fk_node's own estimator
-(:func:`cdpr_dq.bag_replay.replay`) and writes OUTPUT, a rosbag2 MCAP bag with /pose,
+(:func:`cdpr_dq.bags.replay.replay`) and writes OUTPUT, a rosbag2 MCAP bag with /pose,
 /twist, /odom, /wrench (when efforts exist), /fk_stats and a copy of the input topic
-(:mod:`cdpr_dq.estimate_topics`).
+(:mod:`cdpr_dq.bags.topics`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def load_robot(params: str):
     """Return the CableRobot of a parameter file, or raise CliError naming the problem."""
     from cdpr_dq.cli.errors import CliError
-    from cdpr_dq.robot import CableRobot
+    from cdpr_dq.model.robot import CableRobot
     if not Path(params).is_file():
         raise CliError(f'{params}: no such robot parameter file')
     try:
@@ -55,11 +55,11 @@ def load_robot(params: str):
 
 def run(args: argparse.Namespace) -> int:
     """Replay and print the summary."""
-    from cdpr_dq.bag import BagError
-    from cdpr_dq.bag_replay import replay
+    from cdpr_dq.bags.reader import BagError
+    from cdpr_dq.bags.replay import replay
     from cdpr_dq.cli.errors import CliError
     from cdpr_dq.cli.progress import Progress
-    from cdpr_dq.estimator import EstimatorSettings
+    from cdpr_dq.estimation.estimator import EstimatorSettings
     robot = load_robot(args.params)
     options = {'twist_source': args.twist_source, 'fault_isolation': args.fault_isolation}
     if args.cable_length_stddev is not None:

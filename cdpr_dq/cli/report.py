@@ -46,7 +46,7 @@ class Poses:
 
 def read_poses(path, topic: str) -> Poses:
     """Read the geometry_msgs/PoseStamped messages of ``topic``; raise BagError if unusable."""
-    from cdpr_dq import bag, cdr
+    from cdpr_dq.bags import cdr, reader as bag
     raws, _, _ = bag.read_raw(path, topic, cdr.POSE_STAMPED)
     sizes = {len(r) for r in raws}
     if len(sizes) == 1:
@@ -76,8 +76,8 @@ def read_stats(path) -> Optional[Dict[str, np.ndarray]]:
         /fk_stats lacks the fields a report plots (STATS_FIELDS), or they change along it.
 
     """
-    from cdpr_dq import bag
-    from cdpr_dq.inputs import quoted
+    from cdpr_dq.bags import reader as bag
+    from cdpr_dq.model.inputs import quoted
     try:
         states = bag.read_joint_states(path, STATS)
     except bag.BagError:
@@ -211,7 +211,7 @@ def format_table(rows: list) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Read the bags, print the summary table and write the plot."""
-    from cdpr_dq.bag import BagError
+    from cdpr_dq.bags.reader import BagError
     from cdpr_dq.cli.errors import CliError
     target = Path(args.plot)
     if target.suffix.lower() != '.png':

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from cdpr_dq.cli.arguments import integer, number
-from cdpr_dq.inputs import MAX_RATE
+from cdpr_dq.model.inputs import MAX_RATE
 
 CABLE_STATES = '/cable_states'
 TRUE_POSE = '/true_pose'
@@ -54,9 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def load_inputs(params: str, waypoints: str, mode: str = 'separate'):
     """Return (robot, trajectory) from a parameter and a waypoint file, or raise CliError."""
     from cdpr_dq.cli.errors import CliError
-    from cdpr_dq.robot import CableRobot
-    from cdpr_dq.trajectory import Trajectory
-    from cdpr_dq.waypoints import load
+    from cdpr_dq.model.robot import CableRobot
+    from cdpr_dq.motion.trajectory import Trajectory
+    from cdpr_dq.motion.waypoints import load
     if not Path(params).is_file():
         raise CliError(f'{params}: no such robot parameter file')
     if not Path(waypoints).is_file():
@@ -78,7 +78,9 @@ def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: st
     """Write simulated measurements and their truth to a bag; return the message count."""
     import numpy as np
 
-    from cdpr_dq import cdr, dualquat as dq, mcap_writer
+    from cdpr_dq.algebra import dualquat as dq
+
+    from cdpr_dq.bags import cdr, mcap_writer
     stamps = measurements.stamps_ns
     rows = np.arange(len(stamps))
     quaternion, position = dq.to_quaternion_translation(measurements.poses)
@@ -102,10 +104,10 @@ def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: st
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and write the bag; print one summary line."""
-    from cdpr_dq.bag import BagError
-    from cdpr_dq.mcap_writer import check_output_path
+    from cdpr_dq.bags.reader import BagError
+    from cdpr_dq.bags.mcap_writer import check_output_path
     from cdpr_dq.cli.errors import CliError
-    from cdpr_dq.simulation import simulate_trajectory
+    from cdpr_dq.motion.simulation import simulate_trajectory
     output = Path(args.output)
     try:
         check_output_path(output, args.overwrite)

@@ -3,9 +3,10 @@ The compiled core: every formula the estimation hot path needs, compiled once wi
 
 Each paper formula is written here exactly once, as a small function on fixed-size arrays
 (a dual quaternion is 8 numbers, a pure one 6, a rotation 3×3), named as the paper names it
-and with its equation number. The numpy-facing modules (:mod:`cdpr_dq.dualquat`,
-:class:`cdpr_dq.robot.CableRobot`, :class:`cdpr_dq.fk.ForwardKinematics`,
-:class:`cdpr_dq.estimator.CableStateEstimator`) are thin wrappers that broadcast these over
+and with its equation number. The numpy-facing modules (:mod:`cdpr_dq.algebra.dualquat`,
+:class:`cdpr_dq.model.robot.CableRobot`, :class:`cdpr_dq.estimation.fk.ForwardKinematics`,
+:class:`cdpr_dq.estimation.estimator.CableStateEstimator`) are thin wrappers that broadcast these
+over
 leading axes, so the node, the replay and the library run the same machine code.
 
 Modules:

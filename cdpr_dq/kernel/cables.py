@@ -48,7 +48,7 @@ HEADER = 16
 
 class CableModel(NamedTuple):
     """
-    The robot as the kernel sees it (built by :meth:`cdpr_dq.robot.CableRobot.kernel_model`).
+    The robot as the kernel sees it (built by :meth:`cdpr_dq.model.robot.CableRobot.kernel_model`).
 
     Two arrays and a few numbers: the kernel's loops call functions with the model, and numba
     counts references of every array of a tuple it passes, so a model of eleven arrays cost
@@ -89,7 +89,7 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
 
     Layout: a header of HEADER (n, bounded, l⁻², the workspace lower and upper bounds (6),
     the mass, g (3), the centre of mass (3)), then the (n, COLUMNS) cable rows. Absent values
-    take the defaults of :class:`cdpr_dq.robot.CableRobot`. Entry points take flat arrays
+    take the defaults of :class:`cdpr_dq.model.robot.CableRobot`. Entry points take flat arrays
     because numba types a NamedTuple argument at every call from Python (1.7 µs for one of 6
     fields, measured) and an array in 0.15 µs.
     """

@@ -21,7 +21,7 @@ it (its axis fixed), which changes L_i as moving p_i the opposite way does, so
 pulleys alike.
 
 The derivative block of one cable has :data:`DERIVATIVE_COLUMNS` numbers, in the order of the
-column constants below; :mod:`cdpr_dq.calibration` maps them to the free parameters (its
+column constants below; :mod:`cdpr_dq.estimation.calibration` maps them to the free parameters (its
 ``FREE_KINDS`` table). A new kind of parameter is one function here, its columns in this layout
 and :func:`calibration_rows`, and one row of that table.
 """

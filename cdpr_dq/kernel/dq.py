@@ -1,5 +1,5 @@
 """
-Dual-quaternion formulas on single values: the one implementation behind cdpr_dq.dualquat.
+Dual-quaternion formulas on single values: the one implementation behind cdpr_dq.algebra.dualquat.
 
 A dual quaternion ``η = A + εB`` is an array of 8 numbers (w, x, y, z, εw, εx, εy, εz), a
 quaternion 4 (w, x, y, z), a pure dual quaternion 6 (i, j, k, εi, εj, εk). Each function

@@ -5,9 +5,10 @@ This is what ``fk_node`` does with each sensor_msgs/JointState and what ``cdpr-d
 does with each recorded one: the same compiled function, so both give the same numbers bit
 for bit. :func:`estimate_stream` runs it over a sequence of messages, carrying the estimator
 state (warm start, last stamp, previous published pose) from one to the next as the node
-does; :class:`cdpr_dq.estimator.CableStateEstimator` calls it with one message at a time.
+does; :class:`cdpr_dq.estimation.estimator.CableStateEstimator` calls it with one message at a
+time.
 
-Per message (see :class:`cdpr_dq.estimator.CableStateEstimator` for the rules in words):
+Per message (see :class:`cdpr_dq.estimation.estimator.CableStateEstimator` for the rules in words):
 input checks, the stamp rules, the lengths matched to the robot's cables by the message's
 layout (its names resolved to columns once per distinct name list), the solve warm-started
 from the last published pose (a cold start when that fails), a cold multistart when the

@@ -6,7 +6,7 @@ retraction θ ↦ η normalize(1 + θ) (eq. 79): δ = Λᵀr (eq. 80), H of eq. 
 θ = −H⁻¹δ, η ← η normalize(1 + θ) (eq. 82), in the basis (i, j, k, εi, εj, εk). The pose is
 carried as (Q, t); the loop stops when ‖η_{k+1} − η_k‖ (eq. 11) is below the tolerance.
 
-Safeguards (see :class:`cdpr_dq.fk.ForwardKinematics` for the reasons):
+Safeguards (see :class:`cdpr_dq.estimation.fk.ForwardKinematics` for the reasons):
 
 * far from a solution (RMS residual above ``far_residual`` and the last accepted step larger
   than ``NEAR_STEP``) H is its Gauss-Newton part ΛᵀΛ;
@@ -59,7 +59,7 @@ ON_BOUND = 1e-6
 
 class SolverSettings(NamedTuple):
     """
-    Settings of one solver (see :class:`cdpr_dq.fk.ForwardKinematics`).
+    Settings of one solver (see :class:`cdpr_dq.estimation.fk.ForwardKinematics`).
 
     ``start_quaternions`` (k, 4) are the orientations a cold start tries, in order.
     """

@@ -15,7 +15,7 @@ from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, Wrenc
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from cdpr_dq.estimator import Estimate
+from cdpr_dq.estimation.estimator import Estimate
 
 NS_PER_S = 1_000_000_000
 

@@ -15,7 +15,7 @@ from typing import List, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-from cdpr_dq.estimator import Drop, DropReason, Estimate, Event
+from cdpr_dq.estimation.estimator import Drop, DropReason, Estimate, Event
 
 STATUS_NAME = "cdpr_fk: forward kinematics"
 """DiagnosticStatus.name of the node's status."""

@@ -1,19 +1,19 @@
 """
-Node parameters of the platform's mass properties and tension bounds (``cdpr_dq.dynamics``).
+Node parameters of the platform's mass properties and tension bounds (``cdpr_dq.motion.dynamics``).
 
 The same optional keys as the robot parameter files (docs/algorithms.md "Dynamics and
 tensions"), declared by the nodes that need them: ``trajectory_node`` with
 ``publish_tensions`` and ``sim_node`` with ``dynamics: true``.  :func:`model_from_values`
-turns them and the robot geometry into a :class:`cdpr_dq.dynamics.PlatformModel`, raising
+turns them and the robot geometry into a :class:`cdpr_dq.motion.dynamics.PlatformModel`, raising
 ParameterError naming the parameter.
 """
 
 from typing import Any, Mapping
 
-from cdpr_dq.dynamics import PlatformModel
+from cdpr_dq.motion.dynamics import PlatformModel
 from cdpr_dq.nodes.params import (ROBOT_PARAMETERS, ParameterError, ParameterSpec,
                                   given_values, robot_from_parameters)
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.robot import CableRobot
 
 DYNAMICS_PARAMETERS = (
     ParameterSpec('platform_mass', None, 'Platform mass, kg (with platform_inertia).',

@@ -5,8 +5,8 @@ Subscribes ``cable_states`` (sensor_msgs/JointState); publishes ``pose``, ``twis
 ``wrench``, ``/diagnostics``, RViz ``markers`` (visualization_msgs/MarkerArray) and, when tf2_ros
 is there, the transform world_frame → platform_frame on ``/tf``. A thin layer: parameters,
 QoS, message conversion and diagnostics; the estimation itself is
-:class:`cdpr_dq.estimator.CableStateEstimator`, shared with the offline replay, and the
-markers' geometry :mod:`cdpr_dq.markers`. Run::
+:class:`cdpr_dq.estimation.estimator.CableStateEstimator`, shared with the offline replay, and the
+markers' geometry :mod:`cdpr_dq.model.markers`. Run::
 
     ros2 run cdpr_dq fk_node --ros-args --params-file config/fk_node.yaml
 """
@@ -27,9 +27,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from cdpr_dq.estimator import CableStateEstimator, Drop, EstimatorSettings, Event
-from cdpr_dq.estimator import Estimate, TWIST_SOURCES
-from cdpr_dq.markers import RESIDUAL_SCALE_SIGMAS, RobotDrawing, cable_colours
+from cdpr_dq.estimation.estimator import CableStateEstimator, Drop, EstimatorSettings, Event
+from cdpr_dq.estimation.estimator import Estimate, TWIST_SOURCES
+from cdpr_dq.model.markers import RESIDUAL_SCALE_SIGMAS, RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_message
 from cdpr_dq.nodes.markers import FRAME_MARKERS_PERIOD_S, MARKERS_QOS, MarkerMessages

@@ -1,7 +1,7 @@
 """
 RViz markers of the robot as a visualization_msgs/MarkerArray.
 
-:class:`MarkerMessages` turns a :class:`cdpr_dq.markers.RobotDrawing` and the moving parts it
+:class:`MarkerMessages` turns a :class:`cdpr_dq.model.markers.RobotDrawing` and the moving parts it
 gives at a pose into messages, one marker namespace per part: ``cables`` (LINE_LIST, one colour
 per cable), ``platform`` (CUBE), ``frame_anchors`` (SPHERE_LIST) and ``cable_names``
 (TEXT_VIEW_FACING at each frame anchor).  A prefix (``true_`` for sim_node) keeps two marker
@@ -20,7 +20,7 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdpr_dq.markers import RobotDrawing, RobotMarkers
+from cdpr_dq.model.markers import RobotDrawing, RobotMarkers
 from cdpr_dq.nodes.conversions import ns_to_stamp
 from cdpr_dq.nodes.qos import profile
 from cdpr_dq.qos import MARKERS

@@ -25,10 +25,10 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from cdpr_dq.estimator import EstimatorSettings
-from cdpr_dq.inputs import quoted, quoted_names
+from cdpr_dq.estimation.estimator import EstimatorSettings
+from cdpr_dq.model.inputs import quoted, quoted_names
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS
-from cdpr_dq.robot import CableRobot, RobotConfigError
+from cdpr_dq.model.robot import CableRobot, RobotConfigError
 
 
 class ParameterError(ValueError):

@@ -6,10 +6,11 @@ Subscribes ``pose_setpoint`` (geometry_msgs/PoseStamped, world frame); publishes
 ``length_noise`` m and rates with ``velocity_noise`` m/s of Gaussian noise), the ground
 truth ``true_pose`` (geometry_msgs/PoseStamped) and ``true_twist`` (geometry_msgs/TwistStamped,
 platform frame), and RViz ``markers`` of the true robot (namespaces ``true_*``,
-translucent).  The simulation is :class:`cdpr_dq.simulation.SimulatedRobot`; its motion model
+translucent).  The simulation is :class:`cdpr_dq.motion.simulation.SimulatedRobot`; its motion
+model
 is chosen by :func:`motion_model` (kinematic, first-order lag ``time_constant``; or, with
 ``dynamics: true``, the platform dynamics under cable-length-controlled tensions,
-:class:`cdpr_dq.tensions.DynamicFollower`, which needs the mass parameters).  Run::
+:class:`cdpr_dq.motion.tensions.DynamicFollower`, which needs the mass parameters).  Run::
 
     ros2 run cdpr_dq sim_node --ros-args --params-file config/lab_frame.yaml \
         --params-file config/sim_node.yaml
@@ -25,9 +26,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.estimator import EstimatorSettings
-from cdpr_dq.markers import RobotDrawing, cable_colours
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.estimator import EstimatorSettings
+from cdpr_dq.model.markers import RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.dynamics_parameters import (DYNAMICS_PARAMETERS, model_from_values,
                                                robot_with_dynamics)
@@ -38,8 +39,8 @@ from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.nodes.throttle import RateLimit
 from cdpr_dq.qos import SIMULATION
-from cdpr_dq.simulation import KinematicFollower, SimulatedRobot
-from cdpr_dq.tensions import DynamicFollower
+from cdpr_dq.motion.simulation import KinematicFollower, SimulatedRobot
+from cdpr_dq.motion.tensions import DynamicFollower
 
 NODE_NAME = 'cdpr_sim'
 QOS = profile(SIMULATION)

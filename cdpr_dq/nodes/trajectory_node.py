@@ -14,7 +14,8 @@ work; the rest are converted, built and checked on a worker thread, so that setp
 coming on time while a large trajectory is built, and the new trajectory replaces the
 running one only when it passed every check.  A thin layer:
 parameters, QoS and messages; the trajectories, their checks and the run state are in
-:mod:`cdpr_dq.trajectory` and :mod:`cdpr_dq.waypoints` (tensions in :mod:`cdpr_dq.tensions`).
+:mod:`cdpr_dq.motion.trajectory` and :mod:`cdpr_dq.motion.waypoints` (tensions in
+:mod:`cdpr_dq.motion.tensions`).
 Run::
 
     ros2 run cdpr_dq trajectory_node --ros-args --params-file config/trajectory_node.yaml
@@ -35,9 +36,11 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from cdpr_dq import cdr, dualquat
-from cdpr_dq import waypoints as wp
-from cdpr_dq.inputs import shortened
+from cdpr_dq.algebra import dualquat
+
+from cdpr_dq.bags import cdr
+from cdpr_dq.motion import waypoints as wp
+from cdpr_dq.model.inputs import shortened
 from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
@@ -46,9 +49,9 @@ from cdpr_dq.nodes.qos import profile
 from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.qos import PLANNED_PATH, SETPOINTS
 from cdpr_dq.resources import config_path
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.tensions import FeedforwardRunner
-from cdpr_dq.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.tensions import FeedforwardRunner
+from cdpr_dq.motion.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
 
 NODE_NAME = 'cdpr_trajectory'
 NS_PER_S = 1_000_000_000

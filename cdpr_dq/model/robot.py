@@ -26,16 +26,17 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from cdpr_dq.inputs import CHARACTERISTIC_LENGTH_RANGE, MAX_ACCELERATION, MAX_DISTANCE
-from cdpr_dq.inputs import MAX_INERTIA, MAX_MASS, MAX_POSITION_SCALE, MAX_PULLEY_RADIUS
-from cdpr_dq.inputs import MAX_STIFFNESS, MAX_TENSION, MIN_POSITION_SCALE, quoted, quoted_names
-from cdpr_dq.inputs import read_yaml
+from cdpr_dq.model.inputs import CHARACTERISTIC_LENGTH_RANGE, MAX_ACCELERATION, MAX_DISTANCE
+from cdpr_dq.model.inputs import MAX_INERTIA, MAX_MASS, MAX_POSITION_SCALE, MAX_PULLEY_RADIUS
+from cdpr_dq.model.inputs import MAX_STIFFNESS, MAX_TENSION, MIN_POSITION_SCALE, quoted
+from cdpr_dq.model.inputs import quoted_names
+from cdpr_dq.model.inputs import read_yaml
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 
-from . import dualquat
-from .kernel import batch as kernel_batch
-from .kernel import kernel_input
-from .kernel.cables import pack_model
+from cdpr_dq.algebra import dualquat
+from cdpr_dq.kernel import batch as kernel_batch
+from cdpr_dq.kernel import kernel_input
+from cdpr_dq.kernel.cables import pack_model
 
 MIN_CABLES = 6
 COINCIDENT_TOLERANCE = 1e-6  # m: anchors closer than this are treated as one point
@@ -344,7 +345,7 @@ class CableRobot:
         M_0 of eq. 83, the effective no-load mass of the actuators, kg (n numbers for a
         diagonal or n·n row-major in files).
     gravity : ndarray (3,) or None
-        g, world frame, m/s² (absent: (0, 0, −9.81), applied by ``cdpr_dq.dynamics``).
+        g, world frame, m/s² (absent: (0, 0, −9.81), applied by ``cdpr_dq.motion.dynamics``).
     min_tension, max_tension : float or None
         Admissible cable tensions, N (absent: 0 and unbounded).
     pulley_radii : ndarray (n,) or None

@@ -17,7 +17,7 @@ from typing import Any, Callable, Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 
 STANDARD_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -416,7 +416,7 @@ class Simulator:
 
         They are the actuators' forces with the sign of a tension, −f of eq. (64); with
         actuator inertia the cables' own tensions differ from them by the no-load forces
-        (``cdpr_dq.tensions.actuator_forces``), without it they are the cable tensions.
+        (``cdpr_dq.motion.tensions.actuator_forces``), without it they are the cable tensions.
         Returns the new pose; ``self.twist`` and ``self.time`` are updated too.
         """
         tensions = np.asarray(tensions, dtype=float)

@@ -3,9 +3,10 @@ Estimate a recorded bag offline, exactly as fk_node would have live.
 
 :func:`replay` reads the JointState messages of one topic of a rosbag2 bag (MCAP or SQLite3,
 or a bare .mcap) in blocks, runs each block through
-:meth:`cdpr_dq.estimator.CableStateEstimator.process_stream` (the node's compiled per-message
+:meth:`cdpr_dq.estimation.estimator.CableStateEstimator.process_stream` (the node's compiled
+per-message
 kernel, with the node's warm-start rule carried from block to block) and writes the input
-and the estimates to a new rosbag2 MCAP bag (:mod:`cdpr_dq.estimate_topics`). The next
+and the estimates to a new rosbag2 MCAP bag (:mod:`cdpr_dq.bags.topics`). The next
 block is estimated in a worker thread (the kernel releases the GIL) while the main thread
 writes the previous one. Stamp zero falls back to the bag's log time.
 """
@@ -21,10 +22,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from cdpr_dq import bag, cdr, mcap_writer, qos
-from cdpr_dq.estimate_topics import EstimateTopics
-from cdpr_dq.estimator import CableStateEstimator, DropReason, EstimatorSettings
-from cdpr_dq.robot import CableRobot
+from cdpr_dq import qos
+
+from cdpr_dq.bags import cdr, mcap_writer, reader as bag
+from cdpr_dq.bags.topics import EstimateTopics
+from cdpr_dq.estimation.estimator import CableStateEstimator, DropReason, EstimatorSettings
+from cdpr_dq.model.robot import CableRobot
 
 BLOCK = 10_000
 """Messages read, estimated and written at a time: memory stays bounded, and the estimation

@@ -33,8 +33,8 @@ from typing import Any, Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq.dynamics import PlatformModel, inverse_dynamics, no_load_forces
-from cdpr_dq.trajectory import CHECK_SAMPLES, TrajectoryError, TrajectoryRunner
+from cdpr_dq.motion.dynamics import PlatformModel, inverse_dynamics, no_load_forces
+from cdpr_dq.motion.trajectory import CHECK_SAMPLES, TrajectoryError, TrajectoryRunner
 
 CHUNK = 2048
 SEED_SPACING = 8
@@ -581,7 +581,7 @@ class TensionError(TrajectoryError):
     """
     A motion that no admissible cable tensions can produce; the message says where.
 
-    A :class:`cdpr_dq.trajectory.TrajectoryError`, so whatever rejects bad trajectories
+    A :class:`cdpr_dq.motion.trajectory.TrajectoryError`, so whatever rejects bad trajectories
     rejects these too.
     """
 
@@ -590,7 +590,7 @@ def check_feasible(model: Any, trajectory: Any, samples: int = CHECK_SAMPLES) ->
     """
     Raise TensionError if the tensions a trajectory needs leave [min_tension, max_tension].
 
-    ``trajectory`` is a :class:`cdpr_dq.trajectory.Trajectory` (``sample_times``,
+    ``trajectory`` is a :class:`cdpr_dq.motion.trajectory.Trajectory` (``sample_times``,
     ``waypoints.times``, ``sample(t)`` giving pose, twist and acceleration); it is checked at
     ``samples`` equally spaced times and at every waypoint, and the message names the first
     infeasible time and how many sampled times are infeasible.
@@ -609,7 +609,9 @@ def check_feasible(model: Any, trajectory: Any, samples: int = CHECK_SAMPLES) ->
 
 class FeedforwardRunner(TrajectoryRunner):
     """
-    A :class:`cdpr_dq.trajectory.TrajectoryRunner` that also knows the tensions of the motion.
+    A trajectory runner that also knows the tensions of the motion.
+
+    A :class:`cdpr_dq.motion.trajectory.TrajectoryRunner` subclass.
 
     Every trajectory it builds must pass :func:`check_feasible` (a :class:`TensionError`,
     which is a TrajectoryError, rejects it like any other bad trajectory), and
@@ -706,10 +708,10 @@ class DynamicFollower:
 
     Each cable is driven by the length controller of :func:`length_control_tensions` toward the
     set-point pose's cable lengths (their rate estimated from successive set-points); the
-    platform then moves by :class:`cdpr_dq.dynamics.Simulator`, the controller running every
+    platform then moves by :class:`cdpr_dq.motion.dynamics.Simulator`, the controller running every
     ``max_step`` s at most.  The gains follow from the platform mass m and the cable count n:
     K = 3 m ω² / n and D = 6 ζ m ω / n per cable (about m ω² and 2 ζ m ω for translations of a
-    well spread robot).  Same interface as :class:`cdpr_dq.simulation.KinematicFollower`:
+    well spread robot).  Same interface as :class:`cdpr_dq.motion.simulation.KinematicFollower`:
     ``step(pose, setpoint, dt) -> (pose, twist)``.
 
     Parameters
@@ -750,7 +752,7 @@ class DynamicFollower:
     def step(self, pose: np.ndarray, setpoint: np.ndarray,
              dt: float) -> Tuple[np.ndarray, np.ndarray]:
         """Return (pose after ``dt`` s, body twist at its end) moving toward ``setpoint``."""
-        from cdpr_dq.dynamics import Simulator
+        from cdpr_dq.motion.dynamics import Simulator
         pose = np.asarray(pose, dtype=float)
         if self.simulator is None or not np.array_equal(pose, self.simulator.pose):
             twist = None if self.simulator is None else self.simulator.twist

@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
+from cdpr_dq.algebra import dualquat as dq
 
 __all__ = [
     'BASIS', 'basis_products', 'directional', 'partial', 'full_numeric',

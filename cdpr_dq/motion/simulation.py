@@ -5,12 +5,12 @@ Two uses share this module: :func:`simulate_trajectory` samples a whole trajecto
 (``cdpr-dq simulate`` writes it to a bag), and :class:`SimulatedRobot` steps a platform that
 follows pose setpoints in real time (``sim_node``).  Measurements are what a robot's drives
 report in a sensor_msgs/JointState: the winch readings that pay the cables out (the inverse
-kinematics of the full cable model, :meth:`cdpr_dq.robot.CableRobot.winch_readings`: the
+kinematics of the full cable model, :meth:`cdpr_dq.model.robot.CableRobot.winch_readings`: the
 lengths over swivelling pulleys, unstretched by the tensions on elastic cables, in the
 readings' units) and their rates (Λφ, eq. 66-67, the same way), each with independent Gaussian
 noise on the unstretched length (m and m/s), and the cable tensions when they are known.
 Elastic cables are stretched by the feed-forward tensions of the motion (the platform's
-weight and inertia over the cables, :func:`cdpr_dq.tensions.feedforward_tensions`), or by
+weight and inertia over the cables, :func:`cdpr_dq.motion.tensions.feedforward_tensions`), or by
 the dynamic follower's own.
 
 The platform's motion comes from a *motion model*: :class:`KinematicFollower` (the default)
@@ -27,10 +27,10 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.inputs import MAX_SAMPLES
-from cdpr_dq.robot import CableRobot
-from cdpr_dq.trajectory import Trajectory
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.model.inputs import MAX_SAMPLES
+from cdpr_dq.model.robot import CableRobot
+from cdpr_dq.motion.trajectory import Trajectory
 
 NS = 1_000_000_000
 DEFAULT_START_NS = 1_700_000_000 * NS
@@ -106,13 +106,13 @@ def stretching_tensions(robot: CableRobot, poses: np.ndarray, twists: np.ndarray
     """
     Return the tensions (..., n) that stretch elastic cables along motion, or None if rigid.
 
-    The feed-forward tensions of the motion (cdpr_dq.tensions.feedforward_tensions), which
+    The feed-forward tensions of the motion (cdpr_dq.motion.tensions.feedforward_tensions), which
     need the platform's mass properties (a ValueError names the missing key).
     """
     if not elastic(robot):
         return None
-    from cdpr_dq.dynamics import PlatformModel
-    from cdpr_dq.tensions import feedforward_tensions
+    from cdpr_dq.motion.dynamics import PlatformModel
+    from cdpr_dq.motion.tensions import feedforward_tensions
     tensions, _ = feedforward_tensions(PlatformModel.from_robot(robot), poses, twists,
                                        accelerations)
     return tensions

@@ -23,8 +23,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from cdpr_dq import dualquat as dq
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.model.robot import CableRobot
 
 TENSION_COLOURS = np.array([[0.1, 0.3, 1.0], [0.1, 0.8, 0.2], [1.0, 0.85, 0.0]])
 """Colour stops (RGB) from the lowest to the highest tension: blue, green, yellow."""

@@ -6,8 +6,8 @@ Input bags are rosbag2 directories (``metadata.yaml`` plus MCAP or SQLite3 stora
 and message indexes (:func:`read_indexed_mcap`, :func:`iter_raw`); JointState messages are
 decoded in bulk (:func:`decode_joint_states`): messages sharing one CDR layout are stacked
 into one ``uint8`` matrix and their stamps and arrays read as numpy columns
-(:mod:`cdpr_dq.cdr`), any other message is deserialized by ``rosbags``.  Writing is
-:mod:`cdpr_dq.mcap_writer`.
+(:mod:`cdpr_dq.bags.cdr`), any other message is deserialized by ``rosbags``.  Writing is
+:mod:`cdpr_dq.bags.mcap_writer`.
 
 Every failure that is the input's fault raises :class:`BagError` with a one-line message naming
 the path and what is wrong with it.
@@ -26,8 +26,8 @@ from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
-from cdpr_dq.cdr import (JOINT_STATE, NS, decode_joint_state_rows, joint_state_layout,
-                         row_matrix, typestore)
+from cdpr_dq.bags.cdr import (JOINT_STATE, NS, decode_joint_state_rows, joint_state_layout,
+                              row_matrix, typestore)
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 

@@ -27,8 +27,8 @@ from typing import Any, NamedTuple, Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq import dualquat
-from cdpr_dq.waypoints import starting_from, Waypoints
+from cdpr_dq.algebra import dualquat
+from cdpr_dq.motion.waypoints import starting_from, Waypoints
 
 MODES = ('separate', 'dual_quaternion', 'screw')
 BOUNDARIES = ('natural', 'zero_velocity')
@@ -497,9 +497,9 @@ def cable_setpoints(robot: Any, sample: TrajectorySample,
 
     In the units of JointState.position (metres for a robot without ``position_scales``):
     the cable lengths ℓ = L(η) (m) of the full cable model and their rates ℓ̇ = Λφ (eq. 67)
-    (:meth:`cdpr_dq.robot.CableRobot.winch_readings`), unstretched by ``tensions`` (S + (n,),
+    (:meth:`cdpr_dq.model.robot.CableRobot.winch_readings`), unstretched by ``tensions`` (S + (n,),
     N) on elastic cables; the rates leave the tensions' own rates out. ``robot`` is a
-    :class:`cdpr_dq.robot.CableRobot`; shapes S + (n,).
+    :class:`cdpr_dq.model.robot.CableRobot`; shapes S + (n,).
     """
     readings = robot.winch_readings(sample.pose, tensions)
     rates = robot.winch_rates(sample.pose, sample.twist, tensions)
@@ -511,7 +511,7 @@ def check_finite(trajectory: Trajectory, samples: int = CHECK_SAMPLES) -> None:
     Raise TrajectoryError if the pose or twist is not finite at a checked time.
 
     Checked at ``samples`` equally spaced times and at every waypoint.  Waypoints from
-    :func:`cdpr_dq.waypoints.make_waypoints` keep within bounds that cannot overflow; a
+    :func:`cdpr_dq.motion.waypoints.make_waypoints` keep within bounds that cannot overflow; a
     :class:`Waypoints` built directly can hold anything.
     """
     times = np.union1d(trajectory.sample_times(samples), trajectory.waypoints.times)
@@ -563,7 +563,7 @@ class TrajectoryRunner:
         As for :class:`Trajectory`.
     start_from_current : bool
         Begin every new or restarted trajectory at the current setpoint
-        (:func:`cdpr_dq.waypoints.starting_from`).
+        (:func:`cdpr_dq.motion.waypoints.starting_from`).
     robot : CableRobot, optional
         Needed for cable length limits.
     min_cable_length, max_cable_length : float, optional

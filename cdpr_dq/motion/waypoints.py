@@ -20,7 +20,7 @@ File format (YAML)::
 ``orientation`` may be left out (identity).  A quaternion needs all of x, y, z, w; of roll,
 pitch, yaw the missing ones are zero; the two forms cannot be mixed.  Times lie within
 ±``MAX_TIME`` s and at least ``MIN_TIME_STEP`` s apart, positions within ±``MAX_DISTANCE`` m
-(:mod:`cdpr_dq.inputs`).
+(:mod:`cdpr_dq.model.inputs`).
 """
 
 from dataclasses import dataclass
@@ -30,9 +30,9 @@ from typing import Any, Mapping, Optional
 
 import numpy as np
 
-from cdpr_dq import dualquat
-from cdpr_dq.inputs import MAX_DISTANCE, MAX_TIME, MIN_TIME_STEP, quoted, read_yaml
-from cdpr_dq.inputs import shortened
+from cdpr_dq.algebra import dualquat
+from cdpr_dq.model.inputs import MAX_DISTANCE, MAX_TIME, MIN_TIME_STEP, quoted, read_yaml
+from cdpr_dq.model.inputs import shortened
 
 QUATERNION_KEYS = ('x', 'y', 'z', 'w')
 EULER_KEYS = ('roll', 'pitch', 'yaw')

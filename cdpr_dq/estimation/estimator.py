@@ -30,14 +30,14 @@ from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 
-from cdpr_dq import chi2
-from cdpr_dq import dualquat as dq
-from cdpr_dq.fk import ForwardKinematics
+from cdpr_dq.estimation import chi2
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.fk import ForwardKinematics
 from cdpr_dq.kernel import estimation as kernel
 from cdpr_dq.kernel import kernel_input
 from cdpr_dq.kernel.batch import inverse_rows
-from cdpr_dq.inputs import MAX_DISTANCE
-from cdpr_dq.robot import CableRobot
+from cdpr_dq.model.inputs import MAX_DISTANCE
+from cdpr_dq.model.robot import CableRobot
 
 MIN_CABLES = kernel.MIN_CABLES
 """Fewest usable cables that determine a pose (six degrees of freedom)."""
@@ -787,7 +787,7 @@ class CableStateEstimator:
         """
         Estimate N messages in order, exactly as N calls of :meth:`process` would.
 
-        The arrays are those of :class:`cdpr_dq.bag.JointStates`: ``names`` the distinct
+        The arrays are those of :class:`cdpr_dq.bags.reader.JointStates`: ``names`` the distinct
         name lists and ``name_index`` (N,) each message's; value arrays (N, K) hold the first
         ``*_counts`` (N,) entries of each message. One kernel call runs the whole stream.
         """

@@ -24,8 +24,8 @@ import yaml
 
 from cdpr_dq import qos
 from cdpr_dq import staging
-from cdpr_dq.bag import BagError, MCAP_MAGIC
-from cdpr_dq.cdr import row_matrix, typestore
+from cdpr_dq.bags.reader import BagError, MCAP_MAGIC
+from cdpr_dq.bags.cdr import row_matrix, typestore
 
 CHUNK_BYTES = 1 << 21
 """Uncompressed size a chunk grows to before the next one starts."""

@@ -55,13 +55,13 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 import yaml
 
-from . import dualquat as dq
-from .fk import ForwardKinematics
-from .inputs import read_yaml
-from .kernel import calibration as kernel_calibration
-from .kernel import kernel_input
-from .robot import CableRobot, RobotConfigError, UnknownParameterWarning
-from .simulation import elastic
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.estimation.fk import ForwardKinematics
+from cdpr_dq.model.inputs import read_yaml
+from cdpr_dq.kernel import calibration as kernel_calibration
+from cdpr_dq.kernel import kernel_input
+from cdpr_dq.model.robot import CableRobot, RobotConfigError, UnknownParameterWarning
+from cdpr_dq.motion.simulation import elastic
 
 
 class CalibrationError(ValueError):

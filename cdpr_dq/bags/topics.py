@@ -16,9 +16,9 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from cdpr_dq import cdr, mcap_writer
-from cdpr_dq.bag import JointStates
-from cdpr_dq.estimator import StreamEstimates
+from cdpr_dq.bags import cdr, mcap_writer
+from cdpr_dq.bags.reader import JointStates
+from cdpr_dq.estimation.estimator import StreamEstimates
 
 WORLD_FRAME = 'world'
 PLATFORM_FRAME = 'platform'
@@ -28,7 +28,7 @@ STATS_NAMES = ('residual_rms', 'iterations', 'solve_time', 'condition')
 
 class EstimateTopics:
     """
-    The output topics of a replay on a :class:`cdpr_dq.mcap_writer.BagWriter`.
+    The output topics of a replay on a :class:`cdpr_dq.bags.mcap_writer.BagWriter`.
 
     ``counts`` holds the messages written per topic.
     """

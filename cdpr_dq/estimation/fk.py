@@ -49,11 +49,11 @@ import numbers
 import numba
 import numpy as np
 
-from . import dualquat as dq
-from .kernel import batch as kernel_batch
-from .kernel import kernel_input
-from .kernel import solver as kernel_solver
-from .robot import CableRobot
+from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.kernel import batch as kernel_batch
+from cdpr_dq.kernel import kernel_input
+from cdpr_dq.kernel import solver as kernel_solver
+from cdpr_dq.model.robot import CableRobot
 
 # Orientations tried by a cold start, as rotation vectors (rad), identity first.
 COLD_START_ROTATIONS = np.array([

@@ -1,0 +1,1 @@
+"""rosbag2 bags: the reader, CDR, the MCAP writer, the replay and the topics it writes."""

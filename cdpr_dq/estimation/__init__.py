@@ -1,0 +1,1 @@
+"""Forward kinematics, the per-message estimator, calibration, their χ² statistics."""
