@@ -359,7 +359,7 @@ def test_elastic_cable_pendulum_conserves_energy():
 
 
 def test_simulator_holds_the_platform_with_static_tensions():
-    from cdpr_dq.motion.tensions import feedforward_tensions
+    from cdpr_dq.motion.feedforward import feedforward_tensions
     model = cogiro_model()
     pose = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.02, 0.0, 0.1),
                                           np.array([1.0, -0.5, 2.5]))

@@ -89,7 +89,7 @@ def test_trajectory_node_publishes_feedforward_tensions_and_rejects_infeasible_m
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-    from cdpr_dq.motion import tensions as ten
+    from cdpr_dq.motion import feedforward
     from cdpr_dq.nodes.conversions import stamp_to_ns
     from cdpr_dq.nodes.trajectory_node import TrajectoryNode
     robot = CableRobot.from_yaml(config_dir / 'lab_frame.yaml')
@@ -109,7 +109,7 @@ def test_trajectory_node_publishes_feedforward_tensions_and_rejects_infeasible_m
         message = received[-1]
         stamp = stamp_to_ns(message.header.stamp)
         sample = node.runner.trajectory.sample(node._seconds(stamp) - node.runner.origin)
-        expected, feasible = ten.feedforward_tensions(robot, *sample)
+        expected, feasible = feedforward.feedforward_tensions(robot, *sample)
         assert feasible
         assert len(message.effort) == robot.n
         np.testing.assert_allclose(message.effort, expected, atol=1e-9)

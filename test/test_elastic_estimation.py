@@ -16,7 +16,7 @@ from cdpr_dq.estimation.estimator import (CableStateEstimator, Drop, DropReason,
 from cdpr_dq.estimation.estimator import Event
 from cdpr_dq.resources import config_path
 from cdpr_dq.model.robot import CableRobot
-from cdpr_dq.motion.tensions import feedforward_tensions
+from cdpr_dq.motion.feedforward import feedforward_tensions
 
 COGIRO = CableRobot.from_yaml(config_path("cogiro.yaml"))
 POSES = [

@@ -206,7 +206,8 @@ def test_transform_is_the_estimated_pose():
         LAB.cable_names, LAB.lengths(POSE), stamp_ns=STAMP0)
     message = TransformStamped()
     message.header.frame_id, message.child_frame_id = 'world', 'platform'
-    assert conversions.fill_transform_stamped(message, estimate) is message
+    assert conversions.fill_transform_stamped(
+        message, estimate.stamp_ns, estimate.position, estimate.orientation) is message
     assert message.header.frame_id == 'world' and message.child_frame_id == 'platform'
     assert conversions.stamp_to_ns(message.header.stamp) == STAMP0
     t, r = message.transform.translation, message.transform.rotation

@@ -14,9 +14,15 @@ from hypothesis import strategies as st
 
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.motion import dynamics as dyn
+from cdpr_dq.motion import control, feedforward
 from cdpr_dq.motion import tensions as ten
 from cdpr_dq.model.robot import CableRobot
 from test_dynamics import cogiro_model, random_pose
+
+
+def _wrench(jacobian, tensions):
+    """−Λᵀt (eq. 68-69 with f = −t), written out here as the tests' own construction."""
+    return -np.einsum('...nj,...n->...j', np.asarray(jacobian), np.asarray(tensions))
 
 
 def lab_frame(n=8) -> CableRobot:
@@ -86,14 +92,14 @@ def test_static_tensions_balance_gravity_with_cables_pulling():
     model = cogiro_model()
     pose = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.05, -0.02, 0.3),
                                           np.array([1.5, -1.0, 2.5]))
-    tensions, feasible = ten.feedforward_tensions(model, pose)
+    tensions, feasible = feedforward.feedforward_tensions(model, pose)
     assert feasible
     assert np.all(tensions >= 0.0)
     force, moment = world_balance(model.robot, pose, tensions, model.mass, model.com,
                                   model.gravity)
     np.testing.assert_allclose(force, 0.0, atol=1e-9)
     np.testing.assert_allclose(moment, 0.0, atol=1e-9)
-    np.testing.assert_allclose(ten.cable_wrench(model.robot.jacobian(pose), tensions),
+    np.testing.assert_allclose(_wrench(model.robot.jacobian(pose), tensions),
                                model.robot.wrench(pose, tensions), rtol=1e-14)
 
 
@@ -109,11 +115,11 @@ def test_distribution_is_balanced_bounded_and_optimal(seed, n):
     jac = robot.jacobian(pose)
     low, high = 10.0, rng.uniform(200.0, 2000.0)
     # a wrench made by admissible tensions, so a feasible distribution exists
-    wrench = ten.cable_wrench(jac, rng.uniform(low, high, n))
+    wrench = _wrench(jac, rng.uniform(low, high, n))
     result = ten.distribute(jac, wrench, low, high)
     assert result.feasible
     t = result.tensions
-    np.testing.assert_allclose(ten.cable_wrench(jac, t), wrench, atol=1e-9)
+    np.testing.assert_allclose(_wrench(jac, t), wrench, atol=1e-9)
     assert result.residual <= 1e-9
     assert np.all(t >= low - 1e-9) and np.all(t <= high + 1e-9)
     assert kkt_residual(jac, wrench, t, low, high, 1e-7) < 1e-6
@@ -138,7 +144,7 @@ def test_active_bounds_are_used_when_the_least_norm_solution_is_outside():
     # stay away from the affine set, and the sample is reported infeasible
     low = np.sort(free)[2] + 1.0
     assert not ten.distribute(jac, wrench, low, 1e4).feasible
-    assert np.abs(ten.cable_wrench(jac, dykstra(jac, wrench, low, 1e4)) - wrench).max() > 1.0
+    assert np.abs(_wrench(jac, dykstra(jac, wrench, low, 1e4)) - wrench).max() > 1.0
 
 
 def test_batches_match_single_samples_and_keep_their_shape():
@@ -147,7 +153,7 @@ def test_batches_match_single_samples_and_keep_their_shape():
     poses = np.stack([random_pose(rng, centre=(0, 0, 1.5), spread=0.3, angle=0.3)
                       for _ in range(12)]).reshape(3, 4, 8)
     jac = robot.jacobian(poses)
-    wrench = ten.cable_wrench(jac, rng.uniform(5.0, 400.0, (3, 4, 8)))
+    wrench = _wrench(jac, rng.uniform(5.0, 400.0, (3, 4, 8)))
     low = np.full(8, 20.0)
     high = np.linspace(300.0, 600.0, 8)
     batch = ten.distribute(jac, wrench, low, high)
@@ -161,7 +167,7 @@ def test_batches_match_single_samples_and_keep_their_shape():
 def test_infinite_upper_bound_is_allowed():
     robot = lab_frame(8)
     jac = robot.jacobian(dq.from_translation([0.0, 0.0, 1.5]))
-    wrench = ten.cable_wrench(jac, np.linspace(100.0, 900.0, 8))
+    wrench = _wrench(jac, np.linspace(100.0, 900.0, 8))
     result = ten.distribute(jac, wrench, 50.0, np.inf)
     assert result.feasible
     assert kkt_residual(jac, wrench, result.tensions, 50.0, np.inf, 1e-7) < 1e-6
@@ -226,9 +232,9 @@ def test_feedforward_tensions_along_a_motion_produce_the_motion():
     poses = np.stack([random_pose(rng, centre=(0.0, 0.0, 2.5), spread=1.0, angle=0.1)
                       for _ in range(20)])
     twists, accelerations = rng.normal(size=(2, 20, 6)) * 0.3
-    tensions, feasible = ten.feedforward_tensions(model, poses, twists, accelerations)
+    tensions, feasible = feedforward.feedforward_tensions(model, poses, twists, accelerations)
     assert feasible.all()
-    wrench = ten.cable_wrench(model.robot.jacobian(poses), tensions)
+    wrench = _wrench(model.robot.jacobian(poses), tensions)
     np.testing.assert_allclose(dyn.forward_dynamics(model, poses, twists, wrench),
                                accelerations, atol=1e-9)
 
@@ -238,10 +244,10 @@ def test_length_controller_pulls_harder_on_cables_that_are_too_long():
     robot = model.robot
     pose = dq.from_translation([0.0, 0.0, 2.0])
     lengths = robot.lengths(pose)
-    static = ten.length_control_tensions(model, pose, np.zeros(6), lengths)
+    static = control.length_control_tensions(model, pose, np.zeros(6), lengths)
     target = lengths.copy()
     target[0] -= 0.01  # cable 0 should be 1 cm shorter
-    command = ten.length_control_tensions(model, pose, np.zeros(6), target, stiffness=2e4)
+    command = control.length_control_tensions(model, pose, np.zeros(6), target, stiffness=2e4)
     assert command[0] == pytest.approx(static[0] + 200.0)
     np.testing.assert_allclose(np.delete(command, 0), np.delete(static, 0))
 
@@ -255,7 +261,7 @@ def test_length_controller_brings_the_simulated_platform_to_its_set_point():
     sim = dyn.Simulator(model, start)
     target = robot.lengths(goal)
     for _ in range(300):
-        command = ten.length_control_tensions(model, sim.pose, sim.twist, target)
+        command = control.length_control_tensions(model, sim.pose, sim.twist, target)
         sim.step(command, 0.01, substeps=2)
     assert np.abs(robot.lengths(sim.pose) - target).max() < 5e-3
     assert np.abs(sim.twist).max() < 1e-2
@@ -280,14 +286,14 @@ def test_check_feasible_accepts_slow_motions_and_names_the_time_of_fast_ones():
                                        'platform_inertia': model.inertia.ravel().tolist(),
                                        'platform_com': model.com.tolist(),
                                        'min_tension': 100.0, 'max_tension': 5000.0})
-    ten.check_feasible(slow, planned(10.0), samples=201)
+    feedforward.check_feasible(slow, planned(10.0), samples=201)
     # 1.5 m in 0.3 s needs accelerations beyond what 5000 N per cable can give
-    with pytest.raises(ten.TensionError, match=r'within \[100, 5000\] N .* at t = \d'):
-        ten.check_feasible(slow, planned(0.3), samples=201)
+    with pytest.raises(feedforward.TensionError, match=r'within \[100, 5000\] N .* at t = \d'):
+        feedforward.check_feasible(slow, planned(0.3), samples=201)
     from cdpr_dq.motion.trajectory import TrajectoryError
-    assert issubclass(ten.TensionError, TrajectoryError)
+    assert issubclass(feedforward.TensionError, TrajectoryError)
     sample = planned(10.0).sample(np.linspace(0.0, 10.0, 51))
-    tensions, feasible = ten.feedforward_tensions(slow, *sample)
+    tensions, feasible = feedforward.feedforward_tensions(slow, *sample)
     assert feasible.all() and tensions.shape == (51, 8)
     assert tensions.min() >= 100.0 - 1e-9 and tensions.max() <= 5000.0 + 1e-9
 
@@ -316,7 +322,7 @@ def test_dynamic_follower_drives_the_simulated_robot_to_its_set_point(config_dir
         start = dq.from_translation(0.5 * (robot.workspace_min + robot.workspace_max))
         goal = dq.multiply(start, dq.from_quaternion_translation(
             dq.quaternion_from_rpy(0.02, 0.0, 0.05), np.array([0.05, -0.03, 0.04])))
-        follower = ten.DynamicFollower(model)
+        follower = control.DynamicFollower(model)
         simulated = SimulatedRobot(robot, start, follower)
         simulated.set_setpoint(goal)
         for _ in range(60):
@@ -336,7 +342,7 @@ def test_dynamic_follower_drives_the_simulated_robot_to_its_set_point(config_dir
 
 def test_dynamic_follower_rejects_bad_gains():
     with pytest.raises(ValueError, match='bandwidth'):
-        ten.DynamicFollower(cogiro_model(), bandwidth=0.0)
+        control.DynamicFollower(cogiro_model(), bandwidth=0.0)
 
 
 @pytest.mark.parametrize('smooth', [True, False])
@@ -358,7 +364,7 @@ def test_batches_with_active_bounds_match_single_samples(smooth):
                           for _ in range(count)])
         made_by = rng.uniform(low, high, (count, 8))
     jac = robot.jacobian(poses)
-    wrench = ten.cable_wrench(jac, made_by)
+    wrench = _wrench(jac, made_by)
     # some wrenches no tensions within the bounds can make, to mix in infeasible samples
     wrench[::9] *= 50.0
     batch = ten.distribute(jac, wrench, low, high)
@@ -381,7 +387,7 @@ def test_feedforward_runner_rejects_infeasible_trajectories_and_gives_tensions()
                                         'platform_inertia': model.inertia.ravel().tolist(),
                                         'platform_com': model.com.tolist(),
                                         'min_tension': 100.0, 'max_tension': 5000.0})
-    runner = ten.FeedforwardRunner(robot, check_samples=101)
+    runner = feedforward.FeedforwardRunner(robot, check_samples=101)
     quaternions = [dq.quaternion_from_rpy(0.0, 0.0, yaw) for yaw in (0.0, 0.15, 0.3)]
     positions = [[0.0, 0.0, 2.0], [0.75, 0.2, 2.3], [1.5, 0.0, 2.0]]
     slow = make_waypoints([0.0, 5.0, 10.0], quaternions, positions)
@@ -392,11 +398,11 @@ def test_feedforward_runner_rejects_infeasible_trajectories_and_gives_tensions()
     assert runner.trajectory is trajectory  # the running one goes on
     setpoint = runner.setpoint(2.5)
     tensions = runner.tensions(setpoint)
-    expected, feasible = ten.feedforward_tensions(robot, *setpoint)
+    expected, feasible = feedforward.feedforward_tensions(robot, *setpoint)
     assert feasible
     np.testing.assert_array_equal(tensions, expected)
     wrench = dyn.inverse_dynamics(dyn.PlatformModel.from_robot(robot), *setpoint)
-    np.testing.assert_allclose(ten.cable_wrench(robot.jacobian(setpoint.pose), tensions), wrench,
+    np.testing.assert_allclose(_wrench(robot.jacobian(setpoint.pose), tensions), wrench,
                                atol=1e-9)
 
 
@@ -415,7 +421,7 @@ def test_batch_enumeration_and_single_active_set_method_agree(seed, n):
     # no solution; the first half come from tensions within the bounds, so are feasible
     drawn = rng.uniform(0.0, 380.0, (count, n))
     drawn[:count // 2] = rng.uniform(low, high, (count // 2, n))
-    wrench = ten.cable_wrench(jac, drawn)
+    wrench = _wrench(jac, drawn)
     batch = ten.distribute(jac, wrench, low, high)
     assert batch.feasible[:count // 2].all()
     for k in range(count):
@@ -433,14 +439,14 @@ def test_with_actuator_inertia_cables_move_the_platform_and_drives_the_whole_rob
     poses = np.stack([random_pose(rng, centre=(0, 0, 1.2), spread=0.2, angle=0.2)
                       for _ in range(6)])
     twists, accelerations = rng.normal(size=(2, 6, 6)) * 0.5
-    tensions, feasible = ten.feedforward_tensions(model, poses, twists, accelerations)
+    tensions, feasible = feedforward.feedforward_tensions(model, poses, twists, accelerations)
     assert feasible.all() and tensions.min() >= robot.min_tension - 1e-9
     jac = robot.jacobian(poses)
     platform_only = dyn.PlatformModel(model.mass, model.inertia, model.com, model.gravity, robot)
-    np.testing.assert_allclose(ten.cable_wrench(jac, tensions),
+    np.testing.assert_allclose(_wrench(jac, tensions),
                                dyn.inverse_dynamics(platform_only, poses, twists, accelerations),
                                atol=1e-9)
-    forces = ten.actuator_forces(model, poses, twists, accelerations, tensions)
+    forces = feedforward.actuator_forces(model, poses, twists, accelerations, tensions)
     np.testing.assert_allclose(np.einsum('snj,sn->sj', jac, forces),
                                dyn.inverse_dynamics(model, poses, twists, accelerations),
                                atol=1e-9)
@@ -448,15 +454,16 @@ def test_with_actuator_inertia_cables_move_the_platform_and_drives_the_whole_rob
     winch = np.einsum('nk,sk->sn', model.actuator_inertia,
                       dyn.length_accelerations(robot, poses, twists, accelerations))
     np.testing.assert_allclose(forces + tensions, winch, atol=1e-12)
-    np.testing.assert_array_equal(ten.actuator_forces(platform_only, poses, twists,
-                                                      accelerations, tensions), -tensions)
+    np.testing.assert_array_equal(feedforward.actuator_forces(platform_only, poses, twists,
+                                                              accelerations, tensions),
+                                  -tensions)
 
 
 def test_single_sample_falls_back_to_enumeration_when_the_active_set_method_stalls(
         monkeypatch):
     robot = lab_frame(8)
     jac = robot.jacobian(dq.from_translation([0.1, 0.0, 1.5]))
-    wrench = ten.cable_wrench(jac, 100.0 + 50.0 * np.sin(np.arange(8)))
+    wrench = _wrench(jac, 100.0 + 50.0 * np.sin(np.arange(8)))
     expected = ten.distribute(jac, wrench, 70.0, 400.0)  # two bounds active
 
     def stalled(*args):

@@ -30,6 +30,7 @@ import time
 import numba
 import numpy as np
 
+from cdpr_dq.algebra import vectors
 from cdpr_dq.kernel import compile_lock
 from cdpr_dq.kernel import dq as kernel
 
@@ -326,20 +327,6 @@ def to_pure(eta) -> np.ndarray:
 # Quaternions and 3-vectors
 # ---------------------------------------------------------------------------------------------
 
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
-
-
-def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
-
-
 def quaternion_multiply(p, q) -> np.ndarray:
     """Return the Hamilton product ``p q`` of quaternions (..., 4) (i² = j² = k² = ijk = −1)."""
     return _gufunc('_quaternion_multiply')(_array(p, 4, 'p'), _array(q, 4, 'q'))
@@ -572,7 +559,7 @@ def twist_about_com(phi, r0) -> np.ndarray:
     r0 = _array(r0, 3, 'r0')
     out = np.empty(np.broadcast_shapes(phi.shape[:-1], r0.shape[:-1]) + (6,))
     out[..., :3] = phi[..., :3]
-    out[..., 3:] = phi[..., 3:] + _cross3(phi[..., :3], r0)
+    out[..., 3:] = phi[..., 3:] + vectors.cross(phi[..., :3], r0)
     return out
 
 
@@ -586,7 +573,7 @@ def wrench_about_com(tau, r0) -> np.ndarray:
     tau = _array(tau, 6, 'tau')
     r0 = _array(r0, 3, 'r0')
     out = np.empty(np.broadcast_shapes(tau.shape[:-1], r0.shape[:-1]) + (6,))
-    out[..., :3] = tau[..., :3] + _cross3(tau[..., 3:], r0)
+    out[..., :3] = tau[..., :3] + vectors.cross(tau[..., 3:], r0)
     out[..., 3:] = tau[..., 3:]
     return out
 
@@ -705,8 +692,8 @@ def cross(alpha, beta) -> np.ndarray:
     a, b = alpha[..., :3], alpha[..., 3:]
     c, d = beta[..., :3], beta[..., 3:]
     out = np.empty(np.broadcast_shapes(alpha.shape, beta.shape))
-    out[..., :3] = _cross3(a, c)
-    out[..., 3:] = _cross3(a, d) + _cross3(b, c)
+    out[..., :3] = vectors.cross(a, c)
+    out[..., 3:] = vectors.cross(a, d) + vectors.cross(b, c)
     return out
 
 
@@ -721,8 +708,8 @@ def ltimes(alpha, beta) -> np.ndarray:
     a, b = alpha[..., :3], alpha[..., 3:]
     c, d = beta[..., :3], beta[..., 3:]
     out = np.empty(np.broadcast_shapes(alpha.shape, beta.shape))
-    out[..., :3] = _cross3(c, a) + _cross3(d, b)
-    out[..., 3:] = _cross3(c, b)
+    out[..., :3] = vectors.cross(c, a) + vectors.cross(d, b)
+    out[..., 3:] = vectors.cross(c, b)
     return out
 
 
@@ -802,7 +789,7 @@ def quaternion_from_rotation_vector(rotvec) -> np.ndarray:
     ``Q = cos(|r|/2) + sin(|r|/2) r/|r|``, NaN-free at ``r = 0``.
     """
     rotvec = _array(rotvec, 3, 'rotvec')
-    half = 0.5 * np.sqrt(_dot3(rotvec, rotvec))
+    half = 0.5 * np.sqrt(vectors.dot(rotvec, rotvec))
     out = np.empty(rotvec.shape[:-1] + (4,))
     out[..., 0] = np.cos(half)
     out[..., 1:] = rotvec * (0.5 * _sinc(half))[..., None]
@@ -817,7 +804,7 @@ def rotation_vector_from_quaternion(q) -> np.ndarray:
     """
     q = _array(q, 4, 'q')
     q = np.where(q[..., 0:1] < 0.0, -q, q)
-    s = np.sqrt(_dot3(q[..., 1:], q[..., 1:]))
+    s = np.sqrt(vectors.dot(q[..., 1:], q[..., 1:]))
     angle = np.arctan2(s, q[..., 0])
     zero = s == 0.0
     ratio = np.where(zero, 2.0, 2.0 * angle / np.where(zero, 1.0, s))

@@ -2,16 +2,15 @@
 Inverse dynamics plus tension distribution per trajectory sample (``cdpr_dq.motion.tensions``).
 
 A planned trajectory of the chosen robot (``--robot``, default CoGiRo with its published mass
-properties and 100..5000 N bounds) is sampled at ``--samples`` times.  Timed, as medians of
-``--repeat`` runs: :func:`cdpr_dq.motion.tensions.feedforward_tensions` on one sample per call (a
-loop
-of ``--calls`` calls) and on all samples at once, with the batched stages (Λ, inverse dynamics,
-distribution) separately, both for the robot's own bounds and for a raised minimum tension
-(the 20th percentile of the unbounded least-norm tensions) under which many samples need the
-active-set search (``active_bounds_fraction``) and some have no feasible distribution.
+properties and 100..5000 N bounds) is sampled at ``--samples`` times. Timed, as medians of
+``--repeat`` runs: :func:`cdpr_dq.motion.feedforward.feedforward_tensions` on one sample per call
+(a loop of ``--calls`` calls) and on all samples at once, with the batched stages (Λ, inverse
+dynamics, distribution) separately, both for the robot's own bounds and for a raised minimum
+tension (the 20th percentile of the unbounded least-norm tensions) under which many samples need
+the active-set search (``active_bounds_fraction``) and some have no feasible distribution.
 Baseline, in the same process: the same inverse dynamics, then ``scipy.optimize.lsq_linear``
-(bounded least squares, the balance enforced by a weight of 1e4) on each of
-``--baseline-samples`` samples; ``vs_lsq_linear`` is its time per sample over ours.
+(bounded least squares, the balance enforced by a weight of 1e4) on each of ``--baseline-samples``
+samples; ``vs_lsq_linear`` is its time per sample over ours.
 Issue targets: at most 200 µs per single sample, at least 50,000 samples/s batched.
 """
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from cdpr_dq.motion import dynamics as dyn
 from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.motion import feedforward
 from cdpr_dq.motion import tensions as ten
 from cdpr_dq.bench.timing import median_seconds
 
@@ -110,7 +110,8 @@ def _case(model, sample, args, low, high) -> dict:
 
     def loop() -> None:
         for k in range(calls):
-            ten.feedforward_tensions(model, poses[k], twists[k], accelerations[k], low, high)
+            feedforward.feedforward_tensions(model, poses[k], twists[k], accelerations[k], low,
+                                             high)
 
     single_s = median_seconds(loop, args.repeat) / calls
     jac = model.robot.jacobian(poses)
@@ -127,7 +128,7 @@ def _case(model, sample, args, low, high) -> dict:
                                      args.repeat),
     }
     batched_s = median_seconds(
-        lambda: ten.feedforward_tensions(model, poses, twists, accelerations, low, high),
+        lambda: feedforward.feedforward_tensions(model, poses, twists, accelerations, low, high),
         args.repeat)
     free = (np.linalg.pinv(np.swapaxes(jac, -1, -2)) @ -wrench[..., None])[..., 0]
     active = np.any((free < low) | (free > high), axis=-1)

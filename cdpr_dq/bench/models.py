@@ -233,7 +233,7 @@ def workspace_poses(robot: Any, count: int, angle: float, rng: np.random.Generat
 
     Positions uniform within the robot's bounds, 3-2-1 Euler angles uniform within ±angle;
     kept where the platform's weight has a tension distribution within the robot's bounds
-    (:func:`cdpr_dq.motion.tensions.feedforward_tensions`, minimum norm). Returns (poses (count,
+    (:func:`cdpr_dq.motion.feedforward.feedforward_tensions`, minimum norm). Returns (poses (count,
     8),
     tensions (count, n), the feasible fraction of the draws).
     """
@@ -242,7 +242,7 @@ def workspace_poses(robot: Any, count: int, angle: float, rng: np.random.Generat
 
 def _feasible(robot: Any, count: int, rng: np.random.Generator, low: np.ndarray,
               high: np.ndarray, angle: float, chunk: int = 2000) -> tuple:
-    from cdpr_dq.motion.tensions import feedforward_tensions
+    from cdpr_dq.motion.feedforward import feedforward_tensions
     poses: List[np.ndarray] = []
     tensions: List[np.ndarray] = []
     kept = drawn = 0

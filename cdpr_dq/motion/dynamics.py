@@ -18,6 +18,7 @@ from typing import Any, Callable, Optional, Tuple
 import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.algebra.vectors import cross
 
 STANDARD_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -137,33 +138,22 @@ def _skew(r: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross spends most of its time on axis bookkeeping for these small arrays
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def _velocities(twist: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     twist = np.asarray(twist, dtype=float)
     return 2.0 * twist[..., :3], 2.0 * twist[..., 3:]
 
 
 def _platform_matrix(mass: float, inertia: np.ndarray, com: np.ndarray) -> np.ndarray:
-    star = _skew(com)
-    upper = np.hstack([inertia - mass * star @ star, mass * star])
-    lower = np.hstack([-mass * star, mass * np.eye(3)])
-    return 4.0 * np.vstack([upper, lower])
-
-
-def platform_mass_matrix(model: PlatformModel) -> np.ndarray:
     """
     Return the platform part of the effective mass, eq. (86) without Λᵀ M_0 Λ.
 
     M_p = 4 [[M_e − m r_0⋆², m r_0⋆], [−m r_0⋆, m I]] (6×6, twist basis), so that the kinetic
     energy of the platform is ½ φ·M_p φ = ½ m |v + w × r_0|² + ½ w·M_e w (eq. 85).
     """
-    return model.platform_matrix.copy()
+    star = _skew(com)
+    upper = np.hstack([inertia - mass * star @ star, mass * star])
+    lower = np.hstack([-mass * star, mass * np.eye(3)])
+    return 4.0 * np.vstack([upper, lower])
 
 
 def _jacobian(model: PlatformModel, pose: np.ndarray) -> np.ndarray:
@@ -214,9 +204,9 @@ def length_accelerations(robot: Any, pose: np.ndarray, twist: np.ndarray,
     length = np.sqrt(np.sum(d * d, axis=-1))
     u = d / length[..., None]
     w = w[..., None, :]
-    s = v[..., None, :] + _cross(w, anchors)
+    s = v[..., None, :] + cross(w, anchors)
     along = np.sum(u * s, axis=-1)
-    bias = (np.sum(s * s, axis=-1) - along ** 2) / length - np.sum(u * _cross(w, s), axis=-1)
+    bias = (np.sum(s * s, axis=-1) - along ** 2) / length - np.sum(u * cross(w, s), axis=-1)
     if acceleration is None:
         return bias
     jac = robot.jacobian(pose) if jacobian is None else jacobian
@@ -234,7 +224,7 @@ def _platform_bias(model: PlatformModel, pose: np.ndarray, twist: np.ndarray) ->
     # w × v + w × (w × r_0) = w × v_c, and the torque adds m r_0 × (w × v_c − g̃)
     velocities = 2.0 * twist
     pair = (velocities @ model.velocity_matrix.T).reshape(twist.shape[:-1] + (2, 3))
-    both = _cross(velocities[..., None, :3], pair)  # w × v_c, w × (M_e w)
+    both = cross(velocities[..., None, :3], pair)  # w × v_c, w × (M_e w)
     linear = model.mass * (both[..., 0, :] - gravity_in_platform(model, pose))
     torque = both[..., 1, :] + linear @ model.com_star.T
     out = np.empty(np.broadcast_shapes(torque.shape, linear.shape)[:-1] + (6,))
@@ -416,7 +406,7 @@ class Simulator:
 
         They are the actuators' forces with the sign of a tension, −f of eq. (64); with
         actuator inertia the cables' own tensions differ from them by the no-load forces
-        (``cdpr_dq.motion.tensions.actuator_forces``), without it they are the cable tensions.
+        (``cdpr_dq.motion.feedforward.actuator_forces``), without it they are the cable tensions.
         Returns the new pose; ``self.twist`` and ``self.time`` are updated too.
         """
         tensions = np.asarray(tensions, dtype=float)

@@ -10,7 +10,7 @@ lengths over swivelling pulleys, unstretched by the tensions on elastic cables, 
 readings' units) and their rates (Λφ, eq. 66-67, the same way), each with independent Gaussian
 noise on the unstretched length (m and m/s), and the cable tensions when they are known.
 Elastic cables are stretched by the feed-forward tensions of the motion (the platform's
-weight and inertia over the cables, :func:`cdpr_dq.motion.tensions.feedforward_tensions`), or by
+weight and inertia over the cables, :func:`cdpr_dq.motion.feedforward.feedforward_tensions`), or by
 the dynamic follower's own.
 
 The platform's motion comes from a *motion model*: :class:`KinematicFollower` (the default)
@@ -106,13 +106,14 @@ def stretching_tensions(robot: CableRobot, poses: np.ndarray, twists: np.ndarray
     """
     Return the tensions (..., n) that stretch elastic cables along motion, or None if rigid.
 
-    The feed-forward tensions of the motion (cdpr_dq.motion.tensions.feedforward_tensions), which
-    need the platform's mass properties (a ValueError names the missing key).
+    The feed-forward tensions of the motion
+    (:func:`cdpr_dq.motion.feedforward.feedforward_tensions`), which need the platform's mass
+    properties (a ValueError names the missing key).
     """
     if not elastic(robot):
         return None
     from cdpr_dq.motion.dynamics import PlatformModel
-    from cdpr_dq.motion.tensions import feedforward_tensions
+    from cdpr_dq.motion.feedforward import feedforward_tensions
     tensions, _ = feedforward_tensions(PlatformModel.from_robot(robot), poses, twists,
                                        accelerations)
     return tensions

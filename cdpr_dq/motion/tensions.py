@@ -1,5 +1,5 @@
 """
-Cable tensions for a wanted platform wrench: inverse dynamics plus tension distribution.
+Cable tensions for a wanted platform wrench: the tension distribution.
 
 Sign convention.  The actuator forces f of eq. (64) are defined by the power f·ℓ̇ they put
 into the robot (eq. 65), and their wrench on the platform is τ = Λᵀ f (eq. 68-69).  A cable in
@@ -21,7 +21,9 @@ are solved exactly, either way:
   The work grows combinatorially with n − 6, which is small for real robots (2 for 8 cables);
 * a few samples: the dual active-set method of Goldfarb and Idnani, one sample at a time.
 
-Numpy only.
+The tensions of a motion (inverse dynamics, then this distribution) are in
+:mod:`cdpr_dq.motion.feedforward`, the controllers that close the loop on the cable lengths
+in :mod:`cdpr_dq.motion.control`. Numpy only.
 """
 
 import math
@@ -33,8 +35,6 @@ from typing import Any, Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq.motion.dynamics import PlatformModel, inverse_dynamics, no_load_forces
-from cdpr_dq.motion.trajectory import CHECK_SAMPLES, TrajectoryError, TrajectoryRunner
 
 CHUNK = 2048
 SEED_SPACING = 8
@@ -61,12 +61,6 @@ class TensionDistribution:
     tensions: np.ndarray
     feasible: np.ndarray
     residual: np.ndarray
-
-
-def cable_wrench(jacobian: np.ndarray, tensions: np.ndarray) -> np.ndarray:
-    """Return the wrench −Λᵀ t (eq. 68-69 with f = −t) of pulling tensions, ``(..., 6)``."""
-    return -np.einsum('...nj,...n->...j', np.asarray(jacobian, dtype=float),
-                      np.asarray(tensions, dtype=float))
 
 
 @lru_cache(maxsize=32)
@@ -516,259 +510,3 @@ def tension_bounds(robot: Any) -> Tuple[float, float]:
     low = getattr(robot, 'min_tension', None)
     high = getattr(robot, 'max_tension', None)
     return (0.0 if low is None else float(low), np.inf if high is None else float(high))
-
-
-def _model(model: Any) -> PlatformModel:
-    return model if isinstance(model, PlatformModel) else PlatformModel.from_robot(model)
-
-
-def feedforward_tensions(model: Any, poses: np.ndarray, twists: Optional[np.ndarray] = None,
-                         accelerations: Optional[np.ndarray] = None,
-                         min_tension: Optional[Any] = None, max_tension: Optional[Any] = None
-                         ) -> Tuple[np.ndarray, np.ndarray]:
-    """
-    Return (cable tensions (..., n) in N, feasible (...,) bool) along sampled motion.
-
-    The wrench the cables must apply to the platform is its inverse dynamics τ = μ + Mα
-    (eq. 87, platform part); the tensions are its minimum-norm distribution within the robot's
-    ``min_tension``/``max_tension``.  With actuator inertia the drives must also accelerate
-    the winches: :func:`actuator_forces` gives what they apply.
-
-    Parameters
-    ----------
-    model : PlatformModel or CableRobot
-        A robot must carry the dynamics fields (``platform_mass``, ``platform_inertia``...).
-    poses : numpy.ndarray
-        (..., 8) unit dual quaternions.
-    twists, accelerations : numpy.ndarray, optional
-        (..., 6) φ and α = φ̇ of the samples; zero (static) when omitted.
-    min_tension, max_tension : float or numpy.ndarray, optional
-        Bounds (N) instead of the robot's own.
-
-    """
-    model = _model(model)
-    poses = np.asarray(poses, dtype=float)
-    zero = np.zeros(poses.shape[:-1] + (6,))
-    twists = zero if twists is None else np.asarray(twists, dtype=float)
-    accelerations = zero if accelerations is None else np.asarray(accelerations, dtype=float)
-    jac = model.robot.jacobian(poses)
-    wrench = inverse_dynamics(model, poses, twists, accelerations, jacobian=jac,
-                              actuators=False)
-    low, high = tension_bounds(model.robot)
-    result = distribute(jac, wrench, low if min_tension is None else min_tension,
-                        high if max_tension is None else max_tension)
-    return result.tensions, result.feasible
-
-
-def actuator_forces(model: Any, poses: np.ndarray, twists: np.ndarray,
-                    accelerations: np.ndarray, tensions: np.ndarray) -> np.ndarray:
-    """
-    Return the actuator forces f = f_0 − t (eq. 64, N, power f·ℓ̇) that move the cables.
-
-    Each winch of no-load mass M_0 (eq. 83) is pulled out by its cable's tension t and driven
-    by f: M_0 ℓ̈ = f + t, so f = f_0 − t with the no-load forces f_0 = M_0 ℓ̈ of eq. (92);
-    then Λᵀ f = μ + Mα, the whole equation of motion of Theorem 1.  Without actuator inertia
-    f = −t.  Shapes: poses (..., 8), twists and accelerations (..., 6), tensions (..., n).
-    """
-    model = _model(model)
-    tensions = np.asarray(tensions, dtype=float)
-    if model.actuator_inertia is None:
-        return -tensions
-    return no_load_forces(model, poses, twists, accelerations) - tensions
-
-
-class TensionError(TrajectoryError):
-    """
-    A motion that no admissible cable tensions can produce; the message says where.
-
-    A :class:`cdpr_dq.motion.trajectory.TrajectoryError`, so whatever rejects bad trajectories
-    rejects these too.
-    """
-
-
-def check_feasible(model: Any, trajectory: Any, samples: int = CHECK_SAMPLES) -> None:
-    """
-    Raise TensionError if the tensions a trajectory needs leave [min_tension, max_tension].
-
-    ``trajectory`` is a :class:`cdpr_dq.motion.trajectory.Trajectory` (``sample_times``,
-    ``waypoints.times``, ``sample(t)`` giving pose, twist and acceleration); it is checked at
-    ``samples`` equally spaced times and at every waypoint, and the message names the first
-    infeasible time and how many sampled times are infeasible.
-    """
-    model = _model(model)
-    times = np.union1d(trajectory.sample_times(samples), trajectory.waypoints.times)
-    sample = trajectory.sample(times)
-    _, feasible = feedforward_tensions(model, sample.pose, sample.twist, sample.acceleration)
-    if not feasible.all():
-        bad = np.flatnonzero(~feasible)
-        low, high = tension_bounds(model.robot)
-        raise TensionError(
-            f'no cable tensions within [{low:g}, {high:g}] N produce the motion at '
-            f't = {times[bad[0]]:.3f} s ({bad.size} of {times.size} sampled times infeasible)')
-
-
-class FeedforwardRunner(TrajectoryRunner):
-    """
-    A trajectory runner that also knows the tensions of the motion.
-
-    A :class:`cdpr_dq.motion.trajectory.TrajectoryRunner` subclass.
-
-    Every trajectory it builds must pass :func:`check_feasible` (a :class:`TensionError`,
-    which is a TrajectoryError, rejects it like any other bad trajectory), and
-    :meth:`tensions` gives the feed-forward tensions of a setpoint.
-
-    Parameters
-    ----------
-    model : PlatformModel or CableRobot
-        Mass properties, cables and tension bounds (a robot must carry the dynamics fields).
-    mode, boundary, ramp, start_from_current, robot, min_cable_length, max_cable_length
-        As for TrajectoryRunner; ``robot`` defaults to the model's.
-    check_samples : int
-        Sampled times of the feasibility check.
-
-    """
-
-    def __init__(self, model: Any, mode: str = 'separate', boundary: str = 'natural',
-                 ramp: bool = True, start_from_current: bool = False, robot: Any = None,
-                 min_cable_length: Optional[float] = None,
-                 max_cable_length: Optional[float] = None,
-                 check_samples: int = CHECK_SAMPLES) -> None:
-        """Keep the model; the rest goes to TrajectoryRunner."""
-        self.model = _model(model)
-        super().__init__(mode, boundary, ramp, start_from_current,
-                         self.model.robot if robot is None else robot, min_cable_length,
-                         max_cable_length)
-        self.check_samples = check_samples
-
-    def build(self, waypoints: Any) -> Any:
-        """Return the checked trajectory (raises TrajectoryError, TensionError included)."""
-        trajectory = super().build(waypoints)
-        check_feasible(self.model, trajectory, self.check_samples)
-        return trajectory
-
-    def tensions(self, sample: Any) -> np.ndarray:
-        """Return the feed-forward cable tensions of a setpoint, (n,) N."""
-        tensions, _ = feedforward_tensions(self.model, sample.pose, sample.twist,
-                                           sample.acceleration)
-        return tensions
-
-    def stretching_tensions(self, sample: Any) -> np.ndarray:
-        """Return the feed-forward tensions, which stretch elastic cables (see tensions)."""
-        return self.tensions(sample)
-
-
-def length_control_tensions(model: Any, pose: np.ndarray, twist: np.ndarray,
-                            target_lengths: np.ndarray,
-                            target_rates: Optional[np.ndarray] = None,
-                            stiffness: float = 2.0e4, damping: float = 1.0e3,
-                            preload: Optional[float] = None) -> np.ndarray:
-    """
-    Return the tensions (n,) of a simple cable-length controller, N, within the bounds.
-
-    t = t_static + K (ℓ − ℓ*) + D (ℓ̇ − ℓ̇*), clipped to [min_tension, max_tension]: a cable
-    longer than its set-point pulls harder.  t_static is the minimum-norm distribution holding
-    the platform against gravity at the current pose, with every tension at least ``preload``
-    (N; default ``min_tension``) where that is feasible, so that a fully constrained robot
-    stays stiff in every direction.
-
-    Parameters
-    ----------
-    model : PlatformModel or CableRobot
-        Mass properties and cables (a robot must carry the dynamics fields).
-    pose, twist : numpy.ndarray
-        (8,) and (6,) current state.
-    target_lengths, target_rates : numpy.ndarray
-        (n,) cable-length set-points (m, as ``robot.lengths``) and their rates (m/s).
-    stiffness, damping : float
-        K (N/m) and D (N·s/m) per cable.
-    preload : float, optional
-        Least static tension, N (applied only where feasible).
-
-    """
-    model = _model(model)
-    robot = model.robot
-    jac = np.asarray(robot.jacobian(pose), dtype=float)
-    lengths = np.asarray(robot.lengths(pose), dtype=float)
-    rates = jac @ np.asarray(twist, dtype=float)
-    target_rates = np.zeros_like(rates) if target_rates is None else target_rates
-    low, high = tension_bounds(robot)
-    weight = inverse_dynamics(model, pose, np.zeros(6), np.zeros(6), jacobian=jac)
-    static = distribute(jac, weight, low if preload is None else min(max(low, preload), high),
-                        high)
-    if not static.feasible and preload is not None:
-        static = distribute(jac, weight, low, high)
-    command = (static.tensions + stiffness * (lengths - np.asarray(target_lengths))
-               + damping * (rates - np.asarray(target_rates)))
-    return np.clip(command, low, high)
-
-
-class DynamicFollower:
-    """
-    Motion model of a simulated robot: the platform moves by its dynamics under cable tensions.
-
-    Each cable is driven by the length controller of :func:`length_control_tensions` toward the
-    set-point pose's cable lengths (their rate estimated from successive set-points); the
-    platform then moves by :class:`cdpr_dq.motion.dynamics.Simulator`, the controller running every
-    ``max_step`` s at most.  The gains follow from the platform mass m and the cable count n:
-    K = 3 m ω² / n and D = 6 ζ m ω / n per cable (about m ω² and 2 ζ m ω for translations of a
-    well spread robot).  Same interface as :class:`cdpr_dq.motion.simulation.KinematicFollower`:
-    ``step(pose, setpoint, dt) -> (pose, twist)``.
-
-    Parameters
-    ----------
-    model : PlatformModel or CableRobot
-        Mass properties and cables (a robot must carry the dynamics fields).
-    bandwidth : float
-        ω, rad/s, > 0.
-    damping_ratio : float
-        ζ, > 0.
-    max_step : float
-        Longest integration and control step, s, > 0.
-    preload : float, optional
-        Least static tension, N (default: a tenth of the way from ``min_tension`` to
-        ``max_tension``, or ``min_tension`` when unbounded).
-
-    """
-
-    def __init__(self, model: Any, bandwidth: float = 20.0, damping_ratio: float = 1.0,
-                 max_step: float = 2e-3, preload: Optional[float] = None) -> None:
-        """Check the gains; the state starts at rest where the first step finds the platform."""
-        self.model = _model(model)
-        for name, value in (('bandwidth', bandwidth), ('damping_ratio', damping_ratio),
-                            ('max_step', max_step)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f'{name}: must be a finite number > 0, got {value!r}')
-        n = self.model.robot.n
-        self.stiffness = 3.0 * self.model.mass * bandwidth ** 2 / n
-        self.damping = 6.0 * damping_ratio * self.model.mass * bandwidth / n
-        self.max_step = float(max_step)
-        low, high = tension_bounds(self.model.robot)
-        self.preload = (low + 0.1 * (high - low) if math.isfinite(high) else low) \
-            if preload is None else float(preload)
-        self.simulator: Optional[Any] = None
-        self.tensions = np.zeros(n)
-        self._previous_target: Optional[np.ndarray] = None
-
-    def step(self, pose: np.ndarray, setpoint: np.ndarray,
-             dt: float) -> Tuple[np.ndarray, np.ndarray]:
-        """Return (pose after ``dt`` s, body twist at its end) moving toward ``setpoint``."""
-        from cdpr_dq.motion.dynamics import Simulator
-        pose = np.asarray(pose, dtype=float)
-        if self.simulator is None or not np.array_equal(pose, self.simulator.pose):
-            twist = None if self.simulator is None else self.simulator.twist
-            self.simulator = Simulator(self.model, pose, twist)
-        robot = self.model.robot
-        target = robot.lengths(setpoint)
-        previous = target if self._previous_target is None else self._previous_target
-        rates = (target - previous) / dt
-        self._previous_target = target
-        steps = max(1, int(math.ceil(dt / self.max_step - 1e-9)))
-        sim = self.simulator
-        for k in range(steps):
-            # the set-point lengths move on linearly over the interval
-            lengths = previous + (target - previous) * (k + 1) / steps
-            self.tensions = length_control_tensions(self.model, sim.pose, sim.twist, lengths,
-                                                    rates, self.stiffness, self.damping,
-                                                    self.preload)
-            sim.step(self.tensions, dt / steps)
-        return sim.pose.copy(), sim.twist.copy()

@@ -23,12 +23,17 @@ derivative α = φ̇ = Im(η̄ η̈) (η̄̇ η̇ is a dual number, so it has no
 """
 
 import threading
+from functools import partial
 from typing import Any, NamedTuple, Optional, Tuple
 
 import numpy as np
 
-from cdpr_dq.algebra import dualquat
+from cdpr_dq.algebra import dualquat, vectors
 from cdpr_dq.motion.waypoints import starting_from, Waypoints
+
+# The sampler works on component-major (k, N) blocks.
+_dot = partial(vectors.dot, axis=0)
+_cross = partial(vectors.cross, axis=0)
 
 MODES = ('separate', 'dual_quaternion', 'screw')
 BOUNDARIES = ('natural', 'zero_velocity')
@@ -229,21 +234,6 @@ def consistent_signs(quaternions: Any) -> np.ndarray:
     first = quaternions[0][np.flatnonzero(quaternions[0])[0]]
     steps = np.where(np.sum(quaternions[1:] * quaternions[:-1], axis=1) < 0.0, -1.0, 1.0)
     return np.sign(first) * np.concatenate([[1.0], np.cumprod(steps)])
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of component-major arrays (k, N) -> (N,)."""
-    # Explicit row sums: numpy's reduction over the leading axis is several times slower.
-    out = a[0] * b[0]
-    for k in range(1, a.shape[0]):
-        out += a[k] * b[k]
-    return out
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of component-major 3-vectors (3, N)."""
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 def _conjugate_product_vector(a: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -1,5 +1,5 @@
 """
-Conversions between ROS messages and the estimator's numpy values (no math here).
+Conversions between ROS messages and numpy values, for every node (no math here).
 
 Quaternions: the core is scalar first (w, x, y, z), geometry_msgs is (x, y, z, w).
 Covariances: the estimator already gives them in the nav_msgs order and frames; they are
@@ -8,14 +8,16 @@ flattened row-major into the 36-element message arrays.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
+
+import numpy as np
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from cdpr_dq.estimation.estimator import Estimate
+from cdpr_dq.algebra import dualquat
 
 NS_PER_S = 1_000_000_000
 
@@ -51,96 +53,83 @@ def joint_state(names: Sequence[str], positions: Sequence[float],
     return message
 
 
-def _fill_pose(pose, estimate: Estimate) -> None:
-    position, orientation = pose.position, pose.orientation
-    position.x, position.y, position.z = estimate.position.tolist()
-    orientation.w, orientation.x, orientation.y, orientation.z = estimate.orientation.tolist()
+def pose_fields(pose: np.ndarray) -> tuple:
+    """Return (position (3,), orientation (w, x, y, z)) of a unit dual quaternion (eq. 21)."""
+    orientation, position = dualquat.to_quaternion_translation(pose)
+    return position, orientation
 
 
-def _fill_twist(twist, estimate: Estimate) -> None:
-    linear, angular = twist.linear, twist.angular
-    if estimate.linear_velocity is None:
-        linear.x = linear.y = linear.z = angular.x = angular.y = angular.z = 0.0
-        return
-    linear.x, linear.y, linear.z = estimate.linear_velocity.tolist()
-    angular.x, angular.y, angular.z = estimate.angular_velocity.tolist()
-
-
-def _fill_stamp(header, nanoseconds: int) -> None:
+def fill_stamp(header, nanoseconds: int) -> None:
+    """Write integer nanoseconds (>= 0) into ``header.stamp``."""
     header.stamp.sec, header.stamp.nanosec = divmod(int(nanoseconds), NS_PER_S)
 
 
-def fill_pose_stamped(message: PoseStamped, estimate: Estimate) -> PoseStamped:
-    """Write the platform pose and the stamp into ``message`` (frame_id left as it is)."""
-    _fill_stamp(message.header, estimate.stamp_ns)
-    _fill_pose(message.pose, estimate)
+def fill_pose(pose, position: np.ndarray, orientation: np.ndarray) -> None:
+    """Write position (m) and orientation (w, x, y, z) into a geometry_msgs/Pose."""
+    point, rotation = pose.position, pose.orientation
+    point.x, point.y, point.z = position.tolist()
+    rotation.w, rotation.x, rotation.y, rotation.z = orientation.tolist()
+
+
+def fill_twist(twist, angular: Optional[np.ndarray], linear: Optional[np.ndarray]) -> None:
+    """Write w (rad/s) and v (m/s) into a geometry_msgs/Twist; zeros when they are None."""
+    if angular is None or linear is None:
+        twist.linear.x = twist.linear.y = twist.linear.z = 0.0
+        twist.angular.x = twist.angular.y = twist.angular.z = 0.0
+        return
+    twist.linear.x, twist.linear.y, twist.linear.z = linear.tolist()
+    twist.angular.x, twist.angular.y, twist.angular.z = angular.tolist()
+
+
+def fill_pose_stamped(message: PoseStamped, stamp_ns: int, position: np.ndarray,
+                      orientation: np.ndarray) -> PoseStamped:
+    """Write a pose and its stamp into ``message`` (frame_id left as it is)."""
+    fill_stamp(message.header, stamp_ns)
+    fill_pose(message.pose, position, orientation)
     return message
 
 
-def fill_transform_stamped(message: TransformStamped, estimate: Estimate) -> TransformStamped:
+def fill_transform_stamped(message: TransformStamped, stamp_ns: int, position: np.ndarray,
+                           orientation: np.ndarray) -> TransformStamped:
     """
-    Write the platform pose as the transform parent → child and the stamp into ``message``.
+    Write a pose as the transform parent → child and its stamp into ``message``.
 
     The transform of ``frame_id`` (world) → ``child_frame_id`` (platform), left as they are,
     is the pose itself (REP 105): translation t and rotation Q of η = Q + ½εtQ (eq. 21).
     """
-    _fill_stamp(message.header, estimate.stamp_ns)
+    fill_stamp(message.header, stamp_ns)
     translation, rotation = message.transform.translation, message.transform.rotation
-    translation.x, translation.y, translation.z = estimate.position.tolist()
-    rotation.w, rotation.x, rotation.y, rotation.z = estimate.orientation.tolist()
+    translation.x, translation.y, translation.z = position.tolist()
+    rotation.w, rotation.x, rotation.y, rotation.z = orientation.tolist()
     return message
 
 
-def fill_twist_stamped(message: TwistStamped, estimate: Estimate) -> TwistStamped:
-    """Write the body twist (w, v, platform frame) and the stamp into ``message``."""
-    _fill_stamp(message.header, estimate.stamp_ns)
-    _fill_twist(message.twist, estimate)
+def fill_twist_stamped(message: TwistStamped, stamp_ns: int, angular: Optional[np.ndarray],
+                       linear: Optional[np.ndarray]) -> TwistStamped:
+    """Write a body twist (w, v, platform frame) and its stamp into ``message``."""
+    fill_stamp(message.header, stamp_ns)
+    fill_twist(message.twist, angular, linear)
     return message
 
 
-def fill_odometry(message: Odometry, estimate: Estimate) -> Odometry:
-    """Write pose, twist, their covariances (6×6 row-major) and the stamp into ``message``."""
-    _fill_stamp(message.header, estimate.stamp_ns)
-    _fill_pose(message.pose.pose, estimate)
-    message.pose.covariance = estimate.pose_covariance.reshape(36)
-    _fill_twist(message.twist.twist, estimate)
-    message.twist.covariance = estimate.twist_covariance.reshape(36)
+def fill_odometry(message: Odometry, stamp_ns: int, position: np.ndarray,
+                  orientation: np.ndarray, pose_covariance: np.ndarray,
+                  angular: Optional[np.ndarray], linear: Optional[np.ndarray],
+                  twist_covariance: np.ndarray) -> Odometry:
+    """Write pose, twist, their covariances (6×6, nav_msgs order) and the stamp."""
+    fill_stamp(message.header, stamp_ns)
+    fill_pose(message.pose.pose, position, orientation)
+    message.pose.covariance = pose_covariance.reshape(36)
+    fill_twist(message.twist.twist, angular, linear)
+    message.twist.covariance = twist_covariance.reshape(36)
     return message
 
 
-def fill_wrench_stamped(message: WrenchStamped, estimate: Estimate) -> WrenchStamped:
-    """Write the cable force and torque (platform origin and frame) and the stamp."""
-    _fill_stamp(message.header, estimate.stamp_ns)
+def fill_wrench_stamped(message: WrenchStamped, stamp_ns: int, force: np.ndarray,
+                        torque: np.ndarray) -> WrenchStamped:
+    """Write a force (N) and torque (N m) and the stamp into ``message``."""
+    fill_stamp(message.header, stamp_ns)
     wrench = message.wrench
-    wrench.force.x, wrench.force.y, wrench.force.z = estimate.force.tolist()
-    wrench.torque.x, wrench.torque.y, wrench.torque.z = estimate.torque.tolist()
+    wrench.force.x, wrench.force.y, wrench.force.z = force.tolist()
+    wrench.torque.x, wrench.torque.y, wrench.torque.z = torque.tolist()
     return message
-
-
-def pose_stamped(estimate: Estimate, frame_id: str) -> PoseStamped:
-    """Return the platform pose in ``frame_id`` (the world frame)."""
-    message = PoseStamped()
-    message.header.frame_id = frame_id
-    return fill_pose_stamped(message, estimate)
-
-
-def twist_stamped(estimate: Estimate, frame_id: str) -> TwistStamped:
-    """Return the body twist (w, v) in ``frame_id`` (the platform frame)."""
-    message = TwistStamped()
-    message.header.frame_id = frame_id
-    return fill_twist_stamped(message, estimate)
-
-
-def odometry(estimate: Estimate, world_frame: str, platform_frame: str) -> Odometry:
-    """Return nav_msgs/Odometry: pose in ``world_frame``, twist in ``platform_frame``."""
-    message = Odometry()
-    message.header.frame_id = world_frame
-    message.child_frame_id = platform_frame
-    return fill_odometry(message, estimate)
-
-
-def wrench_stamped(estimate: Estimate, frame_id: str) -> WrenchStamped:
-    """Return the cable wrench (force, torque at the platform origin) in ``frame_id``."""
-    message = WrenchStamped()
-    message.header.frame_id = frame_id
-    return fill_wrench_stamped(message, estimate)

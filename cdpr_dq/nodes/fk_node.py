@@ -326,15 +326,22 @@ class FkNode(Node):
         self._window.add(result, left_out)
         # One message object per topic, refilled: publish() serializes before returning, and
         # building nested messages anew costs as much as a solve in Python.
-        self.pose_publisher.publish(conversions.fill_pose_stamped(self._pose, result))
-        if result.linear_velocity is not None:
-            self.twist_publisher.publish(conversions.fill_twist_stamped(self._twist, result))
-        self.odom_publisher.publish(conversions.fill_odometry(self._odom, result))
+        stamp, position, orientation = result.stamp_ns, result.position, result.orientation
+        angular, linear = result.angular_velocity, result.linear_velocity
+        self.pose_publisher.publish(
+            conversions.fill_pose_stamped(self._pose, stamp, position, orientation))
+        if linear is not None:
+            self.twist_publisher.publish(
+                conversions.fill_twist_stamped(self._twist, stamp, angular, linear))
+        self.odom_publisher.publish(conversions.fill_odometry(
+            self._odom, stamp, position, orientation, result.pose_covariance, angular, linear,
+            result.twist_covariance))
         if result.force is not None:
-            self.wrench_publisher.publish(conversions.fill_wrench_stamped(self._wrench, result))
+            self.wrench_publisher.publish(conversions.fill_wrench_stamped(
+                self._wrench, stamp, result.force, result.torque))
         if self.tf_broadcaster is not None:
-            self.tf_broadcaster.sendTransform(
-                conversions.fill_transform_stamped(self._transform, result))
+            self.tf_broadcaster.sendTransform(conversions.fill_transform_stamped(
+                self._transform, stamp, position, orientation))
         if self.marker_publisher is not None and self._marker_rate.ready():
             self.marker_publisher.publish(self.markers(result))
 

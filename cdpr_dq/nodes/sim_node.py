@@ -10,7 +10,7 @@ translucent).  The simulation is :class:`cdpr_dq.motion.simulation.SimulatedRobo
 model
 is chosen by :func:`motion_model` (kinematic, first-order lag ``time_constant``; or, with
 ``dynamics: true``, the platform dynamics under cable-length-controlled tensions,
-:class:`cdpr_dq.motion.tensions.DynamicFollower`, which needs the mass parameters).  Run::
+:class:`cdpr_dq.motion.control.DynamicFollower`, which needs the mass parameters).  Run::
 
     ros2 run cdpr_dq sim_node --ros-args --params-file config/lab_frame.yaml \
         --params-file config/sim_node.yaml
@@ -40,7 +40,7 @@ from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.nodes.throttle import RateLimit
 from cdpr_dq.qos import SIMULATION
 from cdpr_dq.motion.simulation import KinematicFollower, SimulatedRobot
-from cdpr_dq.motion.tensions import DynamicFollower
+from cdpr_dq.motion.control import DynamicFollower
 
 NODE_NAME = 'cdpr_sim'
 QOS = profile(SIMULATION)
@@ -173,23 +173,14 @@ class SimNode(Node):
         efforts = tensions if self.publish_efforts and tensions is not None else ()
         self.cable_publisher.publish(conversions.joint_state(
             self.robot.cable_names, readings, rates, efforts, stamp_ns))
-        quaternion, translation = dq.to_quaternion_translation(self.simulation.pose)
         pose = PoseStamped()
-        pose.header.stamp = conversions.ns_to_stamp(stamp_ns)
         pose.header.frame_id = self.world_frame
-        point, rotation = pose.pose.position, pose.pose.orientation
-        point.x, point.y, point.z = (float(v) for v in translation)
-        rotation.w, rotation.x, rotation.y, rotation.z = (float(v) for v in quaternion)
-        self.pose_publisher.publish(pose)
-        angular, linear = dq.velocities_from_twist(self.simulation.twist)
+        self.pose_publisher.publish(conversions.fill_pose_stamped(
+            pose, stamp_ns, *conversions.pose_fields(self.simulation.pose)))
         twist = TwistStamped()
-        twist.header.stamp = pose.header.stamp
         twist.header.frame_id = self.platform_frame
-        twist.twist.linear.x, twist.twist.linear.y, twist.twist.linear.z = (
-            float(v) for v in linear)
-        twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = (
-            float(v) for v in angular)
-        self.twist_publisher.publish(twist)
+        self.twist_publisher.publish(conversions.fill_twist_stamped(
+            twist, stamp_ns, *dq.velocities_from_twist(self.simulation.twist)))
         if self.marker_publisher is not None and self._marker_rate.ready():
             self.marker_publisher.publish(self._marker_messages.fill(
                 self._drawing.at(self.simulation.pose, self._marker_colours), stamp_ns,

@@ -41,6 +41,7 @@ from cdpr_dq.algebra import dualquat
 from cdpr_dq.bags import cdr
 from cdpr_dq.motion import waypoints as wp
 from cdpr_dq.model.inputs import shortened
+from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.conversions import joint_state, ns_to_stamp, stamp_to_ns
 from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS, model_from_values
 from cdpr_dq.nodes.params import ParameterError, ParameterSpec, ROBOT_PARAMETERS, declare
@@ -50,7 +51,7 @@ from cdpr_dq.nodes.spin import run_node
 from cdpr_dq.qos import PLANNED_PATH, SETPOINTS
 from cdpr_dq.resources import config_path
 from cdpr_dq.model.robot import CableRobot
-from cdpr_dq.motion.tensions import FeedforwardRunner
+from cdpr_dq.motion.feedforward import FeedforwardRunner
 from cdpr_dq.motion.trajectory import BOUNDARIES, MODES, TrajectoryError, TrajectoryRunner
 
 NODE_NAME = 'cdpr_trajectory'
@@ -178,14 +179,6 @@ def waypoints_from_path(message: Path) -> wp.Waypoints:
         [[p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z] for p in poses],
         [[p.position.x, p.position.y, p.position.z] for p in poses],
         message.header.frame_id)
-
-
-def _fill_pose(target: Any, pose: np.ndarray) -> None:
-    (w, x, y, z), (px, py, pz) = (value.tolist() for value in
-                                  dualquat.to_quaternion_translation(pose))
-    target.position.x, target.position.y, target.position.z = px, py, pz
-    target.orientation.w, target.orientation.x = w, x
-    target.orientation.y, target.orientation.z = y, z
 
 
 class TrajectoryNode(Node):
@@ -326,9 +319,9 @@ class TrajectoryNode(Node):
         for time, pose in zip(times.tolist(), trajectory.pose(times)):
             stamped = PoseStamped()
             stamped.header.frame_id = self.frame_id
-            stamped.header.stamp = ns_to_stamp(max(origin_ns + round(time * NS_PER_S), 0))
-            _fill_pose(stamped.pose, pose)
-            message.poses.append(stamped)
+            message.poses.append(conversions.fill_pose_stamped(
+                stamped, max(origin_ns + round(time * NS_PER_S), 0),
+                *conversions.pose_fields(pose)))
         self.path_publisher.publish(message)
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Any:
@@ -365,17 +358,14 @@ class TrajectoryNode(Node):
             self.get_logger().error('setpoint is not finite; not published',
                                     throttle_duration_sec=5.0)
             return
-        stamp = ns_to_stamp(now)
         pose = PoseStamped()
-        pose.header.stamp, pose.header.frame_id = stamp, self.frame_id
-        _fill_pose(pose.pose, setpoint.pose)
+        pose.header.frame_id = self.frame_id
+        self.pose_publisher.publish(conversions.fill_pose_stamped(
+            pose, now, *conversions.pose_fields(setpoint.pose)))
         twist = TwistStamped()
-        twist.header.stamp, twist.header.frame_id = stamp, self.child_frame_id
-        w, v = (value.tolist() for value in dualquat.velocities_from_twist(setpoint.twist))
-        twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = w
-        twist.twist.linear.x, twist.twist.linear.y, twist.twist.linear.z = v
-        self.pose_publisher.publish(pose)
-        self.twist_publisher.publish(twist)
+        twist.header.frame_id = self.child_frame_id
+        self.twist_publisher.publish(conversions.fill_twist_stamped(
+            twist, now, *dualquat.velocities_from_twist(setpoint.twist)))
         if cables is not None:
             self.cable_publisher.publish(joint_state(self.runner.robot.cable_names, cables[0],
                                                      cables[1], cables[2], stamp_ns=now))
