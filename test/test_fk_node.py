@@ -406,6 +406,14 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert 0.0 < echo["node_cpu_us_per_message"]
     assert len(results["echo_baseline"]["rate_steps"]) == 1
     assert results["stream"]["stream_messages_per_s"] > 0
+    beside = results["with_listener"]
+    assert beside["published"] == 500
+    assert beside["received"] + beside["lost"] == beside["published"]
+    heard = beside["listener_received"]
+    assert 0 < heard["pose"] <= 500 and 0 < heard["twist"] <= 500 and 0 < heard["odom"] <= 500
+    assert beside["listener_lost_pose"] == 500 - heard["pose"]
+    echo_heard = results["echo_baseline"]["with_listener"]["listener_received"]
+    assert echo_heard["pose"] > 0 and echo_heard["twist"] == echo_heard["odom"] == 0
 
 
 def test_configure_transport_only_without_user_configuration():

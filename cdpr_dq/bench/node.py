@@ -11,11 +11,14 @@ timestamp) into time to the node's publish and transport to this process. Phase 
 process (utime+stime from /proc/<pid>/stat over the publishing time, and per message), of
 the publisher and of this receiver. Phase 2: the rate stepped up 1, 2, 3, ... kHz for
 ``--step-duration`` s each until messages are lost; the highest rate without loss is
-reported. Both phases are then run the same way against :mod:`cdpr_dq.bench.echo_node` (one
-PoseStamped per JointState, nothing else): rclpy's floor on this machine, to which fk_node's
-figures compare. Also, in this process, the cost of :meth:`CableStateEstimator.process` per
-message and the throughput of ``process_stream`` against the per-message path (the offline
-replay's bound).
+reported. Phase 3 (unless ``--no-listener``): phase 1 again beside a fourth process, a
+Python node subscribed to ``pose``, ``twist`` and ``odom`` as a user's node would be
+(:func:`listen`: an executor, deserialized messages, reliable depth 10), so that the node
+under test shares the cores and its outputs' readers with it. The phases are then run the
+same way against :mod:`cdpr_dq.bench.echo_node` (one PoseStamped per JointState, nothing
+else): rclpy's floor on this machine, to which fk_node's figures compare. Also, in this
+process, the cost of :meth:`CableStateEstimator.process` per message and the throughput of
+``process_stream`` against the per-message path (the offline replay's bound).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import List, Optional
+from typing import Callable, List, Optional
 
 import numpy as np
 
@@ -62,6 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fk_node spin_wait_s: poll this long before sleeping (default 0)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the echo-node baseline (same phases, no estimation)")
+    parser.add_argument("--no-listener", action="store_true",
+                        help="skip phase 3 (phase 1 beside a user's Python node subscribed "
+                             "to pose, twist and odom)")
     parser.add_argument("--pin", action="store_true",
                         help="pin the node under test to the last core, the publisher and "
                              "the receiver to the others")
@@ -323,13 +329,38 @@ def _stop(process: subprocess.Popen) -> None:
         process.wait()
 
 
+def _listener_phase(receiver: _Receiver, target: subprocess.Popen, params: str,
+                    args: argparse.Namespace, cpus: Optional[set]) -> dict:
+    """Phase 1 again beside a :func:`listen` process; add what that listener received."""
+    listener = subprocess.Popen(
+        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"], env=_child_env(),
+        stdout=subprocess.PIPE, text=True)
+    try:
+        if cpus is not None:
+            os.sched_setaffinity(listener.pid, cpus)
+        if listener.stdout.readline().strip() != "ready":
+            raise RuntimeError("the listener did not start")
+        phase = _publish_phase(receiver, target, params, args.rate, args.duration,
+                               args.reliable, cpus)
+    finally:
+        _stop(listener)
+    report = json.loads(listener.stdout.read().strip().splitlines()[-1])
+    phase["listener_received"] = report["received"]
+    phase["listener_lost_pose"] = phase["published"] - report["received"]["pose"]
+    phase["listener_cpu_percent"] = 100.0 * report["cpu_s"] / args.duration
+    return phase
+
+
 def _measure(receiver: _Receiver, command: list, params: str, args: argparse.Namespace,
              node_cpus: Optional[set], other_cpus: Optional[set]) -> dict:
-    """Phase 1 and the rate steps of phase 2 against one fresh node process."""
+    """Phases 1, 3 and the rate steps of phase 2 against one fresh node process."""
     process = _start(command, receiver, node_cpus)
     try:
         results = {"latency": _publish_phase(receiver, process, params, args.rate,
                                              args.duration, args.reliable, other_cpus)}
+        if not args.no_listener:
+            results["with_listener"] = _listener_phase(receiver, process, params, args,
+                                                       other_cpus)
         steps = []
         rate = 1000.0
         while rate <= args.max_rate:
@@ -378,7 +409,8 @@ def run(args: argparse.Namespace) -> dict:
         results.update(_measure(receiver, fk_command, params, args, node_cpus, other_cpus))
         if not args.no_baseline:
             echo = _measure(receiver, echo_command, params, args, node_cpus, other_cpus)
-            del echo["latency"]["node_received"]  # the echo node publishes no diagnostics
+            for phase in ("latency", "with_listener"):  # the echo node has no diagnostics
+                echo.get(phase, {}).pop("node_received", None)
             results["echo_baseline"] = echo
     finally:
         if receiver is not None:
@@ -440,15 +472,82 @@ def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
     return {"published": count, "elapsed_s": elapsed, "cpu_s": cpu}
 
 
+def listen() -> dict:
+    """
+    Subscribe to ``pose``, ``twist`` and ``odom`` as a user's node would, until SIGINT.
+
+    Runs in its own process (``--listen``): rclpy's executor, each message deserialized
+    and passed to a Python callback that reads a field, reliable depth-10 subscriptions
+    (``create_subscription(..., 10)``). Prints ``ready`` once ``pose`` has a publisher
+    (the others too, within 2 s: the echo node publishes ``pose`` only), then on SIGINT
+    returns how many messages of each topic arrived and the process's CPU time from ready.
+    """
+    import signal as signals
+
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from cdpr_dq.nodes.fk_node import configure_transport
+    configure_transport(os.environ)
+    stop = []
+    signals.signal(signals.SIGINT, lambda *_: stop.append(True))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("bench_node_listener")
+    counts = {"pose": 0, "twist": 0, "odom": 0}
+    sums = [0.0]
+
+    def on_message(topic: str, value: Callable) -> Callable:
+        def callback(message) -> None:
+            counts[topic] += 1
+            sums[0] += value(message)
+        return callback
+
+    subscriptions = [
+        node.create_subscription(PoseStamped, "pose",
+                                 on_message("pose", lambda m: m.pose.position.x), 10),
+        node.create_subscription(TwistStamped, "twist",
+                                 on_message("twist", lambda m: m.twist.linear.x), 10),
+        node.create_subscription(Odometry, "odom",
+                                 on_message("odom", lambda m: m.pose.pose.position.x), 10)]
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    deadline = time.monotonic() + 30.0
+    while subscriptions[0].get_publisher_count() == 0 and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    deadline = time.monotonic() + 2.0
+    while min(s.get_publisher_count() for s in subscriptions) == 0 and \
+            time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    print("ready", flush=True)
+    counts.update(dict.fromkeys(counts, 0))
+    cpu = time.process_time()
+    while not stop:
+        executor.spin_once(timeout_sec=0.05)
+    cpu = time.process_time() - cpu
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return {"received": counts, "cpu_s": cpu}
+
+
 def main(argv: Optional[list] = None) -> int:
-    """Entry point of the publisher process (``python -m cdpr_dq.bench.node --publish``)."""
+    """Entry point of the helpers (``python -m cdpr_dq.bench.node --publish|--listen``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--publish", action="store_true", required=True)
-    parser.add_argument("--rate", type=float, required=True)
-    parser.add_argument("--duration", type=float, required=True)
-    parser.add_argument("--params", required=True)
+    role = parser.add_mutually_exclusive_group(required=True)
+    role.add_argument("--publish", action="store_true")
+    role.add_argument("--listen", action="store_true")
+    parser.add_argument("--rate", type=float)
+    parser.add_argument("--duration", type=float)
+    parser.add_argument("--params")
     parser.add_argument("--reliable", action="store_true")
     args = parser.parse_args(argv)
+    if args.listen:
+        print(json.dumps(listen()), flush=True)
+        return 0
+    if args.rate is None or args.duration is None or args.params is None:
+        parser.error("--publish needs --rate, --duration and --params")
     print(json.dumps(publish(args.rate, args.duration, args.params, args.reliable)), flush=True)
     return 0
 

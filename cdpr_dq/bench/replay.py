@@ -50,11 +50,13 @@ def make_bag(path: Path, seconds: float, robot) -> int:
     parts = [simulate_trajectory(robot, trajectory, 1000.0, 2e-4, 1e-3, seed=k,
                                  start_ns=k * int(trajectory.duration * 1e9))
              for k in range(loops)]
-    # Each loop ends where the next starts: drop the duplicated end sample.
-    joined = [np.concatenate([getattr(p, f)[:-1] for p in parts])
+    # Each loop ends where the next starts: drop the duplicated end sample. (tensions is
+    # None: the lab robot's cables are rigid.)
+    joined = [None if getattr(parts[0], f) is None else
+              np.concatenate([getattr(p, f)[:-1] for p in parts])
               for f in Measurements.__dataclass_fields__]
     count = int(round(seconds * 1000))
-    measurements = Measurements(*[a[:count] for a in joined])
+    measurements = Measurements(*[None if a is None else a[:count] for a in joined])
     measurements = Measurements(measurements.stamps_ns + 1_700_000_000 * 10 ** 9,
                                 *[getattr(measurements, f) for f in
                                   list(Measurements.__dataclass_fields__)[1:]])
