@@ -17,11 +17,11 @@ import sys
 from typing import Optional
 
 from geometry_msgs.msg import PoseStamped
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS, configure_transport, take_queued
+from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS, configure_transport
+from cdpr_dq.nodes.fk_node import subscription_wait_set, take_queued
 from cdpr_dq.nodes.spin import run_node
 
 
@@ -38,7 +38,7 @@ class EchoNode(Node):
         self.publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, INPUT_QOS)
-        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+        self._wait_set = subscription_wait_set(self)
 
     def _on_cable_states(self, message: JointState) -> None:
         self._echo(message)

@@ -21,7 +21,6 @@ from typing import Any, Callable, Mapping, MutableMapping, Optional
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -180,6 +179,14 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
     (``spin_wait_s``). After FAST_WINDOW_S at most this returns, so the timer and the
     parameter services wait no longer than that. Sharing an executor it must not wait
     (``wait_set`` None): the other nodes could not run meanwhile.
+
+    rclpy has no public call to take a queued message or to wait on one subscription, so
+    this uses its private layer: the subscription's C handle (``take_message``), a wait set
+    from :func:`subscription_wait_set` and the context's handle. These two functions are
+    the only users. Measured worth it (``cdpr-dq bench node`` phase 1, lab_frame, 1 kHz for
+    30 s, 2026-12-17, shared 2-core machine at load 2.2-3.4, two alternating runs each): node
+    CPU per message 483 and 549 µs with this loop, 876 and 844 µs without it (one message
+    per executor wake-up, which rebuilds the executor's wait set each time): 40 % less.
     """
     handle = subscription.handle
     deadline = time.monotonic() + FAST_WINDOW_S
@@ -209,6 +216,12 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
             wait_set.wait(int(min(remaining, FAST_WAIT_S) * 1e9))
         if not wait_set.get_ready_entities("subscription"):
             return
+
+
+def subscription_wait_set(node: Node) -> Any:
+    """Return a wait set for one subscription of ``node`` (private rclpy: see take_queued)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    return rclpy_implementation.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
 
 
 class FkNode(Node):
@@ -266,8 +279,7 @@ class FkNode(Node):
         input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, input_qos)
-        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle) \
-            if own_executor else None
+        self._wait_set = subscription_wait_set(self) if own_executor else None
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.add_on_set_parameters_callback(
             on_set_callback(SOLVER_PARAMETERS, self._apply_settings))
