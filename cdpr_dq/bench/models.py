@@ -59,6 +59,7 @@ from cdpr_dq.bench.report import check_target
 from cdpr_dq.bench.timing import no_gc
 from cdpr_dq.cli.errors import CliError
 from cdpr_dq.cli.progress import Progress
+from cdpr_dq.cli.arguments import integer, number
 
 ROBOT_FILE = 'cogiro.yaml'
 ROBOT_SEED = 11
@@ -107,24 +108,8 @@ TARGET_ROUND_TRIP_RAD = 1e-10
 TARGET_COST_RATIO = 1.5
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'expected a positive integer, got {value}')
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a positive number, got {text!r}') from None
-    if not np.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f'expected a positive number, got {value}')
-    return value
+_positive_int = integer(1, 10 ** 9)
+_positive_float = number(0.0, 1e9, low_open=True)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
