@@ -120,6 +120,16 @@ def test_parameter_derivatives_match_central_differences(name, pulleys, elastic,
                    - robot.lengths(poses))[:, i] / step
         np.testing.assert_allclose(blocks[:, i, kernel_calibration.OFFSET_COLUMN], numeric,
                                    atol=1e-8)
+    if robot.pulley_radii is not None:
+        for i in range(robot.n):
+            moved = []
+            for sign in (1.0, -1.0):
+                radii = robot.pulley_radii.copy()
+                radii[i] += sign * step
+                moved.append(dataclasses.replace(robot, pulley_radii=radii).lengths(poses))
+            numeric = (moved[0] - moved[1])[:, i] / (2 * step)
+            np.testing.assert_allclose(blocks[:, i, kernel_calibration.RADIUS_COLUMN], numeric,
+                                       atol=1e-8)
     # r_i = L_i + offset_i − s_i q_i (1 + T_i/EA_i) is linear in s_i: a finite difference is
     # exact.
     bumped, _, _ = kernel_rows(dataclasses.replace(robot, position_scales=scales + step), poses,
@@ -395,6 +405,23 @@ def test_position_scales_and_pulley_anchors_are_recovered_with_truth(lab):
     np.testing.assert_array_equal(result.robot.pulley_radii, nominal.pulley_radii)
 
 
+def test_pulley_radii_are_recovered_with_the_offsets(lab):
+    nominal = pulley_robot(lab, radius=0.05)
+    rng = np.random.default_rng(43)
+    true_robot = dataclasses.replace(
+        perturbed(nominal, 44, anchors=0.0),
+        pulley_radii=0.05 + rng.uniform(-0.01, 0.01, lab.n))
+    poses = random_poses(lab, 300, 45)
+    positions = true_robot.lengths(poses) + rng.normal(0.0, 1e-4, (300, lab.n))
+    result = cal.calibrate(nominal, positions,
+                           cal.free_kinds(('length_offsets', 'pulley_radii')), truth=poses)
+    error = result.values - result.layout.values(true_robot)
+    assert np.max(np.abs(error) / result.stddev) < 4.5
+    radii = result.layout.slices()['pulley_radii']
+    assert np.max(np.abs(error[radii])) < 1e-3
+    np.testing.assert_allclose(result.robot.pulley_radii, result.values[radii], rtol=0)
+
+
 def test_the_common_scale_is_held_without_truth(lab):
     true_robot = perturbed(lab, 37)
     poses = random_poses(lab, 300, 38)
@@ -451,9 +478,7 @@ def test_free_parameters_the_robot_lacks_are_refused(lab):
     with pytest.raises(cal.CalibrationError, match='--free pulley_radii: lab.yaml has no '
                                                    'pulley_radii'):
         cal.check_free(lab, cal.free_kinds(('pulley_radii',)), 'lab.yaml')
-    with pytest.raises(cal.CalibrationError, match='pulley_radii: its length derivatives are '
-                                                   'not in cdpr_dq.kernel.calibration yet'):
-        cal.check_free(pulley_robot(lab), cal.free_kinds(('pulley_radii',)), 'lab.yaml')
+    cal.check_free(pulley_robot(lab), cal.free_kinds(('pulley_radii',)), 'lab.yaml')
     # A file without scales means scales of 1: they may be calibrated (and the key added).
     cal.check_free(lab, cal.free_kinds(('position_scales',)), 'lab.yaml')
     np.testing.assert_array_equal(

@@ -107,7 +107,8 @@ FREE_KINDS = (
                   ('x', 'y', 'z')),
     ParameterKind('platform_anchors', 3, kernel_calibration.PLATFORM_ANCHOR_COLUMNS, None,
                   ('x', 'y', 'z')),
-    ParameterKind('pulley_radii', 1, None, None),
+    ParameterKind('pulley_radii', 1, (kernel_calibration.RADIUS_COLUMN,
+                                      kernel_calibration.RADIUS_COLUMN + 1), None),
     ParameterKind('position_scales', 1, (kernel_calibration.SCALE_COLUMN,
                                          kernel_calibration.SCALE_COLUMN + 1), 1.0, unit=''),
 )
@@ -236,17 +237,14 @@ def check_free(robot: CableRobot, kinds: Sequence[ParameterKind], source: str) -
     """
     Check that ``robot`` (read from ``source``) has every free kind; CalibrationError if not.
 
-    A kind without a neutral value that the file leaves out (pulley radii), or one whose
-    derivatives the kernel does not have, cannot be calibrated from this file.
+    A kind without a neutral value that the file leaves out (pulley radii) cannot be calibrated
+    from this file.
     """
     for kind in kinds:
         value = getattr(robot, kind.name)
         if value is None and kind.neutral is None:
             raise CalibrationError(f'--free {kind.name}: {source} has no {kind.name}; add it '
                                    'to the file or drop it from --free')
-        if kind.columns is None:
-            raise CalibrationError(f'--free {kind.name}: its length derivatives are not in '
-                                   'cdpr_dq.kernel.calibration yet; drop it from --free')
 
 
 def check_stretch(robot: CableRobot, tensions: Optional[np.ndarray], source: str) -> None:

@@ -12,7 +12,8 @@ an elastic cable exactly as the estimator stretches it
 :func:`cdpr_dq.kernel.cables.cable_directions` (|t + R b_i − a_i| for a point anchor, the arc
 and free segment over a swivelling pulley). The residual r_i = L_i + offset_i − ℓ_i is
 modelled minus measured length (m). Each parameter of cable i moves r_i alone, so its
-derivatives are per-cable numbers: one for an offset or a scale, three for an anchor.
+derivatives are per-cable numbers: one for an offset, a scale or a pulley radius, three for an
+anchor.
 
 Anchors: ũ_i, the platform-frame unit vector of the free segment, is ∂L_i/∂p_i of the
 attachment point p_i = t + R b_i (world frame: R ũ_i). Moving a_i moves the whole pulley with
@@ -41,7 +42,9 @@ PLATFORM_ANCHOR_COLUMNS = (4, 7)
 """∂r_i/∂b_i, x, y, z (platform frame)."""
 SCALE_COLUMN = 7
 """∂r_i/∂s_i."""
-DERIVATIVE_COLUMNS = 8
+RADIUS_COLUMN = 8
+"""∂r_i/∂r_i, the pulley radius."""
+DERIVATIVE_COLUMNS = 9
 """Numbers in one cable's derivative block."""
 
 
@@ -94,6 +97,25 @@ def position_scale_derivative(measured, scale):
 
 
 @jit
+def pulley_radius_derivative(geometry, radius):
+    """
+    Return ∂L_i/∂r_i of a cable over a swivelling pulley, at a fixed platform point (m/m).
+
+    With :func:`cdpr_dq.kernel.cables.swivel_pulley`'s L = r β + f, β = π − φ, the pulley
+    centre a + r u moving with r: d_u = ρ − r, D² = d_u² + d_z², f² = D² − r² give
+    ∂f/∂r = −ρ/f and ∂φ/∂r = d_z/D² − (rρ + f²)/(f D²), so that
+
+        ∂L/∂r = β − (f d_u + r d_z)/D²,
+
+    finite also with the anchor on the circle (f = 0) and for r = 0 (a point anchor growing a
+    pulley: π/2 − atan2(d_z, ρ) − ρ/D).
+    """
+    _, free, phi, _, du, dz, _, _, _, _, _, _ = geometry
+    # p at the centre itself (D = 0) is no cable: the floor only keeps the number finite.
+    return (np.pi - phi) - (free * du + radius * dz) / max(du * du + dz * dz, 1e-300)
+
+
+@jit
 def calibration_rows(packed, poses, positions, tensions, residual, lam, derivatives):
     """
     Write, for N poses (N, 8) and recorded positions q (N, n), the residuals and Jacobians.
@@ -129,3 +151,9 @@ def calibration_rows(packed, poses, positions, tensions, residual, lam, derivati
             frame_anchor_derivative(rot, u[i], block[first:last])
             platform_anchor_derivative(u[i], block[low:high])
             block[SCALE_COLUMN] = position_scale_derivative(measured, c[i, cable_model.SCALE])
+            radius = c[i, cable_model.RADIUS]
+            geometry = cable_model.swivel_pulley(
+                c[i, cable_model.ANCHOR:cable_model.ANCHOR + 3],
+                c[i, cable_model.AXIS:cable_model.AXIS + 3], radius,
+                cable_model.attachment_point(model, i, rot, t))
+            block[RADIUS_COLUMN] = pulley_radius_derivative(geometry, radius)
