@@ -225,6 +225,14 @@ def serialize_fixed(layout: FixedLayout, stamps: np.ndarray, values: np.ndarray)
     return out
 
 
+def _rows(values, count: int) -> np.ndarray:
+    """Return ``values`` as float64 rows (count, k); zero rows keep the width of the last axis."""
+    array = np.asarray(values, dtype='<f8')
+    if count:
+        return array.reshape(count, -1)
+    return array.reshape(0, array.shape[-1] if array.ndim > 1 else 0)
+
+
 def serialize_joint_states(names: Sequence[str], stamps: np.ndarray, positions: np.ndarray,
                            velocities: Optional[np.ndarray] = None,
                            efforts: Optional[np.ndarray] = None,
@@ -245,8 +253,8 @@ def serialize_joint_states(names: Sequence[str], stamps: np.ndarray, positions: 
 
     """
     stamps = np.asarray(stamps, dtype=np.int64)
-    arrays = [np.asarray(a, dtype='<f8').reshape(len(stamps), -1) if a is not None
-              else np.zeros((len(stamps), 0)) for a in (positions, velocities, efforts)]
+    arrays = [_rows(a, len(stamps)) if a is not None else np.zeros((len(stamps), 0))
+              for a in (positions, velocities, efforts)]
     store = typestore()
     msgtypes = store.types
     template = msgtypes[JOINT_STATE](

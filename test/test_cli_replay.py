@@ -314,3 +314,64 @@ def test_a_bag_shorter_than_a_batch_wave(files, tmp_path):
     assert main(['replay', str(short), '--output', str(tmp_path / 'out'), '--params',
                  str(files['params'])]) == 0
     assert len(read_topic(tmp_path / 'out', '/pose')) == 5
+
+
+def _write_joint_states(path, robot, positions, stamps, log_times):
+    """Write JointState messages with the robot's names (rosbags, MCAP)."""
+    from rosbags.rosbag2 import Writer
+    JointState = TYPESTORE.types['sensor_msgs/msg/JointState']
+    Header = TYPESTORE.types['std_msgs/msg/Header']
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+    with Writer(path, version=9) as writer:
+        conn = writer.add_connection('/cable_states', cdr.JOINT_STATE, typestore=TYPESTORE)
+        for lengths, stamp_ns, log_time in zip(positions, stamps, log_times):
+            stamp_ns = int(stamp_ns)
+            writer.write(conn, int(log_time), bytes(TYPESTORE.serialize_cdr(JointState(
+                header=Header(stamp=Time(sec=stamp_ns // cdr.NS, nanosec=stamp_ns % cdr.NS),
+                              frame_id=''),
+                name=list(robot.cable_names), position=np.asarray(lengths, dtype=float),
+                velocity=np.zeros(0), effort=np.zeros(0)), cdr.JOINT_STATE)))
+
+
+def test_blocks_without_any_estimate_are_written_and_their_drops_reported(
+        files, tmp_path, capsys, monkeypatch):
+    """
+    Issue 15 item 1: a read block in which every message drops is normal input.
+
+    A run of NaN messages longer than a read block before the good ones: the good ones are
+    written, the NaN ones counted. The same bag replayed with the wrong robot file (same
+    names, frame anchors three times as far out): every block drops, the replay still exits
+    0, copies the input, writes no pose and reports every drop.
+    """
+    from cdpr_dq import bag_replay
+    from cdpr_dq.robot import CableRobot
+    robot = CableRobot.from_yaml(files['params'])
+    clean = bag.read_joint_states(files['sim'])
+    bad = 80
+    positions = clean.positions[:, :8].copy()
+    positions[:bad] = np.nan
+    source = tmp_path / 'nan_first'
+    _write_joint_states(source, robot, positions, clean.stamps, clean.log_times)
+    monkeypatch.setattr(bag_replay, 'BLOCK', 37)
+    out = tmp_path / 'out'
+    assert main(['replay', str(source), '--output', str(out), '--params',
+                 str(files['params'])]) == 0
+    summary = capsys.readouterr().out
+    assert f'dropped:       {bad} (too_few_cables {bad})' in summary
+    poses = read_topic(out, '/pose')
+    assert [t for t, _ in poses] == [int(t) for t in clean.log_times[bad:]]
+    assert len(read_topic(out, '/cable_states')) == len(clean)
+
+    wrong = tmp_path / 'wrong.yaml'
+    config = yaml.safe_load(Path(files['params']).read_text())
+    parameters = config['/**']['ros__parameters']
+    parameters['frame_anchors'] = [3.0 * value for value in parameters['frame_anchors']]
+    wrong.write_text(yaml.safe_dump(config))
+    out = tmp_path / 'wrong_out'
+    assert main(['replay', str(files['sim']), '--output', str(out), '--params',
+                 str(wrong)]) == 0
+    summary = capsys.readouterr().out
+    assert f'dropped:       {len(clean)} (' in summary
+    assert read_topic(out, '/pose') == []
+    assert len(read_topic(out, '/cable_states')) == len(clean)
+    assert not list(tmp_path.glob('*partial*'))
