@@ -458,3 +458,197 @@ def test_initial_pose_from_ros_order():
         np.array([1.0, 0, 0, 0]), np.array([0.1, 0.2, 1.0])))
     with pytest.raises(ValueError, match="initial_pose"):
         EstimatorSettings.pose_from_xyz_quaternion([0, 0, 0, 0, 0, 0, 0])
+
+
+@pytest.mark.parametrize("length", [1e154, 1e200, 1.7e308])
+def test_huge_lengths_are_never_published_non_finite(length):
+    """Issue 15 item 7: lengths that square to infinity drop (all) or leave no trace (one)."""
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES, np.full(8, length), stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason in (DropReason.SOLVER_FAILED,
+                                                          DropReason.RESIDUAL_TOO_HIGH)
+    lengths = ROBOT.lengths(_pose())
+    lengths[3] = length
+    result = estimator.process(NAMES, lengths, stamp_ns=STAMP0 + 1)
+    if isinstance(result, Estimate):
+        _assert_finite(result)
+        assert not result.cables_used[3] and result.residual_rms <= 1e-9
+    good = estimator.process(NAMES, ROBOT.lengths(_pose()), stamp_ns=STAMP0 + 2)
+    assert isinstance(good, Estimate)
+    np.testing.assert_allclose(good.position, dq.translation(_pose()), atol=1e-9)
+
+
+def test_none_velocities_and_efforts_are_empty_and_bad_arguments_change_nothing():
+    """
+    Issue 15 item 9: None is an empty field; a bad argument raises before the stamp is used.
+
+    Before, ``velocities=None`` raised TypeError after the stamp was taken, so the retry of
+    the same message was dropped as a duplicate stamp.
+    """
+    lengths = ROBOT.lengths(_pose())
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES, lengths, None, None, stamp_ns=STAMP0)
+    assert isinstance(result, Estimate) and result.force is None
+    for bad in (dict(velocities=["fast"] * 8), dict(efforts=[[1.0, 2.0]] * 8),
+                dict(positions="eight")):
+        arguments = {"positions": lengths, "stamp_ns": STAMP0 + 1, **bad}
+        with pytest.raises((TypeError, ValueError)):
+            estimator.process(NAMES, **arguments)
+    retry = estimator.process(NAMES, lengths, None, None, stamp_ns=STAMP0 + 1)
+    assert isinstance(retry, Estimate) and retry.stamp_ns == STAMP0 + 1
+    assert DropReason.DUPLICATE_STAMP not in estimator.counts
+
+
+class _CountedName(str):
+    """A cable name that counts the comparisons made with it (list.count makes n per call)."""
+
+    comparisons = 0
+
+    def __eq__(self, other):
+        _CountedName.comparisons += 1
+        return str.__eq__(self, other)
+
+    __hash__ = str.__hash__
+
+
+def test_duplicate_names_are_found_in_linear_time():
+    """
+    Issue 15 item 3: 10,000 names with one duplicate, each compared a bounded number of times.
+
+    ``names.count(name)`` per name (the bug: 4.9 s for 10,000 names) makes 10⁸ comparisons;
+    a dictionary pass makes about one per hash collision.
+    """
+    from cdpr_dq.estimator import _layout
+    count = 10_000
+    names = [_CountedName(f"joint_{k}") for k in range(count)]
+    names[7_777] = _CountedName("joint_1234")
+    names[3] = _CountedName("c4")
+    _CountedName.comparisons = 0
+    layout = _layout(NAMES, tuple(names))
+    assert _CountedName.comparisons <= 2 * count
+    assert layout.repeated == ("joint_1234",) and layout.count == count
+    assert layout.columns.tolist() == [-1, -1, -1, 3, -1, -1, -1, -1]
+
+
+def test_too_many_names_are_dropped_before_any_work():
+    """Issue 15 item 3: more than 16 names per robot cable drop first, then nothing changes."""
+    from cdpr_dq.estimator import MAX_NAMES_PER_CABLE
+    limit = MAX_NAMES_PER_CABLE * ROBOT.n
+    lengths = ROBOT.lengths(_pose())
+    extra = [f"unknown_{k}" for k in range(10_000)]
+    estimator = CableStateEstimator(ROBOT, _settings())
+    # Positions that would not even parse: the count is checked before them.
+    result = estimator.process([*NAMES, *extra], "not numbers", stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason is DropReason.TOO_MANY_NAMES
+    assert "10008 names" in result.detail
+    result = estimator.process([*NAMES, *extra[:limit - 7]],
+                               np.concatenate([lengths, np.ones(limit - 7)]), stamp_ns=STAMP0)
+    assert isinstance(result, Drop) and result.reason is DropReason.TOO_MANY_NAMES
+    # At the limit the message is processed, with the same stamp (not consumed above).
+    result = estimator.process([*NAMES, *extra[:limit - 8]],
+                               np.concatenate([lengths, np.ones(limit - 8)]), stamp_ns=STAMP0)
+    assert isinstance(result, Estimate) and result.stamp_ns == STAMP0
+    np.testing.assert_allclose(result.position, dq.translation(_pose()), atol=1e-9)
+    assert estimator.counts[DropReason.TOO_MANY_NAMES] == 2
+    assert DropReason.DUPLICATE_STAMP not in estimator.counts
+
+
+def _assert_finite(result: Estimate) -> None:
+    """Assert that every number of a published estimate is finite."""
+    for field in ("pose", "position", "orientation", "twist", "angular_velocity",
+                  "linear_velocity", "pose_covariance", "twist_covariance", "force", "torque",
+                  "residual_rms", "condition", "residuals", "tensions", "solve_time_s"):
+        value = getattr(result, field)
+        if value is not None:
+            assert np.all(np.isfinite(value)), (field, value)
+
+
+LAST_STAMP = (2**31 - 1) * 1_000_000_000 + 999_999_999
+"""The latest builtin_interfaces/Time (int32 seconds, nanoseconds below 1e9), ns."""
+
+_FUZZ_NAMES = [*NAMES, "c9", "", "c1 ", "C1", "cable_1", "\u00e9", "c1\x00"]
+_FUZZ_FLOATS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-1e-3, 1e-3), st.sampled_from([0.0, -0.0, 1e-300, 1e154, 1.7e308, 5e-324]))
+
+
+@st.composite
+def _fuzzed_message(draw):
+    """One JointState as a hostile or broken publisher sends it, often nearly valid."""
+    pose = _pose(**draw(st.fixed_dictionaries({
+        "x": st.floats(-0.8, 0.8), "y": st.floats(-0.6, 0.6), "z": st.floats(0.8, 1.7),
+        "yaw": st.floats(-0.6, 0.6)})))
+    lengths = dict(zip(NAMES, ROBOT.lengths(pose)))
+    kind = draw(st.sampled_from(["robot"] * 4 + ["shuffled", "random", "random", "many"]))
+    if kind == "many":
+        names = [*NAMES, *(f"x{k}" for k in range(draw(st.integers(121, 200))))]
+    elif kind == "random":
+        names = draw(st.lists(st.sampled_from(_FUZZ_NAMES), max_size=14))
+    else:
+        names = list(NAMES) if kind == "robot" else draw(st.permutations(_FUZZ_NAMES))
+    positions = [lengths.get(name, 1.0) for name in names]
+    for _ in range(draw(st.integers(0, 3))):
+        if positions:
+            k = draw(st.integers(0, len(positions) - 1))
+            positions[k] = draw(_FUZZ_FLOATS) + (positions[k] if draw(st.booleans()) else 0.0)
+    shape = draw(st.sampled_from(["same"] * 6 + ["short", "long"]))
+    if shape == "short":
+        positions = positions[:-1]
+    elif shape == "long":
+        positions = [*positions, 1.0]
+    if draw(st.booleans()):
+        positions = None if not positions and draw(st.booleans()) else positions
+
+    def field(width):
+        choice = draw(st.sampled_from(["none", "empty", "zeros", "random", "wrong"]))
+        if choice == "none":
+            return None
+        if choice == "empty":
+            return []
+        if choice == "zeros":
+            return [0.0] * width
+        if choice == "wrong":
+            return [1.0] * draw(st.integers(0, width + 2))
+        return draw(st.lists(_FUZZ_FLOATS, min_size=width, max_size=width))
+
+    width = len(names)
+    stamp = draw(st.sampled_from(["next", "same", "zero", "back", "huge"]))
+    return names, positions, field(width), field(width), stamp
+
+
+@settings(max_examples=100, derandomize=True, deadline=None)
+@given(messages=st.lists(_fuzzed_message(), min_size=1, max_size=12),
+       fault_isolation=st.booleans(), twist_source=st.sampled_from(TWIST_SOURCES))
+def test_fuzzed_messages_never_raise_never_publish_non_finite_or_above_the_bound(
+        messages, fault_isolation, twist_source):
+    """
+    The issue 15 campaign, seeded and bounded: hostile JointState fields through process().
+
+    No exception; every published estimate finite, within residual_threshold, on at least six
+    cables (excluded ones among the unused); every drop counted once under its reason.
+    """
+    settings_ = _settings(fault_isolation=fault_isolation, twist_source=twist_source)
+    estimator = CableStateEstimator(ROBOT, settings_)
+    stamp_ns, drops = STAMP0, []
+    for names, positions, velocities, efforts, stamp in messages:
+        stamp_ns = {"next": stamp_ns + 10_000_000, "same": stamp_ns, "zero": 0,
+                    "back": max(1, stamp_ns - 10_000_000), "huge": LAST_STAMP}[stamp]
+        result = estimator.process(names, positions, velocities, efforts, stamp_ns,
+                                   fallback_stamp_ns=STAMP0)
+        if isinstance(result, Drop):
+            assert result.reason in DropReason and result.detail
+            assert "\n" not in result.detail
+            drops.append(result.reason)
+            continue
+        _assert_finite(result)
+        assert result.residual_rms <= settings_.residual_threshold
+        assert result.cables_used.sum() >= 6
+        assert result.degraded == (result.cables_used.sum() < ROBOT.n)
+        assert not any(result.cables_used[k] for k in result.excluded_cables)
+        assert fault_isolation or not result.excluded_cables
+        assert abs(np.sum(result.orientation ** 2) - 1.0) < 1e-9
+        if stamp != "zero":
+            stamp_ns = result.stamp_ns
+    counts = estimator.counts
+    for reason in DropReason:
+        assert counts[reason] == drops.count(reason), reason

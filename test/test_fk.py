@@ -422,6 +422,26 @@ def test_bad_input(lab):
             ForwardKinematics(lab, **option)
 
 
+@pytest.mark.parametrize('length', [1e150, 1e154, 1e155, 1e200, 1e300, 1.7e308])
+def test_huge_lengths_never_converge_with_a_non_finite_residual(lab, length):
+    """
+    Issue 15 item 7: lengths of 1e154 m square to an infinite loss.
+
+    The solver's steps still ended below the tolerance, and solve() reported converged with
+    residual_rms = inf. Converged now always means a finite residual, warm or cold, single or
+    batch.
+    """
+    solver = ForwardKinematics(lab)
+    lengths = np.full(8, length)
+    start = dq.from_translation([0.0, 0.0, 1.2])
+    results = [solver.solve(lengths), solver.solve(lengths, start)]
+    batch = solver.solve_batch(np.tile(lengths, (2, 1)), np.stack([start, start]))
+    results += [batch[0], batch[1]]
+    for result in results:
+        assert np.all(np.isfinite(result.pose))
+        assert not result.converged or np.isfinite(result.residual_rms)
+
+
 def test_length_offsets_round_trip(lab):
     rng = np.random.default_rng(22)
     robot = CableRobot.from_parameters(dict(lab.to_parameters(),

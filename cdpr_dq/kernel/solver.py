@@ -431,7 +431,9 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
     if swapped:
         assign(ws.q, q)
         assign(ws.t, t)
-    return converged, loss, iterations
+    # Lengths of 1e154 m and more square to an infinite loss whose steps still end below
+    # the tolerance: no fit was measured, so nothing converged.
+    return converged and math.isfinite(loss), loss, iterations
 
 
 @jit
