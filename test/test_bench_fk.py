@@ -264,7 +264,8 @@ def _arguments(**overrides) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     bench_fk.add_arguments(parser)
     args = parser.parse_args(['--poses', '12', '--duration', '0.05', '--batch', '120',
-                              '--loop-subset', '15', '--timing-subset', '2'])
+                              '--loop-subset', '15', '--timing-subset', '2',
+                              '--multistart-messages', '300', '--multistart-jumps', '40'])
     for key, value in overrides.items():
         setattr(args, key, value)
     return args
@@ -302,8 +303,25 @@ def test_tiny_run_has_every_part_and_recovers_the_truth(tmp_path):
         assert row['batch_poses_per_s'] > 0 and row['loop_poses_per_s'] > 0
     warm = results['batch']['starts']['previous_sample']
     assert warm['max_position_error_m'] < 1e-6 and warm['converged_pct'] == 100.0
+    multistart = results['multistart']
+    assert [row['robot'] for row in multistart['clean_streams']] == list(
+        bench_fk.MULTISTART_ROBOTS)
+    for row in multistart['clean_streams']:
+        assert row['messages'] == 300 and row['dropped'] == 0
+        # The exact Poisson bound: with k = 0 events, P(0 | λN) = 0.05 at λN = ln 20.
+        if row['false_triggers'] == 0:
+            assert row['false_trigger_rate_upper_95'] == pytest.approx(math.log(20.0) / 300)
+    assert {(row['robot'], row['lengths']) for row in multistart['jump_streams']} == {
+        (robot, case) for robot in bench_fk.MULTISTART_ROBOTS for case in ('exact', 'noisy')}
+    for row in multistart['jump_streams']:
+        assert row['published'] + row['dropped'] == 40
+        assert row['wrong_pose_rate'] == row['wrong_poses'] / 40
+        assert row['wrong_pose_rate_upper_95'] > row['wrong_pose_rate']
+        if row['lengths'] == 'exact':
+            assert row['max_right_position_error_m'] < 1e-6
     assert all(set(check) == {'measured', 'target', 'pass'}
                for check in results['targets'].values())
+    assert 'wrong_poses_exact_jumps_lab_frame' in results['targets']
     assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert list(tmp_path.iterdir()) == [plot]
 
@@ -317,3 +335,55 @@ def test_bad_options_are_one_line_errors(tmp_path):
     bench_fk.add_arguments(parser)
     with pytest.raises(SystemExit):
         parser.parse_args(['--poses', '0'])
+
+
+LAB = CableRobot.from_yaml(config_path('lab_frame.yaml'))
+JUMP_FROM = np.array([0.9819627259380822, -0.12161007159402203, -0.13863980157082711,
+                      -0.04170372615905642, 0.037914003518256155, 0.4582588356783041,
+                      -0.3352825450925328, 0.6710372556552617])
+JUMP_TO = np.array([0.9873654762103331, 0.10884333310900067, -0.10935574157798655,
+                    0.036109098709241366, 0.05096187677007652, -0.34030979686687624,
+                    0.3855105907153636, 0.7998053792861302])
+
+
+def test_a_jump_into_a_wrong_minimum_under_5_sigma_is_caught_by_the_multistart():
+    """
+    Issue 15 item 10, the jump case: exact lengths, a warm start 1.9 m and 28° away.
+
+    Newton from the previous pose converges to a wrong minimum 3.6 cm off whose residual
+    (4.7 mm RMS) is under the 5σ limit of the solver's own fallback (σ = 1 mm), so that rule
+    publishes it; it is far above the χ² bound of the 2 redundant lengths (σ √(χ²₂/8), about
+    1.9 mm), so the estimator runs the multistart and publishes the truth.
+    """
+    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings, Event
+    from cdpr_dq.fk import ForwardKinematics
+    lengths = LAB.lengths(JUMP_TO)
+    old_rule = ForwardKinematics(LAB).solve(lengths, JUMP_FROM, stddev=0.001)
+    assert old_rule.converged and 0.002 < old_rule.residual_rms < 0.005
+    assert np.linalg.norm(dualquat.translation(old_rule.pose)
+                          - dualquat.translation(JUMP_TO)) > 0.01
+    estimator = CableStateEstimator(LAB, EstimatorSettings(initial_pose=JUMP_FROM))
+    result = estimator.process(LAB.cable_names, lengths, stamp_ns=1)
+    assert isinstance(result, Estimate) and result.cold_start
+    np.testing.assert_allclose(result.position, dualquat.translation(JUMP_TO), atol=1e-9)
+    assert estimator.counts[Event.MULTISTART] == 1
+
+
+def test_the_multistart_statistic_is_chi2_on_clean_noisy_streams():
+    """
+    Issue 15 item 10, the false-trigger side: the trigger tests Σr²/σ² against χ²_{m−6}.
+
+    On a clean stream with σ Gaussian noise that statistic must be χ² with m − 6 = 2 degrees
+    of freedom: its tail beyond the 1 % quantile (ln 100 · 2 = 9.21) holds 1 % of 4,000
+    messages (40, within ±4 binomial standard deviations), so the tail at 1 − 1e-6 the
+    trigger uses gives about 1e-6 false triggers per message; and none here.
+    """
+    from cdpr_dq.estimator import Event
+    rng = np.random.default_rng(15)
+    poses = bench_fk.path_poses(LAB, 4001, rate=100.0)
+    estimator, _, result = bench_fk._stream(LAB, poses, bench_fk.MULTISTART_STDDEV, rng)
+    assert len(result.rows) == 4000
+    statistic = LAB.n * result.residual_rms ** 2 / bench_fk.MULTISTART_STDDEV ** 2
+    tail = int(np.sum(statistic > 2.0 * math.log(100.0)))
+    assert abs(tail - 40) <= 4 * math.sqrt(4000 * 0.01 * 0.99)
+    assert estimator.counts[Event.MULTISTART] == 0

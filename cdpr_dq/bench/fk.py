@@ -43,10 +43,27 @@ baseline runs next to the solver under test, so that ratios compare like with li
    against a Python loop over ``solve`` on the first ``--loop-subset`` rows (and the largest
    difference between the two).
 
+4. Multistart (issue 15). The estimator (:class:`cdpr_dq.estimator.CableStateEstimator`,
+   default settings but σ = 1 mm, the node's path) runs the cold multistart when a warm
+   solve's residual exceeds the χ² bound of its m − 6 redundant lengths at σ. On CoGiRo
+   (its point model, as above) and on ``lab_frame.yaml``: ``--multistart-messages``
+   (100,000) messages along a slow Lissajous path inside the workspace bounds at 1 kHz
+   with σ Gaussian noise count the false triggers (the lengths carry only the noise the
+   bound is for); then ``--multistart-jumps`` (20,000) messages at poses drawn uniformly in
+   the central 80 % of the bounds with Euler angles within ±20°, each warm-started from the
+   previous one (a jump of metres), once with exact lengths and once with σ noise, count the
+   wrong poses published: more than 1 mm or 0.1° from the least-squares pose that Newton
+   reaches from the truth on the same lengths (the truth itself on exact lengths), so that
+   the noise's own error is not counted. Each rate comes with its 95 % Poisson upper bound;
+   beside it, the wrong poses of the rule before issue 15 on the same jumps
+   (``ForwardKinematics.solve_batch`` warm from the previous truth, cold start only above
+   its 5σ residual limit: ``wrong_poses_5sigma_rule``).
+
 Targets (reported, not enforced): tracking median <= 100 µs per solve, >= 10x faster than
 the finite-difference scipy baseline and >= 5x faster than the analytic one, median
 iterations <= 3; robustness success >= 99.5 % at every theta noise-free and never below
-the LM baseline; batch >= 200,000 poses/s.
+the LM baseline; batch >= 200,000 poses/s; multistart false triggers < 1e-4 per message (the
+95 % upper bound) and no wrong pose published after a jump.
 """
 
 import argparse
@@ -84,6 +101,14 @@ TARGET_RATIO_ANALYTIC = 5.0
 TARGET_MEDIAN_ITERATIONS = 3
 TARGET_SUCCESS = 0.995
 TARGET_POSES_PER_S = 200_000.0
+TARGET_FALSE_TRIGGER_RATE = 1e-4
+TARGET_WRONG_POSES = 0
+
+MULTISTART_ROBOTS = (ROBOT_FILE, 'lab_frame.yaml')
+MULTISTART_STDDEV = 0.001
+MULTISTART_EULER_LIMIT = np.radians(20.0)
+WRONG_POSITION = 1e-3
+WRONG_ANGLE = np.radians(0.1)
 
 
 def _positive_int(text: str) -> int:
@@ -122,6 +147,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='poses per theta timed one solve at a time (default: 200)')
     parser.add_argument('--skip-robustness', action='store_true',
                         help='leave out the robustness protocol')
+    parser.add_argument('--multistart-messages', type=_positive_int, default=100_000,
+                        help='noisy messages per robot counting false multistart triggers '
+                        '(default: 100000)')
+    parser.add_argument('--multistart-jumps', type=_positive_int, default=20_000,
+                        help='jumps per robot and case counting wrong poses (default: 20000)')
+    parser.add_argument('--skip-multistart', action='store_true',
+                        help='leave out the multistart part')
     parser.add_argument('--plot', metavar='FILE.png', default=None,
                         help='write success rate against theta_max to this PNG file')
 
@@ -141,6 +173,9 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
         results['robustness'] = robustness(robot, args.poses, args.seed, args.timing_subset,
                                            progress)
     results['batch'] = batch(robot, args.batch, args.loop_subset, args.seed, progress)
+    if not args.skip_multistart:
+        results['multistart'] = multistart(args.multistart_messages, args.multistart_jumps,
+                                           args.seed, progress)
     results['targets'] = targets(results)
     results['wall_time_s'] = time.perf_counter() - started
     progress.done()
@@ -150,15 +185,15 @@ def run(args: argparse.Namespace) -> Dict[str, Any]:
     return results
 
 
-def _load_robot() -> Any:
+def _load_robot(name: str = ROBOT_FILE) -> Any:
     # The trajectory and the protocol's pose box are CoGiRo's, so no other robot is offered;
     # the protocol's cables are straight and rigid, its lengths in metres: the point model.
     from cdpr_dq.robot import CableRobot, RobotConfigError
     from cdpr_dq.resources import config_path
     try:
-        return CableRobot.from_yaml(config_path(ROBOT_FILE)).point_model()
+        return CableRobot.from_yaml(config_path(name)).point_model()
     except (RobotConfigError, FileNotFoundError) as error:
-        raise CliError(f'{ROBOT_FILE}: {error}') from None
+        raise CliError(f'{name}: {error}') from None
 
 
 def _solver(robot: Any, **options: Any) -> Any:
@@ -583,6 +618,118 @@ def batch(robot: Any, count: int, loop_subset: int, seed: int,
 
 
 # ----------------------------------------------------------------------------------------------
+# Multistart
+
+
+def multistart(messages: int, jumps: int, seed: int, progress: Progress) -> Dict[str, Any]:
+    """Count the multistart's false triggers and the wrong poses after jumps, per robot."""
+    clean, jumped = [], []
+    for name in MULTISTART_ROBOTS:
+        robot = _load_robot(name)
+        rng = np.random.default_rng(seed)
+        progress.show(f'multistart: {name}, {messages} noisy messages along a path')
+        clean.append({'robot': name, **false_triggers(robot, path_poses(robot, messages + 1),
+                                                      MULTISTART_STDDEV, rng)})
+        truth = jump_poses(robot, jumps + 1, rng)
+        for case, stddev in (('exact', 0.0), ('noisy', MULTISTART_STDDEV)):
+            progress.show(f'multistart: {name}, {jumps} jumps, {case} lengths')
+            jumped.append({'robot': name, 'lengths': case,
+                           **jump_outcomes(robot, truth, stddev, rng)})
+    return {'stddev_m': MULTISTART_STDDEV, 'messages': messages, 'jumps': jumps,
+            'clean_streams': clean, 'jump_streams': jumped}
+
+
+def path_poses(robot: Any, count: int, rate: float = SAMPLE_RATE) -> np.ndarray:
+    """Return poses (count, 8) of a slow Lissajous path over the middle of the bounds."""
+    low, high = np.asarray(robot.workspace_min), np.asarray(robot.workspace_max)
+    t = np.arange(count)[:, None] / rate
+    position = (low + high) / 2 + 0.3 * (high - low) * np.sin(
+        2 * np.pi * np.array([0.05, 0.07, 0.09]) * t + np.array([0.0, 1.0, 2.0]))
+    angles = 0.2 * np.sin(2 * np.pi * np.array([0.06, 0.08, 0.1]) * t + np.array([0.5, 0.0, 1.5]))
+    return dualquat.from_quaternion_translation(
+        dualquat.quaternion_from_rpy(angles[:, 0], angles[:, 1], angles[:, 2]), position)
+
+
+def jump_poses(robot: Any, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Return independent poses (count, 8): consecutive ones are jumps of metres."""
+    low, high = np.asarray(robot.workspace_min), np.asarray(robot.workspace_max)
+    position = low + (high - low) * rng.uniform(0.1, 0.9, size=(count, 3))
+    angles = rng.uniform(-MULTISTART_EULER_LIMIT, MULTISTART_EULER_LIMIT, size=(count, 3))
+    return dualquat.from_quaternion_translation(
+        dualquat.quaternion_from_rpy(angles[:, 0], angles[:, 1], angles[:, 2]), position)
+
+
+def _stream(robot: Any, poses: np.ndarray, stddev: float, rng: np.random.Generator) -> tuple:
+    """Return the estimator (warm at poses[0]), the lengths of poses[1:] and the outcome."""
+    from cdpr_dq.estimator import CableStateEstimator, EstimatorSettings
+    lengths = robot.lengths(poses[1:])
+    lengths = lengths + rng.normal(0.0, stddev, lengths.shape) if stddev > 0 else lengths
+    count, n = lengths.shape
+    estimator = CableStateEstimator(robot, EstimatorSettings(
+        cable_length_stddev=MULTISTART_STDDEV, initial_pose=poses[0]))
+    no_values = np.zeros(count, dtype=np.int64)
+    result = estimator.process_stream(
+        [robot.cable_names], no_values, lengths, np.full(count, n), np.zeros((count, n)),
+        no_values, np.zeros((count, n)), no_values,
+        1_000_000 * (np.arange(count, dtype=np.int64) + 1), no_values)
+    return estimator, lengths, result
+
+
+def _upper_95(events: int, trials: int) -> float:
+    """Return the one-sided 95 % Poisson upper bound of a rate: χ²_{2k+2}(0.95) / 2 / N."""
+    from cdpr_dq import chi2
+    return chi2.quantile(0.05, 2 * events + 2) / 2.0 / trials
+
+
+def false_triggers(robot: Any, poses: np.ndarray, stddev: float,
+                   rng: np.random.Generator) -> Dict[str, Any]:
+    """Return the multistarts (and other events) on lengths with σ noise only."""
+    from cdpr_dq.estimator import DropReason, Event
+    estimator, _, result = _stream(robot, poses, stddev, rng)
+    counts, count = estimator.counts, len(poses) - 1
+    triggers = counts[Event.MULTISTART]
+    return {'messages': count, 'false_triggers': triggers, 'false_trigger_rate': triggers / count,
+            'false_trigger_rate_upper_95': _upper_95(triggers, count),
+            'fault_isolations': counts[Event.FAULT_ISOLATED],
+            'dropped': sum(counts[reason] for reason in DropReason),
+            'us_per_message': 1e6 * result.solve_time_s / count}
+
+
+def jump_outcomes(robot: Any, truth: np.ndarray, stddev: float,
+                  rng: np.random.Generator) -> Dict[str, Any]:
+    """Return how the messages at ``truth[1:]``, each a jump from the last, were published."""
+    from cdpr_dq.estimator import DropReason, Event
+    estimator, lengths, result = _stream(robot, truth, stddev, rng)
+    counts, count = estimator.counts, len(truth) - 1
+    rows = result.rows
+    target = truth[1:][rows]
+    reference = np.asarray(_solver(robot, fallback=False).solve_batch(lengths[rows],
+                                                                       target).pose)
+    distance, angle = _pose_errors(result.pose, dualquat.translation(reference),
+                                   dualquat.rotation(reference))
+    wrong = ~((distance <= WRONG_POSITION) & (angle <= WRONG_ANGLE))
+    right = ~wrong
+    position_error, angle_error = _pose_errors(result.pose, dualquat.translation(target),
+                                               dualquat.rotation(target))
+    old_rule = _solver(robot).solve_batch(lengths, truth[:-1], stddev=MULTISTART_STDDEV)
+    reference = np.asarray(_solver(robot, fallback=False).solve_batch(lengths, truth[1:]).pose)
+    old_distance, old_angle = _pose_errors(np.asarray(old_rule.pose),
+                                           dualquat.translation(reference),
+                                           dualquat.rotation(reference))
+    old_wrong = old_rule.converged & ((old_distance > WRONG_POSITION) | (old_angle > WRONG_ANGLE))
+    return {'published': len(rows), 'wrong_poses': int(np.sum(wrong)),
+            'wrong_pose_rate': float(np.sum(wrong)) / count,
+            'wrong_pose_rate_upper_95': _upper_95(int(np.sum(wrong)), count),
+            'wrong_poses_5sigma_rule': int(np.sum(old_wrong)),
+            'multistarts': counts[Event.MULTISTART], 'cold_starts': counts[Event.COLD_START],
+            'dropped': sum(counts[reason] for reason in DropReason),
+            'max_right_position_error_m': float(np.max(position_error[right], initial=0.0)),
+            'max_right_angle_error_deg': float(np.degrees(np.max(angle_error[right],
+                                                                 initial=0.0))),
+            'us_per_message': 1e6 * result.solve_time_s / count}
+
+
+# ----------------------------------------------------------------------------------------------
 # Targets and plot
 
 
@@ -610,6 +757,14 @@ def targets(results: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
     out['batch_poses_per_s'] = check_target(
         results['batch']['starts']['previous_sample']['batch_poses_per_s'],
         TARGET_POSES_PER_S, 'min')
+    if 'multistart' in results:
+        for row in results['multistart']['clean_streams']:
+            out[f"false_trigger_rate_upper_95_{row['robot'].removesuffix('.yaml')}"] = \
+                check_target(row['false_trigger_rate_upper_95'], TARGET_FALSE_TRIGGER_RATE,
+                             'max')
+        for row in results['multistart']['jump_streams']:
+            out[f"wrong_poses_{row['lengths']}_jumps_{row['robot'].removesuffix('.yaml')}"] = \
+                check_target(row['wrong_poses'], TARGET_WRONG_POSES, 'max')
     return out
 
 
