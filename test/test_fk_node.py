@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 from cdpr_dq import dualquat as dq
 from cdpr_dq.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
                                EstimatorSettings)
+from cdpr_dq.nodes import fk_node
 from cdpr_dq.nodes.conversions import joint_state, stamp_to_ns
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, level_and_message
 from cdpr_dq.nodes.fk_node import (TRANSPORT_DEFAULT, TRANSPORT_VARIABLE, FkNode,
@@ -330,8 +331,9 @@ def test_fk_node_yaml_holds_the_lab_robot():
         assert parameters.get(spec.name) == GEOMETRY.get(spec.name), spec.name
 
 
-@pytest.mark.parametrize("spin_wait, signum", [("0.0", signal.SIGINT), ("0.002", signal.SIGTERM)],
-                         ids=["SIGINT", "SIGTERM-polling"])
+@pytest.mark.parametrize("spin_wait, signum", [("0.0", signal.SIGINT), ("0.002", signal.SIGINT),
+                                               ("0.002", signal.SIGTERM)],
+                         ids=["SIGINT", "SIGINT-polling", "SIGTERM-polling"])
 def test_process_runs_and_stops_cleanly_on_a_signal(ros_context, repo_root, subprocess_env,
                                                     python_executable, spin_wait, signum):
     """
@@ -373,6 +375,92 @@ def test_process_runs_and_stops_cleanly_on_a_signal(ros_context, repo_root, subp
             process.communicate()
         executor.shutdown()
         tester.destroy_node()
+
+
+class _FakeClock:
+    """time.monotonic that moves on by ``step`` s at every reading."""
+
+    def __init__(self, step):
+        self.now, self.step = 0.0, step
+
+    def monotonic(self):
+        self.now += self.step
+        return self.now
+
+
+class _FakeHandle:
+    """A subscription handle: ``queued`` messages, then None (or messages forever)."""
+
+    def __init__(self, queued=0, endless=False):
+        self.queued, self.endless, self.taken = queued, endless, 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def take_message(self, message_type, raw):
+        assert self.taken < 100_000, "the take loop never gave the executor back"
+        if self.endless or self.taken < self.queued:
+            self.taken += 1
+            return (self.taken,)
+        return None
+
+
+class _FakeWaitSet:
+    """Records every wait's timeout; ``ready`` says whether the subscription woke it."""
+
+    def __init__(self, ready):
+        self.ready, self.timeouts_ns = ready, []
+
+    def clear_entities(self):
+        pass
+
+    def add_subscription(self, handle):
+        self.handle = handle
+
+    def wait(self, timeout_ns):
+        assert len(self.timeouts_ns) < 100_000, "the take loop never gave the executor back"
+        self.timeouts_ns.append(timeout_ns)
+
+    def get_ready_entities(self, kind):
+        return [self.handle] if self.ready else []
+
+
+@pytest.mark.parametrize("poll_s", [0.0, 0.002, fk_node.FAST_WINDOW_S])
+@pytest.mark.parametrize("case", ["silent", "endless_burst", "spurious_wake_ups"])
+def test_take_queued_waits_boundedly_and_returns_within_its_window(monkeypatch, poll_s, case):
+    """
+    Issue 15 item 11: the custom take loop never blocks (a first SIGINT once went unseen).
+
+    rclpy's signal handler wakes the executor's wait set, not this one, so every wait here
+    must be short (0 < timeout <= FAST_WAIT_S; rcl waits forever on a negative one) and the
+    loop must give the executor back within FAST_WINDOW_S whatever the subscription does:
+    nothing queued, an endless burst, or wake-ups with nothing to take. A fake clock makes
+    the window a count of readings, not a timing.
+    """
+    step = 1e-4
+    clock = _FakeClock(step)
+    monkeypatch.setattr(fk_node, "time", clock)
+    handle = _FakeHandle(queued=3, endless=case == "endless_burst")
+    wait_set = _FakeWaitSet(ready=case == "spurious_wake_ups")
+    subscription = type("Subscription", (), {"handle": handle})()
+    handled = []
+    fk_node.take_queued(subscription, JointState, handled.append, wait_set, _FakeHandle(),
+                        poll_s)
+    assert handled == list(range(1, len(handled) + 1)) and len(handled) >= 3
+    assert all(0 < timeout <= fk_node.FAST_WAIT_S * 1e9 for timeout in wait_set.timeouts_ns)
+    # Returned once the window is spent (a few clock readings per pass).
+    assert clock.now <= fk_node.FAST_WINDOW_S + 10 * step
+    if case == "silent":
+        assert len(wait_set.timeouts_ns) <= 1
+    # Sharing an executor (no wait set) it only takes what is queued.
+    clock.now, handle.taken, handled[:] = 0.0, 0, []
+    fk_node.take_queued(subscription, JointState, handled.append, None, _FakeHandle(), poll_s)
+    assert clock.now <= fk_node.FAST_WINDOW_S + 10 * step
+    if case != "endless_burst":
+        assert handled == [1, 2, 3]
 
 
 def test_process_with_bad_parameter_exits_non_zero(repo_root, subprocess_env,
