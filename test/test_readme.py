@@ -74,3 +74,32 @@ def test_ros_section_names_every_node_executable(readme: dict):
     assert re.search(r'ros2 run cdpr_dq \w+ --ros-args --params-file \S+', section)
     missing = [name for name in NODE_EXECUTABLES if f'`{name}`' not in section]
     assert not missing
+
+
+def test_library_calls_in_the_readme_use_only_keywords_the_functions_take(repo_root: Path):
+    """
+    Issue 15 item 2: the README described ``estimate_batch(exact=False)`` after it was gone.
+
+    Every ``name(... keyword=...)`` in a Python block, for the library's entry points, must
+    name parameters of the function as it is now.
+    """
+    import inspect
+
+    from cdpr_dq.estimator import CableStateEstimator, estimate_batch
+    from cdpr_dq.fk import ForwardKinematics
+    functions = {'estimate_batch': estimate_batch, 'process': CableStateEstimator.process,
+                 'process_stream': CableStateEstimator.process_stream,
+                 'solve': ForwardKinematics.solve, 'solve_batch': ForwardKinematics.solve_batch}
+    text = (repo_root / 'README.md').read_text()
+    code = '\n'.join(re.findall(r'```python\n(.*?)```', text, flags=re.DOTALL))
+    prose = re.findall(r'`([a-z_]+)\(([^`]*)\)`', text)
+    calls = re.findall(r'\b([a-z_]+)\(([^()]*)\)', code) + prose
+    checked = 0
+    for name, arguments in calls:
+        if name not in functions:
+            continue
+        accepted = set(inspect.signature(functions[name]).parameters)
+        for keyword in re.findall(r'\b([a-z_]+)=', arguments):
+            assert keyword in accepted, f'README: {name}({keyword}=...) is not a parameter'
+        checked += 1
+    assert checked >= 3
