@@ -652,3 +652,36 @@ def test_fuzzed_messages_never_raise_never_publish_non_finite_or_above_the_bound
     counts = estimator.counts
     for reason in DropReason:
         assert counts[reason] == drops.count(reason), reason
+
+
+def test_a_failed_sensor_costs_its_cable_only_and_the_stream_path_agrees():
+    """
+    Issue 15 item 2: NaN length and NaN velocity on one cable, 200 messages.
+
+    The old vectorized replay dropped half of them as non_finite_output (NaN × 0 in the
+    velocity twist). Every message is published, degraded, with the velocity twist of the
+    other seven cables, and process_stream (replay) gives the same, bit for bit.
+    """
+    messages = []
+    for k in range(200):
+        pose = _pose(x=0.001 * k, yaw=0.002 * k)
+        lengths = ROBOT.lengths(pose)
+        rates = (ROBOT.lengths(_pose(x=0.001 * k + 1e-6, yaw=0.002 * k + 2e-6))
+                 - ROBOT.lengths(_pose(x=0.001 * k - 1e-6, yaw=0.002 * k - 2e-6))) / 2e-6
+        lengths[5] = rates[5] = np.nan
+        messages.append((NAMES, lengths, rates, (), STAMP0 + 1_000_000 * k, 0))
+    node = CableStateEstimator(ROBOT, _settings())
+    expected = [node.process(*message) for message in messages]
+    assert all(isinstance(e, Estimate) and e.degraded and not e.cables_used[5]
+               and e.twist_source == "velocity" for e in expected)
+    # ℓ̇ = Λφ (eq. 67): the twist reproduces the seven healthy cables' rates.
+    rows = np.arange(8) != 5
+    rates = ROBOT.jacobian(_pose(x=0.1, yaw=0.2))[rows] @ expected[100].twist
+    np.testing.assert_allclose(rates, messages[100][2][rows], atol=1e-7)
+    assert node.counts[Event.VELOCITY_IGNORED] == 0
+    replay = CableStateEstimator(ROBOT, _settings()).process_stream(*_stream_arrays(messages))
+    assert replay.rows.tolist() == list(range(200))
+    for row, want in enumerate(expected):
+        np.testing.assert_array_equal(replay.pose[row], want.pose)
+        np.testing.assert_array_equal(replay.twist[row], want.twist)
+        np.testing.assert_array_equal(replay.twist_covariance[row], want.twist_covariance)
