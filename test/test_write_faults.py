@@ -143,6 +143,25 @@ def test_a_full_disk_is_one_error_naming_the_bag_and_leaves_nothing(
     assert sorted(p.name for p in tmp_path.iterdir()) == ['complete']
 
 
+@pytest.mark.parametrize('room', ROOMS.values(), ids=ROOMS.keys())
+def test_replay_to_a_full_disk_is_one_line_and_leaves_nothing(inputs, tmp_path, monkeypatch,
+                                                              capsys, room):
+    """Issue 15 item 4 for replay, in process (the tmpfs test needs mount namespaces)."""
+    from cdpr_dq.cli import main
+    complete = tmp_path / 'complete'
+    assert main(command('replay', inputs, complete)) == 0
+    size = sum(path.stat().st_size for path in complete.glob('*.mcap'))
+    capsys.readouterr()
+    room = room(size)
+    monkeypatch.setattr(mcap_writer, 'open', lambda path, mode: FullDisk(path, mode, room),
+                        raising=False)
+    out = tmp_path / 'out'
+    assert main(command('replay', inputs, out)) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f'cdpr-dq: error: {out}: cannot write the bag: No space left on device']
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['complete']
+
+
 def test_of_two_writers_to_one_path_the_second_to_finish_fails(tmp_path):
     out = tmp_path / 'out'
     first, second = mcap_writer.BagWriter(out), mcap_writer.BagWriter(out)
