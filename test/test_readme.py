@@ -88,8 +88,8 @@ def test_library_calls_in_the_readme_use_only_keywords_the_functions_take(repo_r
     """
     Issue 15 item 2: the README described ``estimate_batch(exact=False)`` after it was gone.
 
-    Every ``name(... keyword=...)`` in a Python block, for the library's entry points, must
-    name parameters of the function as it is now.
+    Every ``name(... keyword=...)`` in a Python block of the README or docs/, for the library's
+    entry points, must name parameters of the function as it is now.
     """
     import inspect
 
@@ -98,7 +98,8 @@ def test_library_calls_in_the_readme_use_only_keywords_the_functions_take(repo_r
     functions = {'estimate_batch': estimate_batch, 'process': CableStateEstimator.process,
                  'process_stream': CableStateEstimator.process_stream,
                  'solve': ForwardKinematics.solve, 'solve_batch': ForwardKinematics.solve_batch}
-    text = (repo_root / 'README.md').read_text()
+    text = '\n'.join(path.read_text() for path in
+                     [repo_root / 'README.md', *sorted((repo_root / 'docs').glob('*.md'))])
     code = '\n'.join(re.findall(r'```python\n(.*?)```', text, flags=re.DOTALL))
     prose = re.findall(r'`([a-z_]+)\(([^`]*)\)`', text)
     calls = re.findall(r'\b([a-z_]+)\(([^()]*)\)', code) + prose
@@ -108,6 +109,6 @@ def test_library_calls_in_the_readme_use_only_keywords_the_functions_take(repo_r
             continue
         accepted = set(inspect.signature(functions[name]).parameters)
         for keyword in re.findall(r'\b([a-z_]+)=', arguments):
-            assert keyword in accepted, f'README: {name}({keyword}=...) is not a parameter'
+            assert keyword in accepted, f'docs: {name}({keyword}=...) is not a parameter'
         checked += 1
     assert checked >= 3
