@@ -278,9 +278,9 @@ class ForwardKinematics:
             quaternion = initial[..., :4]
             # Scaled first, so that huge but finite components do not overflow.
             largest = np.max(np.abs(quaternion), axis=-1)
-            if np.any(largest == 0.0) or np.any(
-                    np.einsum('...i,...i->...', quaternion / largest[..., None],
-                              quaternion / largest[..., None]) * largest ** 2 < 1e-12):
+            if np.any(largest == 0.0) or np.any(largest < 1e-6 / np.sqrt(np.einsum(
+                    '...i,...i->...', quaternion / largest[..., None],
+                    quaternion / largest[..., None]))):
                 raise ValueError('initial pose has a zero rotation quaternion')
         return lengths, mask, initial
 

@@ -616,6 +616,7 @@ def _fuzzed_message(draw):
     return names, positions, field(width), field(width), stamp
 
 
+@pytest.mark.filterwarnings('error')
 @settings(max_examples=100, derandomize=True, deadline=None)
 @given(messages=st.lists(_fuzzed_message(), min_size=1, max_size=12),
        fault_isolation=st.booleans(), twist_source=st.sampled_from(TWIST_SOURCES))
@@ -624,8 +625,9 @@ def test_fuzzed_messages_never_raise_never_publish_non_finite_or_above_the_bound
     """
     The issue 15 campaign, seeded and bounded: hostile JointState fields through process().
 
-    No exception; every published estimate finite, within residual_threshold, on at least six
-    cables (excluded ones among the unused); every drop counted once under its reason.
+    No exception and no numpy RuntimeWarning; every published estimate finite, within
+    residual_threshold, on at least six cables (excluded ones among the unused); every drop
+    counted once under its reason.
     """
     settings_ = _settings(fault_isolation=fault_isolation, twist_source=twist_source)
     estimator = CableStateEstimator(ROBOT, settings_)

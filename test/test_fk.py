@@ -442,6 +442,44 @@ def test_huge_lengths_never_converge_with_a_non_finite_residual(lab, length):
         assert not result.converged or np.isfinite(result.residual_rms)
 
 
+HUGE_STARTS = {'all_1e300': np.full(8, 1e300), 'rotation_1e300': np.eye(8)[0] * 1e300,
+               'translation_1e300': np.array([1, 0, 0, 0, 0, 1e300, 0, 0.0]),
+               'both_1e200': np.array([1e200, 1e200, 0, 0, 1e200, 0, 1e200, 0])}
+
+
+@pytest.mark.filterwarnings('error')
+@pytest.mark.parametrize('bounded', [True, False], ids=['bounded', 'unbounded'])
+@pytest.mark.parametrize('start', HUGE_STARTS.values(), ids=HUGE_STARTS.keys())
+def test_huge_initial_poses_reach_the_truth_without_warnings(lab, start, bounded):
+    """
+    Issue 15 items 7 and 11: an initial pose of 1e300 raised ZeroDivisionError.
+
+    On the compiled solver it then hung: |Q|² overflowed, Q/|Q| was zero, and the damping
+    loop never found a factorable H (NaN entries). Q is now normalized by scaling first, a
+    Hessian no damping can factor ends the solve (not converged, so the cold start runs),
+    and the zero-rotation check does not overflow (no RuntimeWarning).
+    """
+    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
+    params = lab.to_parameters()
+    if not bounded:
+        params.pop('workspace_min')
+        params.pop('workspace_max')
+    robot = CableRobot.from_parameters(params)
+    truth = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.1, 0.0, -0.2),
+                                           np.array([0.1, -0.2, 1.2]))
+    lengths = robot.lengths(truth)
+    solver = ForwardKinematics(robot)
+    results = [solver.solve(lengths, start), solver.solve_batch(lengths[None], start[None])[0]]
+    for result in results:
+        assert result.converged
+        position, angle = pose_errors(result.pose, truth)
+        assert position <= 1e-9 and angle <= 1e-9
+    estimate = CableStateEstimator(robot, EstimatorSettings(initial_pose=start)).process(
+        robot.cable_names, lengths, stamp_ns=1)
+    assert isinstance(estimate, Estimate)
+    np.testing.assert_allclose(estimate.position, dq.translation(truth), atol=1e-9)
+
+
 def test_length_offsets_round_trip(lab):
     rng = np.random.default_rng(22)
     robot = CableRobot.from_parameters(dict(lab.to_parameters(),

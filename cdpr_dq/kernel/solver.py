@@ -375,12 +375,15 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
             fresh = False
         for j in range(6):
             shift[j] = mu * metric[j]
-        while not cholesky(hess, shift, low):
+        while not cholesky(hess, shift, low) and mu < math.inf:
             if mu_start == 0.0:
                 mu_start = first_damping(hess, metric)
             mu = max(mu * MU_UP, mu_start)
             for j in range(6):
                 shift[j] = mu * metric[j]
+        if not mu < math.inf:
+            # H holds NaN or infinities (a start 1e300 m away): no damping makes a step.
+            break
         cholesky_solve(low, grad, step)
         size2 = 0.0
         for j in range(6):
@@ -501,7 +504,11 @@ def targets(model, mask, lengths, cables, target):
 def start_pose(initial, q, t):
     """Write Q/|Q| and t = 2 B Q̄ (with Q normalized) of a start pose (eq. 21)."""
     eta = initial.copy()
-    scale = 1.0 / math.sqrt(eta[0] ** 2 + eta[1] ** 2 + eta[2] ** 2 + eta[3] ** 2)
+    # |Q| scaled by its largest component first: components of 1e155 and more square to
+    # infinity (then Q/|Q| was zero).
+    largest = max(abs(eta[0]), abs(eta[1]), abs(eta[2]), abs(eta[3]))
+    scale = 1.0 / (largest * math.sqrt((eta[0] / largest) ** 2 + (eta[1] / largest) ** 2
+                                       + (eta[2] / largest) ** 2 + (eta[3] / largest) ** 2))
     for j in range(4):
         eta[j] *= scale
         q[j] = eta[j]
