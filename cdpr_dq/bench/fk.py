@@ -703,8 +703,8 @@ def jump_outcomes(robot: Any, truth: np.ndarray, stddev: float,
     counts, count = estimator.counts, len(truth) - 1
     rows = result.rows
     target = truth[1:][rows]
-    reference = np.asarray(_solver(robot, fallback=False).solve_batch(lengths[rows],
-                                                                       target).pose)
+    plain = _solver(robot, fallback=False)
+    reference = np.asarray(plain.solve_batch(lengths[rows], target).pose)
     distance, angle = _pose_errors(result.pose, dualquat.translation(reference),
                                    dualquat.rotation(reference))
     wrong = ~((distance <= WRONG_POSITION) & (angle <= WRONG_ANGLE))
@@ -712,7 +712,7 @@ def jump_outcomes(robot: Any, truth: np.ndarray, stddev: float,
     position_error, angle_error = _pose_errors(result.pose, dualquat.translation(target),
                                                dualquat.rotation(target))
     old_rule = _solver(robot).solve_batch(lengths, truth[:-1], stddev=MULTISTART_STDDEV)
-    reference = np.asarray(_solver(robot, fallback=False).solve_batch(lengths, truth[1:]).pose)
+    reference = np.asarray(plain.solve_batch(lengths, truth[1:]).pose)
     old_distance, old_angle = _pose_errors(np.asarray(old_rule.pose),
                                            dualquat.translation(reference),
                                            dualquat.rotation(reference))
