@@ -459,7 +459,7 @@ def test_huge_initial_poses_reach_the_truth_without_warnings(lab, start, bounded
     Hessian no damping can factor ends the solve (not converged, so the cold start runs),
     and the zero-rotation check does not overflow (no RuntimeWarning).
     """
-    from cdpr_dq.estimator import CableStateEstimator, Estimate, EstimatorSettings
+    from cdpr_dq.estimation.estimator import CableStateEstimator, Estimate, EstimatorSettings
     params = lab.to_parameters()
     if not bounded:
         params.pop('workspace_min')
