@@ -462,17 +462,20 @@ def test_initial_pose_from_ros_order():
 
 @pytest.mark.parametrize("length", [1e154, 1e200, 1.7e308])
 def test_huge_lengths_are_never_published_non_finite(length):
-    """Issue 15 item 7: lengths that square to infinity drop (all) or leave no trace (one)."""
+    """
+    Issue 15 item 7: lengths that square to infinity are unusable, like infinite ones.
+
+    All of them leave no cable (dropped as too_few_cables); one costs its own cable only.
+    """
     estimator = CableStateEstimator(ROBOT, _settings())
     result = estimator.process(NAMES, np.full(8, length), stamp_ns=STAMP0)
-    assert isinstance(result, Drop) and result.reason in (DropReason.SOLVER_FAILED,
-                                                          DropReason.RESIDUAL_TOO_HIGH)
+    assert isinstance(result, Drop) and result.reason is DropReason.TOO_FEW_CABLES
     lengths = ROBOT.lengths(_pose())
     lengths[3] = length
     result = estimator.process(NAMES, lengths, stamp_ns=STAMP0 + 1)
-    if isinstance(result, Estimate):
-        _assert_finite(result)
-        assert not result.cables_used[3] and result.residual_rms <= 1e-9
+    assert isinstance(result, Estimate)
+    _assert_finite(result)
+    assert not result.cables_used[3] and result.residual_rms <= 1e-9
     good = estimator.process(NAMES, ROBOT.lengths(_pose()), stamp_ns=STAMP0 + 2)
     assert isinstance(good, Estimate)
     np.testing.assert_allclose(good.position, dq.translation(_pose()), atol=1e-9)
@@ -687,3 +690,32 @@ def test_a_failed_sensor_costs_its_cable_only_and_the_stream_path_agrees():
         np.testing.assert_array_equal(replay.pose[row], want.pose)
         np.testing.assert_array_equal(replay.twist[row], want.twist)
         np.testing.assert_array_equal(replay.twist_covariance[row], want.twist_covariance)
+
+
+@pytest.mark.parametrize("value", [1e300, 1.7e308])
+def test_huge_rates_and_efforts_cost_the_twist_and_wrench_not_the_pose(value):
+    lengths = ROBOT.lengths(dq.from_translation(np.array([0.1, -0.2, 1.3])))
+    rates = np.zeros(ROBOT.n)
+    rates[3] = value
+    estimator = CableStateEstimator(ROBOT, EstimatorSettings(twist_source="velocity"))
+    result = estimator.process(ROBOT.cable_names, lengths, rates, (), 1)
+    assert isinstance(result, Estimate) and result.twist is None
+    assert np.all(np.isfinite(result.twist_covariance))
+    assert estimator.counts[Event.VELOCITY_IGNORED] == 1
+    efforts = np.full(ROBOT.n, 40.0)
+    efforts[3] = value
+    estimator = CableStateEstimator(ROBOT)
+    result = estimator.process(ROBOT.cable_names, lengths, (), efforts, 1)
+    assert isinstance(result, Estimate) and result.force is None and result.tensions is None
+    assert estimator.counts[Event.EFFORT_IGNORED] == 1
+
+
+def test_an_absurd_length_costs_its_cable_only():
+    pose = dq.from_translation(np.array([0.1, -0.2, 1.3]))
+    lengths = ROBOT.lengths(pose)
+    lengths[5] = 1e155
+    estimator = CableStateEstimator(ROBOT, EstimatorSettings(initial_pose=pose))
+    result = estimator.process(ROBOT.cable_names, lengths, (), (), 1)
+    assert isinstance(result, Estimate) and result.degraded and not result.cables_used[5]
+    np.testing.assert_allclose(result.position, [0.1, -0.2, 1.3], atol=1e-9)
+    assert estimator.counts[Event.INVALID_LENGTH] == 1

@@ -108,6 +108,13 @@ CABLE_SUSPECTED = 3
 """A used cable that, with one other, best explains a failed fault test that the geometry
 cannot pin on either (:func:`isolate`)."""
 
+MAX_LENGTH = 1.0e6
+"""Longest usable cable length, m, and fastest usable length rate, m/s: beyond it a reading is
+as unusable as infinity (squared in the loss, or through Λ, it would overflow)."""
+
+MAX_TENSION = 1.0e9
+"""Largest usable measured tension, N (a reading beyond it is a sensor fault)."""
+
 RIGID_STIFFNESS = 1e12
 """E·A (N) standing in for a rigid cable in the elasto-geometric solve."""
 
@@ -365,10 +372,19 @@ def finite(q, t):
 
 
 @jit
-def all_finite(values, rows):
-    """Return whether ``values`` is finite wherever ``rows`` is set."""
+def finite_values(values):
+    """Return whether every entry of the 1-D ``values`` is finite (a sum could overflow)."""
     for k in range(values.size):
-        if rows[k] and not math.isfinite(values[k]):
+        if not math.isfinite(values[k]):
+            return False
+    return True
+
+
+@jit
+def all_sane(values, rows, bound):
+    """Return whether ``values`` is finite and below ``bound`` in size wherever ``rows`` is set."""
+    for k in range(values.size):
+        if rows[k] and not abs(values[k]) < bound:
             return False
     return True
 
@@ -504,8 +520,8 @@ def measured_tensions(model, columns, name_count, efforts, effort_count, tension
     """
     Write the measured tension of every robot cable; return whether they are usable.
 
-    Usable: one effort per name, every robot cable named, and every tension finite; present
-    but unusable efforts are counted as ignored.
+    Usable: one effort per name, every robot cable named, and every tension finite and below
+    MAX_TENSION; present but unusable efforts are counted as ignored.
     """
     if effort_count == 0:
         return False
@@ -515,7 +531,7 @@ def measured_tensions(model, columns, name_count, efforts, effort_count, tension
     if usable:
         gather(columns, efforts, tensions)
         for i in range(columns.size):
-            usable = usable and math.isfinite(tensions[i])
+            usable = usable and abs(tensions[i]) < MAX_TENSION
     if not usable:
         counts[EVENT_EFFORT_IGNORED] += 1
     return usable
@@ -530,7 +546,8 @@ def measured_lengths(model, columns, positions, has_tensions, tensions, lengths,
     ℓ_i = s_i · position_i (the position scales, metres per unit of the reading), stretched
     to ℓ_i (1 + T_i/EA_i) when the cable is elastic and its tension T_i measured: the
     geometric length the pose must explain. A reading that is missing, not finite or not a
-    positive length, or an elastic cable's negative tension, leaves the cable out (counted).
+    positive length below MAX_LENGTH, or an elastic cable's negative tension, leaves the cable
+    out (counted).
     """
     gather(columns, positions, lengths)
     n = columns.size
@@ -540,7 +557,7 @@ def measured_lengths(model, columns, positions, has_tensions, tensions, lengths,
         elastic = has_tensions and model.cables[i, STIFFNESS] > 0.0
         lengths[i] = cable_model.stretched_length(model, i, lengths[i], tensions[i], elastic)
         # Comparisons with NaN are false: a NaN length is not valid.
-        valid[i] = columns[i] >= 0 and lengths[i] > 0.0 and lengths[i] < math.inf
+        valid[i] = columns[i] >= 0 and lengths[i] > 0.0 and lengths[i] < MAX_LENGTH
         present += columns[i] >= 0
         if valid[i] and elastic and tensions[i] < 0.0:
             valid[i] = False
@@ -1066,7 +1083,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
                 # The rate of the stretched length, the tension's own rate left out.
                 rates[i] = cable_model.stretched_length(model, i, rates[i], tensions[i],
                                                         has_tensions)
-            has_rates = all_finite(rates, valid)
+            has_rates = all_sane(rates, valid, MAX_LENGTH)
         if not has_rates:
             counts[EVENT_VELOCITY_IGNORED] += 1
 
@@ -1092,6 +1109,12 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
     else:
         for j in range(6):
             twist[j] = 0.0
+    if source != 0 and not (finite_values(twist) and finite_values(twist_covariance.ravel())):
+        # Rates near the float maximum overflow the fit: the pose stands, its twist unknown.
+        counts[EVENT_VELOCITY_IGNORED] += 1
+        source = 0
+        for j in range(6):
+            twist[j] = 0.0
     out_i[I_HAS_TWIST] = source != 0
     out_i[I_TWIST_SOURCE] = source
 
@@ -1105,19 +1128,25 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
             for c in range(6):
                 twist_ros[r, c] = UNKNOWN_VARIANCE if r == c else 0.0
     wrench = np.zeros(6)
+    with_wrench = has_tensions
     if has_tensions:
         cable_model.cable_wrench(lam, tensions, wrench)
+        if not finite_values(wrench):
+            # Efforts near the float maximum overflow the wrench: the pose stands without it.
+            counts[EVENT_EFFORT_IGNORED] += 1
+            with_wrench = False
+            for j in range(6):
+                wrench[j] = 0.0
+            for i in range(n):
+                out_tensions[i] = 0.0
     for j in range(3):
         # τ = 2q + 2εp (eq. 33)
         out_f[F_TORQUE + j] = 0.5 * wrench[j]
         out_f[F_FORCE + j] = 0.5 * wrench[3 + j]
-    out_i[I_HAS_WRENCH] = has_tensions
+    out_i[I_HAS_WRENCH] = with_wrench
     out_i[I_ELASTIC] = elastic
 
-    total = condition
-    for j in range(F_RESIDUALS + 2 * n):
-        total += out_f[j]
-    if not math.isfinite(total):
+    if not (math.isfinite(condition) and finite_values(out_f[:F_RESIDUALS + 2 * n])):
         counts[DROP_NON_FINITE_OUTPUT] += 1
         return DROP_NON_FINITE_OUTPUT
     degraded = usable < n
