@@ -825,6 +825,7 @@ class CableStateEstimator:
         has_wrench = ints[kernel.I_HAS_WRENCH] != 0
         twist = floats[kernel.F_TWIST:kernel.F_TWIST + 6] if has_twist else None
         cables = ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + n]
+        suspected = cables == kernel.CABLE_SUSPECTED
         return Estimate._fast(
             stamp_ns=int(ints[kernel.I_STAMP]), pose=floats[kernel.F_POSE:kernel.F_POSE + 8],
             position=floats[kernel.F_POSITION:kernel.F_POSITION + 3],
@@ -841,7 +842,7 @@ class CableStateEstimator:
             residual_rms=float(floats[kernel.F_RESIDUAL_RMS]),
             iterations=int(ints[kernel.I_ITERATIONS]),
             condition=float(floats[kernel.F_CONDITION]),
-            cables_used=(cables == kernel.CABLE_USED) | (cables == kernel.CABLE_SUSPECTED),
+            cables_used=(cables == kernel.CABLE_USED) | suspected,
             degraded=ints[kernel.I_DEGRADED] != 0, cold_start=ints[kernel.I_COLD_START] != 0,
             solve_time_s=elapsed, residuals=floats[kernel.F_RESIDUALS:kernel.F_RESIDUALS + n],
             tensions=floats[kernel.F_RESIDUALS + n:kernel.F_RESIDUALS + 2 * n]
@@ -849,7 +850,7 @@ class CableStateEstimator:
             tensions_estimated=ints[kernel.I_ELASTIC] != 0,
             excluded_cables=tuple(np.flatnonzero(cables == kernel.CABLE_EXCLUDED).tolist())
             if ints[kernel.I_DEGRADED] else (), fault_held=ints[kernel.I_FAULT_HELD] != 0,
-            suspected_cables=tuple(np.flatnonzero(cables == kernel.CABLE_SUSPECTED).tolist())
+            suspected_cables=tuple(np.flatnonzero(suspected).tolist())
             if self._counts[kernel.EVENT_FAULT_UNISOLATED] else ())
 
     def _drop(self, status: int, floats: np.ndarray, ints: np.ndarray, layout: _Layout,

@@ -113,7 +113,8 @@ MAX_LENGTH = 1.0e6
 as unusable as infinity (squared in the loss, or through Λ, it would overflow)."""
 
 MAX_TENSION = 1.0e9
-"""Largest usable measured tension, N (a reading beyond it is a sensor fault)."""
+"""Largest sane tension, N: a measured one beyond it is a sensor fault, and the robot file's
+tension bounds stop there (:mod:`cdpr_dq.model.inputs`)."""
 
 RIGID_STIFFNESS = 1e12
 """E·A (N) standing in for a rigid cable in the elasto-geometric solve."""
@@ -166,20 +167,20 @@ FAULT_TABLE = 64
 
 
 def pack_settings(residual_threshold, cable_length_stddev, cable_velocity_stddev,
-                  twist_source, initial_pose, limit, fault_z=0.0, fault_hold_s=1.0,
-                  fault_bounds=None) -> np.ndarray:
+                  twist_source, initial_pose, limit, fault_z, fault_hold_s,
+                  fault_bounds) -> np.ndarray:
     """
     Return estimation settings as one float array (see :func:`settings_from`).
 
     Layout: threshold, σ, σ_v, twist source code, has initial pose, the initial pose (8),
     the fallback limit, the fault test's quantile, the fault hold time (ns), the fault
-    test's χ² quantiles of 1 .. FAULT_TABLE degrees of freedom (``fault_bounds``; without
-    them, :func:`chi2_quantile` of ``fault_z``).
+    test's exact χ² quantiles of 1 .. FAULT_TABLE degrees of freedom (``fault_bounds``).
     """
     has_initial = initial_pose is not None
     pose = np.asarray(initial_pose, dtype=float) if has_initial else np.zeros(8)
-    bounds = np.asarray(fault_bounds, dtype=float) if fault_bounds is not None else \
-        np.array([chi2_quantile(k, fault_z) for k in range(1, FAULT_TABLE + 1)])
+    bounds = np.asarray(fault_bounds, dtype=float)
+    if bounds.shape != (FAULT_TABLE,):
+        raise ValueError(f'fault_bounds: need {FAULT_TABLE} quantiles, got {bounds.shape}')
     return np.concatenate([[residual_threshold, cable_length_stddev, cable_velocity_stddev,
                             twist_source, 1.0 if has_initial else 0.0], pose,
                            [limit, fault_z, fault_hold_s * 1e9], bounds])
@@ -433,8 +434,8 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
                                   cables, target, tensions)
     elif settings.fault_z > 0.0 and state.ints[S_FAULT_A] >= 0:
         outcome, excluded = held_exclusion(model, solver_settings, settings, lengths, valid,
-                                           state, ws, cables, target, subset, faulty, u, lam,
-                                           modelled)
+                                           usable, state, ws, cables, target, subset, faulty,
+                                           u, lam, modelled)
     if excluded > 0:
         counts[EVENT_FAULT_ISOLATED] += 1
     elif not elastic:
@@ -663,7 +664,7 @@ def exclude(model, lengths, valid, a, b, faulty, cables, target):
 
 
 @jit
-def held_exclusion(model, solver_settings, settings, lengths, valid, state, ws, cables,
+def held_exclusion(model, solver_settings, settings, lengths, valid, m, state, ws, cables,
                    target, subset, faulty, u, lam, modelled):
     """
     Return (outcome, cables excluded) of leaving out the cables excluded last time, again.
@@ -677,9 +678,6 @@ def held_exclusion(model, solver_settings, settings, lengths, valid, state, ws, 
     """
     nothing = (False, math.inf, 0, False, 0)
     a, b = state.ints[S_FAULT_A], state.ints[S_FAULT_B]
-    m = 0
-    for i in range(valid.size):
-        m += valid[i]
     size = (a >= 0) + (b >= 0)
     if state.ints[S_HAS_WARM] == 0 or a < 0 or not valid[a] or (b >= 0 and not valid[b]) \
             or m - size - MIN_CABLES < 1:

@@ -31,8 +31,6 @@ MAX_INERTIA = 1e9
 """Largest platform inertia entry, kg·m²."""
 MAX_ACCELERATION = 1e3
 """Largest gravity component, m/s²."""
-MAX_TENSION = 1e9
-"""Largest cable tension bound, N."""
 MAX_PULLEY_RADIUS = 10.0
 """Largest pulley radius, m."""
 MAX_POSITION_SCALE = 1e3

@@ -28,13 +28,14 @@ import numpy as np
 
 from cdpr_dq.model.inputs import CHARACTERISTIC_LENGTH_RANGE, MAX_ACCELERATION, MAX_DISTANCE
 from cdpr_dq.model.inputs import MAX_INERTIA, MAX_MASS, MAX_POSITION_SCALE, MAX_PULLEY_RADIUS
-from cdpr_dq.model.inputs import MAX_STIFFNESS, MAX_TENSION, MIN_POSITION_SCALE, quoted
+from cdpr_dq.model.inputs import MAX_STIFFNESS, MIN_POSITION_SCALE, quoted
 from cdpr_dq.model.inputs import quoted_names
 from cdpr_dq.model.inputs import read_yaml
 from cdpr_dq.parameter_names import KNOWN_PARAMETERS
 
 from cdpr_dq.algebra import dualquat
 from cdpr_dq.kernel import batch as kernel_batch
+from cdpr_dq.kernel.estimation import MAX_TENSION
 from cdpr_dq.kernel import kernel_input
 from cdpr_dq.kernel.cables import pack_model
 
@@ -179,14 +180,20 @@ def parse_nonnegative(key: str, value: Any, n: int) -> float:
     return value
 
 
+def _nonnegative_per_cable(key: str, value: Any, n: int, unit: str, what: str,
+                           zero: str) -> np.ndarray:
+    """Parse n numbers >= 0; the error names the element, ``what`` it is and what 0 means."""
+    values = parse_per_cable(key, value, n)
+    if np.any(values < 0.0):
+        k = int(np.argmax(values < 0.0))
+        raise RobotConfigError(key, f'element {k} is negative ({values[k]:g} {unit}); {what} '
+                                    f'is >= 0 (0: {zero})')
+    return values
+
+
 def parse_radii(key: str, value: Any, n: int) -> np.ndarray:
     """Parse n pulley radii >= 0, m (0: a point anchor)."""
-    radii = parse_per_cable(key, value, n)
-    if np.any(radii < 0.0):
-        k = int(np.argmax(radii < 0.0))
-        raise RobotConfigError(key, f'element {k} is negative ({radii[k]:g} m); a radius is '
-                                    '>= 0 (0: a point anchor)')
-    return radii
+    return _nonnegative_per_cable(key, value, n, 'm', 'a radius', 'a point anchor')
 
 
 def parse_axes(key: str, value: Any, n: int) -> np.ndarray:
@@ -212,12 +219,7 @@ def parse_scales(key: str, value: Any, n: int) -> np.ndarray:
 
 def parse_stiffness(key: str, value: Any, n: int) -> np.ndarray:
     """Parse n cable stiffnesses E·A >= 0, N (0: rigid)."""
-    stiffness = parse_per_cable(key, value, n)
-    if np.any(stiffness < 0.0):
-        k = int(np.argmax(stiffness < 0.0))
-        raise RobotConfigError(key, f'element {k} is negative ({stiffness[k]:g} N); E·A is '
-                                    '>= 0 (0: a rigid cable)')
-    return stiffness
+    return _nonnegative_per_cable(key, value, n, 'N', 'E·A', 'a rigid cable')
 
 
 def _flattened(value: Any) -> Any:
