@@ -599,6 +599,19 @@ def gram(lam, used, out):
 
 
 @jit
+def masked_gram(lam, rows, out):
+    """Write ΛᵀΛ (6×6) over the rows of Λ that ``rows`` flags (Λ of every robot cable)."""
+    for r in range(6):
+        for c in range(r, 6):
+            v = 0.0
+            for k in range(rows.size):
+                if rows[k]:
+                    v += lam[k, r] * lam[k, c]
+            out[r, c] = v
+            out[c, r] = v
+
+
+@jit
 def cable_wrench(lam, tensions, out):
     """
     Write the wrench τ = Λᵀ f (eq. 68-69) of cable tensions, f = −tensions (6 numbers).

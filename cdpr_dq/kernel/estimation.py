@@ -714,12 +714,8 @@ def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, mode
     everything = np.arange(n)
     cable_model.cable_directions(model, everything, rotation, position, u, modelled)
     cable_model.jacobian(model, everything, u, lam)
-    gram = np.zeros((6, 6))
-    for i in range(n):
-        if subset[i]:
-            for r in range(6):
-                for c in range(6):
-                    gram[r, c] += lam[i, r] * lam[i, c]
+    gram = np.empty((6, 6))
+    cable_model.masked_gram(lam, subset, gram)
     low = np.empty((6, 6))
     if not cholesky(gram, np.zeros(6), low):
         return math.inf
@@ -1047,12 +1043,8 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
             out_i[I_CABLES_USED + i] = CABLE_SUSPECTED if i == suspects[0] or i == suspects[1] \
                 else CABLE_USED
     # cond Λ over the cables used, from ΛᵀΛ's eigenvalues.
-    gram = np.zeros((6, 6))
-    for i in range(n):
-        if valid[i]:
-            for r in range(6):
-                for c in range(6):
-                    gram[r, c] += lam[i, r] * lam[i, c]
+    gram = np.empty((6, 6))
+    cable_model.masked_gram(lam, valid, gram)
     eigenvalues = np.empty(6)
     symmetric_eigenvalues(gram, eigenvalues)
     sigma = settings.cable_length_stddev
