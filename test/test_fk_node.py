@@ -583,3 +583,18 @@ def test_a_faulty_cable_is_excluded_reported_and_held_as_an_error(harness, capfd
     status, values = harness.diagnostics()
     assert values["persistent_fault"] == "" and status.level != DiagnosticStatus.ERROR
     assert "c3 agrees with the other cables again" in capfd.readouterr().err
+
+
+def test_bench_startup_times_a_warm_start(monkeypatch, subprocess_env):
+    """`cdpr-dq bench startup`: a started fk_node is timed to its first pose, in order."""
+    import argparse
+    from cdpr_dq.bench import startup
+    monkeypatch.setenv("PYTHONPATH", subprocess_env["PYTHONPATH"])
+    parser = argparse.ArgumentParser()
+    startup.add_arguments(parser)
+    results = startup.run(parser.parse_args(["--runs", "1", "--cold-runs", "0"]))
+    assert results["cold_cache"] == {"runs": []}
+    (run,) = results["warm_cache"]["runs"]
+    # The node logs its kernels' time while it is being built, before it is subscribed.
+    assert 0.0 <= run["kernels_s"] < run["subscribed_s"] <= run["first_pose_s"] < 60.0
+    assert 0.0 < results["import_s"] < run["subscribed_s"]

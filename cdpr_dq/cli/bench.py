@@ -24,6 +24,7 @@ TOPICS = (
     'models',
     'node',
     'replay',
+    'startup',
     'trajectory',
 )
 

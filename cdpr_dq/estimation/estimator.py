@@ -213,10 +213,32 @@ class EstimatorSettings:
         return dq.from_quaternion_translation(dq.quaternion_normalize(quaternion), array[:3])
 
 
-@dataclasses.dataclass(frozen=True)
+class _field:  # noqa: N801 (a decorator, named as one)
+    """
+    A field of :class:`Estimate`, read from the kernel's output rows when first asked for.
+
+    The node reads a dozen fields of every estimate and a replay few: building all 25 for
+    every message cost 27 µs, twice the kernel's solve (measured). The value is kept in the
+    instance, so later reads are plain attribute reads.
+    """
+
+    def __init__(self, read) -> None:
+        """Wrap the reader ``read(estimate)``."""
+        self.read = read
+        self.name = read.__name__
+
+    def __get__(self, estimate, owner=None):
+        """Return the field's value, computed once."""
+        if estimate is None:
+            return self
+        value = self.read(estimate)
+        estimate.__dict__[self.name] = value
+        return value
+
+
 class Estimate:
     """
-    One published estimate, every field finite.
+    One published estimate, every field finite (immutable, fields computed when first read).
 
     Attributes
     ----------
@@ -277,39 +299,169 @@ class Estimate:
 
     """
 
-    stamp_ns: int
-    pose: np.ndarray
-    position: np.ndarray
-    orientation: np.ndarray
-    twist: Optional[np.ndarray]
-    angular_velocity: Optional[np.ndarray]
-    linear_velocity: Optional[np.ndarray]
-    twist_source: Optional[str]
-    pose_covariance: np.ndarray
-    twist_covariance: np.ndarray
-    torque: Optional[np.ndarray]
-    force: Optional[np.ndarray]
-    residual_rms: float
-    iterations: int
-    condition: float
-    cables_used: np.ndarray
-    degraded: bool
-    cold_start: bool
-    solve_time_s: float
-    residuals: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    tensions: Optional[np.ndarray] = None
-    tensions_estimated: bool = False
-    excluded_cables: tuple = ()
-    fault_held: bool = False
-    suspected_cables: tuple = ()
+    FIELDS = ("stamp_ns", "pose", "position", "orientation", "twist", "angular_velocity",
+              "linear_velocity", "twist_source", "pose_covariance", "twist_covariance",
+              "torque", "force", "residual_rms", "iterations", "condition", "cables_used",
+              "degraded", "cold_start", "solve_time_s", "residuals", "tensions",
+              "tensions_estimated", "excluded_cables", "fault_held", "suspected_cables")
+    """The attributes above, in order."""
 
-    @classmethod
-    def _fast(cls, **fields) -> 'Estimate':
-        # The per-message path: a frozen dataclass's __init__ spends microseconds in
-        # object.__setattr__ for fields that are already checked.
-        estimate = object.__new__(cls)
-        estimate.__dict__.update(fields)
-        return estimate
+    def __init__(self, floats: np.ndarray, ints: np.ndarray, solve_time_s: float) -> None:
+        """Wrap the kernel's output rows of a published message (``F_*``, ``I_*`` offsets)."""
+        fields = self.__dict__
+        fields["_floats"] = floats
+        fields["_ints"] = ints
+        fields["_n"] = ints.size - kernel.I_WIDTH
+        fields["solve_time_s"] = solve_time_s
+
+    def __setattr__(self, name: str, value) -> None:
+        """Refuse: an estimate is immutable."""
+        raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name: str) -> None:
+        """Refuse: an estimate is immutable."""
+        raise dataclasses.FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __repr__(self) -> str:
+        """Return the fields as ``Estimate(stamp_ns=..., ...)``."""
+        return "Estimate(" + ", ".join(f"{name}={getattr(self, name)!r}"
+                                       for name in self.FIELDS) + ")"
+
+    def _slice(self, start: int, width: int) -> np.ndarray:
+        return self._floats[start:start + width]
+
+    def _flag(self, index: int) -> bool:
+        return self._ints[index] != 0
+
+    def _cables_with(self, code: int) -> np.ndarray:
+        return self._ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + self._n] == code
+
+    @_field
+    def stamp_ns(self) -> int:
+        """Return the stamp of the outputs, ns."""
+        return int(self._ints[kernel.I_STAMP])
+
+    @_field
+    def pose(self) -> np.ndarray:
+        """Return the unit dual quaternion (8,)."""
+        return self._slice(kernel.F_POSE, 8)
+
+    @_field
+    def position(self) -> np.ndarray:
+        """Return the platform origin (3,), m, world frame."""
+        return self._slice(kernel.F_POSITION, 3)
+
+    @_field
+    def orientation(self) -> np.ndarray:
+        """Return the rotation quaternion (4,), w first."""
+        return self._slice(kernel.F_ORIENTATION, 4)
+
+    @_field
+    def twist(self) -> Optional[np.ndarray]:
+        """Return the body twist φ (6,), or None when unknown."""
+        return self._slice(kernel.F_TWIST, 6) if self._flag(kernel.I_HAS_TWIST) else None
+
+    @_field
+    def angular_velocity(self) -> Optional[np.ndarray]:
+        """Return w (3,), rad/s, platform frame, or None."""
+        twist = self.twist
+        return None if twist is None else 2.0 * twist[:3]
+
+    @_field
+    def linear_velocity(self) -> Optional[np.ndarray]:
+        """Return v (3,), m/s, platform frame, or None."""
+        twist = self.twist
+        return None if twist is None else 2.0 * twist[3:]
+
+    @_field
+    def twist_source(self) -> Optional[str]:
+        """Return ``velocity``, ``poses`` or None."""
+        return _SOURCES.get(int(self._ints[kernel.I_TWIST_SOURCE]))
+
+    @_field
+    def pose_covariance(self) -> np.ndarray:
+        """Return the nav_msgs pose covariance (6, 6)."""
+        return self._slice(kernel.F_POSE_COVARIANCE, 36).reshape(6, 6)
+
+    @_field
+    def twist_covariance(self) -> np.ndarray:
+        """Return the nav_msgs twist covariance (6, 6)."""
+        return self._slice(kernel.F_TWIST_COVARIANCE, 36).reshape(6, 6)
+
+    @_field
+    def torque(self) -> Optional[np.ndarray]:
+        """Return the torque of the cable tensions (3,), N m, platform frame, or None."""
+        return self._slice(kernel.F_TORQUE, 3) if self._flag(kernel.I_HAS_WRENCH) else None
+
+    @_field
+    def force(self) -> Optional[np.ndarray]:
+        """Return the force of the cable tensions (3,), N, platform frame, or None."""
+        return self._slice(kernel.F_FORCE, 3) if self._flag(kernel.I_HAS_WRENCH) else None
+
+    @_field
+    def residual_rms(self) -> float:
+        """Return the RMS length residual, m."""
+        return float(self._floats[kernel.F_RESIDUAL_RMS])
+
+    @_field
+    def iterations(self) -> int:
+        """Return the iterations of the accepted solve."""
+        return int(self._ints[kernel.I_ITERATIONS])
+
+    @_field
+    def condition(self) -> float:
+        """Return cond Λ over the cables used."""
+        return float(self._floats[kernel.F_CONDITION])
+
+    @_field
+    def cables_used(self) -> np.ndarray:
+        """Return the cables used (n,) of bool."""
+        return self._cables_with(kernel.CABLE_USED) | self._cables_with(kernel.CABLE_SUSPECTED)
+
+    @_field
+    def degraded(self) -> bool:
+        """Return whether fewer than all cables were used."""
+        return self._flag(kernel.I_DEGRADED)
+
+    @_field
+    def cold_start(self) -> bool:
+        """Return whether the accepted solve started cold."""
+        return self._flag(kernel.I_COLD_START)
+
+    @_field
+    def residuals(self) -> np.ndarray:
+        """Return L_i(η) + o_i − ℓ_i (n,), m, 0 where unused."""
+        return self._slice(kernel.F_RESIDUALS, self._n)
+
+    @_field
+    def tensions(self) -> Optional[np.ndarray]:
+        """Return the pull of each cable (n,), N, or None when unknown."""
+        return self._slice(kernel.F_RESIDUALS + self._n, self._n) \
+            if self._flag(kernel.I_HAS_WRENCH) else None
+
+    @_field
+    def tensions_estimated(self) -> bool:
+        """Return whether the elasto-geometric solve gave pose and tensions."""
+        return self._flag(kernel.I_ELASTIC)
+
+    @_field
+    def excluded_cables(self) -> tuple:
+        """Return the indices of the cables fault isolation left out."""
+        if not self._ints[kernel.I_EXCLUDED]:
+            return ()
+        return tuple(np.flatnonzero(self._cables_with(kernel.CABLE_EXCLUDED)).tolist())
+
+    @_field
+    def fault_held(self) -> bool:
+        """Return whether the same cables have been excluded for fault_hold_s."""
+        return self._flag(kernel.I_FAULT_HELD)
+
+    @_field
+    def suspected_cables(self) -> tuple:
+        """Return the two cables suspected of an unisolated fault."""
+        if not self._ints[kernel.I_SUSPECTED]:
+            return ()
+        return tuple(np.flatnonzero(self._cables_with(kernel.CABLE_SUSPECTED)).tolist())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -776,7 +928,7 @@ class CableStateEstimator:
             fallback_stamp_ns, floats, ints, self._counts)
         elapsed = time.perf_counter() - start
         if status == kernel.PUBLISHED:
-            return self._estimate(floats, ints, elapsed)
+            return Estimate(floats, ints, elapsed)
         return self._drop(status, floats, ints, layout, positions, elapsed)
 
     def process_stream(self, names: Sequence[Sequence[str]], name_index: np.ndarray,
@@ -817,41 +969,6 @@ class CableStateEstimator:
             ints, status,
             self._counts)
         return StreamEstimates(status, floats, ints, time.perf_counter() - start)
-
-    def _estimate(self, floats: np.ndarray, ints: np.ndarray, elapsed: float) -> Estimate:
-        """Return the Estimate of a published message's kernel output rows."""
-        n = self.robot.n
-        has_twist = ints[kernel.I_HAS_TWIST] != 0
-        has_wrench = ints[kernel.I_HAS_WRENCH] != 0
-        twist = floats[kernel.F_TWIST:kernel.F_TWIST + 6] if has_twist else None
-        cables = ints[kernel.I_CABLES_USED:kernel.I_CABLES_USED + n]
-        suspected = cables == kernel.CABLE_SUSPECTED
-        return Estimate._fast(
-            stamp_ns=int(ints[kernel.I_STAMP]), pose=floats[kernel.F_POSE:kernel.F_POSE + 8],
-            position=floats[kernel.F_POSITION:kernel.F_POSITION + 3],
-            orientation=floats[kernel.F_ORIENTATION:kernel.F_ORIENTATION + 4], twist=twist,
-            angular_velocity=2.0 * twist[:3] if has_twist else None,
-            linear_velocity=2.0 * twist[3:] if has_twist else None,
-            twist_source=_SOURCES.get(int(ints[kernel.I_TWIST_SOURCE])),
-            pose_covariance=floats[kernel.F_POSE_COVARIANCE:kernel.F_POSE_COVARIANCE + 36]
-            .reshape(6, 6),
-            twist_covariance=floats[kernel.F_TWIST_COVARIANCE:kernel.F_TWIST_COVARIANCE + 36]
-            .reshape(6, 6),
-            torque=floats[kernel.F_TORQUE:kernel.F_TORQUE + 3] if has_wrench else None,
-            force=floats[kernel.F_FORCE:kernel.F_FORCE + 3] if has_wrench else None,
-            residual_rms=float(floats[kernel.F_RESIDUAL_RMS]),
-            iterations=int(ints[kernel.I_ITERATIONS]),
-            condition=float(floats[kernel.F_CONDITION]),
-            cables_used=(cables == kernel.CABLE_USED) | suspected,
-            degraded=ints[kernel.I_DEGRADED] != 0, cold_start=ints[kernel.I_COLD_START] != 0,
-            solve_time_s=elapsed, residuals=floats[kernel.F_RESIDUALS:kernel.F_RESIDUALS + n],
-            tensions=floats[kernel.F_RESIDUALS + n:kernel.F_RESIDUALS + 2 * n]
-            if has_wrench else None,
-            tensions_estimated=ints[kernel.I_ELASTIC] != 0,
-            excluded_cables=tuple(np.flatnonzero(cables == kernel.CABLE_EXCLUDED).tolist())
-            if ints[kernel.I_DEGRADED] else (), fault_held=ints[kernel.I_FAULT_HELD] != 0,
-            suspected_cables=tuple(np.flatnonzero(suspected).tolist())
-            if self._counts[kernel.EVENT_FAULT_UNISOLATED] else ())
 
     def _drop(self, status: int, floats: np.ndarray, ints: np.ndarray, layout: _Layout,
               positions: np.ndarray, elapsed: float) -> Drop:

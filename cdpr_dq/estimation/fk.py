@@ -120,6 +120,18 @@ class FkResult:
     gram: np.ndarray
     stddev: float | None = None
 
+    @classmethod
+    def _fast(cls, pose, iterations, converged, residual_rms, cables_used, degraded, cold_start,
+              gram, stddev) -> 'FkResult':
+        # The per-solve path: a frozen dataclass's __init__ spends 2 µs (of a 10 µs solve) in
+        # object.__setattr__ for fields the solver has just produced.
+        result = object.__new__(cls)
+        result.__dict__.update(pose=pose, iterations=iterations, converged=converged,
+                               residual_rms=residual_rms, cables_used=cables_used,
+                               degraded=degraded, cold_start=cold_start, gram=gram,
+                               stddev=stddev)
+        return result
+
     @functools.cached_property
     def condition(self) -> float:
         """Return the condition number of Λ (cables used) at the solution."""
@@ -273,15 +285,6 @@ class ForwardKinematics:
             want = lengths.shape[:-1] + (8,)
             if initial.shape != want:
                 raise ValueError(f'initial must have shape {want}, got {initial.shape}')
-            if not np.isfinite(initial).all():
-                raise ValueError('initial pose is not finite')
-            quaternion = initial[..., :4]
-            # Scaled first, so that huge but finite components do not overflow.
-            largest = np.max(np.abs(quaternion), axis=-1)
-            if np.any(largest == 0.0) or np.any(largest < 1e-6 / np.sqrt(np.einsum(
-                    '...i,...i->...', quaternion / largest[..., None],
-                    quaternion / largest[..., None]))):
-                raise ValueError('initial pose has a zero rotation quaternion')
         return lengths, mask, initial
 
     def _limit(self, stddev) -> tuple[float | None, float]:
@@ -291,6 +294,13 @@ class ForwardKinematics:
         if not (math.isfinite(stddev) and stddev > 0):
             raise ValueError(f'stddev must be a finite number > 0, got {stddev}')
         return stddev, max(self.residual_limit, 5.0 * stddev)
+
+    @staticmethod
+    def _bad_start(status: int, row: int | None = None) -> ValueError:
+        where = '' if row is None else f' (row {row})'
+        if status == kernel_solver.START_NOT_FINITE:
+            return ValueError(f'initial pose is not finite{where}')
+        return ValueError(f'initial pose has a zero rotation quaternion{where}')
 
     def _too_few(self, used: np.ndarray) -> ValueError:
         names = [n for n, k in zip(self.robot.cable_names, used) if k]
@@ -324,18 +334,19 @@ class ForwardKinematics:
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=False)
         stddev, limit = self._limit(stddev)
-        mask = self._all if mask is None else mask
         pose = np.empty(8)
         gram = np.empty((6, 6))
-        converged, rms, iterations, cold, used = kernel_solver.solve_one(
-            self.robot.kernel_model, self.kernel_settings, lengths, mask, initial is not None,
-            self._no_start if initial is None else initial, limit, pose, gram)
-        cables_used = mask & np.isfinite(lengths)
+        cables_used = np.empty(self._n, dtype=bool)
+        status, converged, rms, iterations, cold, used = kernel_solver.solve_one(
+            self.robot.kernel_model, self.kernel_settings, lengths,
+            self._all if mask is None else mask, initial is not None,
+            self._no_start if initial is None else initial, limit, pose, gram, cables_used)
+        if status != kernel_solver.START_OK:
+            raise self._bad_start(status)
         if used < 6:
             raise self._too_few(cables_used)
-        return FkResult(pose=pose, iterations=iterations, converged=converged,
-                        residual_rms=rms, cables_used=cables_used, degraded=used < self._n,
-                        cold_start=cold, gram=gram, stddev=stddev)
+        return FkResult._fast(pose, iterations, converged, rms, cables_used, used < self._n,
+                              cold, gram, stddev)
 
     def solve_batch(self, lengths: np.ndarray, initial: np.ndarray | None = None,
                     mask: np.ndarray | None = None, stddev: float | None = None,
@@ -360,6 +371,10 @@ class ForwardKinematics:
         """
         lengths, mask, initial = self._check(lengths, mask, initial, batch=True)
         stddev, limit = self._limit(stddev)
+        if initial is not None:
+            row, status = kernel_solver.first_bad_start(initial)
+            if status != kernel_solver.START_OK:
+                raise self._bad_start(status, row)
         count = len(lengths)
         mask = np.ones(lengths.shape, dtype=bool) if mask is None else mask
         starts = np.zeros((count, 8)) if initial is None else initial

@@ -96,8 +96,11 @@ I_COLD_START = 6
 I_STAMP = 7
 I_ELASTIC = 8         # 1: the elasto-geometric solve gave the pose and the tensions
 I_FAULT_HELD = 9      # 1: the same cables have been excluded for fault_hold_s or longer
-I_CABLES_USED = 10    # (n) per robot cable: CABLE_UNUSED, CABLE_USED or CABLE_EXCLUDED
-I_WIDTH = 10          # plus n
+I_EXCLUDED = 10       # how many cables fault isolation left out (CABLE_EXCLUDED entries)
+I_SUSPECTED = 11      # how many CABLE_SUSPECTED entries
+I_CABLES_USED = 12    # (n) per robot cable: CABLE_UNUSED, CABLE_USED, CABLE_EXCLUDED or
+#                       CABLE_SUSPECTED
+I_WIDTH = 12          # plus n
 
 CABLE_UNUSED = 0
 """A robot cable the message did not give a usable length for."""
@@ -1032,6 +1035,8 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
     cable_model.jacobian(model, everything, u, lam)
     residuals = out_f[F_RESIDUALS:F_RESIDUALS + n]
     out_tensions = out_f[F_RESIDUALS + n:F_RESIDUALS + 2 * n]
+    excluded = 0
+    suspected = 0
     for i in range(n):
         stretch = tensions[i] / model.cables[i, STIFFNESS] \
             if elastic and model.cables[i, STIFFNESS] > 0.0 else 0.0
@@ -1042,6 +1047,10 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         if valid[i]:
             out_i[I_CABLES_USED + i] = CABLE_SUSPECTED if i == suspects[0] or i == suspects[1] \
                 else CABLE_USED
+        excluded += out_i[I_CABLES_USED + i] == CABLE_EXCLUDED
+        suspected += out_i[I_CABLES_USED + i] == CABLE_SUSPECTED
+    out_i[I_EXCLUDED] = excluded
+    out_i[I_SUSPECTED] = suspected
     # cond Λ over the cables used, from ΛᵀΛ's eigenvalues.
     gram = np.empty((6, 6))
     cable_model.masked_gram(lam, valid, gram)

@@ -104,52 +104,119 @@ def cholesky_inverse(low, out):
             out[j, i] = v
 
 
+EPSILON = float(np.finfo(np.float64).eps)
+"""Machine epsilon: off-diagonal entries below it relative to their neighbours count as 0."""
+
+
+@jit
+def tridiagonalize(a, diagonal, off):
+    """
+    Reduce the symmetric k × k ``a`` to tridiagonal form by Householder reflections.
+
+    Writes the diagonal (k) and the off-diagonal ``off`` (k, ``off[i]`` below the diagonal in
+    row i + 1, the last one 0) of Qᵀ a Q; ``a`` is not modified. Eigenvalues only: Q is not
+    formed (Golub & Van Loan §8.3.1, rows reduced from the last).
+    """
+    k = a.shape[0]
+    m = a.copy()
+    e = np.zeros(k)
+    for i in range(k - 1, 0, -1):
+        last = i - 1
+        h = 0.0
+        scale = 0.0
+        for j in range(i):
+            scale += abs(m[i, j])
+        if last == 0 or scale == 0.0:
+            e[i] = m[i, last]
+        else:
+            for j in range(i):
+                m[i, j] /= scale
+                h += m[i, j] * m[i, j]
+            f = m[i, last]
+            g = -math.sqrt(h) if f >= 0.0 else math.sqrt(h)
+            e[i] = scale * g
+            h -= f * g
+            m[i, last] = f - g
+            f = 0.0
+            for j in range(i):
+                g = 0.0
+                for c in range(j + 1):
+                    g += m[j, c] * m[i, c]
+                for c in range(j + 1, i):
+                    g += m[c, j] * m[i, c]
+                e[j] = g / h
+                f += e[j] * m[i, j]
+            half = f / (h + h)
+            for j in range(i):
+                f = m[i, j]
+                g = e[j] - half * f
+                e[j] = g
+                for c in range(j + 1):
+                    m[j, c] -= f * e[c] + g * m[i, c]
+    for i in range(k):
+        diagonal[i] = m[i, i]
+    for i in range(k - 1):
+        off[i] = e[i + 1]
+    off[k - 1] = 0.0
+
+
 @jit
 def symmetric_eigenvalues(a, out):
     """
     Write the eigenvalues of the symmetric k × k matrix a in ascending order.
 
-    Cyclic Jacobi rotations until the off-diagonal part is below 1e-15 of the whole (at most
-    30 sweeps; 6×6 takes 4 to 6); ``a`` is not modified. Eigenvalues of symmetric matrices
-    are well conditioned, so this matches LAPACK to rounding.
+    :func:`tridiagonalize`, then the implicit-shift QL iteration with Wilkinson shifts on the
+    tridiagonal matrix (tql1; Golub & Van Loan §8.3.5), at most 60 sweeps per eigenvalue; ``a``
+    is not modified. Backward stable, so it matches LAPACK to rounding (absolute errors of
+    order ε‖a‖); twice as fast as the cyclic Jacobi method it replaced (4 µs for 6×6, of a
+    20 µs estimate, measured).
     """
     k = a.shape[0]
-    m = a.copy()
-    total = 0.0
-    for i in range(k):
-        for j in range(k):
-            total += m[i, j] * m[i, j]
-    for _ in range(30):
-        off = 0.0
-        for i in range(k):
-            for j in range(i + 1, k):
-                off += m[i, j] * m[i, j]
-        if not off > 1e-30 * total:
-            break
-        for p in range(k - 1):
-            for q in range(p + 1, k):
-                apq = m[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (m[q, q] - m[p, p]) / (2.0 * apq)
-                t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                if theta < 0.0:
-                    t = -t
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                s = t * c
-                for r in range(k):
-                    mrp, mrq = m[r, p], m[r, q]
-                    m[r, p] = c * mrp - s * mrq
-                    m[r, q] = s * mrp + c * mrq
-                for r in range(k):
-                    mpr, mqr = m[p, r], m[q, r]
-                    m[p, r] = c * mpr - s * mqr
-                    m[q, r] = s * mpr + c * mqr
-    for i in range(k):
+    d = out
+    e = np.empty(k)
+    tridiagonalize(a, d, e)
+    for first in range(k):
+        for _ in range(60):
+            split = first
+            while split < k - 1 and abs(e[split]) > EPSILON * (abs(d[split]) + abs(d[split + 1])):
+                split += 1
+            if split == first:
+                break
+            g = (d[first + 1] - d[first]) / (2.0 * e[first])
+            r = math.hypot(g, 1.0)
+            g = d[split] - d[first] + e[first] / (g + (r if g >= 0.0 else -r))
+            s = 1.0
+            c = 1.0
+            p = 0.0
+            deflated = False
+            for i in range(split - 1, first - 1, -1):
+                f = s * e[i]
+                b = c * e[i]
+                r = math.hypot(f, g)
+                e[i + 1] = r
+                if r == 0.0:
+                    # An underflowed rotation: the matrix splits here, start over.
+                    d[i + 1] -= p
+                    e[split] = 0.0
+                    deflated = True
+                    break
+                s = f / r
+                c = g / r
+                g = d[i + 1] - p
+                r = (d[i] - g) * s + 2.0 * c * b
+                p = s * r
+                d[i + 1] = g + p
+                g = c * r - b
+            if deflated:
+                continue
+            d[first] -= p
+            e[first] = g
+            e[split] = 0.0
+    for i in range(1, k):
         # Insertion sort: k is 6, and numba's sort costs seconds of compilation.
-        value = m[i, i]
+        value = d[i]
         j = i
-        while j > 0 and out[j - 1] > value:
-            out[j] = out[j - 1]
+        while j > 0 and d[j - 1] > value:
+            d[j] = d[j - 1]
             j -= 1
-        out[j] = value
+        d[j] = value

@@ -599,28 +599,73 @@ def gram_at(model, cables, q, t, ws, out):
     cable_model.gram(ws.lam, cables.size, out)
 
 
+START_OK = 0
+START_NOT_FINITE = 1
+START_ZERO_ROTATION = 2
+MIN_ROTATION_NORM = 1e-6
+"""A start pose whose rotation quaternion is shorter than this has no usable orientation."""
+
+
+@jit
+def start_status(initial):
+    """
+    Return ``START_OK`` for a usable start pose (8,), else why not.
+
+    ``START_NOT_FINITE`` for a non-finite component, ``START_ZERO_ROTATION`` when
+    |Q| < ``MIN_ROTATION_NORM`` (|Q| computed scaled by its largest component, so that huge
+    but finite components do not overflow).
+    """
+    for j in range(8):
+        if not math.isfinite(initial[j]):
+            return START_NOT_FINITE
+    largest = max(abs(initial[0]), abs(initial[1]), abs(initial[2]), abs(initial[3]))
+    if largest == 0.0:
+        return START_ZERO_ROTATION
+    norm = largest * math.sqrt((initial[0] / largest) ** 2 + (initial[1] / largest) ** 2
+                               + (initial[2] / largest) ** 2 + (initial[3] / largest) ** 2)
+    return START_OK if norm >= MIN_ROTATION_NORM else START_ZERO_ROTATION
+
+
+@jit
+def first_bad_start(initials):
+    """Return (row, status) of the first unusable start pose of (N, 8), or (−1, START_OK)."""
+    for row in range(initials.shape[0]):
+        status = start_status(initials[row])
+        if status != START_OK:
+            return row, status
+    return -1, START_OK
+
+
 @jit
 def solve_one(model_packed, solver_packed, lengths, mask, has_initial, initial, limit, pose,
-              gram_out):
+              gram_out, used_out):
     """
     Solve one measurement (entry point of ForwardKinematics.solve), see :func:`solve`.
 
-    Writes the pose η = Q + ½εtQ (eq. 21) and ΛᵀΛ at it over the cables used; returns
-    (converged, RMS residual (m), iterations, cold, m); m < 6 solves nothing.
+    Writes the pose η = Q + ½εtQ (eq. 21), ΛᵀΛ at it over the cables used and the flags of
+    the cables used (``mask`` and a finite length); returns (start status, converged, RMS
+    residual (m), iterations, cold, m). An unusable start (:func:`start_status`) or m < 6
+    solves nothing.
     """
+    n = lengths.size
+    for i in range(n):
+        used_out[i] = mask[i] and math.isfinite(lengths[i])
+    if has_initial:
+        status = start_status(initial)
+        if status != START_OK:
+            return status, False, math.nan, 0, False, 0
     model = model_from(model_packed)
     settings = settings_from(solver_packed)
-    n = lengths.size
     ws = workspace(np.empty(workspace_size(n)), n, model.inv_l2)
     cables = np.empty(n, dtype=np.int64)
     target = np.empty(n)
     converged, loss, iterations, cold, m = solve(model, settings, lengths, mask, has_initial,
                                                  initial, limit, ws, cables, target)
     if m < 6:
-        return False, math.nan, 0, False, m
+        return START_OK, False, math.nan, 0, False, m
     from_quaternion_translation(ws.q, ws.t, pose)
     gram_at(model, cables[:m], ws.q, ws.t, ws, gram_out)
-    return converged, math.sqrt(2.0 * loss / m), iterations, cold, m
+    return START_OK, converged, math.sqrt(2.0 * loss / m), iterations, cold, m
 
 
 @jit
