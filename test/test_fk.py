@@ -336,6 +336,30 @@ def test_cholesky_solve_flags_indefinite_matrices():
     assert flags == [True, True, True, False, True]
 
 
+def test_symmetric_eigenvalues_match_lapack_and_their_definition():
+    """Householder + QL eigenvalues: LAPACK's to rounding, ascending, det(a − λI) = 0."""
+    rng = np.random.default_rng(29)
+    for trial in range(400):
+        k = 1 + trial % 7
+        scales = 10.0 ** rng.uniform(-3, 3, size=k)
+        a = rng.normal(size=(k + 2, k)) * scales
+        matrix = np.ascontiguousarray(a.T @ a)
+        if trial % 9 == 0:
+            matrix = np.diag(rng.normal(size=k))          # already diagonal, unsorted
+        if trial % 13 == 0:
+            matrix = np.ones((k, k))                      # rank one, repeated zeros
+        values = np.empty(k)
+        kernel_linalg.symmetric_eigenvalues(matrix, values)
+        size = max(np.abs(matrix).max(), 1e-300)
+        np.testing.assert_allclose(values, np.linalg.eigvalsh(matrix), rtol=0,
+                                   atol=1e-13 * size * k)
+        assert np.all(np.diff(values) >= 0.0)
+        # Each is a root of the characteristic polynomial: a − λI is singular.
+        for value in values:
+            smallest = np.linalg.svd(matrix - value * np.eye(k), compute_uv=False).min()
+            assert smallest <= 1e-12 * size * k
+
+
 def test_spd_inverse_rows():
     rng = np.random.default_rng(23)
     a = rng.normal(size=(7, 8, 6))

@@ -129,25 +129,39 @@ def stream_throughput(robot: CableRobot, count: int = 4000) -> dict:
 
     Lengths with 0.1 mm noise and length rates along :func:`trajectory_messages`; both paths
     run the same compiled kernel (replay uses the stream), so the ratio is the per-call
-    overhead of the Python API.
+    overhead of the Python API. Best of three alternating runs each, after a first call of
+    each has loaded its kernel.
     """
     from cdpr_dq.estimation.estimator import CableStateEstimator
     lengths, rates = trajectory_messages(robot, count)
     lengths = lengths + np.random.default_rng(0).normal(0.0, 1e-4, lengths.shape)
     names = list(robot.cable_names)
     stamps = 1_000_000 * (np.arange(count) + 1)
-    single = CableStateEstimator(robot)
-    start = time.perf_counter()
-    for k in range(count):
-        single.process(names, lengths[k], rates[k], (), int(stamps[k]))
-    per_message = count / (time.perf_counter() - start)
-    stream = CableStateEstimator(robot)
     counts = np.full(count, robot.n)
-    start = time.perf_counter()
-    stream.process_stream([names], np.zeros(count, dtype=np.int64), lengths, counts, rates,
-                          counts, np.zeros((count, 1)), np.zeros(count, dtype=np.int64),
-                          stamps, stamps)
-    streamed = count / (time.perf_counter() - start)
+
+    def run_stream(rows: int) -> float:
+        stream = CableStateEstimator(robot)
+        start = time.perf_counter()
+        stream.process_stream([names], np.zeros(rows, dtype=np.int64), lengths[:rows],
+                              counts[:rows], rates[:rows], counts[:rows], np.zeros((rows, 1)),
+                              np.zeros(rows, dtype=np.int64), stamps[:rows], stamps[:rows])
+        return rows / (time.perf_counter() - start)
+
+    def run_single() -> float:
+        single = CableStateEstimator(robot)
+        start = time.perf_counter()
+        for k in range(count):
+            single.process(names, lengths[k], rates[k], (), int(stamps[k]))
+        return count / (time.perf_counter() - start)
+
+    # Both entry points loaded from the cache first (a tenth of a second each); then the
+    # best of three alternating runs of each.
+    run_stream(2)
+    run_single()
+    per_message = streamed = 0.0
+    for _ in range(3):
+        per_message = max(per_message, run_single())
+        streamed = max(streamed, run_stream(count))
     return {"process_messages_per_s": per_message, "stream_messages_per_s": streamed,
             "stream_over_process": streamed / per_message}
 

@@ -6,8 +6,8 @@ workspace, stamped with the wall clock) every 10 ms and subscribes to ``pose``. 
 ``python -m cdpr_dq.nodes.fk_node --ros-args --params-file FILE`` and times, from just before
 the process starts:
 
-* ``subscribed_s``: until its ``pose`` publisher is in the graph (the node has been built: its
-  imports, its parameters and its kernels; the subscription is created right after);
+* ``subscribed_s``: until its ``cable_states`` subscription is in the graph (the node has been
+  built: its imports, its parameters, its publishers and its kernels, in that order);
 * ``first_pose_s``: until the first ``pose`` is received here, which adds DDS discovery of the
   node's subscription by this process's publisher;
 * ``kernels_s``: what the node itself logs for compiling or loading its kernels.
@@ -92,6 +92,9 @@ class _Probe:
     def pose_publishers(self) -> int:
         return self.node.count_publishers("pose")
 
+    def input_subscribers(self) -> int:
+        return self.node.count_subscribers("cable_states")
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
@@ -133,7 +136,7 @@ def start_once(probe: _Probe, params: str, cache_dir: Optional[str]) -> dict:
             if time.monotonic_ns() - start > RUN_TIMEOUT_S * 1e9:
                 raise RuntimeError(f"no pose from fk_node within {RUN_TIMEOUT_S:g} s")
             probe.spin_once()
-            if subscribed_ns is None and probe.pose_publishers() > 0:
+            if subscribed_ns is None and probe.input_subscribers() > 0:
                 subscribed_ns = time.monotonic_ns()
     finally:
         process.terminate()
