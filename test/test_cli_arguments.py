@@ -107,3 +107,19 @@ def test_report_on_other_fk_stats_fields_is_one_line(tmp_path, capsys):
     assert len(lines) == 1 and "/fk_stats has the fields (('error', 'steps'),), not " \
         'residual_rms, iterations' in lines[0], lines
     assert sorted(p.name for p in tmp_path.iterdir()) == ['bag']
+
+
+def test_bench_robot_option_takes_a_shipped_name_or_a_file(repo_root, tmp_path):
+    """`--robot cogiro`, `--robot cogiro.yaml` and a path are one robot; a bad one says why."""
+    from cdpr_dq.bench.robots import robot_named
+    from cdpr_dq.cli.errors import CliError
+    path = repo_root / 'config' / 'cogiro.yaml'
+    robots = [robot_named('cogiro'), robot_named('cogiro.yaml'), robot_named(str(path))]
+    for robot in robots:
+        np.testing.assert_array_equal(robot.frame_anchors, robots[0].frame_anchors)
+    with pytest.raises(CliError, match=r"--robots no_such_robot: .*no_such_robot\.yaml"):
+        robot_named('no_such_robot', '--robots')
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(path.read_text().replace('cable_names:', 'cable_nmes:'))
+    with pytest.raises(CliError, match=r'--robot .*bad\.yaml'):
+        robot_named(str(bad))

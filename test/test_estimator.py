@@ -719,3 +719,29 @@ def test_an_absurd_length_costs_its_cable_only():
     assert isinstance(result, Estimate) and result.degraded and not result.cables_used[5]
     np.testing.assert_allclose(result.position, [0.1, -0.2, 1.3], atol=1e-9)
     assert estimator.counts[Event.INVALID_LENGTH] == 1
+
+
+def test_estimate_fields_are_read_once_and_cannot_be_changed():
+    """An Estimate's lazily read fields: stable across reads, consistent, immutable."""
+    import dataclasses
+    pose = _pose()
+    lengths = ROBOT.lengths(pose)
+    rates = np.full(len(NAMES), 0.01)
+    estimator = CableStateEstimator(ROBOT, _settings())
+    result = estimator.process(NAMES, lengths, rates, np.full(len(NAMES), TENSION), STAMP0)
+    assert isinstance(result, Estimate)
+    for name in Estimate.FIELDS:
+        first = getattr(result, name)
+        assert getattr(result, name) is first          # read once, then kept
+    np.testing.assert_array_equal(result.pose[:4], result.orientation)
+    np.testing.assert_array_equal(2.0 * result.twist[:3], result.angular_velocity)
+    np.testing.assert_array_equal(2.0 * result.twist[3:], result.linear_velocity)
+    np.testing.assert_array_equal(result.tensions, np.full(len(NAMES), TENSION))
+    assert result.twist_source == "velocity" and result.stamp_ns == STAMP0
+    assert result.cables_used.all() and result.excluded_cables == () == result.suspected_cables
+    for name in ("pose", "residual_rms", "anything"):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(result, name, 0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        del result.pose
+    assert repr(result).startswith("Estimate(stamp_ns=1700000000000000000, pose=array(")

@@ -25,6 +25,7 @@ from cdpr_dq.motion import dynamics as dyn
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.motion import feedforward
 from cdpr_dq.motion import tensions as ten
+from cdpr_dq.bench.robots import robot_named
 from cdpr_dq.bench.timing import median_seconds
 
 SINGLE_US_TARGET = 200.0
@@ -54,18 +55,6 @@ def _check(args: argparse.Namespace) -> None:
         if getattr(args, name) < 1:
             raise CliError(f'--{name.replace("_", "-")} must be at least 1, '
                            f'got {getattr(args, name)}')
-
-
-def _robot(name: str):
-    from cdpr_dq.cli.errors import CliError
-    from cdpr_dq.resources import config_path
-    from cdpr_dq.model.robot import CableRobot, RobotConfigError
-    try:
-        path = name if name.endswith('.yaml') else config_path(name + '.yaml')
-        robot = CableRobot.from_yaml(path)
-        return dyn.PlatformModel.from_robot(robot)
-    except (OSError, ValueError, RobotConfigError) as error:
-        raise CliError(f'--robot {name}: {error}') from None
 
 
 def _trajectory(model: dyn.PlatformModel):
@@ -150,7 +139,7 @@ def _case(model, sample, args, low, high) -> dict:
 def run(args: argparse.Namespace) -> dict:
     """Time inverse dynamics plus tension distribution and the scipy baseline."""
     _check(args)
-    model = _robot(args.robot)
+    model = dyn.PlatformModel.from_robot(robot_named(args.robot))
     trajectory = _trajectory(model)
     sample = trajectory.sample(trajectory.sample_times(args.samples))
     low, high = ten.tension_bounds(model.robot)

@@ -26,6 +26,7 @@ import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.estimation.estimator import CableStateEstimator, EstimatorSettings
+from cdpr_dq.bench.robots import robot_named
 from cdpr_dq.kernel import estimation as kernel
 
 RATE_HZ = 1000.0
@@ -50,14 +51,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--calls', type=int, default=2000,
                         help='process() calls per timing (default: %(default)s)')
     parser.add_argument('--seed', type=int, default=7, help='noise seed (default: %(default)s)')
-
-
-def _robot(name: str):
-    from cdpr_dq.cli.replay import load_robot
-    from cdpr_dq.resources import config_path
-    path = config_path(f'{name}.yaml') if '/' not in name and not name.endswith('.yaml') \
-        else name
-    return load_robot(str(path))
 
 
 def _path(robot, count: int, phase: float = 0.0) -> np.ndarray:
@@ -244,7 +237,7 @@ def run(args: argparse.Namespace) -> dict:
     if args.messages < 20 or args.clean < 1 or args.calls < 10 or not args.stddev > 0:
         raise CliError('--messages >= 20, --clean >= 1, --calls >= 10 and --stddev > 0 '
                        'are needed')
-    robots = [_robot(name) for name in args.robots.split(',')]
+    robots = [robot_named(name, '--robots') for name in args.robots.split(',')]
     rng = np.random.default_rng(args.seed)
     results = {'stddev_m': args.stddev, 'messages_per_case': args.messages,
                'false_alarm_probability': EstimatorSettings().fault_false_alarm_probability}
