@@ -85,7 +85,8 @@ class FkResult:
     """
     Outcome of one forward-kinematics solve.
 
-    ``condition`` and ``covariance`` are computed from ``gram`` when first read.
+    ``gram``, ``condition`` and ``covariance`` are computed from the pose when first read: a
+    tracking solve that needs only the pose does not pay for them.
 
     Attributes
     ----------
@@ -103,10 +104,10 @@ class FkResult:
         Fewer than all cables were used.
     cold_start : bool
         A cold start was run (no initial pose, or the warm start was not good enough).
-    gram : ndarray (6, 6)
-        ΛᵀΛ over the cables used, at the solution.
     stddev : float or None
         The cable-length standard deviation σ (m) given to the solve.
+    solver : ForwardKinematics
+        The solver (its robot's model gives ``gram``).
 
     """
 
@@ -117,20 +118,29 @@ class FkResult:
     cables_used: np.ndarray
     degraded: bool
     cold_start: bool
-    gram: np.ndarray
     stddev: float | None = None
+    solver: 'ForwardKinematics | None' = dataclasses.field(
+        default=None, repr=False, compare=False)
 
     @classmethod
     def _fast(cls, pose, iterations, converged, residual_rms, cables_used, degraded, cold_start,
-              gram, stddev) -> 'FkResult':
+              stddev, solver) -> 'FkResult':
         # The per-solve path: a frozen dataclass's __init__ spends 2 µs (of a 10 µs solve) in
         # object.__setattr__ for fields the solver has just produced.
         result = object.__new__(cls)
         result.__dict__.update(pose=pose, iterations=iterations, converged=converged,
                                residual_rms=residual_rms, cables_used=cables_used,
-                               degraded=degraded, cold_start=cold_start, gram=gram,
-                               stddev=stddev)
+                               degraded=degraded, cold_start=cold_start, stddev=stddev,
+                               solver=solver)
         return result
+
+    @functools.cached_property
+    def gram(self) -> np.ndarray:
+        """Return ΛᵀΛ (6, 6) over the cables used, at the solution."""
+        out = np.empty((1, 6, 6))
+        kernel_batch.gram_rows(self.solver.robot.kernel_model, kernel_input(self.pose[None]),
+                               kernel_input(self.cables_used[None], bool), out)
+        return out[0]
 
     @functools.cached_property
     def condition(self) -> float:
@@ -198,11 +208,15 @@ class FkBatchResult:
 
     def __getitem__(self, k: int) -> FkResult:
         """Return row ``k`` as an :class:`FkResult`."""
-        return FkResult(
+        row = FkResult(
             pose=self.pose[k], iterations=int(self.iterations[k]),
             converged=bool(self.converged[k]), residual_rms=float(self.residual_rms[k]),
             cables_used=self.cables_used[k], degraded=bool(self.degraded[k]),
-            cold_start=bool(self.cold_start[k]), gram=self.gram[k], stddev=self.stddev)
+            cold_start=bool(self.cold_start[k]), stddev=self.stddev, solver=self.solver)
+        # The batch's ΛᵀΛ, when it has been computed, is the row's.
+        if 'gram' in self.__dict__:
+            row.__dict__['gram'] = self.gram[k]
+        return row
 
 
 class ForwardKinematics:
@@ -335,18 +349,17 @@ class ForwardKinematics:
         lengths, mask, initial = self._check(lengths, mask, initial, batch=False)
         stddev, limit = self._limit(stddev)
         pose = np.empty(8)
-        gram = np.empty((6, 6))
         cables_used = np.empty(self._n, dtype=bool)
         status, converged, rms, iterations, cold, used = kernel_solver.solve_one(
             self.robot.kernel_model, self.kernel_settings, lengths,
             self._all if mask is None else mask, initial is not None,
-            self._no_start if initial is None else initial, limit, pose, gram, cables_used)
+            self._no_start if initial is None else initial, limit, pose, cables_used)
         if status != kernel_solver.START_OK:
             raise self._bad_start(status)
         if used < 6:
             raise self._too_few(cables_used)
         return FkResult._fast(pose, iterations, converged, rms, cables_used, used < self._n,
-                              cold, gram, stddev)
+                              cold, stddev, self)
 
     def solve_batch(self, lengths: np.ndarray, initial: np.ndarray | None = None,
                     mask: np.ndarray | None = None, stddev: float | None = None,

@@ -589,16 +589,6 @@ def solve_from(model, settings, lengths, mask, q, t, ws, cables, target):
     return converged, loss, iterations, m
 
 
-@jit
-def gram_at(model, cables, q, t, ws, out):
-    """Write ΛᵀΛ (eq. 66) over ``cables`` at the pose (Q, t)."""
-    rot = np.empty((3, 3))
-    rotation_matrix(q, rot)
-    cable_model.cable_directions(model, cables, rot, t, ws.u, ws.lengths)
-    cable_model.jacobian(model, cables, ws.u, ws.lam)
-    cable_model.gram(ws.lam, cables.size, out)
-
-
 START_OK = 0
 START_NOT_FINITE = 1
 START_ZERO_ROTATION = 2
@@ -638,14 +628,13 @@ def first_bad_start(initials):
 
 @jit
 def solve_one(model_packed, solver_packed, lengths, mask, has_initial, initial, limit, pose,
-              gram_out, used_out):
+              used_out):
     """
     Solve one measurement (entry point of ForwardKinematics.solve), see :func:`solve`.
 
-    Writes the pose η = Q + ½εtQ (eq. 21), ΛᵀΛ at it over the cables used and the flags of
-    the cables used (``mask`` and a finite length); returns (start status, converged, RMS
-    residual (m), iterations, cold, m). An unusable start (:func:`start_status`) or m < 6
-    solves nothing.
+    Writes the pose η = Q + ½εtQ (eq. 21) and the flags of the cables used (``mask`` and a
+    finite length); returns (start status, converged, RMS residual (m), iterations, cold, m).
+    An unusable start (:func:`start_status`) or m < 6 solves nothing.
     """
     n = lengths.size
     for i in range(n):
@@ -664,7 +653,6 @@ def solve_one(model_packed, solver_packed, lengths, mask, has_initial, initial, 
     if m < 6:
         return START_OK, False, math.nan, 0, False, m
     from_quaternion_translation(ws.q, ws.t, pose)
-    gram_at(model, cables[:m], ws.q, ws.t, ws, gram_out)
     return START_OK, converged, math.sqrt(2.0 * loss / m), iterations, cold, m
 
 
