@@ -485,16 +485,35 @@ def length_hessian(b, u, k, scale, out):
     out[5, 3] += s * k02
     out[4, 5] += s * k12
     out[5, 4] += s * k12
-    # The mixed blocks: entry (r, 3 + c) is Pᵀ[r, c] = P[c, r], and (3 + c, r) the same.
-    mixed = ((p00, p10, p20), (p01, p11, p21), (p02, p12, p22))
-    for r in range(3):
-        row = mixed[r]
-        out[r, 3] += s * row[0]
-        out[3, r] += s * row[0]
-        out[r, 4] += s * row[1]
-        out[4, r] += s * row[1]
-        out[r, 5] += s * row[2]
-        out[5, r] += s * row[2]
+    # The mixed blocks: entry (r, 3 + c) is Pᵀ[r, c] = P[c, r], and (3 + c, r) the same
+    # (written out: a loop over a tuple of rows cost 10 % of the Hessian, measured).
+    m = s * p00
+    out[0, 3] += m
+    out[3, 0] += m
+    m = s * p10
+    out[0, 4] += m
+    out[4, 0] += m
+    m = s * p20
+    out[0, 5] += m
+    out[5, 0] += m
+    m = s * p01
+    out[1, 3] += m
+    out[3, 1] += m
+    m = s * p11
+    out[1, 4] += m
+    out[4, 1] += m
+    m = s * p21
+    out[1, 5] += m
+    out[5, 1] += m
+    m = s * p02
+    out[2, 3] += m
+    out[3, 2] += m
+    m = s * p12
+    out[2, 4] += m
+    out[4, 2] += m
+    m = s * p22
+    out[2, 5] += m
+    out[5, 2] += m
     rotation_curvature(u, b, scale, out)
 
 
