@@ -128,10 +128,16 @@ class FkResult:
         # The per-solve path: a frozen dataclass's __init__ spends 2 µs (of a 10 µs solve) in
         # object.__setattr__ for fields the solver has just produced.
         result = object.__new__(cls)
-        result.__dict__.update(pose=pose, iterations=iterations, converged=converged,
-                               residual_rms=residual_rms, cables_used=cables_used,
-                               degraded=degraded, cold_start=cold_start, stddev=stddev,
-                               solver=solver)
+        fields = result.__dict__
+        fields['pose'] = pose
+        fields['iterations'] = iterations
+        fields['converged'] = converged
+        fields['residual_rms'] = residual_rms
+        fields['cables_used'] = cables_used
+        fields['degraded'] = degraded
+        fields['cold_start'] = cold_start
+        fields['stddev'] = stddev
+        fields['solver'] = solver
         return result
 
     @functools.cached_property
