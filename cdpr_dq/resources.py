@@ -6,13 +6,16 @@ numpy- and rclpy-free, so the command line and the nodes can both use it.  Two l
 * a source checkout (also what ``pip install -e`` and ``colcon build --symlink-install`` run
   from): ``<checkout>/config`` beside ``<checkout>/package.xml``;
 * an installed ROS 2 package (``colcon build``, ``pip install``): ``share/cdpr_dq/config`` under
-  a prefix that ament_index finds on ``AMENT_PREFIX_PATH``.
+  a prefix that ament_index finds on ``AMENT_PREFIX_PATH``, or else under the running
+  interpreter's prefix (a plain ``pip install`` into a virtual environment, where nothing
+  sets ``AMENT_PREFIX_PATH``).
 
 The checkout is looked at first because it is never stale: an editable install copies data files
 once, at install time, while the checkout holds the files being edited.
 """
 
 import os
+import sys
 from pathlib import Path, PurePosixPath
 from typing import List
 
@@ -57,10 +60,28 @@ def share_config_dir() -> Path:
         raise FileNotFoundError(f'ament index: {error}') from None
 
 
+def prefix_config_dir() -> Path:
+    """
+    Return ``share/cdpr_dq/config`` under the interpreter's prefix (``sys.prefix``).
+
+    Where ``pip install`` puts the data files of a virtual environment or a user's Python.
+
+    Raises
+    ------
+    FileNotFoundError
+        When that prefix holds no such directory.
+
+    """
+    directory = Path(sys.prefix) / 'share' / PACKAGE / CONFIG
+    if not directory.is_dir():
+        raise FileNotFoundError(f'{directory}: no such directory')
+    return directory
+
+
 def config_dirs() -> List[Path]:
     """Return the existing config directories, most authoritative first (checkout, share)."""
     found = []
-    for locate in (source_config_dir, share_config_dir):
+    for locate in (source_config_dir, share_config_dir, prefix_config_dir):
         try:
             directory = locate()
         except FileNotFoundError:

@@ -90,3 +90,17 @@ def test_imports_neither_numpy_nor_rclpy(subprocess_env: dict):
                             capture_output=True, text=True, timeout=60, cwd=os.getcwd())
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == '[]'
+
+
+def test_a_pip_install_is_found_under_the_interpreter_prefix(tmp_path: Path, monkeypatch):
+    """Without AMENT_PREFIX_PATH, the data files pip put under sys.prefix are found."""
+    monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
+    config = tmp_path / 'venv' / 'share' / 'cdpr_dq' / 'config'
+    config.mkdir(parents=True)
+    (config / 'only_in_prefix.yaml').write_text('installed: true\n')
+    monkeypatch.setattr(resources.sys, 'prefix', str(tmp_path / 'venv'))
+    assert resources.config_dirs()[-1] == config
+    assert resources.config_path('only_in_prefix.yaml') == config / 'only_in_prefix.yaml'
+    monkeypatch.setattr(resources.sys, 'prefix', str(tmp_path / 'elsewhere'))
+    with pytest.raises(FileNotFoundError, match='no such directory'):
+        resources.prefix_config_dir()
