@@ -143,6 +143,8 @@ class FkResult:
     @functools.cached_property
     def gram(self) -> np.ndarray:
         """Return ΛᵀΛ (6, 6) over the cables used, at the solution."""
+        if self.solver is None:
+            raise ValueError('FkResult.gram needs the solver that made the result (solver=...)')
         out = np.empty((1, 6, 6))
         kernel_batch.gram_rows(self.solver.robot.kernel_model, kernel_input(self.pose[None]),
                                kernel_input(self.cables_used[None], bool), out)
