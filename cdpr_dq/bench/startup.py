@@ -171,6 +171,7 @@ def run(args: argparse.Namespace) -> dict:
     import rclpy
 
     from cdpr_dq.cli.errors import CliError
+    from cdpr_dq.cli.progress import Progress
     from cdpr_dq.nodes.fk_node import configure_transport
     if args.runs < 0 or args.cold_runs < 0:
         raise CliError("--runs and --cold-runs must be >= 0")
@@ -181,16 +182,22 @@ def run(args: argparse.Namespace) -> dict:
     rclpy.init(context=context)
     probe = None
     cold, warm = [], []
+    # A cold start compiles for a minute and more: the bar moves once per started node.
+    bar = Progress(args.cold_runs + (args.runs + 1 if args.runs else 0), "bench startup")
     try:
         probe = _Probe(context, robot)
         for _ in range(args.cold_runs):
             with tempfile.TemporaryDirectory(prefix="cdpr_dq-cold-cache-") as empty:
                 cold.append(start_once(probe, params, empty))
+            bar.update()
         if args.runs:
             start_once(probe, params, None)  # fills the cache if need be, untimed
+            bar.update()
         for _ in range(args.runs):
             warm.append(start_once(probe, params, None))
+            bar.update()
     finally:
+        bar.close()
         if probe is not None:
             probe.close()
         rclpy.try_shutdown(context=context)
