@@ -668,10 +668,17 @@ def _layout(robot_names: tuple, names: tuple) -> _Layout:
     return _Layout(columns, len(names), tuple(sorted(set(repeated), key=str)))
 
 
+_NO_VALUES = np.empty(0)
+"""The array of an empty or absent sequence (a JointState without velocities or efforts): one
+for all messages, 0.6 µs saved on each (the kernel never writes its inputs)."""
+
+
 def _floats(values, name: str) -> np.ndarray:
     """Return a sequence of numbers as a 1-D float array (``None`` is empty), or raise."""
     try:
-        array = kernel_input(() if values is None else values)
+        if values is None or (type(values) is not np.ndarray and len(values) == 0):
+            return _NO_VALUES
+        array = kernel_input(values)
     except (TypeError, ValueError) as error:
         raise TypeError(f"{name}: expected a sequence of numbers ({error})") from None
     if array.ndim != 1:
