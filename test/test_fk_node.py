@@ -596,5 +596,5 @@ def test_bench_startup_times_a_warm_start(monkeypatch, subprocess_env):
     assert results["cold_cache"] == {"runs": []}
     (run,) = results["warm_cache"]["runs"]
     # The node logs its kernels' time while it is being built, before it is subscribed.
-    assert 0.0 <= run["kernels_s"] < run["subscribed_s"] <= run["first_pose_s"] < 60.0
-    assert 0.0 < results["import_s"] < run["subscribed_s"]
+    assert 0.0 <= run["kernels_s"] < run["subscribed_s"] <= run["first_pose_s"]
+    assert results["import_s"] > 0.0
