@@ -171,7 +171,13 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _child_env() -> dict:
+def child_env() -> dict:
+    """
+    Return the environment for a bench's child processes (nodes, publishers, listeners).
+
+    This package first on ``PYTHONPATH``, so that a child imports the code under test, and DDS
+    discovery kept on this host unless the user set its range.
+    """
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parent.parent.parent)
     env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(
@@ -277,7 +283,7 @@ def _publish_phase(receiver: _Receiver, target: subprocess.Popen, params: str, r
     publisher = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.bench.node", "--publish", "--rate", str(rate),
          "--duration", str(duration), "--params", params] + (["--reliable"] if reliable else []),
-        env=_child_env(), stdout=subprocess.PIPE, text=True)
+        env=child_env(), stdout=subprocess.PIPE, text=True)
     if cpus is not None:
         os.sched_setaffinity(publisher.pid, cpus)
     receiver.take()
@@ -322,7 +328,7 @@ def _start(command: list, receiver: _Receiver, cpus: Optional[set]) -> subproces
         if time.monotonic() > deadline:
             raise RuntimeError("the previous node under test did not leave the graph")
         receiver.spin_for(0.1)
-    process = subprocess.Popen(command, env=_child_env())
+    process = subprocess.Popen(command, env=child_env())
     if cpus is not None:
         os.sched_setaffinity(process.pid, cpus)
     deadline = time.monotonic() + 30.0
@@ -347,7 +353,7 @@ def _listener_phase(receiver: _Receiver, target: subprocess.Popen, params: str,
                     args: argparse.Namespace, cpus: Optional[set]) -> dict:
     """Phase 1 again beside a :func:`listen` process; add what that listener received."""
     listener = subprocess.Popen(
-        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"], env=_child_env(),
+        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"], env=child_env(),
         stdout=subprocess.PIPE, text=True)
     try:
         if cpus is not None:

@@ -32,7 +32,7 @@ from typing import List, Optional
 import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
-from cdpr_dq.bench.node import _child_env
+from cdpr_dq.bench.node import child_env
 from cdpr_dq.model.robot import CableRobot
 from cdpr_dq.resources import config_path
 
@@ -116,7 +116,7 @@ def _wait_gone(probe: _Probe) -> None:
 def start_once(probe: _Probe, params: str, cache_dir: Optional[str]) -> dict:
     """Start fk_node once (with ``cache_dir`` as its kernel cache if given); return its times."""
     _wait_gone(probe)
-    env = _child_env()
+    env = child_env()
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     probe.first_pose_ns = None
@@ -154,7 +154,7 @@ def import_seconds() -> float:
     """Return the seconds a fresh interpreter takes to import ``cdpr_dq.nodes.fk_node``."""
     code = ("import time; t = time.perf_counter(); import cdpr_dq.nodes.fk_node; "
             "print(time.perf_counter() - t)")
-    output = subprocess.run([sys.executable, "-c", code], env=_child_env(), check=True,
+    output = subprocess.run([sys.executable, "-c", code], env=child_env(), check=True,
                             capture_output=True, text=True).stdout
     return float(output.strip().splitlines()[-1])
 
