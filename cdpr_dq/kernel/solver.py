@@ -501,14 +501,25 @@ def targets(model, mask, lengths, cables, target):
 
 
 @jit
+def rotation_norm(eta):
+    """
+    Return |Q| of the rotation part of ``eta`` (its first four components), 0 for Q = 0.
+
+    Scaled by the largest component first: components of 1e155 and more square to infinity
+    (then Q/|Q| was zero).
+    """
+    largest = max(abs(eta[0]), abs(eta[1]), abs(eta[2]), abs(eta[3]))
+    if largest == 0.0:
+        return 0.0
+    return largest * math.sqrt((eta[0] / largest) ** 2 + (eta[1] / largest) ** 2
+                               + (eta[2] / largest) ** 2 + (eta[3] / largest) ** 2)
+
+
+@jit
 def start_pose(initial, q, t):
     """Write Q/|Q| and t = 2 B Q̄ (with Q normalized) of a start pose (eq. 21)."""
     eta = initial.copy()
-    # |Q| scaled by its largest component first: components of 1e155 and more square to
-    # infinity (then Q/|Q| was zero).
-    largest = max(abs(eta[0]), abs(eta[1]), abs(eta[2]), abs(eta[3]))
-    scale = 1.0 / (largest * math.sqrt((eta[0] / largest) ** 2 + (eta[1] / largest) ** 2
-                                       + (eta[2] / largest) ** 2 + (eta[3] / largest) ** 2))
+    scale = 1.0 / rotation_norm(eta)
     for j in range(4):
         eta[j] *= scale
         q[j] = eta[j]
@@ -602,18 +613,12 @@ def start_status(initial):
     Return ``START_OK`` for a usable start pose (8,), else why not.
 
     ``START_NOT_FINITE`` for a non-finite component, ``START_ZERO_ROTATION`` when
-    |Q| < ``MIN_ROTATION_NORM`` (|Q| computed scaled by its largest component, so that huge
-    but finite components do not overflow).
+    |Q| < ``MIN_ROTATION_NORM`` (:func:`rotation_norm`).
     """
     for j in range(8):
         if not math.isfinite(initial[j]):
             return START_NOT_FINITE
-    largest = max(abs(initial[0]), abs(initial[1]), abs(initial[2]), abs(initial[3]))
-    if largest == 0.0:
-        return START_ZERO_ROTATION
-    norm = largest * math.sqrt((initial[0] / largest) ** 2 + (initial[1] / largest) ** 2
-                               + (initial[2] / largest) ** 2 + (initial[3] / largest) ** 2)
-    return START_OK if norm >= MIN_ROTATION_NORM else START_ZERO_ROTATION
+    return START_OK if rotation_norm(initial) >= MIN_ROTATION_NORM else START_ZERO_ROTATION
 
 
 @jit
@@ -636,20 +641,22 @@ def solve_one(model_packed, solver_packed, lengths, mask, has_initial, initial, 
     finite length); returns (start status, converged, RMS residual (m), iterations, cold, m).
     An unusable start (:func:`start_status`) or m < 6 solves nothing.
     """
-    n = lengths.size
-    for i in range(n):
-        used_out[i] = mask[i] and math.isfinite(lengths[i])
     if has_initial:
         status = start_status(initial)
         if status != START_OK:
             return status, False, math.nan, 0, False, 0
     model = model_from(model_packed)
     settings = settings_from(solver_packed)
+    n = lengths.size
     ws = workspace(np.empty(workspace_size(n)), n, model.inv_l2)
     cables = np.empty(n, dtype=np.int64)
     target = np.empty(n)
     converged, loss, iterations, cold, m = solve(model, settings, lengths, mask, has_initial,
                                                  initial, limit, ws, cables, target)
+    for i in range(n):
+        used_out[i] = False
+    for k in range(m):
+        used_out[cables[k]] = True
     if m < 6:
         return START_OK, False, math.nan, 0, False, m
     from_quaternion_translation(ws.q, ws.t, pose)
