@@ -309,10 +309,10 @@ def test_gauss_newton_hessian_is_the_gram_of_the_jacobian(config_dir, seed, name
     np.testing.assert_allclose(loss, robot.loss(pose, measured), rtol=1e-12, atol=1e-24)
     np.testing.assert_allclose(lam, robot.jacobian(pose), atol=1e-12)
     kernel_cables.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
-                               False, hess)
+                               False, hess, np.empty((3, 3)))
     np.testing.assert_allclose(hess, lam.T @ lam, atol=1e-12)
     kernel_cables.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
-                               True, hess)
+                               True, hess, np.empty((3, 3)))
     np.testing.assert_allclose(hess, robot.loss_hessian(pose, measured), atol=1e-12)
 
 

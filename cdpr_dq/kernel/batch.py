@@ -154,6 +154,7 @@ def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
     weights = np.ones(n)
     lam = np.empty((n, 6))
     everything = np.arange(n)
+    curvature = np.empty((3, 3))
     for row in range(poses.shape[0]):
         pose_rotation_translation(poses[row], rot, t)
         for i in range(n):
@@ -165,7 +166,7 @@ def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
                                       gradient[row])
         if want > 1:
             cable_model.loss_hessian(model, everything, weights, rot, t, u, lengths, residual,
-                                     lam, runtime(True), hessian[row])
+                                     lam, runtime(True), hessian[row], curvature)
 
 
 @jit

@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .jit import jit, jit_inline
+from .jit import jit, jit_inline, jit_noalloc
 
 
 # Columns of CableModel.cables, one row per cable.
@@ -265,7 +265,7 @@ def point_direction(model, i, rot, t, u):
     return length
 
 
-@jit
+@jit_noalloc
 def cable_directions(model, cables, rot, t, u, lengths):
     """
     Write ũ (m, 3) and the geometric lengths L (m,) of ``cables`` at the pose (R, t).
@@ -305,19 +305,19 @@ def pulley_direction(a, z, r, p, rot, u):
     return geometry[0]
 
 
-@jit
+@jit_noalloc
 def pulley_curvature(a, z, r, p, rot, k):
     """Write Rᵀ K R (platform frame) of a cable over a pulley (:func:`cable_curvature`)."""
-    geometry = swivel_pulley(a, z, r, p)
-    world = np.empty((3, 3))
-    swivel_pulley_curvature(z, r, geometry, world)
+    swivel_pulley_curvature(z, r, swivel_pulley(a, z, r, p), k)
+    # In place, K R a row at a time, then Rᵀ (K R) a column at a time.
     for i in range(3):
+        k0, k1, k2 = k[i, 0], k[i, 1], k[i, 2]
         for j in range(3):
-            v = 0.0
-            for c in range(3):
-                for d in range(3):
-                    v += rot[c, i] * world[c, d] * rot[d, j]
-            k[i, j] = v
+            k[i, j] = k0 * rot[0, j] + k1 * rot[1, j] + k2 * rot[2, j]
+    for j in range(3):
+        k0, k1, k2 = k[0, j], k[1, j], k[2, j]
+        for i in range(3):
+            k[i, j] = rot[0, i] * k0 + rot[1, i] * k1 + rot[2, i] * k2
 
 
 @jit_inline
@@ -355,7 +355,7 @@ def exit_point(model, i, rot, t):
     return (a[0] + c * u0 + s * z[0], a[1] + c * u1 + s * z[1], a[2] + c * u2 + s * z[2])
 
 
-@jit
+@jit_noalloc
 def evaluate(model, cables, target, weights, rot, t, u, lengths, residual):
     """
     Return the loss b = ½ Σ w_i r_i² (eq. 77) over ``cables``; write ũ, L and r = L(η) − ℓ.
@@ -374,22 +374,20 @@ def evaluate(model, cables, target, weights, rot, t, u, lengths, residual):
 
 
 @jit_inline
-def jacobian_row(b, u, out):
-    """Write Λ_i = 2 (b_i × ũ_i, ũ_i) (eq. 66): ℓ̇_i = Λ_i φ (eq. 67), m per unit of θ."""
-    out[0] = 2.0 * (b[1] * u[2] - b[2] * u[1])
-    out[1] = 2.0 * (b[2] * u[0] - b[0] * u[2])
-    out[2] = 2.0 * (b[0] * u[1] - b[1] * u[0])
-    out[3] = 2.0 * u[0]
-    out[4] = 2.0 * u[1]
-    out[5] = 2.0 * u[2]
+def jacobian_row(b, u):
+    """Return Λ_i = 2 (b_i × ũ_i, ũ_i) (eq. 66): ℓ̇_i = Λ_i φ (eq. 67), m per unit of θ."""
+    return (2.0 * (b[1] * u[2] - b[2] * u[1]), 2.0 * (b[2] * u[0] - b[0] * u[2]),
+            2.0 * (b[0] * u[1] - b[1] * u[0]), 2.0 * u[0], 2.0 * u[1], 2.0 * u[2])
 
 
-@jit
+@jit_noalloc
 def jacobian(model, cables, u, lam):
     """Write the rows of Λ (eq. 66) of ``cables`` from their directions ũ (m, 3)."""
     c = model.cables
     for k in range(cables.size):
-        jacobian_row(c[cables[k], ATTACH:ATTACH + 3], u[k], lam[k])
+        row = lam[k]
+        row[0], row[1], row[2], row[3], row[4], row[5] = jacobian_row(
+            c[cables[k], ATTACH:ATTACH + 3], u[k])
 
 
 @jit_inline
@@ -517,7 +515,7 @@ def length_hessian(b, u, k, scale, out):
     rotation_curvature(u, b, scale, out)
 
 
-@jit
+@jit_noalloc
 def loss_gradient(model, cables, weights, u, residual, lam, grad):
     """Write Λ (eq. 66) of ``cables`` and the Lie gradient δ = Λᵀ W r of the loss (eq. 80)."""
     jacobian(model, cables, u, lam)
@@ -529,13 +527,15 @@ def loss_gradient(model, cables, weights, u, residual, lam, grad):
             grad[j] += r * lam[k, j]
 
 
-@jit
-def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full, hess):
+@jit_noalloc
+def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full, hess,
+                 curvature):
     """
     Write the Lie Hessian H = Σ w_i (Λ_iᵀΛ_i + r_i ½(LL + LLᵀ)ℓ_i) of the loss (eq. 81).
 
     With ``full`` false, the Gauss-Newton part ΛᵀWΛ alone. ``lam`` holds Λ of ``cables``,
-    ``u`` and ``lengths`` their directions and lengths at the pose (R, t).
+    ``u`` and ``lengths`` their directions and lengths at the pose (R, t); ``curvature``
+    (3×3) is scratch.
     """
     for r in range(6):
         for c in range(6):
@@ -551,7 +551,6 @@ def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full
             hess[r, c] = hess[c, r]
     if not full:
         return
-    curvature = np.empty((3, 3))
     c = model.cables
     for k in range(cables.size):
         i = cables[k]
@@ -560,7 +559,7 @@ def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full
                        hess)
 
 
-@jit
+@jit_noalloc
 def gravity_body(model, rot):
     """Return g in the platform frame, Rᵀ g (m/s²)."""
     g = model.header[GRAVITY:GRAVITY + 3]
@@ -569,7 +568,7 @@ def gravity_body(model, rot):
             rot[0, 2] * g[0] + rot[1, 2] * g[1] + rot[2, 2] * g[2])
 
 
-@jit
+@jit_noalloc
 def gravity_potential(model, rot, t):
     """Return the platform weight's potential U = −m g·(t + R r₀) (eq. 135), J."""
     c = model.header[COM:COM + 3]
@@ -580,7 +579,7 @@ def gravity_potential(model, rot, t):
     return -model.mass * height
 
 
-@jit
+@jit_noalloc
 def add_gravity_gradient(model, rot, grad):
     """
     Add the Lie gradient of U to ``grad``: −m (2 r₀ × Rᵀg, 2 Rᵀg) = −τ_g.
@@ -589,20 +588,15 @@ def add_gravity_gradient(model, rot, grad):
     force and q = r₀ × p its torque, platform frame; Λ_i's formula (eq. 66) with b = r₀ and
     ũ = Rᵀg gives it.
     """
-    g = np.empty(3)
-    g[0], g[1], g[2] = gravity_body(model, rot)
-    row = np.empty(6)
-    jacobian_row(model.header[COM:COM + 3], g, row)
+    row = jacobian_row(model.header[COM:COM + 3], gravity_body(model, rot))
     for j in range(6):
         grad[j] -= model.mass * row[j]
 
 
-@jit
+@jit_noalloc
 def add_gravity_hessian(model, rot, hess):
     """Add the Lie Hessian of U, −4m S(Rᵀg, r₀) (:func:`rotation_curvature`), to ``hess``."""
-    g = np.empty(3)
-    g[0], g[1], g[2] = gravity_body(model, rot)
-    rotation_curvature(g, model.header[COM:COM + 3], -model.mass, hess)
+    rotation_curvature(gravity_body(model, rot), model.header[COM:COM + 3], -model.mass, hess)
 
 
 @jit

@@ -11,7 +11,7 @@ robotics".
 
 import math
 
-from .jit import jit
+from .jit import jit, jit_noalloc
 
 
 @jit
@@ -164,7 +164,7 @@ def log(eta, out):
     out[5] = b3 * signed - a3 * k
 
 
-@jit
+@jit_noalloc
 def rotation_matrix(q, out):
     """
     Write the 3×3 matrix R with ``R v = Q v Q̄ / |Q|²`` (the rotation of ``Q/|Q|``).
@@ -227,7 +227,7 @@ def rotate(q, v, out):
     out[2] = k * v2 + d * u2 + 2.0 * w * (u0 * v1 - u1 * v0)
 
 
-@jit
+@jit_noalloc
 def dual_part(q, t):
     """Return the dual part ``B = ½ t Q`` (4 numbers) of the pose (Q, t) (eq. 21)."""
     q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
@@ -236,7 +236,7 @@ def dual_part(q, t):
             0.5 * (q0 * t1 + t2 * q1 - t0 * q3), 0.5 * (q0 * t2 + t0 * q2 - t1 * q1))
 
 
-@jit
+@jit_noalloc
 def from_quaternion_translation(q, t, out):
     """Write the pose ``η = Q + ½ ε t Q`` (eq. 21): rotation Q (unit), translation t (m)."""
     b0, b1, b2, b3 = dual_part(q, t)
@@ -244,15 +244,20 @@ def from_quaternion_translation(q, t, out):
     out[4], out[5], out[6], out[7] = b0, b1, b2, b3
 
 
-@jit
-def translation_of(eta):
-    """Return the translation ``t = 2 B Q̄`` (eq. 21 solved for t), m, of a unit pose."""
-    q0, q1, q2, q3, b0, b1, b2, b3 = (eta[0], eta[1], eta[2], eta[3], eta[4], eta[5], eta[6],
-                                      eta[7])
+@jit_noalloc
+def translation_of_parts(q, b):
+    """Return the translation ``t = 2 B Q̄`` (eq. 21 solved for t), m, of a unit Q and its B."""
+    q0, q1, q2, q3, b0, b1, b2, b3 = q[0], q[1], q[2], q[3], b[0], b[1], b[2], b[3]
     # The vector part of 2 B Q̄ = 2 (w B_v − b0 u − B_v × u).
     return (2.0 * (q0 * b1 - b0 * q1 - (b2 * q3 - b3 * q2)),
             2.0 * (q0 * b2 - b0 * q2 - (b3 * q1 - b1 * q3)),
             2.0 * (q0 * b3 - b0 * q3 - (b1 * q2 - b2 * q1)))
+
+
+@jit_noalloc
+def translation_of(eta):
+    """Return the translation of a unit pose (8,) (:func:`translation_of_parts`), m."""
+    return translation_of_parts(eta[:4], eta[4:])
 
 
 @jit
@@ -271,7 +276,7 @@ def transform_point(eta, r, out):
     out[2] += t2
 
 
-@jit
+@jit_noalloc
 def retract(q, t, rot, theta, q_out, t_out):
     """
     Write (Q, t) of ``η normalize(1 + θ)``: the solver's retraction (eq. 79, step of eq. 82).
@@ -302,7 +307,7 @@ def retract(q, t, rot, theta, q_out, t_out):
         t_out[i] = t[i] + rot[i, 0] * d0 + rot[i, 1] * d1 + rot[i, 2] * d2
 
 
-@jit
+@jit_noalloc
 def step_size(q0, t0, q1, t1, inv_l2):
     """
     Return ‖η₁ − η₀‖ (eq. 11) of the poses (Q₀, t₀) and (Q₁, t₁): the Newton stop of §12.

@@ -987,7 +987,7 @@ def covariance_elastic(model, cables, lengths, target, rotation, position, u, la
     cable_model.jacobian(model, cables, u, lam)
     hess = np.empty((6, 6))
     cable_model.loss_hessian(model, cables, weights, rotation, position, u, modelled,
-                             residual, lam, runtime(True), hess)
+                             residual, lam, runtime(True), hess, np.empty((3, 3)))
     cable_model.add_gravity_hessian(model, rotation, hess)
     low = np.empty((6, 6))
     if not cholesky(hess, np.zeros(6), low):

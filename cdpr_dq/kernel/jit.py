@@ -18,3 +18,18 @@ jit_parallel = numba.njit(cache=True, nogil=True, error_model='numpy', parallel=
 jit_inline = numba.njit(inline='always')
 """For one-line helpers called with constants: inlined into their callers by numba itself, so
 that they are not compiled again for every literal argument (see linalg.runtime)."""
+
+jit_noalloc = numba.njit(cache=True, nogil=True, error_model='numpy', _nrt=False)
+"""
+:data:`jit` without numba's reference counting, for the solver's hot path.
+
+numba counts references of every array a function holds with atomic increments: in a
+function that calls another one, every array argument, view and reassigned array variable
+costs two atomic operations. They were 29 % of the samples of a batch of warm CoGiRo solves
+(perf, 2026-12-17); compiled with this decorator the batch ran 4.5 → 2.8 µs per solve.
+
+``_nrt`` is numba's switch for its runtime (private by its name, and the only way to turn the
+counting off, so it lives here alone). Without the runtime a function may take, slice and
+pass arrays, not allocate or return them, and every function it calls is compiled the same
+way: the entry points (:data:`jit`) allocate the scratch and call in.
+"""

@@ -11,24 +11,22 @@ import math
 
 import numpy as np
 
-from .jit import jit
+from .jit import jit, jit_noalloc
 
 
-@jit
+@jit_noalloc
 def runtime(flag):
     """
     Return the boolean ``flag`` as a run-time value.
 
     numba compiles a function once for every literal boolean or integer it is called with
     (``f(x, True)`` and ``f(x, False)`` are two compilations, seconds each for the solver),
-    and a literal returned stays literal; one read from an array does not.
+    and a literal returned stays literal; ``bool(flag)`` is typed as a plain bool.
     """
-    box = np.empty(1, dtype=np.bool_)
-    box[0] = flag
-    return box[0]
+    return bool(flag)
 
 
-@jit
+@jit_noalloc
 def assign(dst, src):
     """
     Copy the 1-D array ``src`` into ``dst``.
@@ -40,7 +38,7 @@ def assign(dst, src):
         dst[k] = src[k]
 
 
-@jit
+@jit_noalloc
 def cholesky(a, shift, low):
     """
     Factor the k × k ``a + diag(shift) = L Lᵀ``; return whether it is positive definite.
@@ -66,7 +64,7 @@ def cholesky(a, shift, low):
     return True
 
 
-@jit
+@jit_noalloc
 def cholesky_solve(low, b, x):
     """Solve ``L Lᵀ x = b`` for the factor of :func:`cholesky` (``x`` may alias ``b``)."""
     k = b.size

@@ -33,8 +33,8 @@ from numba import prange
 from . import cables as cable_model
 from .cables import ANCHOR, ATTACH, LOWER, OFFSET, UPPER, model_from
 from .dq import (from_quaternion_translation, retract, rotation_matrix, step_size,
-                 translation_of)
-from .jit import jit, jit_inline, jit_parallel
+                 translation_of_parts)
+from .jit import jit, jit_inline, jit_noalloc, jit_parallel
 from .linalg import assign, cholesky, cholesky_solve, runtime
 
 MU_UP = 8.0
@@ -117,12 +117,23 @@ class Workspace(NamedTuple):
     start_q: np.ndarray
     start_t: np.ndarray
     weights: np.ndarray
+    scaled: np.ndarray
+    curvature: np.ndarray
+    bound_axis: np.ndarray
+    bound_aim: np.ndarray
+    bound_gap: np.ndarray
+    bound_zero: np.ndarray
+    bound_step: np.ndarray
+    bound_rows: np.ndarray
+    bound_solved: np.ndarray
+    bound_system: np.ndarray
+    bound_factor: np.ndarray
 
 
 @jit
 def workspace_size(n):
     """Return the floats a :class:`Workspace` for n cables takes (see :func:`workspace`)."""
-    return 142 + 17 * n
+    return 229 + 17 * n
 
 
 @jit_inline
@@ -163,16 +174,31 @@ def workspace(buffer, n, inv_l2):
     start_q, at = carve(buffer, at, 4)
     start_t, at = carve(buffer, at, 3)
     weights, at = carve(buffer, at, n)
+    scaled, at = carve(buffer, at, 6)
+    curvature, at = carve(buffer, at, 9)
+    bound_axis, at = carve(buffer, at, 3)
+    bound_aim, at = carve(buffer, at, 3)
+    bound_gap, at = carve(buffer, at, 3)
+    bound_zero, at = carve(buffer, at, 3)
+    bound_step, at = carve(buffer, at, 6)
+    bound_rows, at = carve(buffer, at, 18)
+    bound_solved, at = carve(buffer, at, 18)
+    bound_system, at = carve(buffer, at, 9)
+    bound_factor, at = carve(buffer, at, 9)
     weights[:] = 1.0
+    bound_zero[:] = 0.0
     metric[:3] = 1.0
     metric[3:] = inv_l2
     return Workspace(q, t, rot.reshape(3, 3), u.reshape(n, 3), lengths, residual, q_c, t_c,
                      rot_c.reshape(3, 3), u_c.reshape(n, 3), lengths_c, residual_c,
                      lam.reshape(n, 6), grad, hess.reshape(6, 6), low.reshape(6, 6), step,
-                     shift, metric, best_q, best_t, start_q, start_t, weights)
+                     shift, metric, best_q, best_t, start_q, start_t, weights, scaled,
+                     curvature.reshape(3, 3), bound_axis, bound_aim, bound_gap, bound_zero,
+                     bound_step, bound_rows.reshape(3, 6), bound_solved.reshape(3, 6),
+                     bound_system.reshape(3, 3), bound_factor.reshape(3, 3))
 
 
-@jit
+@jit_noalloc
 def outside(model, t):
     """Return whether the position t leaves the workspace bounds."""
     if not model.bounded:
@@ -184,7 +210,7 @@ def outside(model, t):
     return False
 
 
-@jit
+@jit_noalloc
 def clip(model, t, margin):
     """Clip t in place to the bounds shrunk by ``margin`` × their extent on every side."""
     if not model.bounded:
@@ -195,7 +221,7 @@ def clip(model, t, margin):
         t[j] = min(max(t[j], w[LOWER + j] + inset), w[UPPER + j] - inset)
 
 
-@jit
+@jit_noalloc
 def on_bound(model, t):
     """Return whether t is within ``ON_BOUND`` of a workspace bound."""
     if not model.bounded:
@@ -207,7 +233,7 @@ def on_bound(model, t):
     return False
 
 
-@jit
+@jit_noalloc
 def first_damping(hess, metric):
     """Return the first damping μ: ``MU_START`` times the largest |H_jj| / D_jj."""
     largest = 1e-300
@@ -216,8 +242,8 @@ def first_damping(hess, metric):
     return MU_START * largest
 
 
-@jit
-def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
+@jit_noalloc
+def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out, ws):
     """
     Write (Q, t) after the step of the quadratic model with the bounds that θ leaves.
 
@@ -226,23 +252,21 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
     Δt_j ≈ 2 R_j·β (first order in θ = α + εβ) is held to s_j = bound_j − t_j: the minimizer
     of ½θᵀ(H + μD)θ + δᵀθ under Cᵀθ = s is θ − W(CᵀW)⁻¹(Cᵀθ − s), W = (H + μD)⁻¹C.
     Clipping the unconstrained step instead stalls on the bound while the loss still falls
-    along it.
+    along it. The scratch arrays are the ``bound_*`` ones of the :class:`Workspace` ``ws``.
     """
     w = model.header
-    held = np.zeros(3, dtype=np.bool_)
-    order = np.zeros(3, dtype=np.int64)
-    aim = np.zeros(3)
+    held = 0  # bit j set: coordinate j is held
+    # Row col of c and wc is column col of C and of W, axis[col] the coordinate it holds.
+    axis, aim, gap = ws.bound_axis, ws.bound_aim, ws.bound_gap
+    c, wc = ws.bound_rows, ws.bound_solved
     count = 0
-    # Row col of these is column col of C and of W.
-    c = np.zeros((3, 6))
-    wc = np.zeros((3, 6))
-    gap = np.zeros(3)
-    step = theta.copy()
+    step = ws.bound_step
+    assign(step, theta)
     for _ in range(4):  # at most one pass per coordinate, then the last retraction
         retract(q, t, rot, step, q_out, t_out)
         added = False
         for j in range(3):
-            if held[j]:
+            if held & (1 << j):
                 continue
             if t_out[j] > w[UPPER + j]:
                 aim[count] = w[UPPER + j] - t[j]
@@ -250,19 +274,19 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
                 aim[count] = w[LOWER + j] - t[j]
             else:
                 continue
-            held[j] = True
-            order[count] = j
+            held |= 1 << j
+            axis[count] = j
             count += 1
             added = True
         if not added:
             break
         for col in range(count):
-            j = order[col]
+            j = int(axis[col])
             for r in range(3):
                 c[col, r] = 0.0
                 c[col, 3 + r] = 2.0 * rot[j, r]
             cholesky_solve(low, c[col], wc[col])
-        system = np.empty((count, count))
+        system = ws.bound_system[:count, :count]
         for r in range(count):
             v = -aim[r]
             for s in range(6):
@@ -273,8 +297,8 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
                 for s in range(6):
                     e += c[r, s] * wc[col, s]
                 system[r, col] = e
-        system_low = np.empty((count, count))
-        cholesky(system, np.zeros(count), system_low)
+        system_low = ws.bound_factor[:count, :count]
+        cholesky(system, ws.bound_zero[:count], system_low)
         cholesky_solve(system_low, gap[:count], gap[:count])
         size2 = 0.0
         for s in range(6):
@@ -291,13 +315,13 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out):
         t_out[j] = min(max(t_out[j], w[LOWER + j]), w[UPPER + j])
 
 
-@jit
+@jit_noalloc
 def lowered(loss_c, loss):
     """Return whether ``loss_c`` is below ``loss`` beyond rounding (see NOT_WORSE)."""
     return loss_c < (loss * NOT_WORSE if loss >= 0.0 else loss / NOT_WORSE)
 
 
-@jit
+@jit_noalloc
 def energy(model, cables, target, weights, elastic, rot, t, u, lengths, residual):
     """
     Return the loss of :func:`local`: b (eq. 77), or with ``elastic`` the potential energy.
@@ -311,7 +335,7 @@ def energy(model, cables, target, weights, elastic, rot, t, u, lengths, residual
     return loss
 
 
-@jit
+@jit_noalloc
 def local(model, settings, cables, target, weights, elastic, q_start, t_start, ws):
     """
     Run the safeguarded Newton iteration from (Q, t); return (converged, loss, iterations).
@@ -330,7 +354,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
     settle = CHECK_RATIO * tol
     q, t, rot, u, lengths, residual = ws.q, ws.t, ws.rot, ws.u, ws.lengths, ws.residual
     q_c, t_c, rot_c = ws.q_c, ws.t_c, ws.rot_c
-    scaled = np.empty(6)
+    scaled = ws.scaled
     u_c, lengths_c, residual_c = ws.u_c, ws.lengths_c, ws.residual_c
     lam, grad, hess, low, step, shift, metric = (ws.lam, ws.grad, ws.hess, ws.low, ws.step,
                                                  ws.shift, ws.metric)
@@ -369,7 +393,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
                     break
             full = elastic or not (loss > far_loss and moved > NEAR_STEP)
             cable_model.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
-                                     full, hess)
+                                     full, hess, ws.curvature)
             if elastic:
                 cable_model.add_gravity_hessian(model, rot, hess)
             fresh = False
@@ -402,7 +426,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
         if outside(model, t_c):
             pressed = True
             newton = False
-            bounded_step(model, low, step, q, t, rot, max_step2, inv_l2, q_c, t_c)
+            bounded_step(model, low, step, q, t, rot, max_step2, inv_l2, q_c, t_c, ws)
         if step_size(q, t, q_c, t_c, inv_l2) < tol:
             # Held on a bound, the loss still falls outward: a minimum outside the
             # workspace (for CoGiRo, toward the mirror image), not a solution.
@@ -439,7 +463,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
     return converged and math.isfinite(loss), loss, iterations
 
 
-@jit
+@jit_noalloc
 def better(converged_a, loss_a, converged_b, loss_b):
     """
     Return whether outcome a beats b: converged first, then the smaller loss.
@@ -452,13 +476,13 @@ def better(converged_a, loss_a, converged_b, loss_b):
     return loss_a * NOT_WORSE < loss_b
 
 
-@jit
+@jit_noalloc
 def good(converged, loss, m, limit):
     """Return whether an outcome converged with an RMS residual of at most ``limit``."""
     return converged and 2.0 * loss <= m * limit * limit
 
 
-@jit
+@jit_noalloc
 def box_center(model, cables, target, out):
     """
     Write the centre of the intersection of the boxes |x − a_i| <= ℓ_i − offset_i + |b_i|.
@@ -480,7 +504,7 @@ def box_center(model, cables, target, out):
     clip(model, out, 0.0)
 
 
-@jit
+@jit_noalloc
 def used_cables(mask, lengths, out):
     """Write the indices of the cables with ``mask`` set and a finite length; return m."""
     m = 0
@@ -491,7 +515,7 @@ def used_cables(mask, lengths, out):
     return m
 
 
-@jit
+@jit_noalloc
 def targets(model, mask, lengths, cables, target):
     """Write the used cables (:func:`used_cables`) and their ℓ_i − o_i; return m."""
     m = used_cables(mask, lengths, cables)
@@ -500,7 +524,7 @@ def targets(model, mask, lengths, cables, target):
     return m
 
 
-@jit
+@jit_noalloc
 def rotation_norm(eta):
     """
     Return |Q| of the rotation part of ``eta`` (its first four components), 0 for Q = 0.
@@ -515,18 +539,16 @@ def rotation_norm(eta):
                                + (eta[2] / largest) ** 2 + (eta[3] / largest) ** 2)
 
 
-@jit
+@jit_noalloc
 def start_pose(initial, q, t):
     """Write Q/|Q| and t = 2 B Q̄ (with Q normalized) of a start pose (eq. 21)."""
-    eta = initial.copy()
-    scale = 1.0 / rotation_norm(eta)
+    scale = 1.0 / rotation_norm(initial)
     for j in range(4):
-        eta[j] *= scale
-        q[j] = eta[j]
-    t[0], t[1], t[2] = translation_of(eta)
+        q[j] = initial[j] * scale
+    t[0], t[1], t[2] = translation_of_parts(q, initial[4:])
 
 
-@jit
+@jit_noalloc
 def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cables, target):
     """
     Solve one measurement; return (converged, loss, iterations, cold, m), the pose in ws.q, ws.t.
@@ -584,7 +606,7 @@ def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cable
     return converged, loss, iterations, True, m
 
 
-@jit
+@jit_noalloc
 def solve_from(model, settings, lengths, mask, q, t, ws, cables, target):
     """
     Run :func:`local` on the masked cables from (q, t); return (converged, loss, iterations, m).
@@ -607,7 +629,7 @@ MIN_ROTATION_NORM = 1e-6
 """A start pose whose rotation quaternion is shorter than this has no usable orientation."""
 
 
-@jit
+@jit_noalloc
 def start_status(initial):
     """
     Return ``START_OK`` for a usable start pose (8,), else why not.
@@ -621,7 +643,7 @@ def start_status(initial):
     return START_OK if rotation_norm(initial) >= MIN_ROTATION_NORM else START_ZERO_ROTATION
 
 
-@jit
+@jit_noalloc
 def first_bad_start(initials):
     """Return (row, status) of the first unusable start pose of (N, 8), or (−1, START_OK)."""
     for row in range(initials.shape[0]):
