@@ -349,7 +349,7 @@ def test_symmetric_eigenvalues_match_lapack_and_their_definition():
         if trial % 13 == 0:
             matrix = np.ones((k, k))                      # rank one, repeated zeros
         values = np.empty(k)
-        kernel_linalg.symmetric_eigenvalues(matrix, values)
+        kernel_linalg.symmetric_eigenvalues(matrix, values, np.empty((k + 1, k)))
         size = max(np.abs(matrix).max(), 1e-300)
         np.testing.assert_allclose(values, np.linalg.eigvalsh(matrix), rtol=0,
                                    atol=1e-13 * size * k)

@@ -642,7 +642,8 @@ def twist_from_poses(previous: np.ndarray, current: np.ndarray, dt: float) -> np
 
     """
     out = np.empty(6)
-    kernel.twist_from_poses(kernel_input(previous), kernel_input(current), float(dt), out)
+    kernel.twist_from_poses(kernel_input(previous), kernel_input(current), float(dt), out,
+                            np.empty(16))
     return out
 
 

@@ -220,6 +220,7 @@ def inverse_rows(matrices, out):
 def condition_rows(grams, out):
     """Write cond Λ = (λ_max / λ_min)^½ of rows of ΛᵀΛ (6×6); inf where singular."""
     values = np.empty(6)
+    work = np.empty((7, 6))
     for row in range(grams.shape[0]):
-        symmetric_eigenvalues(grams[row], values)
+        symmetric_eigenvalues(grams[row], values, work)
         out[row] = math.sqrt(values[5] / values[0]) if values[0] > 0.0 else math.inf

@@ -28,7 +28,8 @@ import numpy as np
 
 from . import cables as cable_model
 from .dq import conjugate, from_quaternion_translation, log, multiply, rotation_matrix
-from .jit import jit
+from .arena import new_arena, release, take, take_matrix, take_zeros
+from .jit import jit, jit_noalloc
 from .linalg import (assign, cholesky, cholesky_inverse, cholesky_solve, runtime,
                      symmetric_eigenvalues)
 from .cables import OFFSET, STIFFNESS, model_from
@@ -226,7 +227,7 @@ STATE_FLOATS = 52
 """Floats of the state before the fault evidence (n more)."""
 
 
-@jit
+@jit_noalloc
 def reset(settings, state):
     """Forget the warm start (back to the initial pose, if any), last stamp, previous, fault."""
     floats, ints = state.floats, state.ints
@@ -240,7 +241,7 @@ def reset(settings, state):
     forget_evidence(state)
 
 
-@jit
+@jit_noalloc
 def forget_evidence(state):
     """Zero the fault evidence (the lengths agree, or the stream starts over)."""
     for i in range(STATE_FLOATS, state.floats.size):
@@ -248,7 +249,7 @@ def forget_evidence(state):
     state.ints[S_EVIDENCE] = 0
 
 
-@jit
+@jit_noalloc
 def chi2_quantile(dof, z):
     """
     Return the χ² quantile of ``dof`` ≥ 1 degrees of freedom at Φ(z) (Wilson–Hilferty).
@@ -261,13 +262,13 @@ def chi2_quantile(dof, z):
     return k * (1.0 - a + z * math.sqrt(a)) ** 3
 
 
-@jit
+@jit_noalloc
 def chi2_bound(dof):
     """Return the χ² quantile of ``dof`` degrees of freedom at 1 − 1e-6 (the multistart's)."""
     return chi2_quantile(dof, MULTISTART_Z)
 
 
-@jit
+@jit_noalloc
 def fault_bound(settings, dof):
     """Return the fault test's χ² quantile of ``dof`` ≥ 1: the exact table, else approximate."""
     if dof <= settings.fault_bounds.size:
@@ -275,7 +276,7 @@ def fault_bound(settings, dof):
     return chi2_quantile(dof, settings.fault_z)
 
 
-@jit
+@jit_noalloc
 def consistent(loss, m, settings):
     """
     Return whether m lengths pass the fault test: Σr² = 2·loss ≤ σ² χ²_{m−6}(1 − P_FA).
@@ -289,7 +290,7 @@ def consistent(loss, m, settings):
     return 2.0 * loss <= sigma * sigma * fault_bound(settings, m - MIN_CABLES)
 
 
-@jit
+@jit_noalloc
 def pose_covariance_to_ros(covariance, rotation, out):
     """
     Write the nav_msgs pose covariance (x, y, z, rotX, rotY, rotZ; world axes) of C (6×6).
@@ -312,7 +313,7 @@ def pose_covariance_to_ros(covariance, rotation, out):
             out[r, c] = 4.0 * v
 
 
-@jit
+@jit_noalloc
 def twist_covariance_to_ros(covariance, out):
     """
     Write the nav_msgs twist covariance (vx, vy, vz, wx, wy, wz) of that of φ (6×6).
@@ -325,24 +326,24 @@ def twist_covariance_to_ros(covariance, out):
             out[r, c] = 4.0 * covariance[(r + 3) % 6, (c + 3) % 6]
 
 
-@jit
-def twist_from_poses(previous, current, dt, out):
+@jit_noalloc
+def twist_from_poses(previous, current, dt, out, work):
     """
     Write the constant body twist φ = log(η̄_prev η)/Δt that carries ``previous`` to ``current``.
 
     With a constant twist η̇ = ηφ (eq. 31) gives η(t + Δt) = η(t) exp(Δt φ) (eq. 24), so φ
-    is the principal logarithm (Theorem 3) over Δt (s).
+    is the principal logarithm (Theorem 3) over Δt (s). ``work`` (16) is scratch.
     """
-    inverse = np.empty(8)
+    inverse = work[:8]
     conjugate(previous, inverse)
-    step = np.empty(8)
+    step = work[8:]
     multiply(inverse, current, step)
     log(step, out)
     for j in range(6):
         out[j] /= dt
 
 
-@jit
+@jit_noalloc
 def twist_from_length_rates(lam, rates, rows, gram_inverse, out):
     """
     Write the body twist φ = (ΛᵀΛ)⁻¹Λᵀℓ̇ that best explains length rates (eq. 67).
@@ -350,11 +351,17 @@ def twist_from_length_rates(lam, rates, rows, gram_inverse, out):
     Least squares over the rows of Λ (eq. 66) and ℓ̇ (m/s) flagged in ``rows``;
     ``gram_inverse`` is (ΛᵀΛ)⁻¹ over those rows.
     """
-    projected = np.zeros(6)
+    p0 = p1 = p2 = p3 = p4 = p5 = 0.0
     for k in range(rates.size):
         if rows[k]:
-            for j in range(6):
-                projected[j] += lam[k, j] * rates[k]
+            rate = rates[k]
+            p0 += lam[k, 0] * rate
+            p1 += lam[k, 1] * rate
+            p2 += lam[k, 2] * rate
+            p3 += lam[k, 3] * rate
+            p4 += lam[k, 4] * rate
+            p5 += lam[k, 5] * rate
+    projected = (p0, p1, p2, p3, p4, p5)
     for r in range(6):
         v = 0.0
         for c in range(6):
@@ -362,20 +369,20 @@ def twist_from_length_rates(lam, rates, rows, gram_inverse, out):
         out[r] = v
 
 
-@jit
+@jit_noalloc
 def gather(columns, values, out):
     """Write ``values`` (one per message name) per robot cable, 0 where a cable is absent."""
     for i in range(columns.size):
         out[i] = values[columns[i]] if columns[i] >= 0 else 0.0
 
 
-@jit
+@jit_noalloc
 def finite(q, t):
     """Return whether the pose (Q, t) is finite."""
     return math.isfinite(q[0] + q[1] + q[2] + q[3] + t[0] + t[1] + t[2])
 
 
-@jit
+@jit_noalloc
 def finite_values(values):
     """Return whether every entry of the 1-D ``values`` is finite (a sum could overflow)."""
     for k in range(values.size):
@@ -384,7 +391,7 @@ def finite_values(values):
     return True
 
 
-@jit
+@jit_noalloc
 def all_sane(values, rows, bound):
     """Return whether ``values`` is finite and below ``bound`` in size wherever ``rows`` is set."""
     for k in range(values.size):
@@ -393,7 +400,7 @@ def all_sane(values, rows, bound):
     return True
 
 
-@jit
+@jit_noalloc
 def estimate(model, solver_settings, settings, columns, name_count, duplicate, positions,
              position_count, velocities, velocity_count, efforts, effort_count, stamp,
              fallback_stamp, state, scratch, out_f, out_i, counts):
@@ -416,7 +423,8 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
             out_f[F_DETAIL] = position_count
         return status
     ws, cables, target, lengths, valid, _, tensions, u, lam, modelled, subset, faulty, \
-        suspects = scratch
+        suspects, everything, arena = scratch
+    release(arena, 0)
     for i in range(n):
         faulty[i] = False
     suspects[0], suspects[1] = -1, -1
@@ -434,11 +442,11 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
     excluded = 0
     if elastic:
         outcome = elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
-                                  cables, target, tensions)
+                                  cables, target, tensions, arena)
     elif settings.fault_z > 0.0 and state.ints[S_FAULT_A] >= 0:
         outcome, excluded = held_exclusion(model, solver_settings, settings, lengths, valid,
                                            usable, state, ws, cables, target, subset, faulty,
-                                           u, lam, modelled)
+                                           u, lam, modelled, everything, arena)
     if excluded > 0:
         counts[EVENT_FAULT_ISOLATED] += 1
     elif not elastic:
@@ -446,7 +454,7 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
                               cables, target)
         outcome, excluded = checked(model, solver_settings, settings, lengths, valid, outcome,
                                     state, ws, cables, target, subset, faulty, suspects,
-                                    counts)
+                                    counts, arena)
     converged, loss, iterations, cold, m = outcome
     if cold:
         counts[EVENT_COLD_START] += 1
@@ -455,7 +463,7 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
     if not (converged and finite(ws.q, ws.t)):
         counts[DROP_SOLVER_FAILED] += 1
         return DROP_SOLVER_FAILED
-    rms = elastic_misfit(lengths, tensions, model, ws, cables) if elastic \
+    rms = elastic_misfit(lengths, tensions, model, ws, cables, arena) if elastic \
         else math.sqrt(2.0 * loss / m)
     out_f[F_RESIDUAL_RMS] = rms
     out_f[F_DETAIL] = rms
@@ -475,7 +483,7 @@ def estimate(model, solver_settings, settings, columns, name_count, duplicate, p
                   scratch, out_f, out_i, counts)
 
 
-@jit
+@jit_noalloc
 def admit(settings, n, name_count, position_count, duplicate, stamp, fallback_stamp, state,
           counts):
     """
@@ -510,7 +518,7 @@ def admit(settings, n, name_count, position_count, duplicate, stamp, fallback_st
     return PUBLISHED, stamp
 
 
-@jit
+@jit_noalloc
 def any_elastic(model):
     """Return whether some cable has a stiffness (is elastic)."""
     for i in range(model.cables.shape[0]):
@@ -519,7 +527,7 @@ def any_elastic(model):
     return False
 
 
-@jit
+@jit_noalloc
 def measured_tensions(model, columns, name_count, efforts, effort_count, tensions, counts):
     """
     Write the measured tension of every robot cable; return whether they are usable.
@@ -541,7 +549,7 @@ def measured_tensions(model, columns, name_count, efforts, effort_count, tension
     return usable
 
 
-@jit
+@jit_noalloc
 def measured_lengths(model, columns, positions, has_tensions, tensions, lengths, valid,
                      counts):
     """
@@ -577,7 +585,7 @@ def measured_lengths(model, columns, positions, has_tensions, tensions, lengths,
     return usable
 
 
-@jit
+@jit_noalloc
 def solve_rigid(model, solver_settings, settings, lengths, valid, state, ws, cables, target):
     """
     Solve the lengths as rigid cables: warm start, else cold.
@@ -594,9 +602,9 @@ def solve_rigid(model, solver_settings, settings, lengths, valid, state, ws, cab
     return outcome
 
 
-@jit
+@jit_noalloc
 def multistart(model, solver_settings, settings, lengths, valid, outcome, state, ws, cables,
-               target, counts):
+               target, counts, arena):
     """
     Return the cold multistart's outcome where it fits better than the warm ``outcome``.
 
@@ -604,7 +612,9 @@ def multistart(model, solver_settings, settings, lengths, valid, outcome, state,
     (:func:`chi2_bound` of the m − 6 redundant lengths at σ): a wrong minimum after a jump.
     """
     counts[EVENT_MULTISTART] += 1
-    kept_q, kept_t = ws.q.copy(), ws.t.copy()
+    kept_q, kept_t = take(arena, 4), take(arena, 3)
+    assign(kept_q, ws.q)
+    assign(kept_t, ws.t)
     again = solve(model, solver_settings, lengths, valid, runtime(False), state.floats[:8],
                   settings.limit, ws, cables, target)
     if better(again[0], again[1], outcome[0], outcome[1]):
@@ -614,9 +624,9 @@ def multistart(model, solver_settings, settings, lengths, valid, outcome, state,
     return outcome
 
 
-@jit
+@jit_noalloc
 def checked(model, solver_settings, settings, lengths, valid, outcome, state, ws, cables,
-            target, subset, faulty, suspects, counts):
+            target, subset, faulty, suspects, counts, arena):
     """
     Return (outcome, cables excluded) after the residual checks of a rigid solve.
 
@@ -633,13 +643,13 @@ def checked(model, solver_settings, settings, lengths, valid, outcome, state, ws
     isolating = testing and m - MIN_CABLES >= MIN_REDUNDANCY_TO_ISOLATE
     if not cold and 2.0 * loss > sigma * sigma * chi2_bound(m - MIN_CABLES):
         outcome = multistart(model, solver_settings, settings, lengths, valid, outcome, state,
-                             ws, cables, target, counts)
+                             ws, cables, target, counts, arena)
     if testing and outcome[0]:
         if not consistent(outcome[1], m, settings):
             if isolating:
                 isolated, excluded = isolate(model, solver_settings, settings, lengths, valid,
                                              outcome, state, ws, cables, target, subset,
-                                             faulty, suspects)
+                                             faulty, suspects, arena)
                 if excluded > 0:
                     counts[EVENT_FAULT_ISOLATED] += 1
                     return isolated, excluded
@@ -649,14 +659,14 @@ def checked(model, solver_settings, settings, lengths, valid, outcome, state, ws
     return outcome, 0
 
 
-@jit
+@jit_noalloc
 def leave_out(valid, a, b, subset):
     """Write ``valid`` without cables a and b (−1: none) to ``subset``."""
     for i in range(valid.size):
         subset[i] = valid[i] and i != a and i != b
 
 
-@jit
+@jit_noalloc
 def exclude(model, lengths, valid, a, b, faulty, cables, target):
     """Move cables a and b (−1: none) from ``valid`` to ``faulty``; the targets follow."""
     for i in (a, b):
@@ -666,9 +676,9 @@ def exclude(model, lengths, valid, a, b, faulty, cables, target):
     targets(model, valid, lengths, cables, target)
 
 
-@jit
+@jit_noalloc
 def held_exclusion(model, solver_settings, settings, lengths, valid, m, state, ws, cables,
-                   target, subset, faulty, u, lam, modelled):
+                   target, subset, faulty, u, lam, modelled, everything, arena):
     """
     Return (outcome, cables excluded) of leaving out the cables excluded last time, again.
 
@@ -685,7 +695,7 @@ def held_exclusion(model, solver_settings, settings, lengths, valid, m, state, w
     if state.ints[S_HAS_WARM] == 0 or a < 0 or not valid[a] or (b >= 0 and not valid[b]) \
             or m - size - MIN_CABLES < 1:
         return nothing, 0
-    q, t = np.empty(4), np.empty(3)
+    q, t = take(arena, 4), take(arena, 3)
     start_pose(state.floats[:8], q, t)
     leave_out(valid, a, b, subset)
     converged, loss, iterations, left = solve_from(model, solver_settings, lengths, subset, q,
@@ -693,43 +703,45 @@ def held_exclusion(model, solver_settings, settings, lengths, valid, m, state, w
     sigma = settings.cable_length_stddev
     if not (converged and finite(ws.q, ws.t) and consistent(loss, left, settings)):
         return nothing, 0
-    rotation = np.empty((3, 3))
+    rotation = take_matrix(arena, 3, 3)
     rotation_matrix(ws.q, rotation)
     rejoining = rejoined_chi2(model, lengths, subset, a, b, rotation, ws.t, u, lam, modelled,
-                              sigma)
+                              sigma, everything, arena)
     if rejoining <= chi2_quantile(size, AGREE_Z):
         return nothing, 0
     exclude(model, lengths, valid, a, b, faulty, cables, target)
     return (converged, loss, iterations, False, left), size
 
 
-@jit
-def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, modelled, sigma):
+@jit_noalloc
+def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, modelled, sigma,
+                  everything, arena):
     """
     Return how much the χ² of a fit grows when cables a and b (−1: none) rejoin ``subset``.
 
     To first order, for the fit of ``subset`` at the pose (R, t): r_Eᵀ (I + Λ_E G⁻¹ Λ_Eᵀ)⁻¹
     r_E / σ² with r_E the rejoining cables' residuals L_i + o_i − ℓ_i there, Λ_E their rows
     of Λ (eq. 66) and G = ΛᵀΛ over ``subset`` (the update of a least-squares fit by new
-    rows). Needs no second solve.
+    rows). Needs no second solve. ``everything`` is 0, ..., n − 1.
     """
-    n = subset.size
-    everything = np.arange(n)
     cable_model.cable_directions(model, everything, rotation, position, u, modelled)
     cable_model.jacobian(model, everything, u, lam)
-    gram = np.empty((6, 6))
+    gram = take_matrix(arena, 6, 6)
     cable_model.masked_gram(lam, subset, gram)
-    low = np.empty((6, 6))
-    if not cholesky(gram, np.zeros(6), low):
+    low = take_matrix(arena, 6, 6)
+    if not cholesky(gram, take_zeros(arena, 6), low):
         return math.inf
-    rejoining = np.array([a, b])
+    rejoining = (a, b)
     size = 1 if b < 0 else 2
-    solved = np.empty((2, 6))
-    coupling = np.eye(2)
-    residual = np.zeros(2)
+    solved = take_matrix(arena, 2, 6)
+    coupling = take_matrix(arena, 2, 2)
+    coupling[0, 0], coupling[0, 1], coupling[1, 0], coupling[1, 1] = 1.0, 0.0, 0.0, 1.0
+    residual = take_zeros(arena, 2)
+    row = take(arena, 6)
     for e in range(size):
         i = rejoining[e]
-        cholesky_solve(low, lam[i].copy(), solved[e])
+        assign(row, lam[i])
+        cholesky_solve(low, row, solved[e])
         residual[e] = modelled[i] + model.cables[i, OFFSET] - lengths[i]
     for e in range(size):
         for f in range(size):
@@ -743,9 +755,9 @@ def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, mode
     return quadratic / (sigma * sigma)
 
 
-@jit
+@jit_noalloc
 def isolate(model, solver_settings, settings, lengths, valid, outcome, state, ws, cables,
-            target, subset, faulty, suspects):
+            target, subset, faulty, suspects, arena):
     """
     Return (outcome, cables excluded): the one cable, else pair, that explains the misfit.
 
@@ -770,9 +782,15 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, state, ws
     n = valid.size
     sigma = settings.cable_length_stddev
     margin = 0.5 * sigma * sigma * ISOLATION_MARGIN
-    full_q, full_t = ws.q.copy(), ws.t.copy()
-    best_q, best_t = ws.q.copy(), ws.t.copy()
-    losses = np.full(n, math.inf)
+    full_q, full_t = take(arena, 4), take(arena, 3)
+    best_q, best_t = take(arena, 4), take(arena, 3)
+    assign(full_q, ws.q)
+    assign(full_t, ws.t)
+    assign(best_q, ws.q)
+    assign(best_t, ws.t)
+    losses = take(arena, n)
+    for i in range(n):
+        losses[i] = math.inf
     for size in range(1, 3):
         if m - size - MIN_CABLES < 1:
             break
@@ -826,7 +844,7 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, state, ws
     return outcome, 0
 
 
-@jit
+@jit_noalloc
 def add_evidence(state, losses, best, sigma):
     """Add each cable's χ² gap 2(loss_i − best)/σ² to its fault evidence (solved ones only)."""
     evidence = state.floats[STATE_FLOATS:]
@@ -836,7 +854,7 @@ def add_evidence(state, losses, best, sigma):
     state.ints[S_EVIDENCE] = 1
 
 
-@jit
+@jit_noalloc
 def evident(state, valid):
     """Return the cable whose evidence leads every other's by ISOLATION_MARGIN, else −1."""
     evidence = state.floats[STATE_FLOATS:]
@@ -851,7 +869,7 @@ def evident(state, valid):
     return chosen if second - first >= ISOLATION_MARGIN else -1
 
 
-@jit
+@jit_noalloc
 def note_fault(settings, state, faulty, stamp):
     """
     Record the cables excluded in this published message; return whether they are held.
@@ -874,9 +892,9 @@ def note_fault(settings, state, faulty, stamp):
     return a >= 0 and stamp - ints[S_FAULT_SINCE] >= settings.fault_hold
 
 
-@jit
+@jit_noalloc
 def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws, cables,
-                    target, tensions):
+                    target, tensions, arena):
     """
     Return (converged, energy, iterations, cold, m) of the elasto-geometric FK, pose in ws.
 
@@ -890,7 +908,7 @@ def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
         m = targets(model, valid, lengths, cables, target)
         start_pose(state.floats[:8], ws.q, ws.t)
         converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
-                                                    target, ws, tensions)
+                                                    target, ws, tensions, arena)
         if converged and finite(ws.q, ws.t):
             return converged, loss, iterations, False, m
     outcome = solve_rigid(model, solver_settings, settings, lengths, valid, state, ws, cables,
@@ -899,12 +917,12 @@ def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
     if not (converged or (m == valid.size and finite(ws.q, ws.t))):
         return outcome
     converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
-                                                target, ws, tensions)
+                                                target, ws, tensions, arena)
     return converged, loss, iterations, cold, m
 
 
-@jit
-def solve_elastic(model, solver_settings, lengths, cables, target, ws, tensions):
+@jit_noalloc
+def solve_elastic(model, solver_settings, lengths, cables, target, ws, tensions, arena):
     """
     Run the elasto-geometric forward kinematics from the rigid solution in ``ws``.
 
@@ -923,10 +941,12 @@ def solve_elastic(model, solver_settings, lengths, cables, target, ws, tensions)
         stiffness = model.cables[i, STIFFNESS]
         # A rigid cable among elastic ones: a spring stiffer than any of theirs.
         weights[k] = (stiffness if stiffness > 0.0 else RIGID_STIFFNESS) / lengths[i]
-    start_q, start_t = ws.q.copy(), ws.t.copy()
+    start_q, start_t = take(arena, 4), take(arena, 3)
+    assign(start_q, ws.q)
+    assign(start_t, ws.t)
     converged, loss, iterations = local(model, solver_settings, cables, target, weights,
                                         runtime(True), start_q, start_t, ws)
-    rotation = np.empty((3, 3))
+    rotation = take_matrix(arena, 3, 3)
     rotation_matrix(ws.q, rotation)
     cable_model.cable_directions(model, cables, rotation, ws.t, ws.u, ws.lengths)
     for k in range(m):
@@ -935,10 +955,10 @@ def solve_elastic(model, solver_settings, lengths, cables, target, ws, tensions)
     return converged, loss, iterations
 
 
-@jit
-def elastic_misfit(lengths, tensions, model, ws, cables):
+@jit_noalloc
+def elastic_misfit(lengths, tensions, model, ws, cables, arena):
     """Return the RMS of L_i + o_i − ℓ₀_i (1 + T_i/EA_i) at the elastic solution, m."""
-    rotation = np.empty((3, 3))
+    rotation = take_matrix(arena, 3, 3)
     rotation_matrix(ws.q, rotation)
     cable_model.cable_directions(model, cables, rotation, ws.t, ws.u, ws.lengths)
     total = 0.0
@@ -951,11 +971,11 @@ def elastic_misfit(lengths, tensions, model, ws, cables):
     return math.sqrt(total / cables.size)
 
 
-@jit
-def covariance_rigid(lam, valid, sigma, gram, out):
+@jit_noalloc
+def covariance_rigid(lam, valid, sigma, gram, out, arena):
     """Write σ²(ΛᵀΛ)⁻¹ over the valid rows (the Cramér-Rao bound of eq. 77's estimate)."""
-    low = np.empty((6, 6))
-    if not cholesky(gram, np.zeros(6), low):
+    low = take_matrix(arena, 6, 6)
+    if not cholesky(gram, take_zeros(arena, 6), low):
         return False
     cholesky_inverse(low, out)
     for r in range(6):
@@ -964,9 +984,9 @@ def covariance_rigid(lam, valid, sigma, gram, out):
     return True
 
 
-@jit
+@jit_noalloc
 def covariance_elastic(model, cables, lengths, target, rotation, position, u, lam, tensions,
-                       sigma, out):
+                       sigma, out, arena):
     """
     Write the covariance of the elasto-geometric pose from σ on the unstretched lengths.
 
@@ -975,9 +995,9 @@ def covariance_elastic(model, cables, lengths, target, rotation, position, u, la
     σ² H⁻¹ Λᵀ K'² Λ H⁻¹.
     """
     m = cables.size
-    weights = np.empty(m)
-    residual = np.empty(m)
-    modelled = np.empty(m)
+    weights = take(arena, m)
+    residual = take(arena, m)
+    modelled = take(arena, m)
     cable_model.cable_directions(model, cables, rotation, position, u, modelled)
     for k in range(m):
         i = cables[k]
@@ -985,17 +1005,17 @@ def covariance_elastic(model, cables, lengths, target, rotation, position, u, la
                       else RIGID_STIFFNESS) / lengths[i]
         residual[k] = modelled[k] - target[k]
     cable_model.jacobian(model, cables, u, lam)
-    hess = np.empty((6, 6))
+    hess = take_matrix(arena, 6, 6)
     cable_model.loss_hessian(model, cables, weights, rotation, position, u, modelled,
-                             residual, lam, runtime(True), hess, np.empty((3, 3)))
+                             residual, lam, runtime(True), hess, take_matrix(arena, 3, 3))
     cable_model.add_gravity_hessian(model, rotation, hess)
-    low = np.empty((6, 6))
-    if not cholesky(hess, np.zeros(6), low):
+    low = take_matrix(arena, 6, 6)
+    if not cholesky(hess, take_zeros(arena, 6), low):
         return False
-    inverse = np.empty((6, 6))
+    inverse = take_matrix(arena, 6, 6)
     cholesky_inverse(low, inverse)
     # G = H⁻¹ Λᵀ K', then σ² G Gᵀ.
-    g = np.zeros((6, m))
+    g = take_matrix(arena, 6, m)
     for k in range(m):
         scale = weights[k] * (1.0 + residual[k] / lengths[cables[k]])
         for r in range(6):
@@ -1012,25 +1032,25 @@ def covariance_elastic(model, cables, lengths, target, rotation, position, u, la
     return True
 
 
-@jit
+@jit_noalloc
 def accept(model, settings, valid, usable, lengths, velocities, velocity_count, name_count,
            columns, stamp, pose, has_tensions, elastic, state, scratch, out_f, out_i, counts):
     """Finish an accepted solve: covariance, twist, wrench, residuals; advance the state."""
     n = columns.size
     floats, ints = state.floats, state.ints
-    ws, cables, target, _, _, rates, tensions, u, lam, modelled, _, faulty, suspects = scratch
+    ws, cables, target, _, _, rates, tensions, u, lam, modelled, _, faulty, suspects, \
+        everything, arena = scratch
     if pose[0] < 0.0:
         for j in range(8):
             pose[j] = -pose[j]
     quaternion = out_f[F_ORIENTATION:F_ORIENTATION + 4]
     position = out_f[F_POSITION:F_POSITION + 3]
     assign(quaternion, pose[:4])
-    rotation = np.empty((3, 3))
+    rotation = take_matrix(arena, 3, 3)
     rotation_matrix(quaternion, rotation)
     for j in range(3):
         # the solver's t, unchanged by the sign of η
         position[j] = ws.t[j]
-    everything = np.arange(n)
     cable_model.cable_directions(model, everything, rotation, position, u, modelled)
     cable_model.jacobian(model, everything, u, lam)
     residuals = out_f[F_RESIDUALS:F_RESIDUALS + n]
@@ -1052,18 +1072,18 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
     out_i[I_EXCLUDED] = excluded
     out_i[I_SUSPECTED] = suspected
     # cond Λ over the cables used, from ΛᵀΛ's eigenvalues.
-    gram = np.empty((6, 6))
+    gram = take_matrix(arena, 6, 6)
     cable_model.masked_gram(lam, valid, gram)
-    eigenvalues = np.empty(6)
-    symmetric_eigenvalues(gram, eigenvalues)
+    eigenvalues = take(arena, 6)
+    symmetric_eigenvalues(gram, eigenvalues, take_matrix(arena, 7, 6))
     sigma = settings.cable_length_stddev
-    covariance = np.empty((6, 6))
+    flat_covariance = take(arena, 36)
+    covariance = flat_covariance.reshape(6, 6)
     if elastic:
-        rows = np.empty((n, 6))
         ok = covariance_elastic(model, cables[:n], lengths, target, rotation, position, u,
-                                rows, tensions, sigma, covariance)
+                                take_matrix(arena, n, 6), tensions, sigma, covariance, arena)
     else:
-        ok = covariance_rigid(lam, valid, sigma, gram, covariance)
+        ok = covariance_rigid(lam, valid, sigma, gram, covariance, arena)
     if not (eigenvalues[0] > 0.0 and ok):
         # Singular: the covariance would be infinite.
         out_f[F_CONDITION] = math.inf
@@ -1071,7 +1091,10 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         return DROP_NON_FINITE_OUTPUT
     condition = math.sqrt(eigenvalues[5] / eigenvalues[0])
     out_f[F_CONDITION] = condition
-    gram_inverse = covariance / (sigma * sigma)
+    gram_inverse = take_matrix(arena, 6, 6)
+    for r in range(6):
+        for c in range(6):
+            gram_inverse[r, c] = covariance[r, c] / (sigma * sigma)
 
     # Length rates (scaled like the readings, stretched like the lengths), when usable.
     has_rates = False
@@ -1087,7 +1110,8 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
             counts[EVENT_VELOCITY_IGNORED] += 1
 
     twist = out_f[F_TWIST:F_TWIST + 6]
-    twist_covariance = np.empty((6, 6))
+    flat_twist_covariance = take(arena, 36)
+    twist_covariance = flat_twist_covariance.reshape(6, 6)
     source = 0
     if has_rates:
         twist_from_length_rates(lam, rates, valid, gram_inverse, twist)
@@ -1098,7 +1122,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         source = TWIST_VELOCITY
     elif settings.twist_source != TWIST_VELOCITY and ints[S_HAS_PREVIOUS]:
         dt = (stamp - ints[S_PREVIOUS_STAMP]) * 1e-9
-        twist_from_poses(floats[8:16], pose, dt, twist)
+        twist_from_poses(floats[8:16], pose, dt, twist, take(arena, 16))
         previous_covariance = floats[16:52].reshape(6, 6)
         # Errors of the two poses are independent, so their covariances add.
         for r in range(6):
@@ -1108,7 +1132,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
     else:
         for j in range(6):
             twist[j] = 0.0
-    if source != 0 and not (finite_values(twist) and finite_values(twist_covariance.ravel())):
+    if source != 0 and not (finite_values(twist) and finite_values(flat_twist_covariance)):
         # Rates near the float maximum overflow the fit: the pose stands, its twist unknown.
         counts[EVENT_VELOCITY_IGNORED] += 1
         source = 0
@@ -1126,7 +1150,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
         for r in range(6):
             for c in range(6):
                 twist_ros[r, c] = UNKNOWN_VARIANCE if r == c else 0.0
-    wrench = np.zeros(6)
+    wrench = take_zeros(arena, 6)
     with_wrench = has_tensions
     if has_tensions:
         cable_model.cable_wrench(lam, tensions, wrench)
@@ -1158,13 +1182,19 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
     ints[S_HAS_PREVIOUS] = 1
     ints[S_PREVIOUS_STAMP] = stamp
     assign(floats[8:16], pose)
-    assign(floats[16:52], covariance.ravel())
+    assign(floats[16:52], flat_covariance)
     return PUBLISHED
+
+
+ARENA_FLOATS = 1024
+ARENA_PER_CABLE = 32
+"""The scratch arena of one message holds ARENA_FLOATS + ARENA_PER_CABLE·n floats: its most
+expensive path (an elastic estimate, its covariance and the twist) takes about 400 + 16n."""
 
 
 @jit
 def scratch_arrays(n, inv_l2):
-    """Return the work arrays of :func:`estimate` for n cables (five allocations)."""
+    """Return the work arrays of :func:`estimate` for n cables, its arena last."""
     floats = np.empty(workspace_size(n) + 14 * n)
     at = workspace_size(n)
     ws = workspace(floats[:at], n, inv_l2)
@@ -1178,7 +1208,8 @@ def scratch_arrays(n, inv_l2):
     flags = np.empty(3 * n, dtype=np.bool_)
     return (ws, np.empty(n, dtype=np.int64), target, lengths, flags[:n], rates, tensions,
             u.reshape(n, 3), lam.reshape(n, 6), modelled, flags[n:2 * n], flags[2 * n:],
-            np.empty(2, dtype=np.int64))
+            np.empty(2, dtype=np.int64), np.arange(n),
+            new_arena(ARENA_FLOATS + ARENA_PER_CABLE * n))
 
 
 @jit

@@ -21,15 +21,19 @@ that they are not compiled again for every literal argument (see linalg.runtime)
 
 jit_noalloc = numba.njit(cache=True, nogil=True, error_model='numpy', _nrt=False)
 """
-:data:`jit` without numba's reference counting, for the solver's hot path.
+:data:`jit` without numba's reference counting, for everything below the entry points.
 
 numba counts references of every array a function holds with atomic increments: in a
 function that calls another one, every array argument, view and reassigned array variable
 costs two atomic operations. They were 29 % of the samples of a batch of warm CoGiRo solves
-(perf, 2026-12-17); compiled with this decorator the batch ran 4.5 → 2.8 µs per solve.
+and about a fifth of the estimator's kernel time (perf, 2026-12-17). Compiled with this
+decorator, the batch ran 4.5 → 2.8 µs per solve, and the estimator 14.0 → 11.7 µs per
+message.
 
 ``_nrt`` is numba's switch for its runtime (private by its name, and the only way to turn the
 counting off, so it lives here alone). Without the runtime a function may take, slice and
 pass arrays, not allocate or return them, and every function it calls is compiled the same
-way: the entry points (:data:`jit`) allocate the scratch and call in.
+way: the entry points (:data:`jit`) allocate the scratch (the solver's
+:class:`~cdpr_dq.kernel.solver.Workspace`, the estimator's :class:`~cdpr_dq.kernel.arena.Arena`)
+and call in.
 """

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .jit import jit, jit_noalloc
+from .jit import jit_noalloc
 
 
 @jit_noalloc
@@ -80,11 +80,16 @@ def cholesky_solve(low, b, x):
         x[i] = v / low[i, i]
 
 
-@jit
+@jit_noalloc
 def cholesky_inverse(low, out):
-    """Write ``(L Lᵀ)⁻¹ = L⁻ᵀ L⁻¹`` (symmetric, k × k) from the factor of :func:`cholesky`."""
+    """
+    Write ``(L Lᵀ)⁻¹ = L⁻ᵀ L⁻¹`` (symmetric, k × k) from the factor of :func:`cholesky`.
+
+    L⁻¹ is formed in the lower triangle of ``out`` and the product overwrites it in place: row
+    i of the product needs the rows of L⁻¹ from i on, the ones not yet overwritten.
+    """
     k = low.shape[0]
-    inv = np.zeros((k, k))
+    inv = out
     for i in range(k):
         diagonal = 1.0 / low[i, i]
         inv[i, i] = diagonal
@@ -106,18 +111,22 @@ EPSILON = float(np.finfo(np.float64).eps)
 """Machine epsilon: off-diagonal entries below it relative to their neighbours count as 0."""
 
 
-@jit
-def tridiagonalize(a, diagonal, off):
+@jit_noalloc
+def tridiagonalize(a, diagonal, off, work):
     """
     Reduce the symmetric k × k ``a`` to tridiagonal form by Householder reflections.
 
     Writes the diagonal (k) and the off-diagonal ``off`` (k, ``off[i]`` below the diagonal in
-    row i + 1, the last one 0) of Qᵀ a Q; ``a`` is not modified. Eigenvalues only: Q is not
-    formed (Golub & Van Loan §8.3.1, rows reduced from the last).
+    row i + 1, the last one 0) of Qᵀ a Q; ``a`` is not modified, ``work`` (k × k) is scratch.
+    Eigenvalues only: Q is not formed (Golub & Van Loan §8.3.1, rows reduced from the last).
     """
     k = a.shape[0]
-    m = a.copy()
-    e = np.zeros(k)
+    m = work
+    e = off  # e[i] is off[i - 1] until the shift at the end
+    for i in range(k):
+        e[i] = 0.0
+        for j in range(k):
+            m[i, j] = a[i, j]
     for i in range(k - 1, 0, -1):
         last = i - 1
         h = 0.0
@@ -158,8 +167,8 @@ def tridiagonalize(a, diagonal, off):
     off[k - 1] = 0.0
 
 
-@jit
-def symmetric_eigenvalues(a, out):
+@jit_noalloc
+def symmetric_eigenvalues(a, out, work):
     """
     Write the eigenvalues of the symmetric k × k matrix a in ascending order.
 
@@ -169,11 +178,12 @@ def symmetric_eigenvalues(a, out):
     order ε‖a‖). The tridiagonal matrix is scaled to entries of at most 1 first, so that the
     rotations' (f² + g²)^½ cannot overflow and need no ``hypot`` (which took half the time).
     For 6×6, 0.9 µs where the cyclic Jacobi method it replaced took 3.8 (of a 20 µs estimate).
+    ``work`` ((k + 1) × k) is scratch.
     """
     k = a.shape[0]
     d = out
-    e = np.empty(k)
-    tridiagonalize(a, d, e)
+    e = work[k]
+    tridiagonalize(a, d, e, work[:k])
     scale = 0.0
     for i in range(k):
         scale = max(scale, abs(d[i]), abs(e[i]))
