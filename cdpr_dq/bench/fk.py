@@ -39,9 +39,9 @@ baseline runs next to the solver under test, so that ratios compare like with li
    single solves on a subset of ``--timing-subset`` poses.
 3. Batch. ``--batch`` (100,000) measurements along the same trajectory (continued past
    60 s) solved by ``solve_batch`` warm-started from the true pose of the previous sample,
-   and from starts perturbed as in the robustness protocol at theta = 10 deg; poses/s,
-   against a Python loop over ``solve`` on the first ``--loop-subset`` rows (and the largest
-   difference between the two).
+   and from starts perturbed as in the robustness protocol at theta = 10 deg; poses/s (the
+   median of three runs, the kernel loaded before), against a Python loop over ``solve`` on
+   the first ``--loop-subset`` rows (and the largest difference between the two).
 
 4. Multistart (issue 15). The estimator (:class:`cdpr_dq.estimation.estimator.CableStateEstimator`,
    default settings but σ = 1 mm, the node's path) runs the cold multistart when a warm
@@ -87,6 +87,8 @@ SAMPLE_RATE = 1000.0
 PEAK_SPEED = 1.0
 PEAK_ANGULAR_RATE = 1.0
 BATCH_THETA_DEG = 10.0
+BATCH_RUNS = 3
+"""solve_batch runs per start set; their median is the figure."""
 
 TRAJECTORY_CENTRE = np.array([0.0, 0.0, 2.5])
 TRAJECTORY_AMPLITUDE = np.array([4.0, 2.5, 1.0])
@@ -573,12 +575,18 @@ def batch(robot: Any, count: int, loop_subset: int, seed: int,
     subset = np.arange(min(loop_subset, count))
     out: Dict[str, Any] = {'measurements': count, 'loop_subset': len(subset)}
     rows = {}
+    # Load the batch kernel from its cache first: the tracking part used only the single-solve
+    # entry point, and loading another costs 0.1-0.2 s, which the first timing included.
+    solver.solve_batch(lengths[:2], truth[:2])
     for name, initial in starts.items():
-        progress.show(f'batch: solve_batch of {count}, {name}')
+        progress.show(f'batch: solve_batch of {count}, {name}, {BATCH_RUNS} runs')
         with no_gc():
-            began = time.perf_counter()
-            result = solver.solve_batch(lengths, initial)
-            elapsed = time.perf_counter() - began
+            times = []
+            for _ in range(BATCH_RUNS):
+                began = time.perf_counter()
+                result = solver.solve_batch(lengths, initial)
+                times.append(time.perf_counter() - began)
+            elapsed = float(np.median(times))
             progress.show(f'batch: loop over solve on {len(subset)}, {name}')
             looped = np.empty((len(subset), 8))
             began = time.perf_counter()
