@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .jit import jit, jit_inline
+from .jit import jit, jit_inline, jit_noalloc
 
 
 class Arena(NamedTuple):
@@ -28,13 +28,20 @@ def new_arena(size):
     return Arena(np.empty(size), np.zeros(1, dtype=np.int64))
 
 
-@jit_inline
-def take(arena, size):
-    """Return the next ``size`` floats of ``arena`` (uninitialized)."""
+@jit_noalloc
+def claim(arena, size):
+    """Reserve the next ``size`` floats of ``arena``; return the index of the first."""
     at = arena.top[0]
     if at + size > arena.floats.size:
         raise MemoryError('the kernel scratch arena is exhausted')
     arena.top[0] = at + size
+    return at
+
+
+@jit_inline
+def take(arena, size):
+    """Return the next ``size`` floats of ``arena`` (uninitialized)."""
+    at = claim(arena, size)
     return arena.floats[at:at + size]
 
 
