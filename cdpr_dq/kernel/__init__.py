@@ -6,12 +6,13 @@ Each paper formula is written here exactly once, as a small function on fixed-si
 and with its equation number. The numpy-facing modules (:mod:`cdpr_dq.algebra.dualquat`,
 :class:`cdpr_dq.model.robot.CableRobot`, :class:`cdpr_dq.estimation.fk.ForwardKinematics`,
 :class:`cdpr_dq.estimation.estimator.CableStateEstimator`) are thin wrappers that broadcast these
-over
-leading axes, so the node, the replay and the library run the same machine code.
+over leading axes, so the node, the replay and the library run the same machine code.
 
 Modules:
 
-* :mod:`.jit` — the one decorator (nopython, cached, GIL released, numpy error model);
+* :mod:`.jit` — the decorators (nopython, cached, GIL released, numpy error model; below the
+  entry points without numba's reference counting);
+* :mod:`.arena` — scratch memory for the functions compiled without it;
 * :mod:`.dq` — dual-quaternion products, normalization, exp and log, poses (§2-8);
 * :mod:`.linalg` — hand-written small dense linear algebra (Cholesky, solves, eigenvalues),
   since numba's own needs scipy;

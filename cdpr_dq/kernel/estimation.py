@@ -351,6 +351,7 @@ def twist_from_length_rates(lam, rates, rows, gram_inverse, out):
     Least squares over the rows of Λ (eq. 66) and ℓ̇ (m/s) flagged in ``rows``;
     ``gram_inverse`` is (ΛᵀΛ)⁻¹ over those rows.
     """
+    # Λᵀℓ̇ in six scalars: a jit_noalloc function has no array of its own.
     p0 = p1 = p2 = p3 = p4 = p5 = 0.0
     for k in range(rates.size):
         if rows[k]:
