@@ -72,7 +72,11 @@ def test_setpoints_keep_flowing_while_a_large_trajectory_is_built(harness):
     positions = np.column_stack([0.2 * np.sin(times), 0.1 * np.cos(times), 1.2 + 0.0 * times])
     origin = started(harness, multi_dof(times, [QUATERNIONS[0]] * count, positions))
     assert flowed[0] >= 20
-    assert_setpoints_follow(harness, expected_trajectory(times, [QUATERNIONS[0]] * count,
+    # The message carries whole nanoseconds: with waypoints 2 ms apart, rounding a time by
+    # up to 0.5 ns moves the spline's velocity by up to 2.5e-7 of itself, so the expected
+    # trajectory is built from the times as sent.
+    carried = np.floor(times) + np.round((times - np.floor(times)) * 1e9) / 1e9
+    assert_setpoints_follow(harness, expected_trajectory(carried, [QUATERNIONS[0]] * count,
                                                          positions), origin, count=2)
 
 
