@@ -28,3 +28,14 @@ def test_a_take_past_the_end_raises_and_release_empties_the_arena():
     again = kernel_arena.take(arena, 8)
     again[:] = 5.0
     np.testing.assert_array_equal(arena.floats, np.full(8, 5.0))
+
+
+def test_take_copy_holds_its_own_copy():
+    arena = kernel_arena.new_arena(6)
+    values = np.array([1.0, 2.0, 3.0])
+    kernel_arena.take(arena, 2)
+    copy = kernel_arena.take_copy(arena, values)
+    values[:] = 0.0
+    np.testing.assert_array_equal(copy, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(arena.floats[2:5], [1.0, 2.0, 3.0])
+    assert arena.top[0] == 5

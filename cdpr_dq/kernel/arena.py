@@ -55,6 +55,15 @@ def take_zeros(arena, size):
 
 
 @jit_inline
+def take_copy(arena, values):
+    """Return the next ``values.size`` floats of ``arena``, a copy of the 1-D ``values``."""
+    out = take(arena, values.size)
+    for k in range(values.size):
+        out[k] = values[k]
+    return out
+
+
+@jit_inline
 def take_matrix(arena, rows, columns):
     """Return the next rows × columns floats of ``arena`` as a C-ordered matrix."""
     return take(arena, rows * columns).reshape(rows, columns)

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import cables as cable_model
 from .dq import conjugate, from_quaternion_translation, log, multiply, rotation_matrix
-from .arena import new_arena, release, take, take_matrix, take_zeros
+from .arena import new_arena, release, take, take_copy, take_matrix, take_zeros
 from .jit import jit, jit_noalloc
 from .linalg import (assign, cholesky, cholesky_inverse, cholesky_solve, runtime,
                      symmetric_eigenvalues)
@@ -613,9 +613,7 @@ def multistart(model, solver_settings, settings, lengths, valid, outcome, state,
     (:func:`chi2_bound` of the m − 6 redundant lengths at σ): a wrong minimum after a jump.
     """
     counts[EVENT_MULTISTART] += 1
-    kept_q, kept_t = take(arena, 4), take(arena, 3)
-    assign(kept_q, ws.q)
-    assign(kept_t, ws.t)
+    kept_q, kept_t = take_copy(arena, ws.q), take_copy(arena, ws.t)
     again = solve(model, solver_settings, lengths, valid, runtime(False), state.floats[:8],
                   settings.limit, ws, cables, target)
     if better(again[0], again[1], outcome[0], outcome[1]):
@@ -738,11 +736,9 @@ def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, mode
     coupling = take_matrix(arena, 2, 2)
     coupling[0, 0], coupling[0, 1], coupling[1, 0], coupling[1, 1] = 1.0, 0.0, 0.0, 1.0
     residual = take_zeros(arena, 2)
-    row = take(arena, 6)
     for e in range(size):
         i = rejoining[e]
-        assign(row, lam[i])
-        cholesky_solve(low, row, solved[e])
+        cholesky_solve(low, lam[i], solved[e])
         residual[e] = modelled[i] + model.cables[i, OFFSET] - lengths[i]
     for e in range(size):
         for f in range(size):
@@ -783,12 +779,8 @@ def isolate(model, solver_settings, settings, lengths, valid, outcome, state, ws
     n = valid.size
     sigma = settings.cable_length_stddev
     margin = 0.5 * sigma * sigma * ISOLATION_MARGIN
-    full_q, full_t = take(arena, 4), take(arena, 3)
-    best_q, best_t = take(arena, 4), take(arena, 3)
-    assign(full_q, ws.q)
-    assign(full_t, ws.t)
-    assign(best_q, ws.q)
-    assign(best_t, ws.t)
+    full_q, full_t = take_copy(arena, ws.q), take_copy(arena, ws.t)
+    best_q, best_t = take_copy(arena, ws.q), take_copy(arena, ws.t)
     losses = take(arena, n)
     for i in range(n):
         losses[i] = math.inf
@@ -942,9 +934,7 @@ def solve_elastic(model, solver_settings, lengths, cables, target, ws, tensions,
         stiffness = model.cables[i, STIFFNESS]
         # A rigid cable among elastic ones: a spring stiffer than any of theirs.
         weights[k] = (stiffness if stiffness > 0.0 else RIGID_STIFFNESS) / lengths[i]
-    start_q, start_t = take(arena, 4), take(arena, 3)
-    assign(start_q, ws.q)
-    assign(start_t, ws.t)
+    start_q, start_t = take_copy(arena, ws.q), take_copy(arena, ws.t)
     converged, loss, iterations = local(model, solver_settings, cables, target, weights,
                                         runtime(True), start_q, start_t, ws)
     rotation = take_matrix(arena, 3, 3)
