@@ -127,6 +127,120 @@ def test_bulk_serialization_round_trips_through_rosbags(frame, child, stamp):
                 assert msg.wrench.torque.z == value[5]
 
 
+@settings(max_examples=30)
+@given(st.lists(st.tuples(names_strategy, st.integers(0, 9), st.integers(0, 9),
+                          st.integers(0, 9), st.text(max_size=5),
+                          st.integers(0, 2 ** 31 * cdr.NS - 1)),
+                min_size=1, max_size=12))
+def test_single_message_decoder_equals_deserialization(specs):
+    """fk_node's decoder, message by message: its cached layout never misreads a new one."""
+    rng = np.random.default_rng(len(specs))
+    decoder = cdr.JointStateDecoder()
+    for names, npos, nvel, neff, frame, stamp in specs:
+        raw = joint_state(stamp, names, rng.normal(size=npos), rng.normal(size=nvel),
+                          rng.normal(size=neff), frame)
+        msg = TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE)
+        got_names, pos, vel, eff, got_stamp = decoder.decode(raw)
+        assert got_names == tuple(msg.name)
+        for got, expected in ((pos, msg.position), (vel, msg.velocity), (eff, msg.effort)):
+            np.testing.assert_array_equal(got, expected)
+            assert got.flags.aligned and got.flags.writeable and got.dtype == np.float64
+        assert got_stamp == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
+
+
+def test_single_message_decoder_tells_layouts_of_one_size_apart():
+    """Same size, other split of the arrays or other names: the cache must re-walk."""
+    decoder = cdr.JointStateDecoder()
+    a = joint_state(5, NAMES, np.arange(8.0), np.ones(2), np.ones(1))
+    b = joint_state(6, NAMES, np.arange(8.0), np.ones(1), np.ones(2))
+    c = joint_state(7, NAMES[::-1], np.arange(8.0), np.ones(2), np.ones(1))
+    assert len(a) == len(b) == len(c)
+    for raw, velocity, effort, names in ((a, 2, 1, NAMES), (b, 1, 2, NAMES),
+                                         (c, 2, 1, NAMES[::-1]), (a, 2, 1, NAMES)):
+        got_names, _, vel, eff, _ = decoder.decode(raw)
+        assert (got_names, vel.size, eff.size) == (names, velocity, effort)
+    for bad in (b'', b'\x00\x01\x00\x00', a[:-12], b'\x00\x00\x00\x00' + a[4:]):
+        with pytest.raises(ValueError):
+            decoder.decode(bad)
+
+
+def test_alignment_padding_may_hold_anything(monkeypatch):
+    """
+    Fast CDR leaves the alignment padding uninitialized, so it differs between messages.
+
+    The bytes outside the layout's spans, the stamp, the frame id and the arrays are such
+    padding (rosbags decodes the same message whatever they hold), and neither decoder
+    looks at them: one walk serves a whole stream, and the bulk decoder reads every row.
+    """
+    walks = []
+    walk = cdr.joint_state_layout
+    monkeypatch.setattr(cdr, 'joint_state_layout', lambda raw: walks.append(1) or walk(raw))
+    rng = np.random.default_rng(6)
+    raws, expected = [], []
+    for k in range(20):
+        raw = bytearray(joint_state(k + 1, NAMES[:7], rng.normal(size=7), rng.normal(size=7),
+                                    (), 'base'))
+        layout = walk(bytes(raw))
+        meaningful = np.zeros(len(raw), dtype=bool)
+        meaningful[2:12] = True
+        meaningful[slice(*layout.frame_span)] = True
+        for start, end in layout.fixed_spans:
+            meaningful[start:end] = True
+        for offset, count in layout.arrays:
+            meaningful[offset:offset + 8 * count] = True
+        padding = np.flatnonzero(~meaningful)
+        assert padding.size >= 7  # after each of the odd-length names, and more
+        for index in padding:
+            raw[index] = int(rng.integers(1, 256))
+        raws.append(bytes(raw))
+        msg = TYPESTORE.deserialize_cdr(bytes(raw), cdr.JOINT_STATE)
+        expected.append((tuple(msg.name), msg.position, msg.velocity))
+    decoder = cdr.JointStateDecoder()
+    for raw, (names, position, velocity) in zip(raws, expected):
+        got_names, pos, vel, _, _ = decoder.decode(raw)
+        assert got_names == names
+        np.testing.assert_array_equal(pos, position)
+        np.testing.assert_array_equal(vel, velocity)
+    assert len(walks) == 1
+    matches, _, positions, _, _ = cdr.decode_joint_state_rows(
+        cdr.row_matrix(raws, len(raws[0])), walk(raws[0]))
+    assert matches.all()
+    np.testing.assert_array_equal(positions, [position for _, position, _ in expected])
+
+
+@settings(max_examples=25)
+@given(st.text(max_size=12), st.text(max_size=12), st.integers(0, 2 ** 31 * cdr.NS - 1))
+def test_fixed_message_is_the_bulk_serialization(frame, child, stamp):
+    """One refilled message gives the bytes of serialize_fixed (checked above by rosbags)."""
+    rng = np.random.default_rng(4)
+    for count, strings in ((7, [frame]), (6, [child]), (85, [frame, child])):
+        layout = cdr.fixed_layout(strings, count)
+        message = cdr.FixedMessage(layout)
+        for _ in range(2):
+            values = rng.normal(size=count)
+            message.values[:] = values
+            expected = cdr.serialize_fixed(layout, np.array([stamp]), values[None])[0]
+            assert message.serialized(stamp) == expected.tobytes()
+
+
+def test_message_values_follow_the_message_field_order():
+    """Pose (x, y, z, qx, qy, qz, qw), twist (v, then w = 2φ's halves), odometry, wrench."""
+    rng = np.random.default_rng(5)
+    position, orientation = rng.normal(size=(2, 3)), rng.normal(size=(2, 4))
+    pose = cdr.pose_values(position, orientation)
+    np.testing.assert_array_equal(pose[1], [*position[1], *orientation[1, 1:], orientation[1, 0]])
+    phi = rng.normal(size=6)
+    np.testing.assert_array_equal(cdr.twist_values(phi), [*(2 * phi[3:]), *(2 * phi[:3])])
+    covariances = rng.normal(size=(2, 2, 6, 6))
+    odom = cdr.odometry_values(pose, covariances[0], cdr.twist_values(np.stack([phi, phi])),
+                               covariances[1])
+    assert odom.shape == (2, 85)
+    np.testing.assert_array_equal(odom[1, 7:43], covariances[0, 1].ravel())
+    np.testing.assert_array_equal(odom[1, 49:], covariances[1, 1].ravel())
+    np.testing.assert_array_equal(cdr.wrench_values(position[0], position[1]),
+                                  [*position[0], *position[1]])
+
+
 def written_bag(tmp_path, count=3000):
     """Write a bag with the BagWriter: a JointState copy, poses on every other message."""
     messages = sample_messages(count)

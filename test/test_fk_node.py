@@ -377,6 +377,45 @@ def test_process_runs_and_stops_cleanly_on_a_signal(ros_context, repo_root, subp
         tester.destroy_node()
 
 
+def test_undecodable_bytes_are_dropped_and_big_endian_cdr_is_decoded(harness, capfd):
+    """
+    fk_node takes its input serialized and decodes it itself (conversions.joint_state_fields_of).
+
+    Bytes that are no JointState are dropped, counted (``dropped_undecodable``) and warned
+    about once per throttle window; big-endian CDR, which its fast decoder refuses, goes
+    through rclpy's deserialization and gives the same pose as little-endian.
+    """
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    kinds = store.types
+    lengths = ROBOT.lengths(START)
+    capfd.readouterr()
+    for garbage in (b"\x00\x01\x00\x00" + b"\xff" * 20, b"\x00\x01\x00\x00\x07"):
+        count = harness.fk.messages_received
+        harness.publisher.publish(garbage)
+        harness.spin_until(lambda: harness.fk.messages_received > count)
+    message = kinds["sensor_msgs/msg/JointState"](
+        header=kinds["std_msgs/msg/Header"](
+            stamp=kinds["builtin_interfaces/msg/Time"](sec=STAMP0 // 10**9, nanosec=5),
+            frame_id="base"),
+        name=list(NAMES), position=np.asarray(lengths), velocity=np.zeros(0),
+        effort=np.zeros(0))
+    big = bytes(store.serialize_cdr(message, "sensor_msgs/msg/JointState", little_endian=False))
+    assert big[:2] == b"\x00\x00"
+    count = harness.fk.messages_received
+    harness.publisher.publish(big)
+    harness.spin_until(lambda: harness.fk.messages_received > count)
+    harness.spin_until(lambda: len(harness.received["pose"]) == 1)
+    pose = harness.received["pose"][0]
+    assert stamp_to_ns(pose.header.stamp) == STAMP0 // 10**9 * 10**9 + 5
+    _assert_pose(pose.pose, START)
+    status, values = harness.diagnostics()
+    assert values["dropped_undecodable"] == "2" and values["dropped_total"] == "2"
+    assert "undecodable" in status.message
+    log = capfd.readouterr().err
+    assert log.count("cable_states dropped: not a serialized sensor_msgs/JointState") == 1
+
+
 class _FakeClock:
     """time.monotonic that moves on by ``step`` s at every reading."""
 
@@ -401,6 +440,7 @@ class _FakeHandle:
         return False
 
     def take_message(self, message_type, raw):
+        assert raw, "the subscription's raw flag was not passed on"
         assert self.taken < 100_000, "the take loop never gave the executor back"
         if self.endless or self.taken < self.queued:
             self.taken += 1
@@ -445,7 +485,7 @@ def test_take_queued_waits_boundedly_and_returns_within_its_window(monkeypatch, 
     monkeypatch.setattr(fk_node, "time", clock)
     handle = _FakeHandle(queued=3, endless=case == "endless_burst")
     wait_set = _FakeWaitSet(ready=case == "spurious_wake_ups")
-    subscription = type("Subscription", (), {"handle": handle})()
+    subscription = type("Subscription", (), {"handle": handle, "raw": True})()
     handled = []
     fk_node.take_queued(subscription, JointState, handled.append, wait_set, _FakeHandle(),
                         poll_s)

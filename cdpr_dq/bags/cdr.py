@@ -1,5 +1,5 @@
 """
-Little-endian CDR of the few ROS 2 message layouts a replay needs, in bulk with numpy.
+Little-endian CDR of the few ROS 2 message layouts a replay and fk_node need, with numpy.
 
 JointState messages that share one layout (same names, same array lengths) differ only in
 their stamps, frame id characters and float arrays, so a batch of them is an ``(N, size)``
@@ -7,7 +7,9 @@ their stamps, frame id characters and float arrays, so a batch of them is an ``(
 fields are.  Stamped poses, twists, wrenches and odometry with constant frame ids are a stamp,
 constant strings and float64 values (:class:`FixedLayout`), serialized the same way.  Offsets
 are counted from the start of the message, alignment from the end of the 4-byte encapsulation
-header, as CDR does.
+header, as CDR does.  fk_node uses the same layouts one message at a time
+(:class:`JointStateDecoder`, :class:`FixedMessage`): its input and outputs never become rclpy
+message objects, whose conversion cost more than the estimation (docs/fk_node.md).
 """
 
 from __future__ import annotations
@@ -46,6 +48,11 @@ class JointStateLayout:
     names: Tuple[str, ...]
     arrays: Tuple[Tuple[int, int], ...]  # (offset, count) of position, velocity, effort
     frame_span: Tuple[int, int]          # frame_id characters, which may differ between rows
+    fixed_spans: Tuple[Tuple[int, int], ...]
+    """The spans of the bytes that make the layout: the representation id, the string and
+    sequence lengths, the names' characters and the strings' terminators. Two messages of one
+    size whose bytes agree there have this layout. The alignment padding between fields is
+    left out: Fast CDR does not clear it, so it differs between messages of one stream."""
 
 
 def align(offset: int, size: int) -> int:
@@ -62,21 +69,24 @@ def joint_state_layout(raw: bytes) -> JointStateLayout:
     if raw[:4] != CDR_LE:
         raise ValueError('not little-endian CDR')
     size = len(raw)
+    spans = [(0, 2)]
 
     def u32(offset: int) -> int:
         if offset + 4 > size:
             raise ValueError('message ends inside a length field')
+        spans.append((offset, offset + 4))
         return struct.unpack_from('<I', raw, offset)[0]
 
-    def string(offset: int) -> Tuple[str, int, int]:
+    def string(offset: int, fixed: bool = True) -> Tuple[str, int, int]:
         offset = align(offset, 4)
         length = u32(offset)
         start, end = offset + 4, offset + 4 + length
         if length == 0 or end > size or raw[end - 1] != 0:
             raise ValueError('malformed string')
+        spans.append((start if fixed else end - 1, end))
         return raw[start:end - 1].decode('utf-8'), start, end
 
-    frame_id, frame_start, offset = string(12)
+    frame_id, frame_start, offset = string(12, fixed=False)
     count = u32(align(offset, 4))
     offset = align(offset, 4) + 4
     names = []
@@ -97,7 +107,19 @@ def joint_state_layout(raw: bytes) -> JointStateLayout:
     if offset != size and size - offset >= 4:
         raise ValueError('trailing bytes after the message')
     return JointStateLayout(size, frame_id, tuple(names), tuple(arrays),
-                            (frame_start, frame_start + len(frame_id.encode('utf-8'))))
+                            (frame_start, frame_start + len(frame_id.encode('utf-8'))),
+                            _merged(spans))
+
+
+def _merged(spans: Sequence[Tuple[int, int]]) -> Tuple[Tuple[int, int], ...]:
+    """Return byte spans with touching ones joined (fewer comparisons per message)."""
+    merged = [list(spans[0])]
+    for start, end in spans[1:]:
+        if start == merged[-1][1]:
+            merged[-1][1] = end
+        else:
+            merged.append([start, end])
+    return tuple((start, end) for start, end in merged)
 
 
 def header_sequence_length(raw: bytes, string_lists: int = 0) -> int:
@@ -148,20 +170,15 @@ def decode_joint_state_rows(matrix: np.ndarray,
     -------
     tuple
         (matches, stamps ns, positions, velocities, efforts): ``matches`` (N,) tells the rows
-        whose bytes outside the stamp, the frame id characters and the arrays equal the first
-        row's, so that the decoded fields are theirs.
+        whose layout bytes (:attr:`JointStateLayout.fixed_spans`) equal the first row's, so
+        that the decoded fields are theirs.
 
     """
     template = matrix[0]
-    fixed = np.ones(layout.size, dtype=bool)
-    fixed[4:12] = False  # stamp
-    fixed[layout.frame_span[0]:layout.frame_span[1]] = False
-    for offset, count in layout.arrays:
-        fixed[offset:offset + 8 * count] = False
-    if layout.size - sum(8 * c for _, c in layout.arrays) > 0:
-        matches = np.all(matrix[:, fixed] == template[fixed], axis=1)
-    else:
-        matches = np.ones(len(matrix), dtype=bool)
+    fixed = np.zeros(layout.size, dtype=bool)
+    for start, end in layout.fixed_spans:
+        fixed[start:end] = True
+    matches = np.all(matrix[:, fixed] == template[fixed], axis=1)
     sec = np.ascontiguousarray(matrix[:, 4:8]).view('<i4')[:, 0].astype(np.int64)
     nsec = np.ascontiguousarray(matrix[:, 8:12]).view('<u4')[:, 0].astype(np.int64)
     arrays = [np.ascontiguousarray(matrix[:, off:off + 8 * count]).view('<f8')
@@ -223,6 +240,114 @@ def serialize_fixed(layout: FixedLayout, stamps: np.ndarray, values: np.ndarray)
     end = layout.value_offset + 8 * layout.value_count
     out[:, layout.value_offset:end] = np.ascontiguousarray(values).view(np.uint8)
     return out
+
+
+class FixedMessage:
+    """
+    One serialized message of a :class:`FixedLayout`, refilled in place for each publish.
+
+    Write the float64 fields into :attr:`values` (message order, e.g. :func:`pose_values`),
+    then take :meth:`serialized` for ``Publisher.publish``, which sends bytes as they are.
+    """
+
+    def __init__(self, layout: FixedLayout) -> None:
+        """Start from the layout's template: zero stamp, its strings, zero values."""
+        self._buffer = bytearray(layout.template.tobytes())
+        self.values = np.frombuffer(self._buffer, dtype='<f8', count=layout.value_count,
+                                    offset=layout.value_offset)
+
+    def serialized(self, stamp_ns: int) -> bytes:
+        """Return the message with header stamp ``stamp_ns`` (ns, >= 0) and the values."""
+        struct.pack_into('<iI', self._buffer, 4, *divmod(stamp_ns, NS))
+        return bytes(self._buffer)
+
+
+def pose_values(position: np.ndarray, orientation: np.ndarray) -> np.ndarray:
+    """
+    Return geometry_msgs/Pose's fields (..., 7): position x, y, z (m), orientation x, y, z, w.
+
+    ``orientation`` is the core's scalar-first quaternion (w, x, y, z), (..., 4).
+    """
+    return np.concatenate([position, orientation[..., 1:], orientation[..., :1]], axis=-1)
+
+
+def twist_values(twist: np.ndarray) -> np.ndarray:
+    """
+    Return geometry_msgs/Twist's fields (..., 6): linear v (m/s), then angular w (rad/s).
+
+    ``twist`` is the pure dual quaternion φ = ½w + ½εv (eq. 32) in the basis
+    (i, j, k, εi, εj, εk), (..., 6); both halves are in the platform frame.
+    """
+    return 2.0 * np.concatenate([twist[..., 3:], twist[..., :3]], axis=-1)
+
+
+def odometry_values(pose: np.ndarray, pose_covariance: np.ndarray, twist: np.ndarray,
+                    twist_covariance: np.ndarray) -> np.ndarray:
+    """
+    Return nav_msgs/Odometry's float fields (..., 85) after its strings.
+
+    ``pose`` (..., 7) and ``twist`` (..., 6) in message order (:func:`pose_values`,
+    :func:`twist_values`), the covariances (..., 6, 6) in the nav_msgs order, row-major.
+    """
+    lead = pose.shape[:-1]
+    return np.concatenate([pose, pose_covariance.reshape(*lead, 36), twist,
+                           twist_covariance.reshape(*lead, 36)], axis=-1)
+
+
+def wrench_values(force: np.ndarray, torque: np.ndarray) -> np.ndarray:
+    """Return geometry_msgs/Wrench's fields (..., 6): force (N), then torque (N m)."""
+    return np.concatenate([force, torque], axis=-1)
+
+
+class JointStateDecoder:
+    """
+    Decode serialized JointStates one at a time, walking each new layout once.
+
+    A stream of one sensor repeats its layout (names, array lengths), so after the first
+    message a decode checks the layout's bytes (:attr:`JointStateLayout.fixed_spans`) and
+    reads the stamp and the arrays where they are.
+    """
+
+    def __init__(self) -> None:
+        """Start without a layout: the first message is walked."""
+        self._layout: Optional[JointStateLayout] = None
+        self._where = np.zeros(0, dtype=np.intp)
+        self._expected = b''
+        self._slices: Tuple[slice, ...] = ()
+
+    def _matches(self, raw: bytes) -> bool:
+        layout = self._layout
+        if layout is None or len(raw) != layout.size:
+            return False
+        return np.frombuffer(raw, dtype=np.uint8)[self._where].tobytes() == self._expected
+
+    def _learn(self, raw: bytes) -> None:
+        layout = joint_state_layout(raw)
+        self._layout = layout
+        self._where = np.concatenate([np.arange(start, end, dtype=np.intp)
+                                      for start, end in layout.fixed_spans])
+        self._expected = np.frombuffer(raw, dtype=np.uint8)[self._where].tobytes()
+        # Every non-empty array starts 8-aligned after the 4-byte encapsulation header, so
+        # one float64 view from byte 4 holds all three.
+        self._slices = tuple(slice((offset - 4) // 8, (offset - 4) // 8 + count) if count
+                             else slice(0, 0) for offset, count in layout.arrays)
+
+    def decode(self, raw: bytes) -> Tuple[Tuple[str, ...], np.ndarray, np.ndarray, np.ndarray,
+                                          int]:
+        """
+        Return (names, positions, velocities, efforts, stamp_ns) of one message.
+
+        The arrays (m, m/s, N) are float64, aligned and writable, in one new buffer; the
+        stamp is in ns. Raises ValueError (or struct.error, UnicodeDecodeError) for bytes
+        that are not a little-endian CDR JointState.
+        """
+        if not self._matches(raw):
+            self._learn(raw)
+        sec, nanosec = struct.unpack_from('<iI', raw, 4)
+        floats = np.frombuffer(raw, dtype='<f8', count=(len(raw) - 4) // 8, offset=4).copy()
+        position, velocity, effort = self._slices
+        return (self._layout.names, floats[position], floats[velocity], floats[effort],
+                sec * NS + nanosec)
 
 
 def _rows(values, count: int) -> np.ndarray:

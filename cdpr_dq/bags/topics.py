@@ -56,11 +56,8 @@ class EstimateTopics:
         rows = estimates.rows
         stamps = estimates.stamps
         log_times = states.log_times[rows]
-        position, orientation = estimates.position, estimates.orientation
-        pose = np.hstack([position, orientation[:, 1:], orientation[:, :1]])
-        # nav_msgs order: linear, then angular velocity (φ = ½w + ½εv, eq. 32).
-        phi = estimates.twist
-        twist = 2.0 * np.hstack([phi[:, 3:], phi[:, :3]])
+        pose = cdr.pose_values(estimates.position, estimates.orientation)
+        twist = cdr.twist_values(estimates.twist)
         has_wrench = estimates.has_wrench
         if has_wrench.any() and '/wrench' not in self.channels:
             self.channels['/wrench'] = self.writer.add_topic('/wrench', cdr.WRENCH_STAMPED)
@@ -69,9 +66,9 @@ class EstimateTopics:
             '/pose': ([WORLD_FRAME], pose, None),
             '/twist': ([PLATFORM_FRAME], twist, estimates.has_twist),
             '/odom': ([WORLD_FRAME, PLATFORM_FRAME],
-                      np.hstack([pose, estimates.pose_covariance.reshape(-1, 36), twist,
-                                 estimates.twist_covariance.reshape(-1, 36)]), None),
-            '/wrench': ([PLATFORM_FRAME], np.hstack([estimates.force, estimates.torque]),
+                      cdr.odometry_values(pose, estimates.pose_covariance, twist,
+                                          estimates.twist_covariance), None),
+            '/wrench': ([PLATFORM_FRAME], cdr.wrench_values(estimates.force, estimates.torque),
                         has_wrench)}
         blocks = [mcap_writer.Block(self.copy, np.arange(len(states)), states.log_times,
                                     mcap_writer.block_data(states.raw))]

@@ -73,6 +73,9 @@ class DropReason(str, enum.Enum):
     """More names than 16 per robot cable: dropped before any work."""
     INFEASIBLE_TENSIONS = "infeasible_tensions"
     """The elasto-geometric solve found no non-negative tensions (a cable would push)."""
+    UNDECODABLE = "undecodable"
+    """The serialized message is not a JointState (counted by fk_node, which decodes its
+    input itself; the estimator never sees such a message)."""
 
 
 class Event(str, enum.Enum):

@@ -4,20 +4,29 @@ Conversions between ROS messages and numpy values, for every node (no math here)
 Quaternions: the core is scalar first (w, x, y, z), geometry_msgs is (x, y, z, w).
 Covariances: the estimator already gives them in the nav_msgs order and frames; they are
 flattened row-major into the 36-element message arrays.
+
+fk_node's per-message path never builds rclpy message objects: it decodes its input from the
+serialized bytes (:func:`joint_state_fields_of`) and publishes serialized outputs
+(:class:`EstimateMessages`), both with the replay's CDR layouts (:mod:`cdpr_dq.bags.cdr`).
+rclpy's conversion of a JointState into Python objects and of four outputs back took more
+CPU than the estimation (docs/fk_node.md, "Cost per message").
 """
 
 from __future__ import annotations
 
+import struct
 from typing import Optional, Sequence
 
 import numpy as np
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from cdpr_dq.algebra import dualquat
+from cdpr_dq.bags import cdr
+from cdpr_dq.estimation.estimator import Estimate
 
 NS_PER_S = 1_000_000_000
 
@@ -37,6 +46,25 @@ def joint_state_fields(message: JointState) -> tuple:
     """Return (names, positions, velocities, efforts, stamp_ns) of a JointState."""
     return (message.name, message.position, message.velocity, message.effort,
             stamp_to_ns(message.header.stamp))
+
+
+def joint_state_fields_of(raw: bytes, decoder: cdr.JointStateDecoder) -> tuple:
+    """
+    Return (names, positions, velocities, efforts, stamp_ns) of a serialized JointState.
+
+    Little-endian CDR (every common machine) goes through ``decoder``; anything else it
+    refuses, such as big-endian CDR, through rclpy's ``deserialize_message``. Raises
+    ValueError when neither decodes ``raw``.
+    """
+    try:
+        return decoder.decode(raw)
+    except (ValueError, struct.error, UnicodeDecodeError):
+        pass
+    try:
+        return joint_state_fields(deserialize_message(raw, JointState))
+    except Exception as error:  # rclpy raises its own error types for undecodable bytes
+        raise ValueError(f"not a serialized sensor_msgs/JointState ({len(raw)} bytes: "
+                         f"{type(error).__name__})") from None
 
 
 def joint_state(names: Sequence[str], positions: Sequence[float],
@@ -112,24 +140,42 @@ def fill_twist_stamped(message: TwistStamped, stamp_ns: int, angular: Optional[n
     return message
 
 
-def fill_odometry(message: Odometry, stamp_ns: int, position: np.ndarray,
-                  orientation: np.ndarray, pose_covariance: np.ndarray,
-                  angular: Optional[np.ndarray], linear: Optional[np.ndarray],
-                  twist_covariance: np.ndarray) -> Odometry:
-    """Write pose, twist, their covariances (6×6, nav_msgs order) and the stamp."""
-    fill_stamp(message.header, stamp_ns)
-    fill_pose(message.pose.pose, position, orientation)
-    message.pose.covariance = pose_covariance.reshape(36)
-    fill_twist(message.twist.twist, angular, linear)
-    message.twist.covariance = twist_covariance.reshape(36)
-    return message
+class EstimateMessages:
+    """
+    fk_node's four outputs of an :class:`Estimate`, serialized for ``Publisher.publish``.
 
+    ``pose`` and ``odom`` are in ``world_frame``, ``twist`` and ``wrench`` in
+    ``platform_frame`` (odom's ``child_frame_id``), laid out once; each call refills them.
+    """
 
-def fill_wrench_stamped(message: WrenchStamped, stamp_ns: int, force: np.ndarray,
-                        torque: np.ndarray) -> WrenchStamped:
-    """Write a force (N) and torque (N m) and the stamp into ``message``."""
-    fill_stamp(message.header, stamp_ns)
-    wrench = message.wrench
-    wrench.force.x, wrench.force.y, wrench.force.z = force.tolist()
-    wrench.torque.x, wrench.torque.y, wrench.torque.z = torque.tolist()
-    return message
+    def __init__(self, world_frame: str, platform_frame: str) -> None:
+        """Lay out the four messages with their frame ids."""
+        self._pose = cdr.FixedMessage(cdr.fixed_layout([world_frame], 7))
+        self._twist = cdr.FixedMessage(cdr.fixed_layout([platform_frame], 6))
+        self._odom = cdr.FixedMessage(cdr.fixed_layout([world_frame, platform_frame], 85))
+        self._wrench = cdr.FixedMessage(cdr.fixed_layout([platform_frame], 6))
+        self._no_twist = np.zeros(6)
+
+    def serialized(self, estimate: Estimate) -> tuple:
+        """
+        Return the four outputs as bytes: PoseStamped, TwistStamped, Odometry, WrenchStamped.
+
+        The twist is the body twist, None when the estimate has none (odom then carries a
+        zero twist); the wrench is that of the cable tensions, None without tensions.
+        """
+        stamp, phi, force = estimate.stamp_ns, estimate.twist, estimate.force
+        pose = self._pose.values
+        pose[:] = cdr.pose_values(estimate.position, estimate.orientation)
+        twist, twist_bytes = self._no_twist, None
+        if phi is not None:
+            twist = self._twist.values
+            twist[:] = cdr.twist_values(phi)
+            twist_bytes = self._twist.serialized(stamp)
+        self._odom.values[:] = cdr.odometry_values(
+            pose, estimate.pose_covariance, twist, estimate.twist_covariance)
+        wrench_bytes = None
+        if force is not None:
+            self._wrench.values[:] = cdr.wrench_values(force, estimate.torque)
+            wrench_bytes = self._wrench.serialized(stamp)
+        return (self._pose.serialized(stamp), twist_bytes, self._odom.serialized(stamp),
+                wrench_bytes)

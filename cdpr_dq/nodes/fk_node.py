@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections import Counter
 from typing import Any, Callable, Mapping, MutableMapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -26,7 +27,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from cdpr_dq.estimation.estimator import CableStateEstimator, Drop, EstimatorSettings, Event
+from cdpr_dq.bags.cdr import JointStateDecoder
+from cdpr_dq.estimation.estimator import CableStateEstimator, Drop, DropReason
+from cdpr_dq.estimation.estimator import EstimatorSettings, Event
 from cdpr_dq.estimation.estimator import Estimate, TWIST_SOURCES
 from cdpr_dq.model.markers import RESIDUAL_SCALE_SIGMAS, RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
@@ -192,11 +195,11 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
     CPU per message 483 and 549 µs with this loop, 876 and 844 µs without it (one message
     per executor wake-up, which rebuilds the executor's wait set each time): 40 % less.
     """
-    handle = subscription.handle
+    handle, raw = subscription.handle, subscription.raw
     deadline = time.monotonic() + FAST_WINDOW_S
     while True:
         with handle:
-            taken = handle.take_message(message_type, False)
+            taken = handle.take_message(message_type, raw)
         now = time.monotonic()
         if taken is None and wait_set is not None and poll_s > 0.0:
             # A thread that sleeps runs its next message up to twice as slowly here (README
@@ -204,7 +207,7 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
             poll_end = min(deadline, now + poll_s)
             while taken is None and now < poll_end:
                 with handle:
-                    taken = handle.take_message(message_type, False)
+                    taken = handle.take_message(message_type, raw)
                 now = time.monotonic()
         remaining = deadline - now
         if taken is not None:
@@ -251,11 +254,9 @@ class FkNode(Node):
         self.world_frame = self._values["world_frame"]
         self.platform_frame = self._values["platform_frame"]
         self.messages_received = 0
-        self._pose, self._twist = PoseStamped(), TwistStamped()
-        self._odom, self._wrench = Odometry(), WrenchStamped()
-        self._pose.header.frame_id = self._odom.header.frame_id = self.world_frame
-        self._twist.header.frame_id = self._wrench.header.frame_id = self.platform_frame
-        self._odom.child_frame_id = self.platform_frame
+        self._decoder = JointStateDecoder()
+        self._outputs = conversions.EstimateMessages(self.world_frame, self.platform_frame)
+        self._undecodable: Counter = Counter()
         self._transform = TransformStamped()
         self._transform.header.frame_id = self.world_frame
         self._transform.child_frame_id = self.platform_frame
@@ -281,8 +282,9 @@ class FkNode(Node):
             if self._values["publish_tf"] else None
         self._prepare()
         input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
+        # Serialized (raw) input: see conversions.joint_state_fields_of.
         self.subscription = self.create_subscription(
-            JointState, "cable_states", self._on_cable_states, input_qos)
+            JointState, "cable_states", self._on_cable_states, input_qos, raw=True)
         self._wait_set = subscription_wait_set(self) if own_executor else None
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
         self.add_on_set_parameters_callback(
@@ -309,15 +311,22 @@ class FkNode(Node):
         self.estimator.update_settings(settings)
         return None
 
-    def _on_cable_states(self, message: JointState) -> None:
-        """Handle ``message`` and those queued behind it (see :func:`take_queued`)."""
+    def _on_cable_states(self, message: bytes) -> None:
+        """Handle ``message`` (serialized) and those queued behind it (:func:`take_queued`)."""
         self._handle(message)
         take_queued(self.subscription, JointState, self._handle, self._wait_set,
                     self.context.handle, self._values["spin_wait_s"])
 
-    def _handle(self, message: JointState) -> None:
+    def _handle(self, message: bytes) -> None:
         self.messages_received += 1
-        names, positions, velocities, efforts, stamp_ns = conversions.joint_state_fields(message)
+        try:
+            names, positions, velocities, efforts, stamp_ns = conversions.joint_state_fields_of(
+                message, self._decoder)
+        except ValueError as error:
+            self._undecodable[DropReason.UNDECODABLE] += 1
+            self._window.add(Drop(DropReason.UNDECODABLE, 0, str(error)))
+            self._warn(DropReason.UNDECODABLE, f"cable_states dropped: {error}")
+            return
         fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
         result = self.estimator.process(names, positions, velocities, efforts, stamp_ns,
                                         fallback)
@@ -336,24 +345,16 @@ class FkNode(Node):
                        f"{int(result.cables_used.sum())} of {result.cables_used.size} cables: "
                        f"{left_out}")
         self._window.add(result, left_out)
-        # One message object per topic, refilled: publish() serializes before returning, and
-        # building nested messages anew costs as much as a solve in Python.
-        stamp, position, orientation = result.stamp_ns, result.position, result.orientation
-        angular, linear = result.angular_velocity, result.linear_velocity
-        self.pose_publisher.publish(
-            conversions.fill_pose_stamped(self._pose, stamp, position, orientation))
-        if linear is not None:
-            self.twist_publisher.publish(
-                conversions.fill_twist_stamped(self._twist, stamp, angular, linear))
-        self.odom_publisher.publish(conversions.fill_odometry(
-            self._odom, stamp, position, orientation, result.pose_covariance, angular, linear,
-            result.twist_covariance))
-        if result.force is not None:
-            self.wrench_publisher.publish(conversions.fill_wrench_stamped(
-                self._wrench, stamp, result.force, result.torque))
+        pose, twist, odom, wrench = self._outputs.serialized(result)
+        self.pose_publisher.publish(pose)
+        if twist is not None:
+            self.twist_publisher.publish(twist)
+        self.odom_publisher.publish(odom)
+        if wrench is not None:
+            self.wrench_publisher.publish(wrench)
         if self.tf_broadcaster is not None:
             self.tf_broadcaster.sendTransform(conversions.fill_transform_stamped(
-                self._transform, stamp, position, orientation))
+                self._transform, result.stamp_ns, result.position, result.orientation))
         if self.marker_publisher is not None and self._marker_rate.ready():
             self.marker_publisher.publish(self.markers(result))
 
@@ -414,7 +415,8 @@ class FkNode(Node):
     def publish_diagnostics(self) -> None:
         """Publish the status of the window since the previous call and start a new one."""
         now = time.monotonic()
-        status = status_message(self._window, self.estimator.counts, now - self._window_start,
+        counts = self.estimator.counts + self._undecodable
+        status = status_message(self._window, counts, now - self._window_start,
                                 hardware_id=self.get_fully_qualified_name())
         self._window = SolveStatistics()
         self._window.held = self._held
