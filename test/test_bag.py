@@ -241,6 +241,48 @@ def test_message_values_follow_the_message_field_order():
                                   [*position[0], *position[1]])
 
 
+def test_rclpy_serialized_messages_of_several_layouts_decode_in_bulk(monkeypatch):
+    """
+    Messages from rclpy's serialize_message (how Python scripts write bags with rosbag2_py).
+
+    rmw_fastrtps sizes their buffer by an estimate, so they end in 4-8 bytes of padding that
+    rosbags refuses ("size mismatch"), and their alignment padding is not cleared. Two
+    layouts of one size (other splits of the arrays) are read in bulk, one after the other;
+    rclpy's own deserialization is the reference.
+    """
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState as RclpyJointState
+    monkeypatch.setattr(bag, '_deserialize_one', lambda *args: pytest.fail('not in bulk'))
+    rng = np.random.default_rng(7)
+    raws = []
+    for k in range(30):
+        velocity, effort = ((8, 0), (2, 1), (1, 2))[k % 3]
+        message = RclpyJointState(name=list(NAMES), position=list(rng.normal(size=8)),
+                                  velocity=list(rng.normal(size=velocity)),
+                                  effort=list(rng.normal(size=effort)))
+        message.header.stamp.sec, message.header.stamp.nanosec = 1_700_000_000 + k, 7 * k
+        message.header.frame_id = 'base' if k % 2 else 'base_link'
+        raws.append(serialize_message(message))
+    exact = [len(joint_state(0, NAMES, np.zeros(8), np.zeros(v), np.zeros(e), 'base'))
+             for v, e in ((8, 0), (2, 1), (1, 2))]
+    assert len(raws[1]) == len(raws[2]) == exact[1] == exact[2]
+    assert len(raws[0]) > exact[0]  # rclpy's trailing padding
+    states = bag.decode_joint_states(raws, np.arange(len(raws)))
+    for i, raw in enumerate(raws):
+        msg = deserialize_message(raw, RclpyJointState)
+        names, pos, vel, eff = states.message(i)
+        assert names == tuple(msg.name)
+        np.testing.assert_array_equal(pos, msg.position)
+        np.testing.assert_array_equal(vel, msg.velocity)
+        np.testing.assert_array_equal(eff, msg.effort)
+        assert states.frame_ids[i] == msg.header.frame_id
+        assert states.stamps[i] == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
+    decoder = cdr.JointStateDecoder()
+    for raw in raws:
+        msg = deserialize_message(raw, RclpyJointState)
+        np.testing.assert_array_equal(decoder.decode(raw)[1], msg.position)
+
+
 def written_bag(tmp_path, count=3000):
     """Write a bag with the BagWriter: a JointState copy, poses on every other message."""
     messages = sample_messages(count)

@@ -64,7 +64,10 @@ def joint_state_layout(raw: bytes) -> JointStateLayout:
     """
     Walk one little-endian CDR JointState and record its layout.
 
-    Raises ValueError (or struct.error) for bytes that are not such a message.
+    Bytes after the effort array are padding: ``rclpy.serialization.serialize_message``
+    leaves 4-8 of them (rmw_fastrtps sizes its buffer by an estimate), and a bag written
+    with it holds them. Raises ValueError (or struct.error) for bytes that are not such a
+    message.
     """
     if raw[:4] != CDR_LE:
         raise ValueError('not little-endian CDR')
@@ -104,8 +107,6 @@ def joint_state_layout(raw: bytes) -> JointStateLayout:
         offset += 8 * count
         if offset > size:
             raise ValueError('message ends inside an array')
-    if offset != size and size - offset >= 4:
-        raise ValueError('trailing bytes after the message')
     return JointStateLayout(size, frame_id, tuple(names), tuple(arrays),
                             (frame_start, frame_start + len(frame_id.encode('utf-8'))),
                             _merged(spans))

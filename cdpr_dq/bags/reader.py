@@ -434,15 +434,49 @@ def _deserialize_one(raw: bytes, index: int, path: Path, topic: str):
     return msg
 
 
+LAYOUTS_PER_SIZE = 16
+"""Layouts read in bulk per serialized size; messages of further layouts go one by one (each
+layout costs a pass over the messages of its size still left)."""
+
+
+def _layout_groups(raws: Sequence[bytes], sizes: np.ndarray):
+    """
+    Yield the messages by layout: (rows, layout, matches, stamps, arrays).
+
+    Within each serialized size, the first message not yet decoded gives a layout and
+    :func:`decode_joint_state_rows` reads every message left of that size with it
+    (``matches`` tells which); the rest go round again, up to LAYOUTS_PER_SIZE layouts. Rows
+    left then, or whose walk fails, come with ``layout`` None, for rosbags to decode or refuse.
+    """
+    for size in np.unique(sizes):
+        rows = np.flatnonzero(sizes == size)
+        for _ in range(LAYOUTS_PER_SIZE):
+            if not rows.size:
+                break
+            try:
+                layout = joint_state_layout(raws[rows[0]])
+            except (ValueError, struct.error, UnicodeDecodeError):
+                yield rows[:1], None, None, None, None
+                rows = rows[1:]
+                continue
+            matches, stamps, *arrays = decode_joint_state_rows(
+                row_matrix([raws[r] for r in rows], int(size)), layout)
+            yield rows, layout, matches, stamps, arrays
+            rows = rows[~matches]
+        if rows.size:
+            yield rows, None, None, None, None
+
+
 def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
                         path: os.PathLike | str = '<bag>',
                         topic: str = '/cable_states') -> JointStates:
     """
     Decode serialized ``sensor_msgs/msg/JointState`` messages in bulk.
 
-    Messages are grouped by serialized length; each group whose bytes outside the stamp, the
-    frame id characters and the float arrays are identical to its first message's is read
-    with numpy views, the others one by one with ``rosbags``.
+    Messages are grouped by serialized length and, within a length, by layout (names and
+    array lengths, :func:`cdpr_dq.bags.cdr.joint_state_layout`); each group is read with
+    numpy views. Messages whose layout cannot be walked (big-endian CDR, say) go one by one
+    through ``rosbags``.
 
     Raises
     ------
@@ -459,18 +493,11 @@ def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
     name_index = np.zeros(count, dtype=np.int64)
     frame_ids: List[str] = [''] * count
     grouped = []  # (rows, position, velocity, effort)
-    for size in np.unique(sizes):
-        rows = np.flatnonzero(sizes == size)
-        try:
-            layout = joint_state_layout(raws[rows[0]])
-        except (ValueError, struct.error, UnicodeDecodeError):
-            layout = None
+    for rows, layout, matches, group_stamps, arrays in _layout_groups(raws, sizes):
         if layout is None:
             for row in rows:
                 per_row[row] = ()
             continue
-        matches, group_stamps, *arrays = decode_joint_state_rows(
-            row_matrix([raws[r] for r in rows], int(size)), layout)
         good = rows[matches]
         stamps[good] = group_stamps[matches]
         name_index[good] = name_ids.setdefault(layout.names, len(name_ids))
@@ -482,8 +509,6 @@ def decode_joint_states(raws: Sequence[bytes], log_times: np.ndarray,
             for row in good:
                 frame_ids[row] = raws[row][span].decode('utf-8', 'replace')
         grouped.append((good, *(a[matches] for a in arrays)))
-        for row in rows[~matches]:
-            per_row[row] = ()
     for row in (r for r in range(count) if per_row[r] is not None):
         msg = _deserialize_one(raws[row], row, path, topic)
         stamps[row] = int(msg.header.stamp.sec) * NS + int(msg.header.stamp.nanosec)

@@ -16,7 +16,8 @@ Python node subscribed to ``pose``, ``twist`` and ``odom`` as a user's node woul
 (:func:`listen`: an executor, deserialized messages, reliable depth 10), so that the node
 under test shares the cores and its outputs' readers with it. The phases are then run the
 same way against :mod:`cdpr_dq.bench.echo_node` (one PoseStamped per JointState, nothing
-else): rclpy's floor on this machine, to which fk_node's figures compare. Also, in this
+else, taken and published serialized as fk_node does): rclpy's floor on this machine, to
+which fk_node's figures compare. Also, in this
 process, the cost of :meth:`CableStateEstimator.process` per message and the throughput of
 ``process_stream`` against the per-message path (the offline replay's bound).
 """
