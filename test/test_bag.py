@@ -1,6 +1,7 @@
 """Tests of cdpr_dq.bags.reader: bulk JointState decoding, CDR output, MCAP writing, bad bags."""
 
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -281,6 +282,50 @@ def test_rclpy_serialized_messages_of_several_layouts_decode_in_bulk(monkeypatch
     for raw in raws:
         msg = deserialize_message(raw, RclpyJointState)
         np.testing.assert_array_equal(decoder.decode(raw)[1], msg.position)
+
+
+DECODE_ERRORS = (ValueError, struct.error, UnicodeDecodeError)
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 10 ** 6), st.integers(0, 255)), max_size=6),
+       st.integers(-40, 12), st.integers(0, 2))
+def test_corrupted_messages_decode_as_rosbags_does_or_raise(flips, cut, kind):
+    """
+    Bytes changed, cut or extended: fk_node's decoder returns what rosbags reads or refuses.
+
+    After a good message (its layout cached), a corrupted one either raises one of the
+    decoding errors or decodes; when rosbags decodes it too, the two agree. fk_node's
+    fallback through rclpy raises only ValueError.
+    """
+    from cdpr_dq.nodes.conversions import joint_state_fields_of
+    good = joint_state(5, NAMES[:6 + kind], np.arange(6.0 + kind), np.ones(kind * 3), (),
+                       'base')
+    raw = bytearray(good)
+    for position, value in flips:
+        raw[position % len(raw)] = value
+    raw = bytes(raw[:cut] if cut < 0 else raw + bytes(cut))
+    decoder = cdr.JointStateDecoder()
+    decoder.decode(good)
+    try:
+        names, position, velocity, effort, stamp = decoder.decode(raw)
+    except DECODE_ERRORS:
+        pass
+    else:
+        try:
+            msg = TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE)
+        except Exception:
+            msg = None
+        if msg is not None:
+            assert names == tuple(msg.name)
+            np.testing.assert_array_equal(position, msg.position)
+            np.testing.assert_array_equal(velocity, msg.velocity)
+            np.testing.assert_array_equal(effort, msg.effort)
+            assert stamp == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
+    try:
+        joint_state_fields_of(raw, cdr.JointStateDecoder())
+    except ValueError:
+        pass
 
 
 def written_bag(tmp_path, count=3000):
