@@ -75,21 +75,16 @@ def test_bulk_decode_matches_rosbags_on_uniform_stream(tmp_path):
 
 names_strategy = st.lists(st.sampled_from(NAMES + ('x', 'longer_cable_name')),
                           min_size=0, max_size=9)
+message_specs = st.lists(st.tuples(names_strategy, st.integers(0, 9), st.integers(0, 9),
+                                   st.integers(0, 9), st.text(max_size=5),
+                                   st.integers(0, 2 ** 31 * cdr.NS - 1)),
+                         min_size=1, max_size=12)
+"""JointStates as (names, position, velocity and effort counts, frame id, stamp ns)."""
 
 
-@settings(max_examples=40)
-@given(st.lists(st.tuples(names_strategy, st.integers(0, 9), st.integers(0, 9),
-                          st.integers(0, 9), st.text(max_size=5),
-                          st.integers(0, 2 ** 31 * cdr.NS - 1)),
-                min_size=1, max_size=12))
-def test_decode_heterogeneous_messages_equals_deserialization(specs):
-    rng = np.random.default_rng(len(specs))
-    raws = [joint_state(stamp, names, rng.normal(size=npos), rng.normal(size=nvel),
-                        rng.normal(size=neff), frame)
-            for names, npos, nvel, neff, frame, stamp in specs]
-    states = bag.decode_joint_states(raws, np.arange(len(raws)))
-    for i, raw in enumerate(raws):
-        msg = TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE)
+def assert_decoded_as(states, messages):
+    """Assert that the decoded ``states`` hold the fields of the deserialized ``messages``."""
+    for i, msg in enumerate(messages):
         names, pos, vel, eff = states.message(i)
         assert names == tuple(msg.name)
         np.testing.assert_array_equal(pos, msg.position)
@@ -97,6 +92,22 @@ def test_decode_heterogeneous_messages_equals_deserialization(specs):
         np.testing.assert_array_equal(eff, msg.effort)
         assert states.frame_ids[i] == msg.header.frame_id
         assert states.stamps[i] == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
+
+
+def spec_messages(specs):
+    """Return the serialized JointStates of ``specs``, with random arrays."""
+    rng = np.random.default_rng(len(specs))
+    return [joint_state(stamp, names, rng.normal(size=npos), rng.normal(size=nvel),
+                        rng.normal(size=neff), frame)
+            for names, npos, nvel, neff, frame, stamp in specs]
+
+
+@settings(max_examples=40)
+@given(message_specs)
+def test_decode_heterogeneous_messages_equals_deserialization(specs):
+    raws = spec_messages(specs)
+    states = bag.decode_joint_states(raws, np.arange(len(raws)))
+    assert_decoded_as(states, [TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE) for raw in raws])
 
 
 @settings(max_examples=25)
@@ -129,17 +140,11 @@ def test_bulk_serialization_round_trips_through_rosbags(frame, child, stamp):
 
 
 @settings(max_examples=30)
-@given(st.lists(st.tuples(names_strategy, st.integers(0, 9), st.integers(0, 9),
-                          st.integers(0, 9), st.text(max_size=5),
-                          st.integers(0, 2 ** 31 * cdr.NS - 1)),
-                min_size=1, max_size=12))
+@given(message_specs)
 def test_single_message_decoder_equals_deserialization(specs):
     """fk_node's decoder, message by message: its cached layout never misreads a new one."""
-    rng = np.random.default_rng(len(specs))
     decoder = cdr.JointStateDecoder()
-    for names, npos, nvel, neff, frame, stamp in specs:
-        raw = joint_state(stamp, names, rng.normal(size=npos), rng.normal(size=nvel),
-                          rng.normal(size=neff), frame)
+    for raw in spec_messages(specs):
         msg = TYPESTORE.deserialize_cdr(raw, cdr.JOINT_STATE)
         got_names, pos, vel, eff, got_stamp = decoder.decode(raw)
         assert got_names == tuple(msg.name)
@@ -269,15 +274,7 @@ def test_rclpy_serialized_messages_of_several_layouts_decode_in_bulk(monkeypatch
     assert len(raws[1]) == len(raws[2]) == exact[1] == exact[2]
     assert len(raws[0]) > exact[0]  # rclpy's trailing padding
     states = bag.decode_joint_states(raws, np.arange(len(raws)))
-    for i, raw in enumerate(raws):
-        msg = deserialize_message(raw, RclpyJointState)
-        names, pos, vel, eff = states.message(i)
-        assert names == tuple(msg.name)
-        np.testing.assert_array_equal(pos, msg.position)
-        np.testing.assert_array_equal(vel, msg.velocity)
-        np.testing.assert_array_equal(eff, msg.effort)
-        assert states.frame_ids[i] == msg.header.frame_id
-        assert states.stamps[i] == msg.header.stamp.sec * cdr.NS + msg.header.stamp.nanosec
+    assert_decoded_as(states, [deserialize_message(raw, RclpyJointState) for raw in raws])
     decoder = cdr.JointStateDecoder()
     for raw in raws:
         msg = deserialize_message(raw, RclpyJointState)
