@@ -413,7 +413,8 @@ def test_undecodable_bytes_are_dropped_and_big_endian_cdr_is_decoded(harness, ca
     assert values["dropped_undecodable"] == "2" and values["dropped_total"] == "2"
     assert "undecodable" in status.message
     log = capfd.readouterr().err
-    assert log.count("cable_states dropped: not a serialized sensor_msgs/JointState") == 1
+    assert log.count("cable_states dropped (undecodable): not a serialized sensor_msgs/"
+                     "JointState") == 1
 
 
 class _FakeClock:

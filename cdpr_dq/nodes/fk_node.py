@@ -326,12 +326,11 @@ class FkNode(Node):
                 message, self._decoder)
         except ValueError as error:
             self._undecodable[DropReason.UNDECODABLE] += 1
-            self._window.add(Drop(DropReason.UNDECODABLE, 0, str(error)))
-            self._warn(DropReason.UNDECODABLE, f"cable_states dropped: {error}")
-            return
-        fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
-        result = self.estimator.process(names, positions, velocities, efforts, stamp_ns,
-                                        fallback)
+            result = Drop(DropReason.UNDECODABLE, 0, str(error))
+        else:
+            fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
+            result = self.estimator.process(names, positions, velocities, efforts, stamp_ns,
+                                            fallback)
         if isinstance(result, Drop):
             self._window.add(result)
             self._warn(result.reason, f"cable_states dropped ({result.reason.value}): "
