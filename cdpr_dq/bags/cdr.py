@@ -21,6 +21,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from cdpr_dq.algebra import dualquat
+
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'        # position xyz, orientation xyzw
 TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'      # linear xyz, angular xyz
@@ -58,6 +60,25 @@ class JointStateLayout:
 def align(offset: int, size: int) -> int:
     """Align a payload offset (counted after the 4-byte encapsulation header) to ``size``."""
     return offset + (-(offset - 4)) % size
+
+
+def stamp_ns(raw: bytes) -> int:
+    """Return the header stamp of one serialized stamped message (either byte order), ns."""
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] & 1 else '>iI', raw, 4)
+    return sec * NS + nanosec
+
+
+def stamps_ns(matrix: np.ndarray) -> np.ndarray:
+    """Return the header stamps (N,) of little-endian messages, the rows of ``matrix``, ns."""
+    sec = np.ascontiguousarray(matrix[:, 4:8]).view('<i4')[:, 0].astype(np.int64)
+    nsec = np.ascontiguousarray(matrix[:, 8:12]).view('<u4')[:, 0].astype(np.int64)
+    return sec * NS + nsec
+
+
+def write_stamps(out: np.ndarray, stamps: np.ndarray) -> None:
+    """Write header stamps (N,) ns into the little-endian messages, the rows of ``out``."""
+    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
+    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
 
 
 def joint_state_layout(raw: bytes) -> JointStateLayout:
@@ -180,11 +201,9 @@ def decode_joint_state_rows(matrix: np.ndarray,
     for start, end in layout.fixed_spans:
         fixed[start:end] = True
     matches = np.all(matrix[:, fixed] == template[fixed], axis=1)
-    sec = np.ascontiguousarray(matrix[:, 4:8]).view('<i4')[:, 0].astype(np.int64)
-    nsec = np.ascontiguousarray(matrix[:, 8:12]).view('<u4')[:, 0].astype(np.int64)
     arrays = [np.ascontiguousarray(matrix[:, off:off + 8 * count]).view('<f8')
               for off, count in layout.arrays]
-    return (matches, sec * NS + nsec, *arrays)
+    return (matches, stamps_ns(matrix), *arrays)
 
 
 @dataclass(frozen=True)
@@ -236,8 +255,7 @@ def serialize_fixed(layout: FixedLayout, stamps: np.ndarray, values: np.ndarray)
     stamps = np.asarray(stamps, dtype=np.int64)
     values = np.asarray(values, dtype='<f8').reshape(len(stamps), layout.value_count)
     out = np.tile(layout.template, (len(stamps), 1))
-    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
-    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
+    write_stamps(out, stamps)
     end = layout.value_offset + 8 * layout.value_count
     out[:, layout.value_offset:end] = np.ascontiguousarray(values).view(np.uint8)
     return out
@@ -276,10 +294,12 @@ def twist_values(twist: np.ndarray) -> np.ndarray:
     """
     Return geometry_msgs/Twist's fields (..., 6): linear v (m/s), then angular w (rad/s).
 
-    ``twist`` is the pure dual quaternion φ = ½w + ½εv (eq. 32) in the basis
-    (i, j, k, εi, εj, εk), (..., 6); both halves are in the platform frame.
+    ``twist`` is the pure dual quaternion φ = ½w + ½εv (eq. 32,
+    :func:`cdpr_dq.algebra.dualquat.velocities_from_twist`) in the basis (i, j, k, εi, εj, εk),
+    (..., 6); both halves are in the platform frame.
     """
-    return 2.0 * np.concatenate([twist[..., 3:], twist[..., :3]], axis=-1)
+    angular, linear = dualquat.velocities_from_twist(twist)
+    return np.concatenate([linear, angular], axis=-1)
 
 
 def odometry_values(pose: np.ndarray, pose_covariance: np.ndarray, twist: np.ndarray,
@@ -344,11 +364,10 @@ class JointStateDecoder:
         """
         if not self._matches(raw):
             self._learn(raw)
-        sec, nanosec = struct.unpack_from('<iI', raw, 4)
         floats = np.frombuffer(raw, dtype='<f8', count=(len(raw) - 4) // 8, offset=4).copy()
         position, velocity, effort = self._slices
         return (self._layout.names, floats[position], floats[velocity], floats[effort],
-                sec * NS + nanosec)
+                stamp_ns(raw))
 
 
 def _rows(values, count: int) -> np.ndarray:
@@ -391,8 +410,7 @@ def serialize_joint_states(names: Sequence[str], stamps: np.ndarray, positions: 
     raw = bytes(store.serialize_cdr(template, JOINT_STATE))
     layout = joint_state_layout(raw)
     out = np.tile(np.frombuffer(raw, dtype=np.uint8), (len(stamps), 1))
-    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
-    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
+    write_stamps(out, stamps)
     for (offset, count), values in zip(layout.arrays, arrays):
         if count:
             out[:, offset:offset + 8 * count] = np.ascontiguousarray(values).view(np.uint8)

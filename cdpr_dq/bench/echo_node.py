@@ -14,7 +14,6 @@ estimation, three more outputs, diagnostics). Run as
 from __future__ import annotations
 
 import os
-import struct
 import sys
 from typing import Optional
 
@@ -22,7 +21,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from cdpr_dq.bags.cdr import FixedMessage, NS, fixed_layout
+from cdpr_dq.bags.cdr import FixedMessage, fixed_layout, stamp_ns
 from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS, configure_transport
 from cdpr_dq.nodes.fk_node import subscription_wait_set, take_queued
 from cdpr_dq.nodes.spin import run_node
@@ -49,8 +48,7 @@ class EchoNode(Node):
 
     def _echo(self, message: bytes) -> None:
         self.messages_received += 1
-        sec, nanosec = struct.unpack_from("<iI", message, 4)
-        self.publisher.publish(self._pose.serialized(sec * NS + nanosec))
+        self.publisher.publish(self._pose.serialized(stamp_ns(message)))
 
 
 def main(args: Optional[list] = None) -> int:

@@ -28,7 +28,6 @@ import argparse
 import json
 import os
 import signal
-import struct
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.bags import cdr
 from cdpr_dq.resources import config_path
 from cdpr_dq.model.robot import CableRobot
 
@@ -228,9 +228,7 @@ class _Receiver:
             # The writer's source timestamp: when the node published (same clock).
             self.sent_ns.append(taken[1]["source_timestamp"])
             data = taken[0]
-            # CDR: 4 bytes of encapsulation (byte 1 odd: little endian), then header.stamp.
-            sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
-            stamps.append(sec * 1_000_000_000 + nanosec)
+            stamps.append(cdr.stamp_ns(data))
 
     def _take_diagnostics(self) -> None:
         handle = self.diagnostics.handle

@@ -52,8 +52,7 @@ def read_poses(path, topic: str) -> Poses:
     if len(sizes) == 1:
         size = sizes.pop()
         matrix = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
-        stamps = (matrix[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64) * cdr.NS
-                  + matrix[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64))
+        stamps = cdr.stamps_ns(matrix)
         values = matrix[:, size - 56:].copy().view('<f8')
     else:
         store = cdr.typestore()

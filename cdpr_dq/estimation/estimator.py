@@ -368,13 +368,13 @@ class Estimate:
     def angular_velocity(self) -> Optional[np.ndarray]:
         """Return w (3,), rad/s, platform frame, or None."""
         twist = self.twist
-        return None if twist is None else 2.0 * twist[:3]
+        return None if twist is None else dq.velocities_from_twist(twist)[0]
 
     @_field
     def linear_velocity(self) -> Optional[np.ndarray]:
         """Return v (3,), m/s, platform frame, or None."""
         twist = self.twist
-        return None if twist is None else 2.0 * twist[3:]
+        return None if twist is None else dq.velocities_from_twist(twist)[1]
 
     @_field
     def twist_source(self) -> Optional[str]:

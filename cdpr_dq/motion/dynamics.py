@@ -138,11 +138,6 @@ def _skew(r: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def _velocities(twist: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    twist = np.asarray(twist, dtype=float)
-    return 2.0 * twist[..., :3], 2.0 * twist[..., 3:]
-
-
 def _platform_matrix(mass: float, inertia: np.ndarray, com: np.ndarray) -> np.ndarray:
     """
     Return the platform part of the effective mass, eq. (86) without Λᵀ M_0 Λ.
@@ -195,7 +190,7 @@ def length_accelerations(robot: Any, pose: np.ndarray, twist: np.ndarray,
     """
     pose = np.asarray(pose, dtype=float)
     twist = np.asarray(twist, dtype=float)
-    w, v = _velocities(twist)
+    w, v = dq.velocities_from_twist(twist)
     anchors = np.asarray(robot.platform_anchors, dtype=float)
     offset = np.asarray(robot.frame_anchors, dtype=float) - dq.translation(pose)[..., None, :]
     # frame anchors relative to the platform anchors, platform frame: (..., n, 3)
