@@ -530,8 +530,8 @@ def twist_from_velocities(w, v) -> np.ndarray:
 
 def velocities_from_twist(phi) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(w, v)``, body-frame angular (rad/s) and linear (m/s) velocity, of a twist."""
-    phi = _array(phi, 6, 'phi')
-    return 2.0 * phi[..., :3], 2.0 * phi[..., 3:]
+    velocities = 2.0 * _array(phi, 6, 'phi')  # one product, two views: w first (eq. 32)
+    return velocities[..., :3], velocities[..., 3:]
 
 
 def wrench_from_torque_force(q, p) -> np.ndarray:
