@@ -109,3 +109,42 @@ def test_editing_a_kernel_source_discards_the_cached_code_of_its_callers(
     cables.write_text(edited)
     assert float(finished(run_probe(root, config_dir, subprocess_env))) == \
         pytest.approx(float(first) + 1.0, abs=1e-12)
+
+
+# The twist's velocities through the algebra's gufunc, compiled in algebra/dualquat.py from the
+# kernel's function in kernel/dq.py; prints w_x of φ = (1, 0, 0, 0, 0, 0).
+TWIST_PROBE = '''
+from cdpr_dq.algebra import dualquat as dq
+print(repr(float(dq.velocities_from_twist([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])[0][0])))
+'''
+
+
+def test_editing_a_kernel_source_discards_the_cached_gufuncs_built_on_it(
+        tmp_path, subprocess_env):
+    """The algebra's gufuncs live in another directory's cache; they are discarded too."""
+    root = fresh_copy(tmp_path)
+
+    def probe() -> float:
+        process = subprocess.Popen([sys.executable, '-c', TWIST_PROBE],
+                                   env=dict(subprocess_env, PYTHONPATH=str(root)), cwd=root,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        return float(finished(process))
+
+    assert probe() == 2.0  # w = 2φ_r (eq. 32)
+    dq_source = root / 'cdpr_dq' / 'kernel' / 'dq.py'
+    text = dq_source.read_text()
+    edited = text.replace('        w[k] = 2.0 * phi[k]\n', '        w[k] = 3.0 * phi[k]\n')
+    assert edited != text
+    dq_source.write_text(edited)
+    assert probe() == 3.0
+
+
+def test_every_source_with_compiled_code_is_watched_for_edits():
+    """A module that compiles kernel code must be among those whose edits discard caches."""
+    from cdpr_dq import kernel
+    watched = {path for pattern in kernel._COMPILED_SOURCES for path in PACKAGE.glob(pattern)}
+    compiling = {path for path in PACKAGE.rglob('*.py')
+                 if any(mark in path.read_text(encoding='utf-8')
+                        for mark in ('@jit', 'gufunc(', 'guvectorize('))}
+    assert compiling, 'the scan found no compiled code'
+    assert compiling <= watched, sorted(str(p.relative_to(PACKAGE)) for p in compiling - watched)

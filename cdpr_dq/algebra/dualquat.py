@@ -27,12 +27,11 @@ from __future__ import annotations
 import functools
 import time
 
-import numba
 import numpy as np
 
 from cdpr_dq.algebra import vectors
-from cdpr_dq.kernel import compile_lock
 from cdpr_dq.kernel import dq as kernel
+from cdpr_dq.kernel.gufunc import gufunc, into
 
 __all__ = [
     'IDENTITY', 'multiply', 'conjugate', 'dual_conjugate', 'inverse', 'unit_inverse', 'norm',
@@ -111,6 +110,14 @@ def _log(eta, out):
     kernel.log(eta, out)
 
 
+def _velocities_from_twist(phi, out):
+    kernel.velocities_from_twist(phi, out[:3], out[3:])
+
+
+def _torque_force_from_wrench(tau, out):
+    kernel.torque_force_from_wrench(tau, out[:3], out[3:])
+
+
 _V, _M = 'float64[:]', 'float64[:, :]'
 # name: (argument types, layout); a layout without '->' writes into its last argument.
 _GUFUNCS = {
@@ -125,30 +132,15 @@ _GUFUNCS = {
     '_quaternion_from_rotation_matrix': ((_M, _V), '(m,m),(n)'),
     '_exp': ((_V, _V), '(n),(m)'),
     '_log': ((_V, _V), '(n),(m)'),
+    '_velocities_from_twist': ((_V, _V), '(n)->(n)'),
+    '_torque_force_from_wrench': ((_V, _V), '(n)->(n)'),
 }
 
 
 @functools.cache
 def _gufunc(name: str) -> np.ufunc:
-    """
-    Return the numpy gufunc of one body above, compiled (or loaded from cache) on first use.
-
-    numba's ``guvectorize`` returns a wrapper whose ``ufunc`` attribute is the plain numpy
-    gufunc: calling it directly costs 1.2 µs per single pose against 3.5 µs through the
-    wrapper (measured here, product of two poses).
-    """
-    types, layout = _GUFUNCS[name]
-    writes_last = '->' not in layout
-    options = {'writable_args': (len(types) - 1,)} if writes_last else {}
-    with compile_lock():
-        compiled = numba.guvectorize([f'void({", ".join(types)})'], layout, cache=True,
-                                     **options)(globals()[name])
-    # The wrapper owns the machine code the ufunc calls into: it must outlive the ufunc.
-    _COMPILED[name] = compiled
-    return compiled.ufunc
-
-
-_COMPILED: dict = {}
+    """Return the numpy gufunc of one body above (:func:`cdpr_dq.kernel.gufunc.gufunc`)."""
+    return gufunc(globals()[name], *_GUFUNCS[name])
 
 
 def prepare() -> float:
@@ -164,12 +156,9 @@ def prepare() -> float:
     return time.perf_counter() - start
 
 
-def _into(name: str, shape: tuple, *arrays: np.ndarray) -> np.ndarray:
-    """Run a writing gufunc: broadcast the inputs, allocate the output of core ``shape``."""
-    lead = np.broadcast_shapes(*(a.shape[:a.ndim - core] for a, core in arrays))
-    out = np.empty(lead + shape)
-    _gufunc(name)(*(a for a, _ in arrays), out)
-    return out
+def _into(name: str, shape: tuple, *arrays: tuple) -> np.ndarray:
+    """Run a writing gufunc (:func:`cdpr_dq.kernel.gufunc.into`) of one body above."""
+    return into(_gufunc(name), shape, *arrays)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -529,8 +518,12 @@ def twist_from_velocities(w, v) -> np.ndarray:
 
 
 def velocities_from_twist(phi) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``(w, v)``, body-frame angular (rad/s) and linear (m/s) velocity, of a twist."""
-    velocities = 2.0 * _array(phi, 6, 'phi')  # one product, two views: w first (eq. 32)
+    """
+    Return ``(w, v)`` of the twist ``φ = ½w + ½εv`` (eq. 32), each (..., 3).
+
+    Angular (rad/s) and linear (m/s) velocity in the frame of φ (the body frame for η⁻¹η̇).
+    """
+    velocities = _gufunc('_velocities_from_twist')(_array(phi, 6, 'phi'))
     return velocities[..., :3], velocities[..., 3:]
 
 
@@ -544,9 +537,13 @@ def wrench_from_torque_force(q, p) -> np.ndarray:
 
 
 def torque_force_from_wrench(tau) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``(q, p)``, torque (N m) and force (N) at the body origin, of a wrench."""
-    tau = _array(tau, 6, 'tau')
-    return 0.5 * tau[..., :3], 0.5 * tau[..., 3:]
+    """
+    Return ``(q, p)`` of the wrench ``τ = 2q + 2εp`` (eq. 33), each (..., 3).
+
+    Torque (N m) and force (N) at the origin of the frame of τ (the body origin).
+    """
+    torque_force = _gufunc('_torque_force_from_wrench')(_array(tau, 6, 'tau'))
+    return torque_force[..., :3], torque_force[..., 3:]
 
 
 def twist_about_com(phi, r0) -> np.ndarray:

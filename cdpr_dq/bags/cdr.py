@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import functools
 import struct
+import time
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from cdpr_dq.algebra import dualquat
+from cdpr_dq.kernel import kernel_input, messages
+from cdpr_dq.kernel.gufunc import gufunc, into
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'        # position xyz, orientation xyzw
@@ -64,21 +66,39 @@ def align(offset: int, size: int) -> int:
 
 def stamp_ns(raw: bytes) -> int:
     """Return the header stamp of one serialized stamped message (either byte order), ns."""
-    sec, nanosec = struct.unpack_from('<iI' if raw[1] & 1 else '>iI', raw, 4)
-    return sec * NS + nanosec
+    return messages.read_stamp(np.frombuffer(raw, dtype=np.uint8, count=12))
+
+
+def prepare() -> float:
+    """
+    Compile or load the kernel functions a node calls per message here; return the seconds.
+
+    Those are the stamp reader and writer and the layout check (numba compiles on first use):
+    a node calls this before it subscribes, so that its first message is not late.
+    """
+    start = time.perf_counter()
+    message = np.frombuffer(CDR_LE + bytes(8), dtype=np.uint8)
+    messages.read_stamp(message)
+    messages.layout_matches(message, JointStateDecoder().packed)
+    messages.write_stamp(np.zeros(12, dtype=np.uint8), 4, 0)
+    return time.perf_counter() - start
+
+
+def unstamped(raw: bytes) -> bool:
+    """Return whether a serialized stamped message's header stamp is zero (unset)."""
+    return raw[4:12] == bytes(8)
 
 
 def stamps_ns(matrix: np.ndarray) -> np.ndarray:
-    """Return the header stamps (N,) of little-endian messages, the rows of ``matrix``, ns."""
-    sec = np.ascontiguousarray(matrix[:, 4:8]).view('<i4')[:, 0].astype(np.int64)
-    nsec = np.ascontiguousarray(matrix[:, 8:12]).view('<u4')[:, 0].astype(np.int64)
-    return sec * NS + nsec
+    """Return the header stamps (N,) of serialized messages, the rows of ``matrix``, ns."""
+    out = np.empty(len(matrix), dtype=np.int64)
+    messages.read_stamps(matrix, out)
+    return out
 
 
 def write_stamps(out: np.ndarray, stamps: np.ndarray) -> None:
     """Write header stamps (N,) ns into the little-endian messages, the rows of ``out``."""
-    out[:, 4:8] = (stamps // NS).astype('<i4').view(np.uint8).reshape(-1, 4)
-    out[:, 8:12] = (stamps % NS).astype('<u4').view(np.uint8).reshape(-1, 4)
+    messages.write_stamps(out, kernel_input(stamps, np.int64))
 
 
 def joint_state_layout(raw: bytes) -> JointStateLayout:
@@ -272,34 +292,108 @@ class FixedMessage:
     def __init__(self, layout: FixedLayout) -> None:
         """Start from the layout's template: zero stamp, its strings, zero values."""
         self._buffer = bytearray(layout.template.tobytes())
+        self._bytes = np.frombuffer(self._buffer, dtype=np.uint8)
         self.values = np.frombuffer(self._buffer, dtype='<f8', count=layout.value_count,
                                     offset=layout.value_offset)
 
     def serialized(self, stamp_ns: int) -> bytes:
         """Return the message with header stamp ``stamp_ns`` (ns, >= 0) and the values."""
-        struct.pack_into('<iI', self._buffer, 4, *divmod(stamp_ns, NS))
+        messages.write_stamp(self._bytes, 4, stamp_ns)
         return bytes(self._buffer)
+
+
+class EstimateMessages:
+    """
+    fk_node's four outputs, serialized: PoseStamped, TwistStamped, Odometry, WrenchStamped.
+
+    ``pose`` and ``odom`` are in ``world_frame``, ``twist`` and ``wrench`` in
+    ``platform_frame`` (odom's ``child_frame_id``). They are laid out once, one after the
+    other in one buffer, and the estimator's kernel refills them for each published estimate
+    (:meth:`cdpr_dq.estimation.estimator.CableStateEstimator.process_serialized`); the order
+    of their fields is that of :func:`pose_values`, :func:`twist_values`,
+    :func:`odometry_values` and :func:`wrench_values`.
+    """
+
+    def __init__(self, world_frame: str, platform_frame: str) -> None:
+        """Lay out the four messages with their frame ids."""
+        layouts = (fixed_layout([world_frame], 7), fixed_layout([platform_frame], 6),
+                   fixed_layout([world_frame, platform_frame], 85),
+                   fixed_layout([platform_frame], 6))
+        starts, at = [], 4
+        for layout in layouts:
+            # A start 4 bytes past a multiple of 8 puts the float64 fields (8-aligned from the
+            # message's byte 4) on 8-aligned addresses: one float64 view reaches them all.
+            at += (4 - at) % 8
+            starts.append(at)
+            at += layout.size
+        self._buffer = bytearray(at + (-at) % 8)
+        self.bytes = np.frombuffer(self._buffer, dtype=np.uint8)
+        """The buffer (uint8) that holds the four messages."""
+        self.floats = np.frombuffer(self._buffer, dtype=np.float64)
+        """A float64 view of :attr:`bytes`."""
+        self.table = np.array([(start + 4, (start + layout.value_offset) // 8,
+                                layout.value_count)
+                               for start, layout in zip(starts, layouts)], dtype=np.int64)
+        """Per message (rows pose, twist, odom, wrench): the byte offset of its stamp, the
+        index of its first value in :attr:`floats`, the number of values (``M_*`` columns
+        of :mod:`cdpr_dq.kernel.messages`)."""
+        for start, layout in zip(starts, layouts):
+            self.bytes[start:start + layout.size] = layout.template
+        view = memoryview(self._buffer)
+        self._views = tuple(view[start:start + layout.size]
+                            for start, layout in zip(starts, layouts))
+
+    def serialized(self, has_twist: bool, has_wrench: bool) -> tuple:
+        """
+        Return the four messages as bytes, as last written: pose, twist, odom, wrench.
+
+        ``twist`` is None without a twist (odom then carries a zero twist), ``wrench`` None
+        without a wrench.
+        """
+        pose, twist, odom, wrench = self._views
+        return (bytes(pose), bytes(twist) if has_twist else None, bytes(odom),
+                bytes(wrench) if has_wrench else None)
+
+
+def _pose_values(position, orientation, out):
+    messages.pose_values(position, orientation, out)
+
+
+def _twist_values(phi, out):
+    messages.twist_values(phi, out)
+
+
+def _odometry_values(pose, pose_covariance, twist, twist_covariance, out):
+    messages.odometry_values(pose, pose_covariance, twist, twist_covariance, out)
+
+
+def _wrench_values(force, torque, out):
+    messages.wrench_values(force, torque, out)
+
+
+_V = 'float64[:]'
 
 
 def pose_values(position: np.ndarray, orientation: np.ndarray) -> np.ndarray:
     """
     Return geometry_msgs/Pose's fields (..., 7): position x, y, z (m), orientation x, y, z, w.
 
-    ``orientation`` is the core's scalar-first quaternion (w, x, y, z), (..., 4).
+    ``orientation`` is the core's scalar-first quaternion (w, x, y, z), (..., 4)
+    (:func:`cdpr_dq.kernel.messages.pose_values`).
     """
-    return np.concatenate([position, orientation[..., 1:], orientation[..., :1]], axis=-1)
+    return into(gufunc(_pose_values, (_V, _V, _V), '(a),(b),(c)'), (7,),
+                (np.asarray(position, dtype=float), 1), (np.asarray(orientation, dtype=float), 1))
 
 
 def twist_values(twist: np.ndarray) -> np.ndarray:
     """
     Return geometry_msgs/Twist's fields (..., 6): linear v (m/s), then angular w (rad/s).
 
-    ``twist`` is the pure dual quaternion φ = ½w + ½εv (eq. 32,
-    :func:`cdpr_dq.algebra.dualquat.velocities_from_twist`) in the basis (i, j, k, εi, εj, εk),
-    (..., 6); both halves are in the platform frame.
+    ``twist`` is the pure dual quaternion φ = ½w + ½εv (eq. 32) in the basis
+    (i, j, k, εi, εj, εk), (..., 6); both halves are in the platform frame
+    (:func:`cdpr_dq.kernel.messages.twist_values`).
     """
-    angular, linear = dualquat.velocities_from_twist(twist)
-    return np.concatenate([linear, angular], axis=-1)
+    return gufunc(_twist_values, (_V, _V), '(n)->(n)')(np.asarray(twist, dtype=float))
 
 
 def odometry_values(pose: np.ndarray, pose_covariance: np.ndarray, twist: np.ndarray,
@@ -308,16 +402,26 @@ def odometry_values(pose: np.ndarray, pose_covariance: np.ndarray, twist: np.nda
     Return nav_msgs/Odometry's float fields (..., 85) after its strings.
 
     ``pose`` (..., 7) and ``twist`` (..., 6) in message order (:func:`pose_values`,
-    :func:`twist_values`), the covariances (..., 6, 6) in the nav_msgs order, row-major.
+    :func:`twist_values`), the covariances (..., 6, 6) in the nav_msgs order, row-major
+    (:func:`cdpr_dq.kernel.messages.odometry_values`).
     """
-    lead = pose.shape[:-1]
-    return np.concatenate([pose, pose_covariance.reshape(*lead, 36), twist,
-                           twist_covariance.reshape(*lead, 36)], axis=-1)
+    def flat(covariance):
+        covariance = np.asarray(covariance, dtype=float)
+        return covariance.reshape(*covariance.shape[:-2], 36)
+
+    return into(gufunc(_odometry_values, (_V,) * 5, '(a),(b),(c),(d),(e)'), (85,),
+                (np.asarray(pose, dtype=float), 1), (flat(pose_covariance), 1),
+                (np.asarray(twist, dtype=float), 1), (flat(twist_covariance), 1))
 
 
 def wrench_values(force: np.ndarray, torque: np.ndarray) -> np.ndarray:
-    """Return geometry_msgs/Wrench's fields (..., 6): force (N), then torque (N m)."""
-    return np.concatenate([force, torque], axis=-1)
+    """
+    Return geometry_msgs/Wrench's fields (..., 6): force (N), then torque (N m).
+
+    (:func:`cdpr_dq.kernel.messages.wrench_values`.)
+    """
+    return into(gufunc(_wrench_values, (_V, _V, _V), '(a),(b),(c)'), (6,),
+                (np.asarray(force, dtype=float), 1), (np.asarray(torque, dtype=float), 1))
 
 
 class JointStateDecoder:
@@ -326,32 +430,37 @@ class JointStateDecoder:
 
     A stream of one sensor repeats its layout (names, array lengths), so after the first
     message a decode checks the layout's bytes (:attr:`JointStateLayout.fixed_spans`) and
-    reads the stamp and the arrays where they are.
+    reads the stamp and the arrays where they are. :attr:`packed` is the same check and
+    the same places for the kernel (:func:`cdpr_dq.kernel.messages.layout_matches`).
     """
 
     def __init__(self) -> None:
         """Start without a layout: the first message is walked."""
-        self._layout: Optional[JointStateLayout] = None
-        self._where = np.zeros(0, dtype=np.intp)
-        self._expected = b''
+        self.layout: Optional[JointStateLayout] = None
+        self.packed = np.zeros(messages.J_WHERE, dtype=np.int64)
+        self.packed[messages.J_SIZE] = -1
+        """The layout packed for the kernel (``J_*`` of :mod:`cdpr_dq.kernel.messages`)."""
         self._slices: Tuple[slice, ...] = ()
 
-    def _matches(self, raw: bytes) -> bool:
-        layout = self._layout
-        if layout is None or len(raw) != layout.size:
-            return False
-        return np.frombuffer(raw, dtype=np.uint8)[self._where].tobytes() == self._expected
+    def learn(self, raw: bytes) -> JointStateLayout:
+        """
+        Walk ``raw`` and take its layout for the messages that follow; return it.
 
-    def _learn(self, raw: bytes) -> None:
+        Raises ValueError (or struct.error, UnicodeDecodeError) for bytes that are not a
+        little-endian CDR JointState.
+        """
         layout = joint_state_layout(raw)
-        self._layout = layout
-        self._where = np.concatenate([np.arange(start, end, dtype=np.intp)
-                                      for start, end in layout.fixed_spans])
-        self._expected = np.frombuffer(raw, dtype=np.uint8)[self._where].tobytes()
+        where = np.concatenate([np.arange(start, end, dtype=np.int64)
+                                for start, end in layout.fixed_spans])
         # Every non-empty array starts 8-aligned after the 4-byte encapsulation header, so
         # one float64 view from byte 4 holds all three.
-        self._slices = tuple(slice((offset - 4) // 8, (offset - 4) // 8 + count) if count
-                             else slice(0, 0) for offset, count in layout.arrays)
+        starts = [((offset - 4) // 8 if count else 0, count) for offset, count in layout.arrays]
+        self.packed = np.concatenate([
+            [layout.size], np.ravel(starts), [where.size], where,
+            np.frombuffer(raw, dtype=np.uint8)[where]]).astype(np.int64)
+        self._slices = tuple(slice(start, start + count) for start, count in starts)
+        self.layout = layout
+        return layout
 
     def decode(self, raw: bytes) -> Tuple[Tuple[str, ...], np.ndarray, np.ndarray, np.ndarray,
                                           int]:
@@ -362,12 +471,13 @@ class JointStateDecoder:
         stamp is in ns. Raises ValueError (or struct.error, UnicodeDecodeError) for bytes
         that are not a little-endian CDR JointState.
         """
-        if not self._matches(raw):
-            self._learn(raw)
+        raw_bytes = np.frombuffer(raw, dtype=np.uint8)
+        if not messages.layout_matches(raw_bytes, self.packed):
+            self.learn(raw)
         floats = np.frombuffer(raw, dtype='<f8', count=(len(raw) - 4) // 8, offset=4).copy()
         position, velocity, effort = self._slices
-        return (self._layout.names, floats[position], floats[velocity], floats[effort],
-                stamp_ns(raw))
+        return (self.layout.names, floats[position], floats[velocity], floats[effort],
+                messages.read_stamp(raw_bytes))
 
 
 def _rows(values, count: int) -> np.ndarray:

@@ -21,7 +21,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from cdpr_dq.bags.cdr import FixedMessage, fixed_layout, stamp_ns
+from cdpr_dq.bags.cdr import FixedMessage, fixed_layout, prepare, stamp_ns
 from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS, configure_transport
 from cdpr_dq.nodes.fk_node import subscription_wait_set, take_queued
 from cdpr_dq.nodes.spin import run_node
@@ -36,6 +36,7 @@ class EchoNode(Node):
         self.messages_received = 0
         self._pose = FixedMessage(fixed_layout(["world"], 7))
         self._pose.values[6] = 1.0
+        prepare()  # the stamp's compiled reader and writer, loaded before the first message
         self.publisher = self.create_publisher(PoseStamped, "pose", OUTPUT_QOS)
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, INPUT_QOS, raw=True)

@@ -216,6 +216,7 @@ class _Receiver:
                                                          _unused, qos)
         self._wait_set = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, context.handle)
         self.node_messages = 0
+        cdr.prepare()  # the compiled stamp reader, loaded before the first pose
 
     def _take_poses(self) -> None:
         handle, stamps, received = self.subscription.handle, self.stamps, self.received_ns

@@ -30,6 +30,7 @@ from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 
+from cdpr_dq.bags import cdr
 from cdpr_dq.estimation import chi2
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.estimation.fk import ForwardKinematics
@@ -677,6 +678,22 @@ _NO_VALUES = np.empty(0)
 for all messages, 0.6 µs saved on each (the kernel never writes its inputs)."""
 
 
+_NO_BYTES = np.frombuffer(b"", dtype=np.uint8)
+"""The serialized message of a call without one (read-only, as those from bytes are)."""
+_NO_LAYOUT = np.zeros(0, dtype=np.int64)
+
+
+class _NoMessages:
+    """The serialized outputs of a call without any: no table rows, so none is written."""
+
+    bytes = np.zeros(0, dtype=np.uint8)
+    floats = np.zeros(0)
+    table = np.zeros((0, 3), dtype=np.int64)
+
+
+_NO_MESSAGES = _NoMessages()
+
+
 def _floats(values, name: str) -> np.ndarray:
     """Return a sequence of numbers as a 1-D float array (``None`` is empty), or raise."""
     try:
@@ -888,7 +905,8 @@ class CableStateEstimator:
     def process(self, names: Sequence[str], positions: Sequence[float],
                 velocities: Optional[Sequence[float]] = (),
                 efforts: Optional[Sequence[float]] = (), stamp_ns: int = 0,
-                fallback_stamp_ns: int = 0) -> Result:
+                fallback_stamp_ns: int = 0,
+                messages: Optional[cdr.EstimateMessages] = None) -> Result:
         """
         Estimate from one measurement.
 
@@ -907,6 +925,8 @@ class CableStateEstimator:
             Measurement stamp, ns; zero means unset.
         fallback_stamp_ns : int
             Stamp used when ``stamp_ns`` is zero (the node passes its clock), ns.
+        messages : cdr.EstimateMessages or None
+            When given, a published estimate is also written into these serialized outputs.
 
         Returns
         -------
@@ -921,26 +941,87 @@ class CableStateEstimator:
         """
         count = len(names)
         if count > MAX_NAMES_PER_CABLE * self.robot.n:
-            self._counts[kernel.DROP_TOO_MANY_NAMES] += 1
-            return Drop(DropReason.TOO_MANY_NAMES, int(stamp_ns),
-                        f"{count} names, more than {MAX_NAMES_PER_CABLE} per robot cable")
+            return self._too_many_names(count, int(stamp_ns))
         positions = _floats(positions, "positions")
         velocities = _floats(velocities, "velocities")
         efforts = _floats(efforts, "efforts")
-        stamp_ns, fallback_stamp_ns = int(stamp_ns), int(fallback_stamp_ns)
-        layout = self._layout(tuple(names))
+        return self._estimate(self._layout(tuple(names)), positions, velocities, efforts,
+                              int(stamp_ns), int(fallback_stamp_ns), _NO_BYTES, messages)
+
+    def process_serialized(self, raw: bytes, decoder: cdr.JointStateDecoder,
+                           fallback_stamp_ns: int = 0,
+                           messages: Optional[cdr.EstimateMessages] = None) -> Result:
+        """
+        Estimate from one serialized sensor_msgs/JointState, as :meth:`process` would.
+
+        fk_node's path: the kernel checks ``raw`` against the layout ``decoder`` learnt (names,
+        array lengths; a new one is learnt first), reads the stamp and the arrays from the
+        bytes, estimates, and writes a published estimate into ``messages``. Nothing on the
+        way is a Python object per message.
+
+        Parameters
+        ----------
+        raw : bytes
+            Little-endian CDR (the serialization of every common machine).
+        decoder : cdr.JointStateDecoder
+            The layout of the stream's previous message (one decoder per stream).
+        fallback_stamp_ns : int
+            Stamp used when the message's is zero, ns.
+        messages : cdr.EstimateMessages or None
+            The serialized outputs to write.
+
+        Raises
+        ------
+        ValueError (or struct.error, UnicodeDecodeError)
+            For bytes that are not a little-endian CDR JointState, before anything changes in
+            the estimator: decode those otherwise (big-endian CDR) and call :meth:`process`.
+
+        """
+        fallback_stamp_ns = int(fallback_stamp_ns)
+        raw_bytes = np.frombuffer(raw, dtype=np.uint8)
+        for _ in range(2):
+            layout = decoder.layout
+            if layout is None:
+                layout = decoder.learn(raw)
+            count = len(layout.names)
+            if count > MAX_NAMES_PER_CABLE * self.robot.n:
+                return self._too_many_names(count, cdr.stamp_ns(raw))
+            result = self._estimate(self._layout(layout.names), _NO_VALUES, _NO_VALUES,
+                                    _NO_VALUES, 0, fallback_stamp_ns, raw_bytes, messages,
+                                    decoder.packed, layout.arrays[0][1])
+            if result is not None:
+                return result
+            decoder.learn(raw)
+        raise AssertionError("a learnt layout must match its own message")
+
+    def _estimate(self, layout: _Layout, positions: np.ndarray, velocities: np.ndarray,
+                  efforts: np.ndarray, stamp_ns: int, fallback_stamp_ns: int,
+                  raw: np.ndarray, messages: Optional[cdr.EstimateMessages],
+                  raw_layout: np.ndarray = _NO_LAYOUT, position_count: int = -1
+                  ) -> Optional[Result]:
+        """Run the kernel on one message; None when ``raw`` does not have ``raw_layout``."""
         floats = np.empty(self._output_widths[0])
         ints = np.empty(self._output_widths[1], dtype=np.int64)
+        outputs = _NO_MESSAGES if messages is None else messages
         start = time.perf_counter()
         status = kernel.estimate_message(
             self.robot.kernel_model, self._solver_packed, self._settings_packed,
             self._state_floats, self._state_ints, layout.columns, layout.count,
             bool(layout.repeated), positions, velocities, efforts, stamp_ns,
-            fallback_stamp_ns, floats, ints, self._counts)
+            fallback_stamp_ns, floats, ints, self._counts, raw, raw_layout, outputs.bytes,
+            outputs.floats, outputs.table)
         elapsed = time.perf_counter() - start
         if status == kernel.PUBLISHED:
             return Estimate(floats, ints, elapsed)
-        return self._drop(status, floats, ints, layout, positions, elapsed)
+        if status == kernel.CDR_LAYOUT_CHANGED:
+            return None
+        return self._drop(status, floats, ints, layout,
+                          len(positions) if position_count < 0 else position_count, elapsed)
+
+    def _too_many_names(self, count: int, stamp_ns: int) -> Drop:
+        self._counts[kernel.DROP_TOO_MANY_NAMES] += 1
+        return Drop(DropReason.TOO_MANY_NAMES, stamp_ns,
+                    f"{count} names, more than {MAX_NAMES_PER_CABLE} per robot cable")
 
     def process_stream(self, names: Sequence[Sequence[str]], name_index: np.ndarray,
                        positions: np.ndarray, position_counts: np.ndarray,
@@ -982,13 +1063,13 @@ class CableStateEstimator:
         return StreamEstimates(status, floats, ints, time.perf_counter() - start)
 
     def _drop(self, status: int, floats: np.ndarray, ints: np.ndarray, layout: _Layout,
-              positions: np.ndarray, elapsed: float) -> Drop:
+              position_count: int, elapsed: float) -> Drop:
         """Return the Drop of a dropped message, with its one-line reason."""
         reason = _DROPS[int(status)]
         detail = floats[kernel.F_DETAIL]
         stamp = int(ints[kernel.I_STAMP])
         if reason is DropReason.LENGTH_MISMATCH:
-            text = f"{layout.count} names but {len(positions)} positions"
+            text = f"{layout.count} names but {position_count} positions"
         elif reason is DropReason.DUPLICATE_NAMES:
             text = f"duplicate cable names: {', '.join(map(str, layout.repeated))}"
         elif reason is DropReason.DUPLICATE_STAMP:

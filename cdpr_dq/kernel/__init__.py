@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 _PACKAGE = Path(__file__).resolve().parent.parent
-_COMPILED_SOURCES = ('kernel/*.py', 'dualquat.py')
+_COMPILED_SOURCES = ('kernel/*.py', 'algebra/dualquat.py', 'bags/cdr.py')
 """Every source file with numba-compiled code (a new one must be listed here)."""
 
 

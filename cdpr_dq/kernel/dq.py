@@ -165,6 +165,32 @@ def log(eta, out):
 
 
 @jit_noalloc
+def velocities_from_twist(phi, w, v):
+    """
+    Write the velocities of the twist ``φ = ½w + ½εv`` (eq. 32): ``w = 2φ_r``, ``v = 2φ_d``.
+
+    ``phi`` (6) in the basis (i, j, k, εi, εj, εk); ``w`` (3, rad/s) and ``v`` (3, m/s) in the
+    frame of φ (the body frame for η⁻¹η̇).
+    """
+    for k in range(3):
+        w[k] = 2.0 * phi[k]
+        v[k] = 2.0 * phi[3 + k]
+
+
+@jit_noalloc
+def torque_force_from_wrench(tau, q, p):
+    """
+    Write the torque and force of the wrench ``τ = 2q + 2εp`` (eq. 33): ``q = ½τ_r``, ``p = ½τ_d``.
+
+    ``tau`` (6) in the basis (i, j, k, εi, εj, εk); ``q`` (3, N m) and ``p`` (3, N) at the
+    origin of the frame of τ.
+    """
+    for k in range(3):
+        q[k] = 0.5 * tau[k]
+        p[k] = 0.5 * tau[3 + k]
+
+
+@jit_noalloc
 def rotation_matrix(q, out):
     """
     Write the 3×3 matrix R with ``R v = Q v Q̄ / |Q|²`` (the rotation of ``Q/|Q|``).

@@ -27,9 +27,13 @@ from typing import NamedTuple
 import numpy as np
 
 from . import cables as cable_model
-from .dq import conjugate, from_quaternion_translation, log, multiply, rotation_matrix
+from .dq import (conjugate, from_quaternion_translation, log, multiply, rotation_matrix,
+                 torque_force_from_wrench)
 from .arena import new_arena, release, take, take_copy, take_matrix, take_zeros
 from .jit import jit, jit_noalloc
+from .messages import (J_ARRAYS, M_STAMP, M_VALUES, ODOMETRY_VALUES, POSE_VALUES, TWIST_VALUES,
+                       WRENCH_VALUES, copy_payload, layout_matches, odometry_values,
+                       pose_values, read_stamp, twist_values, wrench_values, write_stamp)
 from .linalg import (assign, cholesky, cholesky_inverse, cholesky_solve, runtime,
                      symmetric_eigenvalues)
 from .cables import OFFSET, STIFFNESS, model_from
@@ -1153,10 +1157,7 @@ def accept(model, settings, valid, usable, lengths, velocities, velocity_count, 
                 wrench[j] = 0.0
             for i in range(n):
                 out_tensions[i] = 0.0
-    for j in range(3):
-        # τ = 2q + 2εp (eq. 33)
-        out_f[F_TORQUE + j] = 0.5 * wrench[j]
-        out_f[F_FORCE + j] = 0.5 * wrench[3 + j]
+    torque_force_from_wrench(wrench, out_f[F_TORQUE:F_TORQUE + 3], out_f[F_FORCE:F_FORCE + 3])
     out_i[I_HAS_WRENCH] = with_wrench
     out_i[I_ELASTIC] = elastic
 
@@ -1203,23 +1204,78 @@ def scratch_arrays(n, inv_l2):
             new_arena(ARENA_FLOATS + ARENA_PER_CABLE * n))
 
 
+CDR_LAYOUT_CHANGED = -1
+""":func:`estimate_message`'s status for a serialized JointState whose layout is not the one
+given: nothing was estimated nor counted."""
+
+
+@jit_noalloc
+def write_messages(out_f, out_i, message_bytes, message_floats, table):
+    """
+    Write fk_node's outputs of a published estimate into their serialized messages.
+
+    ``table`` rows (``M_*`` columns of :mod:`.messages`) are a PoseStamped, a TwistStamped, an
+    Odometry and a WrenchStamped laid out in ``message_bytes`` (uint8), whose float64 values
+    ``message_floats`` (a view of the same buffer) reaches. Every stamp is the estimate's;
+    without a twist the Odometry's is zero (the TwistStamped is then not sent), without a
+    wrench the WrenchStamped holds zeros (and is not sent).
+    """
+    for row in range(4):
+        write_stamp(message_bytes, table[row, M_STAMP], out_i[I_STAMP])
+    at = table[:, M_VALUES]
+    pose = message_floats[at[0]:at[0] + POSE_VALUES]
+    twist = message_floats[at[1]:at[1] + TWIST_VALUES]
+    odometry = message_floats[at[2]:at[2] + ODOMETRY_VALUES]
+    wrench = message_floats[at[3]:at[3] + WRENCH_VALUES]
+    pose_values(out_f[F_POSITION:F_POSITION + 3], out_f[F_ORIENTATION:F_ORIENTATION + 4], pose)
+    if out_i[I_HAS_TWIST]:
+        twist_values(out_f[F_TWIST:F_TWIST + 6], twist)
+    else:
+        for k in range(TWIST_VALUES):
+            twist[k] = 0.0
+    odometry_values(pose, out_f[F_POSE_COVARIANCE:F_POSE_COVARIANCE + 36], twist,
+                    out_f[F_TWIST_COVARIANCE:F_TWIST_COVARIANCE + 36], odometry)
+    wrench_values(out_f[F_FORCE:F_FORCE + 3], out_f[F_TORQUE:F_TORQUE + 3], wrench)
+
+
 @jit
 def estimate_message(model_packed, solver_packed, settings_packed, state_floats, state_ints,
                      columns, name_count, duplicate, positions, velocities, efforts, stamp,
-                     fallback_stamp, out_f, out_i, counts):
+                     fallback_stamp, out_f, out_i, counts, raw, raw_layout, message_bytes,
+                     message_floats, message_table):
     """
     Run :func:`estimate` on one message, from packed arrays (the per-message entry point).
 
     The packed arrays are those of :func:`cdpr_dq.kernel.cables.pack_model`,
     :func:`cdpr_dq.kernel.solver.pack_settings` and :func:`pack_settings`; each value array
     holds exactly its values.
+
+    A serialized JointState ``raw`` (uint8, little-endian CDR; empty for none) replaces
+    ``positions``, ``velocities``, ``efforts`` and ``stamp`` when its layout is ``raw_layout``
+    (``J_*`` of :mod:`.messages`); else the status is :data:`CDR_LAYOUT_CHANGED`. A published
+    estimate is also written into the serialized outputs of ``message_table`` (no rows for
+    none), by :func:`write_messages`.
     """
+    if raw.size:
+        if not layout_matches(raw, raw_layout):
+            return CDR_LAYOUT_CHANGED
+        payload = np.empty((raw.size - 4) // 8)
+        copy_payload(raw, payload.view(np.uint8))
+        at = J_ARRAYS
+        positions = payload[raw_layout[at]:raw_layout[at] + raw_layout[at + 1]]
+        velocities = payload[raw_layout[at + 2]:raw_layout[at + 2] + raw_layout[at + 3]]
+        efforts = payload[raw_layout[at + 4]:raw_layout[at + 4] + raw_layout[at + 5]]
+        stamp = read_stamp(raw)
     model = model_from(model_packed)
     scratch = scratch_arrays(columns.size, model.inv_l2)
-    return estimate(model, solver_settings_from(solver_packed), settings_from(settings_packed),
-                    columns, name_count, duplicate, positions, positions.size, velocities,
-                    velocities.size, efforts, efforts.size, stamp, fallback_stamp,
-                    EstimatorState(state_floats, state_ints), scratch, out_f, out_i, counts)
+    status = estimate(
+        model, solver_settings_from(solver_packed), settings_from(settings_packed), columns,
+        name_count, duplicate, positions, positions.size, velocities, velocities.size, efforts,
+        efforts.size, stamp, fallback_stamp, EstimatorState(state_floats, state_ints), scratch,
+        out_f, out_i, counts)
+    if status == PUBLISHED and message_table.shape[0]:
+        write_messages(out_f, out_i, message_bytes, message_floats, message_table)
+    return status
 
 
 @jit

@@ -5,11 +5,13 @@ Quaternions: the core is scalar first (w, x, y, z), geometry_msgs is (x, y, z, w
 Covariances: the estimator already gives them in the nav_msgs order and frames; they are
 flattened row-major into the 36-element message arrays.
 
-fk_node's per-message path never builds rclpy message objects: it decodes its input from the
-serialized bytes (:func:`joint_state_fields_of`) and publishes serialized outputs
-(:class:`EstimateMessages`), both with the replay's CDR layouts (:mod:`cdpr_dq.bags.cdr`).
-rclpy's conversion of a JointState into Python objects and of four outputs back took more
-CPU than the estimation (docs/fk_node.md, "Cost per message").
+fk_node's per-message path never builds rclpy message objects: the estimator's kernel reads its
+serialized input and writes its serialized outputs
+(:meth:`cdpr_dq.estimation.estimator.CableStateEstimator.process_serialized`), with the replay's
+CDR layouts (:mod:`cdpr_dq.bags.cdr`). rclpy's conversion of a JointState into Python objects
+and of four outputs back took more CPU than the estimation (docs/fk_node.md, "Cost per
+message"). What the kernel does not read (big-endian CDR) goes through
+:func:`deserialized_joint_state_fields`.
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ from sensor_msgs.msg import JointState
 
 from cdpr_dq.algebra import dualquat
 from cdpr_dq.bags import cdr
-from cdpr_dq.estimation.estimator import Estimate
 
 NS_PER_S = 1_000_000_000
 
@@ -53,13 +54,22 @@ def joint_state_fields_of(raw: bytes, decoder: cdr.JointStateDecoder) -> tuple:
     Return (names, positions, velocities, efforts, stamp_ns) of a serialized JointState.
 
     Little-endian CDR (every common machine) goes through ``decoder``; anything else it
-    refuses, such as big-endian CDR, through rclpy's ``deserialize_message``. Raises
+    refuses, such as big-endian CDR, through :func:`deserialized_joint_state_fields`. Raises
     ValueError when neither decodes ``raw``.
     """
     try:
         return decoder.decode(raw)
     except (ValueError, struct.error, UnicodeDecodeError):
-        pass
+        return deserialized_joint_state_fields(raw)
+
+
+def deserialized_joint_state_fields(raw: bytes) -> tuple:
+    """
+    Return :func:`joint_state_fields` of a JointState deserialized by rclpy.
+
+    rclpy's public ``deserialize_message`` reads either byte order. Raises ValueError when it
+    cannot decode ``raw``.
+    """
     try:
         return joint_state_fields(deserialize_message(raw, JointState))
     except Exception as error:  # rclpy raises its own error types for undecodable bytes
@@ -138,44 +148,3 @@ def fill_twist_stamped(message: TwistStamped, stamp_ns: int, angular: Optional[n
     fill_stamp(message.header, stamp_ns)
     fill_twist(message.twist, angular, linear)
     return message
-
-
-class EstimateMessages:
-    """
-    fk_node's four outputs of an :class:`Estimate`, serialized for ``Publisher.publish``.
-
-    ``pose`` and ``odom`` are in ``world_frame``, ``twist`` and ``wrench`` in
-    ``platform_frame`` (odom's ``child_frame_id``), laid out once; each call refills them.
-    """
-
-    def __init__(self, world_frame: str, platform_frame: str) -> None:
-        """Lay out the four messages with their frame ids."""
-        self._pose = cdr.FixedMessage(cdr.fixed_layout([world_frame], 7))
-        self._twist = cdr.FixedMessage(cdr.fixed_layout([platform_frame], 6))
-        self._odom = cdr.FixedMessage(cdr.fixed_layout([world_frame, platform_frame], 85))
-        self._wrench = cdr.FixedMessage(cdr.fixed_layout([platform_frame], 6))
-        self._no_twist = np.zeros(6)
-
-    def serialized(self, estimate: Estimate) -> tuple:
-        """
-        Return the four outputs as bytes: PoseStamped, TwistStamped, Odometry, WrenchStamped.
-
-        The twist is the body twist, None when the estimate has none (odom then carries a
-        zero twist); the wrench is that of the cable tensions, None without tensions.
-        """
-        stamp, phi, force = estimate.stamp_ns, estimate.twist, estimate.force
-        pose = self._pose.values
-        pose[:] = cdr.pose_values(estimate.position, estimate.orientation)
-        twist, twist_bytes = self._no_twist, None
-        if phi is not None:
-            twist = self._twist.values
-            twist[:] = cdr.twist_values(phi)
-            twist_bytes = self._twist.serialized(stamp)
-        self._odom.values[:] = cdr.odometry_values(
-            pose, estimate.pose_covariance, twist, estimate.twist_covariance)
-        wrench_bytes = None
-        if force is not None:
-            self._wrench.values[:] = cdr.wrench_values(force, estimate.torque)
-            wrench_bytes = self._wrench.serialized(stamp)
-        return (self._pose.serialized(stamp), twist_bytes, self._odom.serialized(stamp),
-                wrench_bytes)

@@ -14,6 +14,7 @@ markers' geometry :mod:`cdpr_dq.model.markers`. Run::
 from __future__ import annotations
 
 import os
+import struct
 import sys
 import time
 from collections import Counter
@@ -27,10 +28,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from cdpr_dq.bags.cdr import JointStateDecoder
+from cdpr_dq.bags.cdr import EstimateMessages, JointStateDecoder, unstamped
+from cdpr_dq.bags.cdr import prepare as cdr_prepare
 from cdpr_dq.estimation.estimator import CableStateEstimator, Drop, DropReason
 from cdpr_dq.estimation.estimator import EstimatorSettings, Event
-from cdpr_dq.estimation.estimator import Estimate, TWIST_SOURCES
+from cdpr_dq.estimation.estimator import Estimate, Result, TWIST_SOURCES
 from cdpr_dq.model.markers import RESIDUAL_SCALE_SIGMAS, RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_message
@@ -257,7 +259,7 @@ class FkNode(Node):
         self.platform_frame = self._values["platform_frame"]
         self.messages_received = 0
         self._decoder = JointStateDecoder()
-        self._outputs = conversions.EstimateMessages(self.world_frame, self.platform_frame)
+        self._outputs = EstimateMessages(self.world_frame, self.platform_frame)
         self._undecodable: Counter = Counter()
         self._transform = TransformStamped()
         self._transform.header.frame_id = self.world_frame
@@ -284,7 +286,7 @@ class FkNode(Node):
             if self._values["publish_tf"] else None
         self._prepare()
         input_qos = INPUT_RELIABLE_QOS if self._values["input_reliable"] else INPUT_QOS
-        # Serialized (raw) input: see conversions.joint_state_fields_of.
+        # Serialized (raw) input: see CableStateEstimator.process_serialized.
         self.subscription = self.create_subscription(
             JointState, "cable_states", self._on_cable_states, input_qos, raw=True)
         self._wait_set = subscription_wait_set(self) if own_executor else None
@@ -297,7 +299,7 @@ class FkNode(Node):
 
     def _prepare(self) -> None:
         """Compile or load the compiled kernels now, before the first message can arrive."""
-        seconds = self.estimator.prepare()
+        seconds = self.estimator.prepare() + cdr_prepare()
         if self.marker_publisher is not None:
             seconds += self._drawing.prepare()
         self.get_logger().info(f"compiled kernels ready in {seconds:.2f} s")
@@ -321,16 +323,12 @@ class FkNode(Node):
 
     def _handle(self, message: bytes) -> None:
         self.messages_received += 1
+        fallback = self.get_clock().now().nanoseconds if unstamped(message) else 0
         try:
-            names, positions, velocities, efforts, stamp_ns = conversions.joint_state_fields_of(
-                message, self._decoder)
-        except ValueError as error:
-            self._undecodable[DropReason.UNDECODABLE] += 1
-            result = Drop(DropReason.UNDECODABLE, 0, str(error))
-        else:
-            fallback = self.get_clock().now().nanoseconds if stamp_ns == 0 else 0
-            result = self.estimator.process(names, positions, velocities, efforts, stamp_ns,
-                                            fallback)
+            result = self.estimator.process_serialized(message, self._decoder, fallback,
+                                                       self._outputs)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            result = self._process_deserialized(message, fallback)
         if isinstance(result, Drop):
             self._window.add(result)
             self._warn(result.reason, f"cable_states dropped ({result.reason.value}): "
@@ -338,15 +336,17 @@ class FkNode(Node):
             return
         left_out = ""
         if result.excluded_cables or result.suspected_cables or self._held:
-            self._report_faults(result, names, positions)
+            self._report_faults(result)
         if result.degraded:
+            names, positions = conversions.joint_state_fields_of(message, self._decoder)[:2]
             left_out = left_out_cables(self.estimator.robot.cable_names, names, positions,
                                        result.cables_used, result.excluded_cables)
             self._warn(Event.DEGRADED, f"cable_states solved with "
                        f"{int(result.cables_used.sum())} of {result.cables_used.size} cables: "
                        f"{left_out}")
         self._window.add(result, left_out)
-        pose, twist, odom, wrench = self._outputs.serialized(result)
+        pose, twist, odom, wrench = self._outputs.serialized(result.twist is not None,
+                                                             result.force is not None)
         self.pose_publisher.publish(pose)
         if twist is not None:
             self.twist_publisher.publish(twist)
@@ -358,6 +358,17 @@ class FkNode(Node):
                 self._transform, result.stamp_ns, result.position, result.orientation))
         if self.marker_publisher is not None and self._marker_rate.ready():
             self.marker_publisher.publish(self.markers(result))
+
+    def _process_deserialized(self, message: bytes, fallback: int) -> Result:
+        """Estimate from bytes the kernel does not read (big-endian CDR), or drop them."""
+        try:
+            names, positions, velocities, efforts, stamp_ns = \
+                conversions.deserialized_joint_state_fields(message)
+        except ValueError as error:
+            self._undecodable[DropReason.UNDECODABLE] += 1
+            return Drop(DropReason.UNDECODABLE, 0, str(error))
+        return self.estimator.process(names, positions, velocities, efforts, stamp_ns, fallback,
+                                      self._outputs)
 
     def markers(self, estimate: Estimate) -> MarkerArray:
         """
@@ -376,7 +387,7 @@ class FkNode(Node):
         return self._marker_messages.fill(self._drawing.at(estimate.pose, colours),
                                           estimate.stamp_ns, self._frame_rate.ready())
 
-    def _report_faults(self, estimate: Estimate, names: Any, positions: Any) -> None:
+    def _report_faults(self, estimate: Estimate) -> None:
         """Warn of excluded and suspected cables; log a persistent fault once, as an error."""
         cable_names = self.estimator.robot.cable_names
         excluded = tuple(cable_names[i] for i in estimate.excluded_cables)
