@@ -8,12 +8,14 @@ covariances by propagating σ through finite-difference Jacobians of the estimat
 """
 
 import math
+import struct
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from cdpr_dq.algebra import dualquat as dq
+from cdpr_dq.bags import cdr
 from cdpr_dq.estimation.estimator import (
     TWIST_SOURCES, CableStateEstimator, Drop, DropReason, Estimate, EstimatorSettings, Event,
     StreamEstimates, estimate_batch, twist_from_poses)
@@ -745,3 +747,99 @@ def test_estimate_fields_are_read_once_and_cannot_be_changed():
     with pytest.raises(dataclasses.FrozenInstanceError):
         del result.pose
     assert repr(result).startswith("Estimate(stamp_ns=1700000000000000000, pose=array(")
+
+
+def _serialized(names, positions, velocities, efforts, stamp_ns) -> bytes:
+    """Return the little-endian CDR bytes of one JointState (rosbags' serializer, via cdr)."""
+    def row(values):
+        return None if values is None or len(values) == 0 else np.array([values], dtype=float)
+
+    positions = np.zeros((1, 0)) if positions is None else np.array([positions], dtype=float)
+    return bytes(cdr.serialize_joint_states(names, np.array([stamp_ns]), positions,
+                                            row(velocities), row(efforts))[0])
+
+
+def _assert_same_result(expected, result) -> None:
+    """Assert two results of one message are the same, bit for bit (but the solve time)."""
+    assert type(result) is type(expected)
+    if isinstance(expected, Drop):
+        assert (result.reason, result.stamp_ns, result.detail) == \
+            (expected.reason, expected.stamp_ns, expected.detail)
+        return
+    for name in Estimate.FIELDS:
+        if name != "solve_time_s":
+            value, wanted = getattr(result, name), getattr(expected, name)
+            assert (value is None) == (wanted is None), name
+            assert wanted is None or np.array_equal(value, wanted), name
+
+
+def _replay_serialization(estimate: Estimate) -> tuple:
+    """Return fk_node's four outputs of ``estimate`` as the replay serializes them."""
+    stamp = np.array([estimate.stamp_ns])
+    twist = np.zeros(6) if estimate.twist is None else cdr.twist_values(estimate.twist)
+    pose = cdr.pose_values(estimate.position, estimate.orientation)
+    values = (pose, twist, cdr.odometry_values(pose, estimate.pose_covariance, twist,
+                                               estimate.twist_covariance),
+              cdr.wrench_values(np.zeros(3) if estimate.force is None else estimate.force,
+                                np.zeros(3) if estimate.torque is None else estimate.torque))
+    frames = (["world"], ["platform"], ["world", "platform"], ["platform"])
+    return tuple(bytes(cdr.serialize_fixed(cdr.fixed_layout(strings, len(value)), stamp,
+                                           value[None])[0])
+                 for strings, value in zip(frames, values))
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(messages=st.lists(_fuzzed_message(), min_size=1, max_size=12),
+       fault_isolation=st.booleans(), twist_source=st.sampled_from(TWIST_SOURCES))
+def test_serialized_path_equals_process_and_writes_the_replays_bytes(
+        messages, fault_isolation, twist_source):
+    """
+    process_serialized on the CDR bytes of the fuzzed messages: what process() gives.
+
+    The same results bit for bit, the same counts, and a published estimate's four outputs
+    byte for byte those the replay's bulk serializer (checked against rosbags in
+    test_bag.py) writes of its fields. Names and array lengths change between messages, so
+    the decoder learns new layouts on the way.
+    """
+    settings_ = _settings(fault_isolation=fault_isolation, twist_source=twist_source)
+    plain = CableStateEstimator(ROBOT, settings_)
+    serialized = CableStateEstimator(ROBOT, settings_)
+    decoder, outputs = cdr.JointStateDecoder(), cdr.EstimateMessages("world", "platform")
+    stamp_ns = STAMP0
+    for names, positions, velocities, efforts, stamp in messages:
+        # Capped: a JointState cannot carry a stamp beyond LAST_STAMP.
+        stamp_ns = {"next": min(stamp_ns + 10_000_000, LAST_STAMP), "same": stamp_ns,
+                    "zero": 0, "back": max(1, stamp_ns - 10_000_000), "huge": LAST_STAMP}[stamp]
+        expected = plain.process(names, positions, velocities, efforts, stamp_ns,
+                                 fallback_stamp_ns=STAMP0)
+        raw = _serialized(names, positions, velocities, efforts, stamp_ns)
+        result = serialized.process_serialized(raw, decoder, STAMP0, outputs)
+        _assert_same_result(expected, result)
+        if isinstance(result, Estimate):
+            sent = outputs.serialized()
+            wanted = _replay_serialization(expected)
+            assert sent[0] == wanted[0] and sent[2] == wanted[2]
+            assert sent[1] == (wanted[1] if expected.twist is not None else None)
+            assert sent[3] == (wanted[3] if expected.force is not None else None)
+        if stamp != "zero" and isinstance(expected, Estimate):
+            stamp_ns = expected.stamp_ns
+    assert serialized.counts == plain.counts
+
+
+def test_bytes_the_kernel_cannot_read_raise_before_anything_changes():
+    """Big-endian CDR and garbage raise for the caller's fallback; the state stays as it was."""
+    estimator, reference = CableStateEstimator(ROBOT), CableStateEstimator(ROBOT)
+    decoder = cdr.JointStateDecoder()
+    lengths = ROBOT.lengths(_pose())
+    first = _serialized(NAMES, lengths, None, None, STAMP0)
+    _assert_same_result(reference.process(NAMES, lengths, (), (), STAMP0),
+                        estimator.process_serialized(first, decoder))
+    big_endian = b"\x00\x00" + first[2:]
+    for raw in (big_endian, b"", b"\x00\x01\x00\x00", first[:40], bytes(range(200))):
+        with pytest.raises((ValueError, struct.error, UnicodeDecodeError)):
+            estimator.process_serialized(raw, decoder)
+    assert estimator.counts == reference.counts
+    later = ROBOT.lengths(_pose(x=0.12))
+    _assert_same_result(reference.process(NAMES, later, (), (), STAMP0 + 1_000_000),
+                        estimator.process_serialized(
+                            _serialized(NAMES, later, None, None, STAMP0 + 1_000_000), decoder))

@@ -84,9 +84,12 @@ def prepare() -> float:
     return time.perf_counter() - start
 
 
+_ZERO_STAMP = bytes(8)
+
+
 def unstamped(raw: bytes) -> bool:
     """Return whether a serialized stamped message's header stamp is zero (unset)."""
-    return raw[4:12] == bytes(8)
+    return raw[4:12] == _ZERO_STAMP
 
 
 def stamps_ns(matrix: np.ndarray) -> np.ndarray:
@@ -332,27 +335,28 @@ class EstimateMessages:
         self.floats = np.frombuffer(self._buffer, dtype=np.float64)
         """A float64 view of :attr:`bytes`."""
         self.table = np.array([(start + 4, (start + layout.value_offset) // 8,
-                                layout.value_count)
+                                layout.value_count, 0)
                                for start, layout in zip(starts, layouts)], dtype=np.int64)
         """Per message (rows pose, twist, odom, wrench): the byte offset of its stamp, the
-        index of its first value in :attr:`floats`, the number of values (``M_*`` columns
-        of :mod:`cdpr_dq.kernel.messages`)."""
+        index of its first value in :attr:`floats`, the number of values, and whether the
+        last estimate written had this output (``M_*`` columns of
+        :mod:`cdpr_dq.kernel.messages`)."""
+        self._sent = self.table[:, messages.M_SENT]
         for start, layout in zip(starts, layouts):
             self.bytes[start:start + layout.size] = layout.template
         view = memoryview(self._buffer)
         self._views = tuple(view[start:start + layout.size]
                             for start, layout in zip(starts, layouts))
 
-    def serialized(self, has_twist: bool, has_wrench: bool) -> tuple:
+    def serialized(self) -> tuple:
         """
-        Return the four messages as bytes, as last written: pose, twist, odom, wrench.
+        Return the four messages of the last estimate as bytes: pose, twist, odom, wrench.
 
-        ``twist`` is None without a twist (odom then carries a zero twist), ``wrench`` None
-        without a wrench.
+        ``twist`` is None when the estimate had no twist (odom then carries a zero twist),
+        ``wrench`` None when it had no wrench; all four are None before the first estimate.
         """
-        pose, twist, odom, wrench = self._views
-        return (bytes(pose), bytes(twist) if has_twist else None, bytes(odom),
-                bytes(wrench) if has_wrench else None)
+        return tuple(bytes(view) if sent else None
+                     for view, sent in zip(self._views, self._sent.tolist()))
 
 
 def _pose_values(position, orientation, out):
@@ -424,6 +428,11 @@ def wrench_values(force: np.ndarray, torque: np.ndarray) -> np.ndarray:
                 (np.asarray(force, dtype=float), 1), (np.asarray(torque, dtype=float), 1))
 
 
+def has_layout(raw: np.ndarray, decoder: JointStateDecoder) -> bool:
+    """Return whether the JointState ``raw`` (uint8) has the layout ``decoder`` last learnt."""
+    return messages.layout_matches(raw, decoder.packed)
+
+
 class JointStateDecoder:
     """
     Decode serialized JointStates one at a time, walking each new layout once.
@@ -472,7 +481,7 @@ class JointStateDecoder:
         that are not a little-endian CDR JointState.
         """
         raw_bytes = np.frombuffer(raw, dtype=np.uint8)
-        if not messages.layout_matches(raw_bytes, self.packed):
+        if not has_layout(raw_bytes, self):
             self.learn(raw)
         floats = np.frombuffer(raw, dtype='<f8', count=(len(raw) - 4) // 8, offset=4).copy()
         position, velocity, effort = self._slices

@@ -985,6 +985,9 @@ class CableStateEstimator:
                 layout = decoder.learn(raw)
             count = len(layout.names)
             if count > MAX_NAMES_PER_CABLE * self.robot.n:
+                if not cdr.has_layout(raw_bytes, decoder):
+                    decoder.learn(raw)
+                    continue
                 return self._too_many_names(count, cdr.stamp_ns(raw))
             result = self._estimate(self._layout(layout.names), _NO_VALUES, _NO_VALUES,
                                     _NO_VALUES, 0, fallback_stamp_ns, raw_bytes, messages,

@@ -34,8 +34,11 @@ from pathlib import Path
 import numpy as np
 
 _PACKAGE = Path(__file__).resolve().parent.parent
-_COMPILED_SOURCES = ('kernel/*.py', 'algebra/dualquat.py', 'bags/cdr.py')
-"""Every source file with numba-compiled code (a new one must be listed here)."""
+_KERNEL_SOURCES = 'kernel/*.py'
+"""The kernel's source files, which call each other's compiled functions."""
+_COMPILED_SOURCES = (_KERNEL_SOURCES, 'algebra/dualquat.py', 'bags/cdr.py')
+"""Every source file with numba-compiled code (a new one must be listed here): the kernel's,
+and the modules whose gufuncs call into it."""
 
 
 @contextlib.contextmanager
@@ -64,15 +67,16 @@ def compile_lock():
 
 def _discard_stale_caches() -> None:
     """
-    Delete the package's cached machine code when any compiled source file changed.
+    Delete the package's cached machine code when a kernel source file changed.
 
     numba invalidates a cached function when its own file changes, not when a function it
     calls from another file does, so an edited kernel module would leave stale code in the
-    caches of the modules that call it. An installed package changes all its files at once;
-    an edited checkout (or a colcon ``--symlink-install``) does not. A read-only install
-    cannot be edited, so it is left alone.
+    caches of the modules that call it: the other kernel modules and every module of
+    ``_COMPILED_SOURCES``. Nothing calls into those others, so their edits are numba's alone.
+    An installed package changes all its files at once; an edited checkout (or a colcon
+    ``--symlink-install``) does not. A read-only install cannot be edited, so it is left alone.
     """
-    sources = sorted(path for pattern in _COMPILED_SOURCES for path in _PACKAGE.glob(pattern))
+    sources = sorted(_PACKAGE.glob(_KERNEL_SOURCES))
     stamp = '\n'.join(f'{path.relative_to(_PACKAGE)} {path.stat().st_mtime_ns} '
                       f'{path.stat().st_size}' for path in sources)
     stamp_file = _PACKAGE / 'kernel' / '__pycache__' / 'compiled-sources.stamp'
@@ -83,7 +87,8 @@ def _discard_stale_caches() -> None:
         except OSError:
             pass
         try:
-            for directory in {path.parent / '__pycache__' for path in sources}:
+            for directory in {path.parent / '__pycache__' for pattern in _COMPILED_SOURCES
+                              for path in _PACKAGE.glob(pattern)}:
                 for cached in directory.glob('*.nb[ic]'):
                     cached.unlink(missing_ok=True)
             stamp_file.parent.mkdir(exist_ok=True)

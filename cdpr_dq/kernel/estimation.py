@@ -31,9 +31,10 @@ from .dq import (conjugate, from_quaternion_translation, log, multiply, rotation
                  torque_force_from_wrench)
 from .arena import new_arena, release, take, take_copy, take_matrix, take_zeros
 from .jit import jit, jit_noalloc
-from .messages import (J_ARRAYS, M_STAMP, M_VALUES, ODOMETRY_VALUES, POSE_VALUES, TWIST_VALUES,
-                       WRENCH_VALUES, copy_payload, layout_matches, odometry_values,
-                       pose_values, read_stamp, twist_values, wrench_values, write_stamp)
+from .messages import (J_ARRAYS, M_SENT, M_STAMP, M_VALUES, ODOMETRY_VALUES, POSE_VALUES,
+                       TWIST_VALUES, WRENCH_VALUES, copy_payload, layout_matches,
+                       odometry_values, pose_values, read_stamp, twist_values, wrench_values,
+                       write_stamp)
 from .linalg import (assign, cholesky, cholesky_inverse, cholesky_solve, runtime,
                      symmetric_eigenvalues)
 from .cables import OFFSET, STIFFNESS, model_from
@@ -1218,7 +1219,8 @@ def write_messages(out_f, out_i, message_bytes, message_floats, table):
     Odometry and a WrenchStamped laid out in ``message_bytes`` (uint8), whose float64 values
     ``message_floats`` (a view of the same buffer) reaches. Every stamp is the estimate's;
     without a twist the Odometry's is zero (the TwistStamped is then not sent), without a
-    wrench the WrenchStamped holds zeros (and is not sent).
+    wrench the WrenchStamped holds zeros (and is not sent). The table's ``M_SENT`` column
+    tells which to send.
     """
     for row in range(4):
         write_stamp(message_bytes, table[row, M_STAMP], out_i[I_STAMP])
@@ -1227,6 +1229,10 @@ def write_messages(out_f, out_i, message_bytes, message_floats, table):
     twist = message_floats[at[1]:at[1] + TWIST_VALUES]
     odometry = message_floats[at[2]:at[2] + ODOMETRY_VALUES]
     wrench = message_floats[at[3]:at[3] + WRENCH_VALUES]
+    table[0, M_SENT] = 1
+    table[1, M_SENT] = out_i[I_HAS_TWIST]
+    table[2, M_SENT] = 1
+    table[3, M_SENT] = out_i[I_HAS_WRENCH]
     pose_values(out_f[F_POSITION:F_POSITION + 3], out_f[F_ORIENTATION:F_ORIENTATION + 4], pose)
     if out_i[I_HAS_TWIST]:
         twist_values(out_f[F_TWIST:F_TWIST + 6], twist)
@@ -1250,13 +1256,14 @@ def estimate_message(model_packed, solver_packed, settings_packed, state_floats,
     :func:`cdpr_dq.kernel.solver.pack_settings` and :func:`pack_settings`; each value array
     holds exactly its values.
 
-    A serialized JointState ``raw`` (uint8, little-endian CDR; empty for none) replaces
-    ``positions``, ``velocities``, ``efforts`` and ``stamp`` when its layout is ``raw_layout``
-    (``J_*`` of :mod:`.messages`); else the status is :data:`CDR_LAYOUT_CHANGED`. A published
+    With a ``raw_layout`` (``J_*`` of :mod:`.messages`; empty for none), the serialized
+    JointState ``raw`` (uint8, little-endian CDR) replaces ``positions``, ``velocities``,
+    ``efforts`` and ``stamp`` when it has that layout; else the status is
+    :data:`CDR_LAYOUT_CHANGED`. A published
     estimate is also written into the serialized outputs of ``message_table`` (no rows for
     none), by :func:`write_messages`.
     """
-    if raw.size:
+    if raw_layout.size:
         if not layout_matches(raw, raw_layout):
             return CDR_LAYOUT_CHANGED
         payload = np.empty((raw.size - 4) // 8)

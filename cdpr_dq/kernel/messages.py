@@ -29,10 +29,12 @@ J_CHECKED = 7          # K, the number of checked bytes
 J_WHERE = 8            # K byte offsets, then the K bytes expected there
 
 # One output message of a table row (int64): where its stamp starts (a byte offset), where its
-# float64 values start (an index into the float64 view of the same buffer), how many.
+# float64 values start (an index into the float64 view of the same buffer), how many, and
+# whether the values written last are to be sent (1) or there were none (0).
 M_STAMP = 0
 M_VALUES = 1
 M_COUNT = 2
+M_SENT = 3
 
 
 @jit_noalloc

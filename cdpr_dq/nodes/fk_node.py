@@ -335,7 +335,8 @@ class FkNode(Node):
                                       f"{result.detail}")
             return
         left_out = ""
-        if result.excluded_cables or result.suspected_cables or self._held:
+        # Excluded cables are not used, so an estimate with some is degraded.
+        if result.degraded or result.suspected_cables or self._held:
             self._report_faults(result)
         if result.degraded:
             names, positions = conversions.joint_state_fields_of(message, self._decoder)[:2]
@@ -345,8 +346,7 @@ class FkNode(Node):
                        f"{int(result.cables_used.sum())} of {result.cables_used.size} cables: "
                        f"{left_out}")
         self._window.add(result, left_out)
-        pose, twist, odom, wrench = self._outputs.serialized(result.twist is not None,
-                                                             result.force is not None)
+        pose, twist, odom, wrench = self._outputs.serialized()
         self.pose_publisher.publish(pose)
         if twist is not None:
             self.twist_publisher.publish(twist)
