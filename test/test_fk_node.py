@@ -535,6 +535,10 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert 0.0 < echo["node_cpu_us_per_message"]
     assert len(results["echo_baseline"]["rate_steps"]) == 1
     assert results["stream"]["stream_messages_per_s"] > 0
+    cost = results["estimator_in_process"]
+    for path in ("", "serialized_"):
+        assert 0 < cost[f"{path}median_us"] <= cost[f"{path}p99_us"]
+        assert 0 < cost[f"{path}paced_cpu_median_us"]
     beside = results["with_listener"]
     assert beside["published"] == 500
     assert beside["received"] + beside["lost"] == beside["published"]

@@ -92,36 +92,54 @@ def trajectory_messages(robot: CableRobot, count: int = MESSAGES_PER_CIRCLE) -> 
 
 def estimator_cost_us(robot: CableRobot, count: int = 2000) -> dict:
     """
-    Return µs per message of CableStateEstimator.process in-process: back to back and paced.
+    Return µs per message of the estimator in-process: back to back and paced.
 
-    Back to back: median and p99 wall time of a tight loop. Paced: median thread CPU time
-    when the thread sleeps ``PACED_SLEEP_S`` before each call, as the node sleeps between
-    messages at 1 kHz; on this machine (a virtual one) the first microseconds after a sleep
-    run much slower, so the ratio is what the live node pays for waking up.
+    For :meth:`CableStateEstimator.process` (fields as Python lists) and for
+    :meth:`CableStateEstimator.process_serialized` (fk_node's path: CDR bytes in, its four
+    serialized outputs written). Back to back: median and p99 wall time of a tight loop.
+    Paced: median thread CPU time when the thread sleeps ``PACED_SLEEP_S`` before each call,
+    as the node sleeps between messages at 1 kHz; on this machine (a virtual one) the first
+    microseconds after a sleep run much slower, so the ratio is what the live node pays for
+    waking up.
     """
+    from cdpr_dq.bags import cdr
     from cdpr_dq.estimation.estimator import CableStateEstimator
     lengths, rates = trajectory_messages(robot, count)
     names = list(robot.cable_names)
+    stamps = 1_000_000 * (np.arange(count) + 1)
+    raws = [bytes(row) for row in cdr.serialize_joint_states(names, stamps, lengths, rates)]
     lengths, rates = lengths.tolist(), rates.tolist()
-    times, paced = [], []
-    estimator = CableStateEstimator(robot)
-    for k in range(count):
-        start = time.perf_counter()
-        estimator.process(names, lengths[k], rates[k], (), 1_000_000 * (k + 1))
-        times.append(time.perf_counter() - start)
-    estimator = CableStateEstimator(robot)
-    for k in range(count):
-        time.sleep(PACED_SLEEP_S)
-        start = time.thread_time_ns()
-        estimator.process(names, lengths[k], rates[k], (), 1_000_000 * (k + 1))
-        paced.append(time.thread_time_ns() - start)
-    times_us = np.array(times[10:]) * 1e6
-    paced_us = np.array(paced[10:]) / 1e3
-    return {"median_us": float(np.median(times_us)),
-            "p99_us": float(np.percentile(times_us, 99)),
-            "messages_per_s": float(1e6 / np.median(times_us)),
-            "paced_cpu_median_us": float(np.median(paced_us)),
-            "paced_over_back_to_back": float(np.median(paced_us) / np.median(times_us))}
+    outputs = cdr.EstimateMessages("world", "platform")
+
+    def plain(estimator, k):
+        estimator.process(names, lengths[k], rates[k], (), int(stamps[k]))
+
+    def serialized(estimator, k, decoder=cdr.JointStateDecoder()):
+        estimator.process_serialized(raws[k], decoder, 0, outputs)
+
+    result = {}
+    for name, call in (("", plain), ("serialized_", serialized)):
+        times, paced = [], []
+        estimator = CableStateEstimator(robot)
+        for k in range(count):
+            start = time.perf_counter()
+            call(estimator, k)
+            times.append(time.perf_counter() - start)
+        estimator = CableStateEstimator(robot)
+        for k in range(count):
+            time.sleep(PACED_SLEEP_S)
+            start = time.thread_time_ns()
+            call(estimator, k)
+            paced.append(time.thread_time_ns() - start)
+        times_us = np.array(times[10:]) * 1e6
+        paced_us = np.array(paced[10:]) / 1e3
+        result.update({f"{name}median_us": float(np.median(times_us)),
+                       f"{name}p99_us": float(np.percentile(times_us, 99)),
+                       f"{name}messages_per_s": float(1e6 / np.median(times_us)),
+                       f"{name}paced_cpu_median_us": float(np.median(paced_us)),
+                       f"{name}paced_over_back_to_back":
+                           float(np.median(paced_us) / np.median(times_us))})
+    return result
 
 
 def stream_throughput(robot: CableRobot, count: int = 4000) -> dict:

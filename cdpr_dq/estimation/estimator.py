@@ -688,7 +688,7 @@ class _NoMessages:
 
     bytes = np.zeros(0, dtype=np.uint8)
     floats = np.zeros(0)
-    table = np.zeros((0, 3), dtype=np.int64)
+    table = np.zeros((0, 4), dtype=np.int64)
 
 
 _NO_MESSAGES = _NoMessages()
@@ -956,8 +956,8 @@ class CableStateEstimator:
 
         fk_node's path: the kernel checks ``raw`` against the layout ``decoder`` learnt (names,
         array lengths; a new one is learnt first), reads the stamp and the arrays from the
-        bytes, estimates, and writes a published estimate into ``messages``. Nothing on the
-        way is a Python object per message.
+        bytes, estimates, and writes a published estimate into ``messages``: the message's
+        fields never become Python objects.
 
         Parameters
         ----------
