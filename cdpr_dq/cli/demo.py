@@ -119,8 +119,11 @@ class _Solves:
     def __init__(self, estimator) -> None:
         self.rows = []
         self.drops = Counter()
-        process = estimator.process
+        # The node's path (serialized) and its fallback (deserialized); neither calls the other.
+        for name in ('process_serialized', 'process'):
+            setattr(estimator, name, self._observed(getattr(estimator, name)))
 
+    def _observed(self, process):
         def observed(*args, **kwargs):
             result = process(*args, **kwargs)
             if hasattr(result, 'reason'):
@@ -129,7 +132,7 @@ class _Solves:
                 self.rows.append((result.stamp_ns, result.residual_rms, result.iterations,
                                   result.solve_time_s, result.condition))
             return result
-        estimator.process = observed
+        return observed
 
 
 def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: float,

@@ -84,8 +84,6 @@ def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: st
     stamps = measurements.stamps_ns
     rows = np.arange(len(stamps))
     quaternion, position = dq.to_quaternion_translation(measurements.poses)
-    pose_values = np.hstack([position, quaternion[:, 1:], quaternion[:, :1]])
-    angular, linear = dq.velocities_from_twist(measurements.twists)
     with mcap_writer.BagWriter(path, overwrite=overwrite) as writer:
         blocks = []
         for topic, msgtype, data in (
@@ -94,9 +92,11 @@ def write_bag(path: Path, cable_names: Sequence[str], measurements, frame_id: st
                     measurements.velocities if with_velocities else None,
                     measurements.tensions if with_efforts else None)),
                 (TRUE_POSE, cdr.POSE_STAMPED, cdr.serialize_fixed(
-                    cdr.fixed_layout([frame_id], 7), stamps, pose_values)),
+                    cdr.fixed_layout([frame_id], 7), stamps,
+                    cdr.pose_values(position, quaternion))),
                 (TRUE_TWIST, cdr.TWIST_STAMPED, cdr.serialize_fixed(
-                    cdr.fixed_layout([PLATFORM_FRAME], 6), stamps, np.hstack([linear, angular])))):
+                    cdr.fixed_layout([PLATFORM_FRAME], 6), stamps,
+                    cdr.twist_values(measurements.twists)))):
             blocks.append(mcap_writer.Block(writer.add_topic(topic, msgtype), rows, stamps, data))
         writer.write_blocks(blocks)
     return 3 * len(stamps)
