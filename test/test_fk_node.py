@@ -529,6 +529,11 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert phase["received"] + phase["lost"] == phase["published"]
     assert 0.0 < phase["node_cpu_percent"]
     assert len(results["rate_steps"]) == 1
+    # Where a step's messages went: fk_node's own count, which the echo node does not have.
+    step = results["rate_steps"][0]
+    assert step["received"] + step["lost"] == step["published"]
+    assert 0 < step["received"] <= step["node_received"] <= step["published"]
+    assert "node_received" not in results["echo_baseline"]["rate_steps"][0]
     echo = results["echo_baseline"]["latency"]
     assert echo["published"] == 500
     assert echo["received"] + echo["lost"] == echo["published"]

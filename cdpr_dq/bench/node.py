@@ -43,6 +43,8 @@ from cdpr_dq.model.robot import CableRobot
 
 MESSAGES_PER_CIRCLE = 2000
 SETTLE_S = 1.0
+LINGER_S = 0.2
+"""The publisher's wait between its last message and its exit."""
 DIAGNOSTICS_WAIT_S = 1.1
 PACED_SLEEP_S = 0.0005
 
@@ -405,8 +407,8 @@ def _measure(receiver: _Receiver, command: list, params: str, args: argparse.Nam
             step = _publish_phase(receiver, process, params, rate, args.step_duration,
                                   args.reliable, other_cpus)
             steps.append({key: step[key] for key in (
-                "rate_hz", "achieved_rate_hz", "lost", "latency_p50_ms", "latency_p99_ms",
-                "node_cpu_percent")})
+                "rate_hz", "achieved_rate_hz", "published", "received", "lost",
+                "node_received", "latency_p50_ms", "latency_p99_ms", "node_cpu_percent")})
             if step["lost"] > 0:
                 break
             rate += 1000.0
@@ -447,8 +449,9 @@ def run(args: argparse.Namespace) -> dict:
         results.update(_measure(receiver, fk_command, params, args, node_cpus, other_cpus))
         if not args.no_baseline:
             echo = _measure(receiver, echo_command, params, args, node_cpus, other_cpus)
-            for phase in ("latency", "with_listener"):  # the echo node has no diagnostics
-                echo.get(phase, {}).pop("node_received", None)
+            for phase in [echo.get("latency", {}), echo.get("with_listener", {}),
+                          *echo["rate_steps"]]:  # the echo node has no diagnostics
+                phase.pop("node_received", None)
             results["echo_baseline"] = echo
     finally:
         if receiver is not None:
@@ -505,6 +508,9 @@ def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
         message.header.stamp.sec, message.header.stamp.nanosec = divmod(now, 1_000_000_000)
         publisher.publish(message)
     elapsed, cpu = time.monotonic() - start, time.process_time() - cpu
+    # Destroyed at once, the node lost its last message now and then (a 1 kHz step's one lost
+    # message was index 2999 of 3000, never received by fk_node; 2026-12-22): let it leave.
+    time.sleep(LINGER_S)
     node.destroy_node()
     rclpy.try_shutdown()
     return {"published": count, "elapsed_s": elapsed, "cpu_s": cpu}
