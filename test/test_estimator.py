@@ -7,6 +7,7 @@ by finite differences of 4×4 matrices (eq. 29), wrenches by a direct force bala
 covariances by propagating σ through finite-difference Jacobians of the estimator itself.
 """
 
+import contextlib
 import math
 import struct
 
@@ -16,9 +17,12 @@ from hypothesis import given, settings, strategies as st
 
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.bags import cdr
+from cdpr_dq.estimation import estimator as estimator_module
 from cdpr_dq.estimation.estimator import (
     TWIST_SOURCES, CableStateEstimator, Drop, DropReason, Estimate, EstimatorSettings, Event,
     StreamEstimates, estimate_batch, twist_from_poses)
+from cdpr_dq.kernel import aot
+from cdpr_dq.kernel import estimation as kernel_estimation
 from cdpr_dq.resources import config_path
 from cdpr_dq.model.robot import CableRobot
 
@@ -843,3 +847,83 @@ def test_bytes_the_kernel_cannot_read_raise_before_anything_changes():
     _assert_same_result(reference.process(NAMES, later, (), (), STAMP0 + 1_000_000),
                         estimator.process_serialized(
                             _serialized(NAMES, later, None, None, STAMP0 + 1_000_000), decoder))
+
+
+def _kernel_entries() -> tuple:
+    """Return the per-message kernel compiled ahead of time and the JIT one, or skip."""
+    status, module = aot.compiled_status()
+    if module is None:
+        pytest.skip(f"no kernel compiled ahead of time ({status}); test_aot.py says why")
+    return module.estimate_message, kernel_estimation.estimate_message
+
+
+@contextlib.contextmanager
+def _kernel(entry):
+    """Run the estimators of the block on the per-message kernel ``entry``."""
+    used = estimator_module._estimate_message
+    estimator_module._estimate_message = entry
+    try:
+        yield
+    finally:
+        estimator_module._estimate_message = used
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(messages=st.lists(_fuzzed_message(), min_size=1, max_size=12),
+       fault_isolation=st.booleans(), twist_source=st.sampled_from(TWIST_SOURCES))
+def test_the_kernel_compiled_ahead_of_time_equals_the_jit_bit_for_bit(
+        messages, fault_isolation, twist_source):
+    """
+    The fuzzed messages through both builds of the per-message kernel: the same results.
+
+    Every other message through process() and the rest as CDR bytes, so both entry paths
+    run; results, counts and every serialized output byte for byte.
+    """
+    settings_ = _settings(fault_isolation=fault_isolation, twist_source=twist_source)
+    runs = [(entry, CableStateEstimator(ROBOT, settings_), cdr.JointStateDecoder(),
+             cdr.EstimateMessages("world", "platform")) for entry in _kernel_entries()]
+    stamp_ns = STAMP0
+    for k, (names, positions, velocities, efforts, stamp) in enumerate(messages):
+        stamp_ns = {"next": min(stamp_ns + 10_000_000, LAST_STAMP), "same": stamp_ns,
+                    "zero": 0, "back": max(1, stamp_ns - 10_000_000), "huge": LAST_STAMP}[stamp]
+        outcomes = []
+        for entry, estimator, decoder, outputs in runs:
+            with _kernel(entry):
+                if k % 2:
+                    result = estimator.process_serialized(
+                        _serialized(names, positions, velocities, efforts, stamp_ns), decoder,
+                        STAMP0, outputs)
+                else:
+                    result = estimator.process(names, positions, velocities, efforts, stamp_ns,
+                                               STAMP0, outputs)
+            outcomes.append((result, bytes(outputs.bytes)))
+        _assert_same_result(outcomes[0][0], outcomes[1][0])
+        assert outcomes[0][1] == outcomes[1][1]
+        if stamp != "zero" and isinstance(outcomes[0][0], Estimate):
+            stamp_ns = outcomes[0][0].stamp_ns
+    assert runs[0][1].counts == runs[1][1].counts
+
+
+@pytest.mark.parametrize("tensions", [False, True], ids=["elasto-geometric", "tensions"])
+def test_the_compiled_kernel_equals_the_jit_on_cogiros_full_cable_model(tensions):
+    """Pulleys, winch scales and elastic cables (CoGiRo): 150 noisy readings, both builds."""
+    robot = CableRobot.from_yaml(config_path("cogiro.yaml"))
+    rng = np.random.default_rng(7)
+    steps = np.linspace(0.0, 1.0, 150)
+    poses = dq.from_quaternion_translation(
+        dq.quaternion_from_rpy(0.1 * steps, -0.05 * steps, 0.3 * steps),
+        np.stack([0.5 * steps - 0.2, 0.3 * steps, 1.5 + 0.5 * steps], axis=-1))
+    load = np.full((len(steps), robot.n), 600.0)
+    readings = robot.winch_readings(poses, load) + rng.normal(0.0, 1e-3, (len(steps), robot.n))
+    results = []
+    for entry in _kernel_entries():
+        estimator = CableStateEstimator(robot, _settings(initial_pose=poses[0]))
+        with _kernel(entry):
+            results.append([estimator.process(robot.cable_names, readings[k], (),
+                                              load[k] if tensions else (), STAMP0 + k * 10**6)
+                            for k in range(len(steps))])
+        results[-1].append(estimator.counts)
+    assert results[0][-1] == results[1][-1]
+    assert sum(isinstance(result, Estimate) for result in results[0][:-1]) > 100
+    for compiled, jitted in zip(results[0][:-1], results[1][:-1]):
+        _assert_same_result(compiled, jitted)

@@ -30,7 +30,7 @@ PACKAGE = 'cdpr_dq'
 NODE_EXECUTABLES = ('fk_node', 'trajectory_node', 'sim_node')
 COMMAND = 'cdpr-dq'
 # Checkout content that is not part of the package source; copying it would only slow the build.
-NOT_SOURCE = ('.git', '.venv', 'build', 'install', 'log', '__pycache__', '*.egg-info',
+NOT_SOURCE = ('.git', '.venv', 'build', 'install', 'log', '__pycache__', '*.egg-info', '*.so',
               '.pytest_cache', '.hypothesis', 'out')
 COLCON_TIMEOUT_S = 300
 LAUNCH_FILES = ('demo.launch.py', 'fk.launch.py')
@@ -55,7 +55,7 @@ def _config_files(repo_root: Path) -> list:
                   for path in config.rglob(pattern))
 
 
-def _colcon_build(repo_root: Path, workspace: Path, *options: str) -> Path:
+def _colcon_build(repo_root: Path, workspace: Path, *options: str, env=None) -> Path:
     """Build a copy of the checkout in ``workspace``; return the package's install prefix."""
     shutil.copytree(repo_root, workspace / 'src' / PACKAGE,
                     ignore=shutil.ignore_patterns(*NOT_SOURCE))
@@ -65,7 +65,7 @@ def _colcon_build(repo_root: Path, workspace: Path, *options: str) -> Path:
                '--install-base', str(workspace / 'install'),
                '--event-handlers', 'console_direct+', *options]
     result = subprocess.run(command, cwd=workspace, capture_output=True, text=True,
-                            timeout=COLCON_TIMEOUT_S)
+                            timeout=COLCON_TIMEOUT_S, env=env)
     assert result.returncode == 0, (
         f'colcon build failed ({result.returncode}):\n{result.stdout}\n{result.stderr}')
     assert f'Finished <<< {PACKAGE}' in result.stdout, result.stdout
@@ -180,11 +180,25 @@ def test_sourcing_setup_bash_makes_the_install_usable(install_prefix: Path):
 
 SOURCED_CHECK = ('import cdpr_dq; from ament_index_python.packages import get_package_prefix; '
                  'print(get_package_prefix("cdpr_dq")); print(cdpr_dq.__file__)')
+KERNEL_CHECK = ('from cdpr_dq.kernel import aot; status, module = aot.compiled_status(); '
+                'print(status); print(getattr(module, "__file__", "-"))')
+
+
+def test_colcon_build_compiles_the_kernel_ahead_of_time(install_prefix: Path):
+    """The installed package has the per-message kernel compiled from its own sources."""
+    result = _run_sourced(install_prefix, KERNEL_CHECK)
+    assert result.returncode == 0, result.stderr
+    status, module_file = result.stdout.splitlines()
+    assert status == 'compiled'
+    assert Path(module_file).is_relative_to(install_prefix)
 
 
 def test_symlink_install(repo_root: Path, tmp_path: Path):
     """``colcon build --symlink-install``: same look-ups, files linked to the build copy."""
-    prefix = _colcon_build(repo_root, tmp_path, '--symlink-install')
+    # Without the kernel compiled ahead of time (CDPR_DQ_AOT=0): a minute less, and the
+    # switch tested.
+    prefix = _colcon_build(repo_root, tmp_path, '--symlink-install',
+                           env=dict(os.environ, CDPR_DQ_AOT='0'))
     for executable in NODE_EXECUTABLES + (COMMAND,):
         assert os.access(prefix / 'lib' / PACKAGE / executable, os.X_OK), executable
     share = prefix / 'share' / PACKAGE
@@ -196,6 +210,9 @@ def test_symlink_install(repo_root: Path, tmp_path: Path):
     found_prefix, module_file = result.stdout.split()
     assert Path(found_prefix) == prefix
     assert Path(module_file).resolve().is_relative_to(tmp_path / 'src' / PACKAGE)
+    result = _run_sourced(prefix, KERNEL_CHECK)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == ['not built', '-']
 
 
 def _launch_nodes(path: Path) -> list:

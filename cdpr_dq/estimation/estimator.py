@@ -34,6 +34,7 @@ from cdpr_dq.bags import cdr
 from cdpr_dq.estimation import chi2
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.estimation.fk import ForwardKinematics
+from cdpr_dq.kernel import aot
 from cdpr_dq.kernel import estimation as kernel
 from cdpr_dq.kernel import kernel_input
 from cdpr_dq.kernel.batch import inverse_rows
@@ -673,6 +674,10 @@ def _layout(robot_names: tuple, names: tuple) -> _Layout:
     return _Layout(columns, len(names), tuple(sorted(set(repeated), key=str)))
 
 
+KERNEL_STATUS, _estimate_message = aot.per_message_kernel()
+"""The per-message kernel: compiled ahead of time with the package, or numba's JIT (the status
+says which and why, :func:`cdpr_dq.kernel.aot.compiled_status`); the same results either way."""
+
 _NO_VALUES = np.empty(0)
 """The array of an empty or absent sequence (a JointState without velocities or efforts): one
 for all messages, 0.6 µs saved on each (the kernel never writes its inputs)."""
@@ -1007,7 +1012,7 @@ class CableStateEstimator:
         ints = np.empty(self._output_widths[1], dtype=np.int64)
         outputs = _NO_MESSAGES if messages is None else messages
         start = time.perf_counter()
-        status = kernel.estimate_message(
+        status = _estimate_message(
             self.robot.kernel_model, self._solver_packed, self._settings_packed,
             self._state_floats, self._state_ints, layout.columns, layout.count,
             bool(layout.repeated), positions, velocities, efforts, stamp_ns,

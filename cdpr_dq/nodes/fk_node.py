@@ -33,6 +33,8 @@ from cdpr_dq.bags.cdr import prepare as cdr_prepare
 from cdpr_dq.estimation.estimator import CableStateEstimator, Drop, DropReason
 from cdpr_dq.estimation.estimator import EstimatorSettings, Event
 from cdpr_dq.estimation.estimator import Estimate, Result, TWIST_SOURCES
+from cdpr_dq.estimation.estimator import KERNEL_STATUS
+from cdpr_dq.kernel import aot
 from cdpr_dq.model.markers import RESIDUAL_SCALE_SIGMAS, RobotDrawing, cable_colours
 from cdpr_dq.nodes import conversions
 from cdpr_dq.nodes.diagnostics import SolveStatistics, left_out_cables, status_message
@@ -302,7 +304,8 @@ class FkNode(Node):
         seconds = self.estimator.prepare() + cdr_prepare()
         if self.marker_publisher is not None:
             seconds += self._drawing.prepare()
-        self.get_logger().info(f"compiled kernels ready in {seconds:.2f} s")
+        self.get_logger().info(f"compiled kernels ready in {seconds:.2f} s (per-message "
+                               f"kernel {aot.DESCRIPTIONS[KERNEL_STATUS]})")
 
     def _apply_settings(self, changed: Mapping[str, Any]) -> Optional[str]:
         """Take new solver settings into use; return a reason to reject them, or None."""
