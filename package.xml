@@ -10,6 +10,10 @@
   <maintainer email="cdpr_dq@example.com">cdpr_dq maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- setup.py compiles the per-message kernel ahead of time with numba (cdpr_dq.kernel.aot) -->
+  <build_depend>python3-numba</build_depend>
+  <build_depend>python3-numpy</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

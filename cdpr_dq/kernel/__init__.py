@@ -19,7 +19,9 @@ Modules:
 * :mod:`.cables` — the cable model: inverse kinematics, Λ (eq. 66), the length Hessians
   (eq. 75), the loss, its gradient and Hessian (eq. 77, 80, 81), the wrench (eq. 68-69);
 * :mod:`.solver` — the safeguarded Newton-Raphson of §12 (eq. 79, 82) with its cold start;
-* :mod:`.estimation` — one cable measurement in, one estimate out, and a stream of them.
+* :mod:`.estimation` — one cable measurement in, one estimate out, and a stream of them;
+* :mod:`.aot` — the per-message entry point compiled ahead of time with the package, and the
+  choice between it and the JIT.
 
 Compiled code is cached on disk (numba ``cache=True``): next to these sources when that
 directory is writable, else in the user's cache directory (``NUMBA_CACHE_DIR`` if set).
