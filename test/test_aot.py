@@ -15,9 +15,6 @@ import pytest
 from cdpr_dq.kernel import aot
 from cdpr_dq.kernel import estimation as kernel_estimation
 
-JIT = {'estimate_message': kernel_estimation.estimate_message,
-       'estimate_stream': kernel_estimation.estimate_stream}
-
 
 def test_the_install_has_the_kernel_compiled_from_its_own_sources():
     """The package build compiled the kernel (pip install, as .ci/run does) from these sources."""
@@ -28,8 +25,7 @@ def test_the_install_has_the_kernel_compiled_from_its_own_sources():
         f'{aot.MODULE}: {status}; the build prints why (look for "cdpr_dq:" in the pip or '
         'colcon output), a rebuild compiles it again')
     assert module.sources_digest() == aot.sources_digest()
-    assert aot.kernels() == ('compiled', {'estimate_message': module.estimate_message,
-                                          'estimate_stream': module.estimate_stream})
+    assert aot.per_message_kernel() == ('compiled', module.estimate_message)
 
 
 def test_the_digest_covers_the_kernel_sources_but_the_build_module(tmp_path, monkeypatch):
@@ -56,7 +52,7 @@ def test_stale_build_warns_and_falls_back_to_the_jit(monkeypatch):
     monkeypatch.setattr(aot, 'sources_digest', lambda: module.sources_digest() + 1)
     assert aot.compiled_status() == ('stale', None)
     with pytest.warns(RuntimeWarning, match='other kernel sources'):
-        assert aot.kernels() == ('stale', JIT)
+        assert aot.per_message_kernel() == ('stale', kernel_estimation.estimate_message)
 
 
 def test_missing_build_and_the_switch_fall_back_to_the_jit(monkeypatch):
@@ -69,8 +65,8 @@ def test_missing_build_and_the_switch_fall_back_to_the_jit(monkeypatch):
         return real_import(name, *args)
 
     monkeypatch.setattr(importlib, 'import_module', no_extension)
-    assert aot.kernels() == ('not built', JIT)
+    assert aot.per_message_kernel() == ('not built', kernel_estimation.estimate_message)
     monkeypatch.setattr(importlib, 'import_module', real_import)
     monkeypatch.setenv(aot.SWITCH, '0')
-    assert aot.kernels() == ('disabled', JIT)
+    assert aot.per_message_kernel() == ('disabled', kernel_estimation.estimate_message)
     assert set(aot.DESCRIPTIONS) == {'compiled', 'not built', 'stale', 'disabled'}

@@ -849,23 +849,23 @@ def test_bytes_the_kernel_cannot_read_raise_before_anything_changes():
                             _serialized(NAMES, later, None, None, STAMP0 + 1_000_000), decoder))
 
 
-def _kernel_entries(name="estimate_message") -> tuple:
-    """Return the kernel entry point ``name`` compiled ahead of time and the JIT one, or skip."""
+def _kernel_entries() -> tuple:
+    """Return the per-message kernel compiled ahead of time and the JIT one, or skip."""
     status, module = aot.compiled_status()
     if module is None:
         pytest.skip(f"no kernel compiled ahead of time ({status}); test_aot.py says why")
-    return getattr(module, name), getattr(kernel_estimation, name)
+    return module.estimate_message, kernel_estimation.estimate_message
 
 
 @contextlib.contextmanager
-def _kernel(entry, name="estimate_message"):
-    """Run the estimators of the block on ``entry`` as their kernel entry point ``name``."""
-    used = getattr(estimator_module, f"_{name}")
-    setattr(estimator_module, f"_{name}", entry)
+def _kernel(entry):
+    """Run the estimators of the block on the per-message kernel ``entry``."""
+    used = estimator_module._estimate_message
+    estimator_module._estimate_message = entry
     try:
         yield
     finally:
-        setattr(estimator_module, f"_{name}", used)
+        estimator_module._estimate_message = used
 
 
 @settings(max_examples=60, derandomize=True, deadline=None)
@@ -927,29 +927,3 @@ def test_the_compiled_kernel_equals_the_jit_on_cogiros_full_cable_model(tensions
     assert sum(isinstance(result, Estimate) for result in results[0][:-1]) > 100
     for compiled, jitted in zip(results[0][:-1], results[1][:-1]):
         _assert_same_result(compiled, jitted)
-
-
-@pytest.mark.parametrize("source", TWIST_SOURCES)
-def test_the_replays_kernel_compiled_ahead_of_time_equals_the_jit(source):
-    """process_stream on both builds of estimate_stream: the same rows, statuses and counts."""
-    arrays = _stream_arrays(_replay_messages())
-    runs = []
-    for entry in _kernel_entries("estimate_stream"):
-        estimator = CableStateEstimator(ROBOT, _settings(twist_source=source))
-        with _kernel(entry, "estimate_stream"):
-            first = estimator.process_stream(*(a[:70] if k else a for k, a in enumerate(arrays)))
-            rest = estimator.process_stream(*(a[70:] if k else a for k, a in enumerate(arrays)))
-        runs.append((first, rest, estimator.counts))
-    for compiled, jitted in zip(runs[0][:2], runs[1][:2]):
-        np.testing.assert_array_equal(compiled.status, jitted.status)
-        for field in ("stamps", "pose", "has_twist", "pose_covariance", "twist_covariance",
-                      "has_wrench", "residual_rms", "iterations", "condition"):
-            np.testing.assert_array_equal(getattr(compiled, field), getattr(jitted, field),
-                                          err_msg=field)
-        for field, present in (("twist", "has_twist"), ("force", "has_wrench"),
-                               ("torque", "has_wrench")):
-            rows = getattr(compiled, present)
-            np.testing.assert_array_equal(getattr(compiled, field)[rows],
-                                          getattr(jitted, field)[rows], err_msg=field)
-    assert runs[0][2] == runs[1][2]
-    assert np.count_nonzero(runs[0][0].status == 0) > 50

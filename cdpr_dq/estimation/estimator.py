@@ -674,12 +674,9 @@ def _layout(robot_names: tuple, names: tuple) -> _Layout:
     return _Layout(columns, len(names), tuple(sorted(set(repeated), key=str)))
 
 
-KERNEL_STATUS, _KERNELS = aot.kernels()
-"""The kernel's entry points: compiled ahead of time with the package, or numba's JIT (the
-status says which and why, :func:`cdpr_dq.kernel.aot.compiled_status`); the same results
-either way."""
-_estimate_message = _KERNELS['estimate_message']
-_estimate_stream = _KERNELS['estimate_stream']
+KERNEL_STATUS, _estimate_message = aot.per_message_kernel()
+"""The per-message kernel: compiled ahead of time with the package, or numba's JIT (the status
+says which and why, :func:`cdpr_dq.kernel.aot.compiled_status`); the same results either way."""
 
 _NO_VALUES = np.empty(0)
 """The array of an empty or absent sequence (a JointState without velocities or efforts): one
@@ -1059,7 +1056,7 @@ class CableStateEstimator:
             return kernel_input(values), kernel_input(counts, np.int64)
 
         start = time.perf_counter()
-        _estimate_stream(
+        kernel.estimate_stream(
             self.robot.kernel_model, self._solver_packed, self._settings_packed,
             self._state_floats, self._state_ints,
             np.array([layout.columns for layout in layouts], dtype=np.int64).reshape(

@@ -1,20 +1,18 @@
 """
-The estimator's kernel compiled ahead of time, with the package.
+fk_node's per-message kernel compiled ahead of time, with the package.
 
 numba compiles a function on its first call. From an empty cache the per-message entry point
 :func:`cdpr_dq.kernel.estimation.estimate_message` and everything below it take 73 s of one
-core here (2026-12-22), and fk_node cannot take a message before that; the replay's
-:func:`~cdpr_dq.kernel.estimation.estimate_stream` needs a compile of its own. ``setup.py``
-therefore
-compiles both with ``numba.pycc`` (numba's public ahead-of-time compiler) into
+core here (2026-12-22), and fk_node cannot take a message before that. ``setup.py`` therefore
+compiles the same function with ``numba.pycc`` (numba's public ahead-of-time compiler) into
 the extension module ``cdpr_dq.kernel._compiled`` when the package is built (``pip install``,
 ``colcon build``), and the estimator loads that in milliseconds. It is the same source through
 the same compiler without fast-math, so its results equal the JIT's bit for bit (tested); it
 targets a generic CPU of the build machine's architecture, so an install copied to another
 machine of that architecture still runs.
 
-:func:`kernels` returns the compiled entry points when they were built from this
-install's kernel sources, else the JIT ones (which compile and cache on first use):
+:func:`per_message_kernel` returns the compiled entry point when it was built from this
+install's kernel sources, else the JIT one (which compiles and caches on first use):
 
 * ``not built``: the build skipped it (``CDPR_DQ_AOT=0`` at build time, no C compiler, or a
   numba without ``pycc``, which is pending deprecation since numba 0.57);
@@ -30,7 +28,7 @@ import importlib
 import os
 import warnings
 from pathlib import Path
-from typing import Callable, Dict, Tuple
+from typing import Callable, Tuple
 
 MODULE = 'cdpr_dq.kernel._compiled'
 """The extension module the build writes next to this file."""
@@ -53,14 +51,9 @@ def sources_digest() -> int:
     return int.from_bytes(digest.digest()[:8], 'little', signed=True)
 
 
-ENTRY_POINTS = ('estimate_message', 'estimate_stream')
-"""The functions of :mod:`cdpr_dq.kernel.estimation` compiled ahead of time: fk_node's per
-message, and the replay's per block of messages."""
-
-
-def signatures() -> dict:
+def estimate_message_signature():
     """
-    Return the numba signature of each of :data:`ENTRY_POINTS` as the estimator calls it.
+    Return the numba signature of ``estimate_message`` as the estimator calls it.
 
     Arrays are C-contiguous; the robot model and the serialized message are read-only (a
     writable array passes too). An argument of another type is refused by the compiled entry
@@ -71,31 +64,23 @@ def signatures() -> dict:
     def array(dtype, ndim=1, readonly=False):
         return types.Array(dtype, ndim, 'C', readonly=readonly)
 
-    f8, i8, u1, b1 = types.float64, types.int64, types.uint8, types.boolean
-    model, state = (array(f8, readonly=True), array(f8), array(f8), array(f8),
-                    array(i8)), (array(i8),)
-    return {
-        'estimate_message': types.int64(
-            *model, *state, i8, b1, array(f8), array(f8), array(f8), i8, i8, array(f8),
-            array(i8), array(i8), array(u1, readonly=True), array(i8), array(u1), array(f8),
-            array(i8, 2)),
-        'estimate_stream': types.void(
-            *model, array(i8, 2), array(i8), array(b1), array(i8), array(f8, 2), array(i8),
-            array(f8, 2), array(i8), array(f8, 2), array(i8), array(i8), array(i8),
-            array(f8, 2), array(i8, 2), array(i8), array(i8)),
-    }
+    f8, i8, u1 = types.float64, types.int64, types.uint8
+    return types.int64(
+        array(f8, readonly=True), array(f8), array(f8), array(f8), array(i8), array(i8), i8,
+        types.boolean, array(f8), array(f8), array(f8), i8, i8, array(f8), array(i8),
+        array(i8), array(u1, readonly=True), array(i8), array(u1), array(f8), array(i8, 2))
 
 
 def compiler(output_dir: str):
     """
     Return the ``numba.pycc.CC`` that builds :data:`MODULE` into ``output_dir``.
 
-    It exports :data:`ENTRY_POINTS` and ``sources_digest`` (the digest of the sources it was
+    It exports ``estimate_message`` and ``sources_digest`` (the digest of the sources it was
     compiled from, a constant). Raises ImportError where numba has no ``pycc``.
     """
     from numba.pycc import CC
 
-    from cdpr_dq.kernel import estimation
+    from cdpr_dq.kernel.estimation import estimate_message
     digest = sources_digest()
 
     def compiled_digest():
@@ -103,8 +88,7 @@ def compiler(output_dir: str):
 
     cc = CC(MODULE.rpartition('.')[2])
     cc.output_dir = output_dir
-    for name, signature in signatures().items():
-        cc.export(name, signature)(getattr(estimation, name).py_func)
+    cc.export('estimate_message', estimate_message_signature())(estimate_message.py_func)
     cc.export('sources_digest', 'i8()')(compiled_digest)
     return cc
 
@@ -128,20 +112,21 @@ DESCRIPTIONS = {
     'stale': 'JIT: the ahead-of-time build is of older sources',
     'disabled': f'JIT: {SWITCH}=0',
 }
-"""A status of :func:`compiled_status` in words, for fk_node's start-up log."""
+"""A status of :func:`compiled_status` in words, for the nodes' start-up log."""
 
 
-def kernels() -> Tuple[str, Dict[str, Callable]]:
+def per_message_kernel() -> Tuple[str, Callable]:
     """
-    Return (status, {name: entry point}) of :data:`ENTRY_POINTS`: compiled, or the JIT's.
+    Return (status, entry point) of ``estimate_message``: the compiled one or the JIT's.
 
     The status is that of :func:`compiled_status`; a stale module warns (RuntimeWarning).
     """
-    from cdpr_dq.kernel import estimation
     status, module = compiled_status()
+    if module is not None:
+        return status, module.estimate_message
     if status == 'stale':
         warnings.warn(f'{MODULE} was compiled from other kernel sources than these; using '
                       'the JIT kernel (rebuild the package to compile it again)',
                       RuntimeWarning, stacklevel=2)
-    source = estimation if module is None else module
-    return status, {name: getattr(source, name) for name in ENTRY_POINTS}
+    from cdpr_dq.kernel.estimation import estimate_message
+    return status, estimate_message
