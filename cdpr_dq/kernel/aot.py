@@ -11,6 +11,13 @@ the same compiler without fast-math, so its results equal the JIT's bit for bit 
 targets a generic CPU of the build machine's architecture, so an install copied to another
 machine of that architecture still runs.
 
+A compiled entry point holds the GIL while it runs (``numba.pycc`` has no ``nogil``). fk_node
+calls it on its one executor thread for about 15 µs per message, so nothing waits on it.
+The replay's :func:`~cdpr_dq.kernel.estimation.estimate_stream` stays on the JIT: the replay
+estimates a block in a worker thread while the main thread reads and writes the bag, and
+compiled this way it lost 30-45 % of its end-to-end throughput (2026-12-22, ``cdpr-dq bench
+replay``, alternated: 80 000 and 59 000 messages/s against 114 000 and 97 000).
+
 :func:`per_message_kernel` returns the compiled entry point when it was built from this
 install's kernel sources, else the JIT one (which compiles and caches on first use):
 
