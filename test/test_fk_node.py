@@ -552,6 +552,17 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert beside["listener_lost_pose"] == 500 - heard["pose"]
     echo_heard = results["echo_baseline"]["with_listener"]["listener_received"]
     assert echo_heard["pose"] > 0 and echo_heard["twist"] == echo_heard["odom"] == 0
+    # Issue 10's targets, as ratios to the echo node of the same run.
+    echo = results["echo_baseline"]["latency"]
+    assert results["vs_echo"]["node_cpu"] == \
+        phase["node_cpu_us_per_message"] / echo["node_cpu_us_per_message"]
+    assert results["vs_echo"]["latency_p99"] == phase["latency_p99_ms"] / echo["latency_p99_ms"]
+    targets = results["targets"]
+    assert targets["node_cpu_vs_echo"]["measured"] == results["vs_echo"]["node_cpu"]
+    assert targets["node_cpu_vs_echo"]["pass"] == (results["vs_echo"]["node_cpu"] <= 1.3)
+    assert targets["lost_at_rate"]["pass"] == (phase["lost"] == 0)
+    assert targets["lost_beside_listener"]["measured"] == beside["lost"]
+    assert targets["max_lossless_rate_hz"]["pass"] is False  # steps stop at --max-rate 1000
 
 
 def test_configure_transport_only_without_user_configuration():

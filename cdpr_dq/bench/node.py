@@ -38,6 +38,7 @@ import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.bags import cdr
+from cdpr_dq.bench.report import check_target
 from cdpr_dq.resources import config_path
 from cdpr_dq.model.robot import CableRobot
 
@@ -459,8 +460,36 @@ def run(args: argparse.Namespace) -> dict:
         rclpy.try_shutdown(context=context)
     results["pinned"] = bool(args.pin)
     results["spin_wait_s"] = float(args.spin_wait)
-    results["targets"] = {"p99_ms_at_1khz": 1.0, "loss_at_1khz": 0, "sustained_hz": 3000}
+    results.update(against_targets(results))
     return results
+
+
+def against_targets(results: dict) -> dict:
+    """
+    Return fk_node's figures over the echo node's of the same run, and issue 10's targets.
+
+    ``vs_echo``: CPU per message, latency p99 and its stamp → publish part of phase 1, each
+    fk_node's over the echo baseline's (absent with ``--no-baseline``). ``targets``: those
+    ratios at most 1.3 and 1.5, nothing lost in phase 1 and beside the listener, and a
+    lossless rate step of at least 5 kHz.
+    """
+    fk = results["latency"]
+    targets = {"lost_at_rate": check_target(fk["lost"], 0, "max"),
+               "max_lossless_rate_hz": check_target(results["max_lossless_rate_hz"], 5000.0,
+                                                    "min")}
+    if "with_listener" in results:
+        targets["lost_beside_listener"] = check_target(results["with_listener"]["lost"], 0,
+                                                       "max")
+    echo = results.get("echo_baseline", {}).get("latency")
+    if echo is None:
+        return {"targets": targets}
+    ratios = {name: fk[key] / echo[key] if echo[key] > 0 else float("nan")
+              for name, key in (("node_cpu", "node_cpu_us_per_message"),
+                                ("latency_p99", "latency_p99_ms"),
+                                ("stamp_to_publish_p99", "stamp_to_publish_p99_ms"))}
+    targets["node_cpu_vs_echo"] = check_target(ratios["node_cpu"], 1.3, "max")
+    targets["latency_p99_vs_echo"] = check_target(ratios["latency_p99"], 1.5, "max")
+    return {"vs_echo": ratios, "targets": targets}
 
 
 def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
