@@ -31,13 +31,13 @@ class BuildKernel(build_ext):
 
     def _compiled(self, ext: Extension) -> bool:
         """Compile ``ext`` with numba.pycc; return whether it was, or say why not."""
-        if os.environ.get('CDPR_DQ_AOT') == '0':
-            print('cdpr_dq: CDPR_DQ_AOT=0, kernel not compiled ahead of time', file=sys.stderr)
-            return False
         output_dir = os.path.dirname(os.path.abspath(self.get_ext_fullpath(ext.name)))
         sys.path.insert(0, str(HERE))
         try:
-            from cdpr_dq.kernel.aot import compiler
+            from cdpr_dq.kernel.aot import SWITCH, compiler
+            if os.environ.get(SWITCH) == '0':
+                print(f'cdpr_dq: {SWITCH}=0, kernel not compiled ahead of time', file=sys.stderr)
+                return False
             print('cdpr_dq: compiling the kernel ahead of time (about a minute)', file=sys.stderr)
             compiler(output_dir).compile()
             return True

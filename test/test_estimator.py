@@ -792,6 +792,13 @@ def _replay_serialization(estimate: Estimate) -> tuple:
                  for strings, value in zip(frames, values))
 
 
+def _serializable_stamp(stamp_ns: int, kind: str) -> int:
+    """Return the stamp after ``stamp_ns`` of a fuzzed message's ``kind``, at most LAST_STAMP."""
+    # Capped: a JointState cannot carry a stamp beyond LAST_STAMP.
+    return {"next": min(stamp_ns + 10_000_000, LAST_STAMP), "same": stamp_ns, "zero": 0,
+            "back": max(1, stamp_ns - 10_000_000), "huge": LAST_STAMP}[kind]
+
+
 @settings(max_examples=60, derandomize=True, deadline=None)
 @given(messages=st.lists(_fuzzed_message(), min_size=1, max_size=12),
        fault_isolation=st.booleans(), twist_source=st.sampled_from(TWIST_SOURCES))
@@ -811,9 +818,7 @@ def test_serialized_path_equals_process_and_writes_the_replays_bytes(
     decoder, outputs = cdr.JointStateDecoder(), cdr.EstimateMessages("world", "platform")
     stamp_ns = STAMP0
     for names, positions, velocities, efforts, stamp in messages:
-        # Capped: a JointState cannot carry a stamp beyond LAST_STAMP.
-        stamp_ns = {"next": min(stamp_ns + 10_000_000, LAST_STAMP), "same": stamp_ns,
-                    "zero": 0, "back": max(1, stamp_ns - 10_000_000), "huge": LAST_STAMP}[stamp]
+        stamp_ns = _serializable_stamp(stamp_ns, stamp)
         expected = plain.process(names, positions, velocities, efforts, stamp_ns,
                                  fallback_stamp_ns=STAMP0)
         raw = _serialized(names, positions, velocities, efforts, stamp_ns)
@@ -884,8 +889,7 @@ def test_the_kernel_compiled_ahead_of_time_equals_the_jit_bit_for_bit(
              cdr.EstimateMessages("world", "platform")) for entry in _kernel_entries()]
     stamp_ns = STAMP0
     for k, (names, positions, velocities, efforts, stamp) in enumerate(messages):
-        stamp_ns = {"next": min(stamp_ns + 10_000_000, LAST_STAMP), "same": stamp_ns,
-                    "zero": 0, "back": max(1, stamp_ns - 10_000_000), "huge": LAST_STAMP}[stamp]
+        stamp_ns = _serializable_stamp(stamp_ns, stamp)
         outcomes = []
         for entry, estimator, decoder, outputs in runs:
             with _kernel(entry):

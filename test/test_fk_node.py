@@ -553,7 +553,6 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     echo_heard = results["echo_baseline"]["with_listener"]["listener_received"]
     assert echo_heard["pose"] > 0 and echo_heard["twist"] == echo_heard["odom"] == 0
     # Issue 10's targets, as ratios to the echo node of the same run.
-    echo = results["echo_baseline"]["latency"]
     assert results["vs_echo"]["node_cpu"] == \
         phase["node_cpu_us_per_message"] / echo["node_cpu_us_per_message"]
     assert results["vs_echo"]["latency_p99"] == phase["latency_p99_ms"] / echo["latency_p99_ms"]

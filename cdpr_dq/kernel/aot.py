@@ -119,7 +119,7 @@ DESCRIPTIONS = {
     'stale': 'JIT: the ahead-of-time build is of older sources',
     'disabled': f'JIT: {SWITCH}=0',
 }
-"""A status of :func:`compiled_status` in words, for the nodes' start-up log."""
+"""A status of :func:`compiled_status` in words, for fk_node's start-up log."""
 
 
 def per_message_kernel() -> Tuple[str, Callable]:
