@@ -230,6 +230,31 @@ def test_a_signal_while_writing_leaves_nothing(inputs, tmp_path, subprocess_env,
     assert list(work.iterdir()) == []
 
 
+class _SignalsItselfWhenCollected:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        # The handler runs here, inside the finalizer, whose exception Python only prints.
+        time.sleep(0.01)
+
+
+@pytest.mark.filterwarnings('ignore::pytest.PytestUnraisableExceptionWarning')
+def test_a_sigterm_lost_in_a_finalizer_stops_the_next_progress_step():
+    from cdpr_dq.cli import termination
+    from cdpr_dq.cli.progress import Progress
+    previous = signal.signal(signal.SIGTERM, termination.terminate)
+    try:
+        with Progress(3, 'work') as bar:
+            bar.update()
+            _SignalsItselfWhenCollected()  # collected at once; the Terminated it raises is lost
+            assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN  # so the handler ran
+            with pytest.raises(termination.Terminated):
+                bar.update()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        termination.forget()
+    termination.raise_if_terminated()  # forgotten with the handler
+
+
 def test_sigterm_stops_the_demo_and_leaves_nothing(tmp_path, subprocess_env):
     child = subprocess.Popen([sys.executable, '-m', 'cdpr_dq.cli', 'demo', '--output-dir',
                               'out', '--duration', '30'], cwd=tmp_path, env=subprocess_env,

@@ -15,6 +15,7 @@ from typing import Optional, Sequence
 
 from cdpr_dq import __version__
 from cdpr_dq.cli.errors import CliError
+from cdpr_dq.cli.termination import Terminated, forget, terminate
 
 SUBCOMMANDS = (
     'bench',
@@ -42,16 +43,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so that the same clean-up (``with``, ``finally``) runs."""
-
-
-def _terminate(signum: int, frame: object) -> None:
-    # A second SIGTERM must not interrupt the clean-up the first one started.
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise Terminated()
-
-
 def _fail(reason: object, code: int) -> int:
     print(f'{PROG}: error: {reason}', file=sys.stderr)
     return code
@@ -65,7 +56,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for the traceback), 2 a usage error or :class:`CliError`, 130 interrupted by Ctrl-C
     (SIGINT), 143 terminated by SIGTERM.  Either signal removes what was being written.
     """
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    previous = signal.signal(signal.SIGTERM, terminate)
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
@@ -86,3 +77,4 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _fail(error, 1)
     finally:
         signal.signal(signal.SIGTERM, previous)
+        forget()

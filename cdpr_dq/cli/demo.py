@@ -142,6 +142,7 @@ def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: 
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
+    from cdpr_dq.cli.termination import raise_if_terminated
     from cdpr_dq.nodes.fk_node import FkNode
     from cdpr_dq.nodes.dynamics_parameters import DYNAMICS_PARAMETERS
     from cdpr_dq.nodes.params import ROBOT_PARAMETERS
@@ -173,6 +174,7 @@ def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: 
         end = time.monotonic() + duration
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
+            raise_if_terminated()
         recorder.record_offers()
         # Stop the simulated robot, then let the last cable states reach the fk node.
         for timer in list(nodes[2].timers):
@@ -180,6 +182,7 @@ def run_nodes(robot, waypoints_file: Path, duration: float, rate: float, noise: 
         drain = time.monotonic() + 0.3
         while time.monotonic() < drain:
             executor.spin_once(timeout_sec=0.02)
+            raise_if_terminated()
         executor.shutdown()
     finally:
         for node in reversed(nodes):

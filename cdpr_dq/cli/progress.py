@@ -6,6 +6,8 @@ import sys
 import time
 from typing import Optional, TextIO
 
+from cdpr_dq.cli.termination import raise_if_terminated
+
 WIDTH = 30
 MIN_INTERVAL_S = 0.1
 
@@ -40,6 +42,7 @@ class Progress:
 
     def set(self, done: int, total: int) -> None:
         """Show ``done`` of ``total`` items (for work whose total is known only once begun)."""
+        raise_if_terminated()
         self.total = max(int(total), 1)
         self.done = min(int(done), self.total)
         now = time.monotonic()
