@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .jit import jit, jit_inline, jit_noalloc
+from .jit import jit, jit_inline, jit_inline_noalloc, jit_noalloc
 
 
 # Columns of CableModel.cables, one row per cable.
@@ -265,7 +265,7 @@ def point_direction(model, i, rot, t, u):
     return length
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def cable_directions(model, cables, rot, t, u, lengths):
     """
     Write ũ (m, 3) and the geometric lengths L (m,) of ``cables`` at the pose (R, t).
@@ -355,7 +355,7 @@ def exit_point(model, i, rot, t):
     return (a[0] + c * u0 + s * z[0], a[1] + c * u1 + s * z[1], a[2] + c * u2 + s * z[2])
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def evaluate(model, cables, target, weights, rot, t, u, lengths, residual):
     """
     Return the loss b = ½ Σ w_i r_i² (eq. 77) over ``cables``; write ũ, L and r = L(η) − ℓ.
@@ -380,7 +380,7 @@ def jacobian_row(b, u):
             2.0 * (b[0] * u[1] - b[1] * u[0]), 2.0 * u[0], 2.0 * u[1], 2.0 * u[2])
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def jacobian(model, cables, u, lam):
     """Write the rows of Λ (eq. 66) of ``cables`` from their directions ũ (m, 3)."""
     c = model.cables
@@ -515,7 +515,7 @@ def length_hessian(b, u, k, scale, out):
     rotation_curvature(u, b, scale, out)
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def loss_gradient(model, cables, weights, u, residual, lam, grad):
     """Write Λ (eq. 66) of ``cables`` and the Lie gradient δ = Λᵀ W r of the loss (eq. 80)."""
     jacobian(model, cables, u, lam)
@@ -527,7 +527,7 @@ def loss_gradient(model, cables, weights, u, residual, lam, grad):
             grad[j] += r * lam[k, j]
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full, hess,
                  curvature):
     """

@@ -37,3 +37,19 @@ way: the entry points (:data:`jit`) allocate the scratch (the solver's
 :class:`~cdpr_dq.kernel.solver.Workspace`, the estimator's :class:`~cdpr_dq.kernel.arena.Arena`)
 and call in.
 """
+
+jit_inline_noalloc = numba.njit(cache=True, nogil=True, error_model='numpy', _nrt=False,
+                                inline='always')
+"""
+:data:`jit_noalloc`, inlined by numba into every caller: what the solver's iteration calls.
+
+A compiled call passes each array as its fields (data pointer, shape, strides and more) on
+the stack, and the solver's functions take many arrays (the model, the scratch). In a perf
+profile of a batch of warm CoGiRo solves (2026-12-24), pushing those arguments was the largest
+part of :func:`~cdpr_dq.kernel.solver.local`, and of the calls into it. With the loss, its
+gradient and Hessian, the cable directions, Λ, the Cholesky factor and its solve inlined into
+``local``, and :func:`~cdpr_dq.kernel.solver.solve` into the batch's row loop, a solve took
+2.09 → 1.19 µs, with the same poses bit for bit; compiling the estimator's kernels from an
+empty cache took 39 → 48 s (the node's per-message kernel is compiled at the build).
+Inlining only some of them gained at most 10 %: the calls left passed the same arrays.
+"""

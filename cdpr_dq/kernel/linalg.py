@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .jit import jit_noalloc
+from .jit import jit_inline_noalloc, jit_noalloc
 
 
 @jit_noalloc
@@ -38,7 +38,7 @@ def assign(dst, src):
         dst[k] = src[k]
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def cholesky(a, shift, low):
     """
     Factor the k × k ``a + diag(shift) = L Lᵀ``; return whether it is positive definite.
@@ -64,7 +64,7 @@ def cholesky(a, shift, low):
     return True
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def cholesky_solve(low, b, x):
     """Solve ``L Lᵀ x = b`` for the factor of :func:`cholesky` (``x`` may alias ``b``)."""
     k = b.size

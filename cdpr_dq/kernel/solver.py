@@ -34,7 +34,7 @@ from . import cables as cable_model
 from .cables import ANCHOR, ATTACH, LOWER, OFFSET, UPPER, model_from
 from .dq import (from_quaternion_translation, retract, rotation_matrix, step_size,
                  translation_of_parts)
-from .jit import jit, jit_inline, jit_noalloc, jit_parallel
+from .jit import jit, jit_inline, jit_inline_noalloc, jit_noalloc, jit_parallel
 from .linalg import assign, cholesky, cholesky_solve, runtime
 
 MU_UP = 8.0
@@ -321,7 +321,7 @@ def lowered(loss_c, loss):
     return loss_c < (loss * NOT_WORSE if loss >= 0.0 else loss / NOT_WORSE)
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def energy(model, cables, target, weights, elastic, rot, t, u, lengths, residual):
     """
     Return the loss of :func:`local`: b (eq. 77), or with ``elastic`` the potential energy.
@@ -548,7 +548,7 @@ def start_pose(initial, q, t):
     t[0], t[1], t[2] = translation_of_parts(q, initial[4:])
 
 
-@jit_noalloc
+@jit_inline_noalloc
 def solve(model, settings, lengths, mask, has_initial, initial, limit, ws, cables, target):
     """
     Solve one measurement; return (converged, loss, iterations, cold, m), the pose in ws.q, ws.t.
@@ -690,9 +690,23 @@ def solve_block(model, settings, lengths, masks, has_initial, initials, limit, p
                 iterations, converged, residual_rms, cold, used, first, last):
     """Solve rows ``first`` to ``last`` − 1 with :func:`solve`; results into the arrays."""
     n = lengths.shape[1]
-    ws = workspace(np.empty(workspace_size(n)), n, model.inv_l2)
-    cables = np.empty(n, dtype=np.int64)
-    target = np.empty(n)
+    solve_range(model, settings, lengths, masks, has_initial, initials, limit, poses,
+                iterations, converged, residual_rms, cold, used, first, last,
+                workspace(np.empty(workspace_size(n)), n, model.inv_l2),
+                np.empty(n, dtype=np.int64), np.empty(n))
+
+
+@jit_noalloc
+def solve_range(model, settings, lengths, masks, has_initial, initials, limit, poses,
+                iterations, converged, residual_rms, cold, used, first, last, ws, cables,
+                target):
+    """
+    :func:`solve_block`'s loop over its rows, with its scratch; :func:`solve` is inlined here.
+
+    Apart from ``solve_block``, which allocates, so that the inlined solve runs without
+    numba's reference counting: inlined into ``solve_block`` itself, every array view of
+    the solve was counted, and a solve took 1.43 → 1.70 µs (measured).
+    """
     for row in range(first, last):
         outcome = solve(model, settings, lengths[row], masks[row], has_initial, initials[row],
                         limit, ws, cables, target)
