@@ -59,11 +59,11 @@ baseline runs next to the solver under test, so that ratios compare like with li
    (``ForwardKinematics.solve_batch`` warm from the previous truth, cold start only above
    its 5σ residual limit: ``wrong_poses_5sigma_rule``).
 
-Targets (reported, not enforced): tracking median <= 100 µs per solve, >= 10x faster than
-the finite-difference scipy baseline and >= 5x faster than the analytic one, median
-iterations <= 3; robustness success >= 99.5 % at every theta noise-free and never below
-the LM baseline; batch >= 200,000 poses/s; multistart false triggers < 1e-4 per message (the
-95 % upper bound) and no wrong pose published after a jump.
+Targets (reported, not enforced): tracking median <= 10 µs per solve, >= 10x faster than
+the finite-difference scipy baseline and >= 25x faster than the analytic one (issue 10),
+median iterations <= 3; robustness success >= 99.5 % at every theta noise-free and never
+below the LM baseline; batch >= 1,000,000 poses/s on one core (issue 10); multistart false
+triggers < 1e-4 per message (the 95 % upper bound) and no wrong pose published after a jump.
 """
 
 import argparse
@@ -98,12 +98,12 @@ EULER_AMPLITUDE = np.array([0.35, 0.2, 0.2])
 EULER_FREQUENCY = np.array([1.0, 1.4, 1.9])
 EULER_PHASE = np.array([0.3, 1.1, 2.0])
 
-TARGET_MEDIAN_US = 100.0
+TARGET_MEDIAN_US = 10.0
 TARGET_RATIO_FD = 10.0
-TARGET_RATIO_ANALYTIC = 5.0
+TARGET_RATIO_ANALYTIC = 25.0
 TARGET_MEDIAN_ITERATIONS = 3
 TARGET_SUCCESS = 0.995
-TARGET_POSES_PER_S = 200_000.0
+TARGET_POSES_PER_S = 1_000_000.0
 TARGET_FALSE_TRIGGER_RATE = 1e-4
 TARGET_WRONG_POSES = 0
 

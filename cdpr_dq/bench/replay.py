@@ -7,6 +7,7 @@ baselines run in the same process on the same bag: reading the raw messages with
 reading plus deserializing every message with rosbags (the per-message cost a replay built on
 ``deserialize_cdr`` would pay before any estimation), so the I/O share of the total shows.
 The stage times (read + decode, estimate, write) come from one extra instrumented replay.
+Target (reported, not enforced): at least 100,000 messages/s end to end (issue 10).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-TARGET = 20_000.0
+TARGET = 100_000.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
