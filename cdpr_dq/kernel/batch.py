@@ -14,7 +14,7 @@ from . import cables as cable_model
 from .cables import ATTACH
 from .dq import rotation_matrix, translation
 from .jit import jit
-from .linalg import cholesky, cholesky_inverse, runtime, symmetric_eigenvalues
+from .linalg import cholesky, cholesky_inverse, mirror_upper, runtime, symmetric_eigenvalues
 
 
 @jit
@@ -137,6 +137,7 @@ def length_hessians_rows(packed, poses, out):
             cable_model.cable_curvature(model, i, rot, t, u[i], lengths[i], curvature)
             cable_model.length_hessian(model.cables[i, ATTACH:ATTACH + 3], u[i], curvature, 1.0,
                                        out[row, i])
+            mirror_upper(out[row, i])
 
 
 @jit

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .jit import jit, jit_inline, jit_inline_noalloc, jit_noalloc
+from .linalg import mirror_upper
 
 
 # Columns of CableModel.cables, one row per cable.
@@ -393,14 +394,15 @@ def jacobian(model, cables, u, lam):
 @jit_inline
 def rotation_curvature(v, b, scale, out):
     """
-    Add ``scale`` times 4 S(v, b) to ``out`` (6×6): the rotation's second order in v·p.
+    Add ``scale`` times 4 S(v, b) to the upper triangle of ``out`` (6×6, symmetric).
 
     Along η exp(sθ) a body point b moves by R(s c + ½ s² a × c), c = a × b + b' for
     (a, b') = 2θ, so v·(a × c) is the second-order change of v·(Rᵀ(point)); as a form in θ it
     is 4 S with the a·a block ½(v bᵀ + b vᵀ) − (v·b) I and the a·b blocks ∓½[v]×. It is
     part of every length Hessian (eq. 75, v = ũ_i) and of the Hessian of the gravity
-    potential (v = g, b = the centre of mass). Written out: this runs for every cable of
-    every Newton step.
+    potential (v = g, b = the centre of mass): the rotation's second order in v·p. Written
+    out, and the upper triangle only (the caller mirrors it, :func:`mirror_upper`): this
+    runs for every cable of every Newton step, where the stores were its bottleneck.
     """
     v0, v1, v2 = v[0], v[1], v[2]
     b0, b1, b2 = b[0], b[1], b[2]
@@ -413,36 +415,29 @@ def rotation_curvature(v, b, scale, out):
     e02 = s * 0.5 * (v0 * b2 + b0 * v2)
     e12 = s * 0.5 * (v1 * b2 + b1 * v2)
     out[0, 1] += e01
-    out[1, 0] += e01
     out[0, 2] += e02
-    out[2, 0] += e02
     out[1, 2] += e12
-    out[2, 1] += e12
-    # −½[v]× at (a, b'), its transpose at (b', a): entries (r, 3 + c) and (3 + c, r).
+    # −½[v]× at (a, b'): entries (r, 3 + c).
     h = 0.5 * s
     out[0, 4] += h * v2
-    out[4, 0] += h * v2
     out[0, 5] -= h * v1
-    out[5, 0] -= h * v1
     out[1, 3] -= h * v2
-    out[3, 1] -= h * v2
     out[1, 5] += h * v0
-    out[5, 1] += h * v0
     out[2, 3] += h * v1
-    out[3, 2] += h * v1
     out[2, 4] -= h * v0
-    out[4, 2] -= h * v0
 
 
 @jit_inline
 def length_hessian(b, u, k, scale, out):
     """
-    Add ``scale`` times ½(L_j L_k + L_k L_j) L_i (eq. 75) of one cable to ``out`` (6×6).
+    Add ``scale`` times ½(L_j L_k + L_k L_j) L_i (eq. 75) of one cable to ``out``'s upper triangle.
 
     4 (J_iᵀ K_i J_i + S_i(ũ_i)) with J_i = [N, I], N = −[b_i]× (see the module docstring):
     with P = K N and N skew, the blocks of Jᵀ K J are −N P (rotation), Pᵀ and P (mixed) and
     K (translation); S_i is :func:`rotation_curvature`'s. Written out for speed (every cable
-    of every Newton step), one formula all the same.
+    of every Newton step), one formula all the same; ``out`` is symmetric, and only its upper
+    triangle (rows ≤ columns) is added to, for the caller to mirror (:func:`mirror_upper`):
+    adding to both halves, the stores were the bottleneck of the Hessian.
     """
     b0, b1, b2 = b[0], b[1], b[2]
     k00, k01, k02 = k[0, 0], k[0, 1], k[0, 2]
@@ -469,49 +464,25 @@ def length_hessian(b, u, k, scale, out):
     out[1, 1] += s * t11
     out[2, 2] += s * t22
     out[0, 1] += s * t01
-    out[1, 0] += s * t01
     out[0, 2] += s * t02
-    out[2, 0] += s * t02
     out[1, 2] += s * t12
-    out[2, 1] += s * t12
     out[3, 3] += s * k00
     out[4, 4] += s * k11
     out[5, 5] += s * k22
     out[3, 4] += s * k01
-    out[4, 3] += s * k01
     out[3, 5] += s * k02
-    out[5, 3] += s * k02
     out[4, 5] += s * k12
-    out[5, 4] += s * k12
-    # The mixed blocks: entry (r, 3 + c) is Pᵀ[r, c] = P[c, r], and (3 + c, r) the same
-    # (written out: a loop over a tuple of rows cost 10 % of the Hessian, measured).
-    m = s * p00
-    out[0, 3] += m
-    out[3, 0] += m
-    m = s * p10
-    out[0, 4] += m
-    out[4, 0] += m
-    m = s * p20
-    out[0, 5] += m
-    out[5, 0] += m
-    m = s * p01
-    out[1, 3] += m
-    out[3, 1] += m
-    m = s * p11
-    out[1, 4] += m
-    out[4, 1] += m
-    m = s * p21
-    out[1, 5] += m
-    out[5, 1] += m
-    m = s * p02
-    out[2, 3] += m
-    out[3, 2] += m
-    m = s * p12
-    out[2, 4] += m
-    out[4, 2] += m
-    m = s * p22
-    out[2, 5] += m
-    out[5, 2] += m
+    # The mixed block: entry (r, 3 + c) is Pᵀ[r, c] = P[c, r] (written out: a loop over a
+    # tuple of rows cost 10 % of the Hessian, measured).
+    out[0, 3] += s * p00
+    out[0, 4] += s * p10
+    out[0, 5] += s * p20
+    out[1, 3] += s * p01
+    out[1, 4] += s * p11
+    out[1, 5] += s * p21
+    out[2, 3] += s * p02
+    out[2, 4] += s * p12
+    out[2, 5] += s * p22
     rotation_curvature(u, b, scale, out)
 
 
@@ -538,7 +509,7 @@ def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full
     (3×3) is scratch.
     """
     for r in range(6):
-        for c in range(6):
+        for c in range(r, 6):
             hess[r, c] = 0.0
     for k in range(cables.size):
         row = lam[k]
@@ -546,17 +517,14 @@ def loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam, full
         for r in range(6):
             for c in range(r, 6):
                 hess[r, c] += w * row[r] * row[c]
-    for r in range(6):
-        for c in range(r):
-            hess[r, c] = hess[c, r]
-    if not full:
-        return
-    c = model.cables
-    for k in range(cables.size):
-        i = cables[k]
-        cable_curvature(model, i, rot, t, u[k], lengths[k], curvature)
-        length_hessian(c[i, ATTACH:ATTACH + 3], u[k], curvature, weights[k] * residual[k],
-                       hess)
+    if full:
+        c = model.cables
+        for k in range(cables.size):
+            i = cables[k]
+            cable_curvature(model, i, rot, t, u[k], lengths[k], curvature)
+            length_hessian(c[i, ATTACH:ATTACH + 3], u[k], curvature, weights[k] * residual[k],
+                           hess)
+    mirror_upper(hess)
 
 
 @jit_noalloc
@@ -597,6 +565,7 @@ def add_gravity_gradient(model, rot, grad):
 def add_gravity_hessian(model, rot, hess):
     """Add the Lie Hessian of U, −4m S(Rᵀg, r₀) (:func:`rotation_curvature`), to ``hess``."""
     rotation_curvature(gravity_body(model, rot), model.header[COM:COM + 3], -model.mass, hess)
+    mirror_upper(hess)
 
 
 @jit

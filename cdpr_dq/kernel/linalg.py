@@ -39,6 +39,15 @@ def assign(dst, src):
 
 
 @jit_inline_noalloc
+def mirror_upper(a):
+    """Copy the upper triangle of the square ``a`` onto its lower one (a symmetric a)."""
+    k = a.shape[0]
+    for r in range(1, k):
+        for c in range(r):
+            a[r, c] = a[c, r]
+
+
+@jit_inline_noalloc
 def cholesky(a, shift, low):
     """
     Factor the k × k ``a + diag(shift) = L Lᵀ``; return whether it is positive definite.
