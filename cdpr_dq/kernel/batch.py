@@ -13,36 +13,46 @@ import numpy as np
 from . import cables as cable_model
 from .cables import ATTACH
 from .dq import rotation_matrix, translation
-from .jit import jit
+from .jit import jit, jit_noalloc
 from .linalg import cholesky, cholesky_inverse, mirror_upper, runtime, symmetric_eigenvalues
 
 
-@jit
+@jit_noalloc
 def pose_rotation_translation(pose, rot, t):
     """Write R and t of a unit pose η = Q + ½εtQ (eq. 21)."""
     rotation_matrix(pose[:4], rot)
     translation(pose, t)
 
 
-@jit
-def directions(model, pose, rot, t, u, lengths):
+# The per-row work of the functions below runs in these jit_noalloc helpers: what they call
+# is inlined (jit_inline_noalloc), and inlined into an entry point, which counts references,
+# every array view it takes would be counted too (Λ of 10 000 poses took twice as long).
+@jit_noalloc
+def directions(model, cables, pose, rot, t, u, lengths):
     """Write R, t, the platform-frame directions ũ_i and the geometric lengths L_i of a pose."""
     pose_rotation_translation(pose, rot, t)
-    cable_model.cable_directions(model, np.arange(u.shape[0]), rot, t, u, lengths)
+    cable_model.cable_directions(model, cables, rot, t, u, lengths)
+
+
+@jit_noalloc
+def jacobian_at(model, cables, pose, rot, t, u, lengths, lam):
+    """Write :func:`directions` and Λ (eq. 66) of ``cables`` at a pose into ``lam``."""
+    directions(model, cables, pose, rot, t, u, lengths)
+    cable_model.jacobian(model, cables, u, lam)
 
 
 @jit
 def _scratch(n):
-    return np.empty((3, 3)), np.empty(3), np.empty((n, 3)), np.empty(n)
+    return np.empty((3, 3)), np.empty(3), np.empty((n, 3)), np.empty(n), np.arange(n)
 
 
 @jit
 def lengths_rows(packed, poses, out):
     """Write the modelled cable lengths ℓ_i = L_i(η) + offset_i (N, n), m (§10)."""
     model = cable_model.model_from(packed)
-    rot, t, u, lengths = _scratch(out.shape[1])
+    rot, t, u, lengths, everything = _scratch(out.shape[1])
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
+        directions(model, everything, poses[row], rot, t, u, lengths)
         for i in range(out.shape[1]):
             out[row, i] = lengths[i] + model.cables[i, cable_model.OFFSET]
 
@@ -51,9 +61,9 @@ def lengths_rows(packed, poses, out):
 def winch_readings_rows(packed, poses, tensions, out):
     """Write the winch readings (N, n) that span each pose's lengths under ``tensions``."""
     model = cable_model.model_from(packed)
-    rot, t, u, lengths = _scratch(out.shape[1])
+    rot, t, u, lengths, everything = _scratch(out.shape[1])
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
+        directions(model, everything, poses[row], rot, t, u, lengths)
         for i in range(out.shape[1]):
             out[row, i] = cable_model.winch_reading(
                 model, i, lengths[i] + model.cables[i, cable_model.OFFSET], tensions[row, i])
@@ -91,9 +101,9 @@ def unit_vectors_rows(packed, poses, out):
     From the attachment point towards where the straight segment leaves the frame.
     """
     model = cable_model.model_from(packed)
-    rot, t, u, lengths = _scratch(out.shape[1])
+    rot, t, u, lengths, everything = _scratch(out.shape[1])
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
+        directions(model, everything, poses[row], rot, t, u, lengths)
         for i in range(out.shape[1]):
             for r in range(3):
                 out[row, i, r] = -(rot[r, 0] * u[i, 0] + rot[r, 1] * u[i, 1]
@@ -104,7 +114,7 @@ def unit_vectors_rows(packed, poses, out):
 def exit_points_rows(packed, poses, out):
     """Write where each cable's straight segment leaves the frame (N, n, 3), world frame, m."""
     model = cable_model.model_from(packed)
-    rot, t, _, _ = _scratch(out.shape[1])
+    rot, t, _, _, _ = _scratch(out.shape[1])
     for row in range(poses.shape[0]):
         pose_rotation_translation(poses[row], rot, t)
         for i in range(out.shape[1]):
@@ -116,11 +126,9 @@ def exit_points_rows(packed, poses, out):
 def jacobian_rows(packed, poses, out):
     """Write Λ (N, n, 6) of eq. 66: Λθ = L_θ ℓ, so ℓ̇ = Λφ (eq. 67)."""
     model = cable_model.model_from(packed)
-    rot, t, u, lengths = _scratch(out.shape[1])
-    everything = np.arange(out.shape[1])
+    rot, t, u, lengths, everything = _scratch(out.shape[1])
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
-        cable_model.jacobian(model, everything, u, out[row])
+        jacobian_at(model, everything, poses[row], rot, t, u, lengths, out[row])
 
 
 @jit
@@ -128,16 +136,23 @@ def length_hessians_rows(packed, poses, out):
     """Write ½(L_j L_k ℓ_i + L_k L_j ℓ_i) (N, n, 6, 6), eq. 75 for each cable length."""
     model = cable_model.model_from(packed)
     n = out.shape[1]
-    rot, t, u, lengths = _scratch(n)
+    rot, t, u, lengths, everything = _scratch(n)
     curvature = np.empty((3, 3))
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
-        for i in range(n):
-            out[row, i] = 0.0
-            cable_model.cable_curvature(model, i, rot, t, u[i], lengths[i], curvature)
-            cable_model.length_hessian(model.cables[i, ATTACH:ATTACH + 3], u[i], curvature, 1.0,
-                                       out[row, i])
-            mirror_upper(out[row, i])
+        length_hessians_at(model, everything, poses[row], rot, t, u, lengths, curvature,
+                           out[row])
+
+
+@jit_noalloc
+def length_hessians_at(model, cables, pose, rot, t, u, lengths, curvature, out):
+    """Write eq. 75 of every cable at a pose into ``out`` (n, 6, 6); ``curvature`` is scratch."""
+    directions(model, cables, pose, rot, t, u, lengths)
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+        cable_model.cable_curvature(model, i, rot, t, u[i], lengths[i], curvature)
+        cable_model.length_hessian(model.cables[i, ATTACH:ATTACH + 3], u[i], curvature, 1.0,
+                                   out[i])
+        mirror_upper(out[i])
 
 
 @jit
@@ -149,25 +164,31 @@ def loss_rows(packed, poses, measured, loss, gradient, hessian, want):
     """
     model = cable_model.model_from(packed)
     n = measured.shape[1]
-    rot, t, u, lengths = _scratch(n)
+    rot, t, u, lengths, everything = _scratch(n)
     residual = np.empty(n)
     target = np.empty(n)
     weights = np.ones(n)
     lam = np.empty((n, 6))
-    everything = np.arange(n)
     curvature = np.empty((3, 3))
     for row in range(poses.shape[0]):
-        pose_rotation_translation(poses[row], rot, t)
         for i in range(n):
             target[i] = measured[row, i] - model.cables[i, cable_model.OFFSET]
-        loss[row] = cable_model.evaluate(model, everything, target, weights, rot, t, u,
-                                         lengths, residual)
-        if want > 0:
-            cable_model.loss_gradient(model, everything, weights, u, residual, lam,
-                                      gradient[row])
-        if want > 1:
-            cable_model.loss_hessian(model, everything, weights, rot, t, u, lengths, residual,
-                                     lam, runtime(True), hessian[row], curvature)
+        loss[row] = loss_at(model, everything, poses[row], target, weights, want, rot, t, u,
+                            lengths, residual, lam, curvature, gradient[row], hessian[row])
+
+
+@jit_noalloc
+def loss_at(model, cables, pose, target, weights, want, rot, t, u, lengths, residual, lam,
+            curvature, gradient, hessian):
+    """Return b at a pose and write δ (``want`` > 0) and H (``want`` > 1), as loss_rows."""
+    pose_rotation_translation(pose, rot, t)
+    loss = cable_model.evaluate(model, cables, target, weights, rot, t, u, lengths, residual)
+    if want > 0:
+        cable_model.loss_gradient(model, cables, weights, u, residual, lam, gradient)
+    if want > 1:
+        cable_model.loss_hessian(model, cables, weights, rot, t, u, lengths, residual, lam,
+                                 runtime(True), hessian, curvature)
+    return loss
 
 
 @jit
@@ -175,12 +196,10 @@ def wrench_rows(packed, poses, tensions, out):
     """Write the wrench τ = Λᵀf, f = −tensions (eq. 68-69), of cable tensions (N, 6)."""
     model = cable_model.model_from(packed)
     n = tensions.shape[1]
-    rot, t, u, lengths = _scratch(n)
+    rot, t, u, lengths, everything = _scratch(n)
     lam = np.empty((n, 6))
-    everything = np.arange(n)
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
-        cable_model.jacobian(model, everything, u, lam)
+        jacobian_at(model, everything, poses[row], rot, t, u, lengths, lam)
         cable_model.cable_wrench(lam, tensions[row], out[row])
 
 
@@ -189,19 +208,16 @@ def gram_rows(packed, poses, masks, out):
     """Write ΛᵀΛ (N, 6, 6) over the cables of each row's mask, at each pose."""
     model = cable_model.model_from(packed)
     n = masks.shape[1]
-    rot, t, u, lengths = _scratch(n)
+    rot, t, u, lengths, _ = _scratch(n)
     lam = np.empty((n, 6))
     cables = np.empty(n, dtype=np.int64)
     for row in range(poses.shape[0]):
-        pose_rotation_translation(poses[row], rot, t)
         m = 0
         for i in range(n):
             if masks[row, i]:
                 cables[m] = i
                 m += 1
-        used = cables[:m]
-        cable_model.cable_directions(model, used, rot, t, u, lengths)
-        cable_model.jacobian(model, used, u, lam)
+        jacobian_at(model, cables[:m], poses[row], rot, t, u, lengths, lam)
         cable_model.gram(lam, m, out[row])
 
 

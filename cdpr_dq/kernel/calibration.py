@@ -30,7 +30,7 @@ and :func:`calibration_rows`, and one row of that table.
 import numpy as np
 
 from . import cables as cable_model
-from .batch import directions
+from .batch import jacobian_at
 from .jit import jit
 from .linalg import runtime
 
@@ -139,8 +139,7 @@ def calibration_rows(packed, poses, positions, tensions, residual, lam, derivati
     first, last = FRAME_ANCHOR_COLUMNS
     low, high = PLATFORM_ANCHOR_COLUMNS
     for row in range(poses.shape[0]):
-        directions(model, poses[row], rot, t, u, lengths)
-        cable_model.jacobian(model, everything, u, lam[row])
+        jacobian_at(model, everything, poses[row], rot, t, u, lengths, lam[row])
         for i in range(n):
             measured = cable_model.stretched_length(model, i, positions[row, i],
                                                     tensions[row, i], stretch)
