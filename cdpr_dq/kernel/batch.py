@@ -24,9 +24,8 @@ def pose_rotation_translation(pose, rot, t):
     translation(pose, t)
 
 
-# The per-row work of the functions below runs in these jit_noalloc helpers: what they call
-# is inlined (jit_inline_noalloc), and inlined into an entry point, which counts references,
-# every array view it takes would be counted too (Λ of 10 000 poses took twice as long).
+# The per-row work of the entry points below runs in jit_noalloc helpers, because what it
+# calls is inlined (jit_inline_noalloc: see there why not into an entry point).
 @jit_noalloc
 def directions(model, cables, pose, rot, t, u, lengths):
     """Write R, t, the platform-frame directions ũ_i and the geometric lengths L_i of a pose."""

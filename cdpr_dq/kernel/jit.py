@@ -52,4 +52,7 @@ gradient and Hessian, the cable directions, Λ, the Cholesky factor and its solv
 2.09 → 1.19 µs, with the same poses bit for bit; compiling the estimator's kernels from an
 empty cache took 39 → 48 s (the node's per-message kernel is compiled at the build).
 Inlining only some of them gained at most 10 %: the calls left passed the same arrays.
+Call these from :data:`jit_noalloc` functions: inlined into a :data:`jit` entry point, which
+counts references, every array view they take is counted too (Λ in ``bench dynamics`` took
+0.51 → 1.08 µs a sample so, until the batch rows got their own helpers).
 """
