@@ -316,23 +316,30 @@ def test_gauss_newton_hessian_is_the_gram_of_the_jacobian(config_dir, seed, name
     np.testing.assert_allclose(hess, robot.loss_hessian(pose, measured), atol=1e-12)
 
 
-def test_cholesky_solve_flags_indefinite_matrices():
-    """The kernel's 6×6 Cholesky: numpy's factor where definite, a refusal where not."""
+def test_ldl_solve_flags_indefinite_matrices():
+    """The kernel's 6×6 L D Lᵀ: L D Lᵀ = a and numpy's Cholesky factor where definite."""
     rng = np.random.default_rng(18)
     a = rng.normal(size=(5, 6, 6))
     h = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(6)
     h[3] -= 50 * np.eye(6)
     g = rng.normal(size=(5, 6))
-    low, x = np.zeros((6, 6)), np.empty(6)
+    factor, x, inverse = np.zeros((6, 6)), np.empty(6), np.empty((6, 6))
     flags = []
     for k in range(5):
         shift = np.full(6, -1.0)
-        ok = kernel_linalg.cholesky(h[k] + np.eye(6), shift, low)
+        lower_only = np.tril(h[k] + np.eye(6))  # the upper triangle is not read
+        ok = kernel_linalg.ldl(lower_only, shift, factor)
         flags.append(ok)
         if ok:
-            np.testing.assert_allclose(np.tril(low), np.linalg.cholesky(h[k]), atol=1e-12)
-            kernel_linalg.cholesky_solve(low, g[k], x)
+            unit = np.tril(factor, -1) + np.eye(6)
+            d = 1.0 / np.diag(factor)
+            np.testing.assert_allclose(unit @ np.diag(d) @ unit.T, h[k], atol=1e-12)
+            np.testing.assert_allclose(unit * np.sqrt(d), np.linalg.cholesky(h[k]), atol=1e-12)
+            kernel_linalg.ldl_solve(factor, g[k], x)
             np.testing.assert_allclose(h[k] @ x, g[k], atol=1e-9)
+            kernel_linalg.ldl_inverse(factor, inverse)
+            np.testing.assert_allclose(inverse @ h[k], np.eye(6), atol=1e-9)
+            np.testing.assert_array_equal(inverse, inverse.T)
     assert flags == [True, True, True, False, True]
 
 

@@ -14,7 +14,7 @@ from . import cables as cable_model
 from .cables import ATTACH
 from .dq import rotation_matrix, translation
 from .jit import jit, jit_noalloc
-from .linalg import cholesky, cholesky_inverse, mirror_upper, runtime, symmetric_eigenvalues
+from .linalg import ldl, ldl_inverse, mirror_upper, runtime, symmetric_eigenvalues
 
 
 @jit_noalloc
@@ -223,11 +223,11 @@ def gram_rows(packed, poses, masks, out):
 @jit
 def inverse_rows(matrices, out):
     """Write the inverses of symmetric positive definite 6×6 rows; NaN where not definite."""
-    low = np.empty((6, 6))
+    factor = np.empty((6, 6))
     no_shift = np.zeros(6)
     for row in range(matrices.shape[0]):
-        if cholesky(matrices[row], no_shift, low):
-            cholesky_inverse(low, out[row])
+        if ldl(matrices[row], no_shift, factor):
+            ldl_inverse(factor, out[row])
         else:
             out[row] = np.nan
 

@@ -35,8 +35,7 @@ from .messages import (J_ARRAYS, M_SENT, M_STAMP, M_VALUES, ODOMETRY_VALUES, POS
                        TWIST_VALUES, WRENCH_VALUES, copy_payload, layout_matches,
                        odometry_values, pose_values, read_stamp, twist_values, wrench_values,
                        write_stamp)
-from .linalg import (assign, cholesky, cholesky_inverse, cholesky_solve, runtime,
-                     symmetric_eigenvalues)
+from .linalg import assign, ldl, ldl_inverse, ldl_solve, runtime, symmetric_eigenvalues
 from .cables import OFFSET, STIFFNESS, model_from
 from .solver import (better, carve, local, solve, solve_from, start_pose, targets, workspace,
                      workspace_size)
@@ -732,8 +731,8 @@ def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, mode
     cable_model.jacobian(model, everything, u, lam)
     gram = take_matrix(arena, 6, 6)
     cable_model.masked_gram(lam, subset, gram)
-    low = take_matrix(arena, 6, 6)
-    if not cholesky(gram, take_zeros(arena, 6), low):
+    factor = take_matrix(arena, 6, 6)
+    if not ldl(gram, take_zeros(arena, 6), factor):
         return math.inf
     rejoining = (a, b)
     size = 1 if b < 0 else 2
@@ -743,7 +742,7 @@ def rejoined_chi2(model, lengths, subset, a, b, rotation, position, u, lam, mode
     residual = take_zeros(arena, 2)
     for e in range(size):
         i = rejoining[e]
-        cholesky_solve(low, lam[i], solved[e])
+        ldl_solve(factor, lam[i], solved[e])
         residual[e] = modelled[i] + model.cables[i, OFFSET] - lengths[i]
     for e in range(size):
         for f in range(size):
@@ -970,10 +969,10 @@ def elastic_misfit(lengths, tensions, model, ws, cables, arena):
 @jit_noalloc
 def covariance_rigid(lam, valid, sigma, gram, out, arena):
     """Write σ²(ΛᵀΛ)⁻¹ over the valid rows (the Cramér-Rao bound of eq. 77's estimate)."""
-    low = take_matrix(arena, 6, 6)
-    if not cholesky(gram, take_zeros(arena, 6), low):
+    factor = take_matrix(arena, 6, 6)
+    if not ldl(gram, take_zeros(arena, 6), factor):
         return False
-    cholesky_inverse(low, out)
+    ldl_inverse(factor, out)
     for r in range(6):
         for c in range(6):
             out[r, c] *= sigma * sigma
@@ -1005,11 +1004,11 @@ def covariance_elastic(model, cables, lengths, target, rotation, position, u, la
     cable_model.loss_hessian(model, cables, weights, rotation, position, u, modelled,
                              residual, lam, runtime(True), hess, take_matrix(arena, 3, 3))
     cable_model.add_gravity_hessian(model, rotation, hess)
-    low = take_matrix(arena, 6, 6)
-    if not cholesky(hess, take_zeros(arena, 6), low):
+    factor = take_matrix(arena, 6, 6)
+    if not ldl(hess, take_zeros(arena, 6), factor):
         return False
     inverse = take_matrix(arena, 6, 6)
-    cholesky_inverse(low, inverse)
+    ldl_inverse(factor, inverse)
     # G = H⁻¹ Λᵀ K', then σ² G Gᵀ.
     g = take_matrix(arena, 6, m)
     for k in range(m):

@@ -48,70 +48,80 @@ def mirror_upper(a):
 
 
 @jit_inline_noalloc
-def cholesky(a, shift, low):
+def ldl(a, shift, factor):
     """
-    Factor the k × k ``a + diag(shift) = L Lᵀ``; return whether it is positive definite.
+    Factor the k × k ``a + diag(shift) = L D Lᵀ``; return whether it is positive definite.
 
-    ``low`` receives L in its lower triangle (the upper one is left as is). Only the lower
-    triangle of ``a`` is read. On failure the factor is incomplete.
+    L is unit lower triangular and D = diag(d) (the square-root-free Cholesky factorization;
+    Golub & Van Loan §4.1.2). ``factor`` receives L below its diagonal and 1/d_j on it; its
+    upper triangle holds d_j L_ij at (j, i), the products the next columns subtract. Only the
+    lower triangle of ``a`` is read. Positive definite exactly when every d_j > 0, as for
+    L Lᵀ (d_j is the square of its diagonal). No square roots, and one division a column: in
+    the solver's iteration, the Cholesky factor's chain of square roots and divisions, and
+    the solves' divisions by its diagonal, were a third of a warm solve (2026-12-24). On
+    failure the factor is incomplete.
     """
     k = a.shape[0]
     for j in range(k):
-        s = a[j, j] + shift[j]
+        d = a[j, j] + shift[j]
         for m in range(j):
-            s -= low[j, m] * low[j, m]
-        if not s > 0.0:
+            d -= factor[j, m] * factor[m, j]
+        if not d > 0.0:
             return False
-        root = math.sqrt(s)
-        low[j, j] = root
-        inv = 1.0 / root
+        inverse = 1.0 / d
+        factor[j, j] = inverse
         for i in range(j + 1, k):
             v = a[i, j]
             for m in range(j):
-                v -= low[i, m] * low[j, m]
-            low[i, j] = v * inv
+                v -= factor[i, m] * factor[m, j]
+            factor[j, i] = v
+            factor[i, j] = v * inverse
     return True
 
 
 @jit_inline_noalloc
-def cholesky_solve(low, b, x):
-    """Solve ``L Lᵀ x = b`` for the factor of :func:`cholesky` (``x`` may alias ``b``)."""
+def ldl_solve(factor, b, x):
+    """
+    Solve ``L D Lᵀ x = b`` for the factor of :func:`ldl` (``x`` may alias ``b``).
+
+    L y = b forward, then Lᵀ x = D⁻¹ y backward; each sum ends with the newest unknown, so
+    that the next one waits for a multiplication and a subtraction only.
+    """
     k = b.size
     for i in range(k):
         v = b[i]
         for m in range(i):
-            v -= low[i, m] * x[m]
-        x[i] = v / low[i, i]
+            v -= factor[i, m] * x[m]
+        x[i] = v
     for i in range(k - 1, -1, -1):
-        v = x[i]
-        for m in range(i + 1, k):
-            v -= low[m, i] * x[m]
-        x[i] = v / low[i, i]
+        v = x[i] * factor[i, i]
+        for m in range(k - 1, i, -1):
+            v -= factor[m, i] * x[m]
+        x[i] = v
 
 
 @jit_noalloc
-def cholesky_inverse(low, out):
+def ldl_inverse(factor, out):
     """
-    Write ``(L Lᵀ)⁻¹ = L⁻ᵀ L⁻¹`` (symmetric, k × k) from the factor of :func:`cholesky`.
+    Write ``(L D Lᵀ)⁻¹ = L⁻ᵀ D⁻¹ L⁻¹`` (symmetric, k × k) from the factor of :func:`ldl`.
 
-    L⁻¹ is formed in the lower triangle of ``out`` and the product overwrites it in place: row
-    i of the product needs the rows of L⁻¹ from i on, the ones not yet overwritten.
+    The unit lower triangular L⁻¹ is formed below the diagonal of ``out`` and the product
+    overwrites it in place: row i of the product needs the rows of L⁻¹ from i on, the ones
+    not yet overwritten.
     """
-    k = low.shape[0]
+    k = factor.shape[0]
     inv = out
     for i in range(k):
-        diagonal = 1.0 / low[i, i]
-        inv[i, i] = diagonal
         for j in range(i):
-            v = 0.0
-            for m in range(j, i):
-                v += low[i, m] * inv[m, j]
-            inv[i, j] = -v * diagonal
+            v = factor[i, j]
+            for m in range(j + 1, i):
+                v += factor[i, m] * inv[m, j]
+            inv[i, j] = -v
     for i in range(k):
         for j in range(i + 1):
-            v = 0.0
-            for m in range(i, k):
-                v += inv[m, i] * inv[m, j]
+            v = factor[i, i] * (inv[i, j] if i > j else 1.0)
+            for m in range(i + 1, k):
+                v += inv[m, i] * factor[m, m] * inv[m, j]
             out[i, j] = v
             out[j, i] = v
 

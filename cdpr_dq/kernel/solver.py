@@ -35,7 +35,7 @@ from .cables import ANCHOR, ATTACH, LOWER, OFFSET, UPPER, model_from
 from .dq import (from_quaternion_translation, retract, rotation_matrix, step_size,
                  translation_of_parts)
 from .jit import jit, jit_inline, jit_inline_noalloc, jit_noalloc, jit_parallel
-from .linalg import assign, cholesky, cholesky_solve, runtime
+from .linalg import assign, ldl, ldl_solve, runtime
 
 MU_UP = 8.0
 MU_DOWN = 1.0 / 8.0
@@ -108,7 +108,7 @@ class Workspace(NamedTuple):
     lam: np.ndarray
     grad: np.ndarray
     hess: np.ndarray
-    low: np.ndarray
+    factor: np.ndarray
     step: np.ndarray
     shift: np.ndarray
     metric: np.ndarray
@@ -165,7 +165,7 @@ def workspace(buffer, n, inv_l2):
     lam, at = carve(buffer, at, 6 * n)
     grad, at = carve(buffer, at, 6)
     hess, at = carve(buffer, at, 36)
-    low, at = carve(buffer, at, 36)
+    factor, at = carve(buffer, at, 36)
     step, at = carve(buffer, at, 6)
     shift, at = carve(buffer, at, 6)
     metric, at = carve(buffer, at, 6)
@@ -191,7 +191,7 @@ def workspace(buffer, n, inv_l2):
     metric[3:] = inv_l2
     return Workspace(q, t, rot.reshape(3, 3), u.reshape(n, 3), lengths, residual, q_c, t_c,
                      rot_c.reshape(3, 3), u_c.reshape(n, 3), lengths_c, residual_c,
-                     lam.reshape(n, 6), grad, hess.reshape(6, 6), low.reshape(6, 6), step,
+                     lam.reshape(n, 6), grad, hess.reshape(6, 6), factor.reshape(6, 6), step,
                      shift, metric, best_q, best_t, start_q, start_t, weights, scaled,
                      curvature.reshape(3, 3), bound_axis, bound_aim, bound_gap, bound_zero,
                      bound_step, bound_rows.reshape(3, 6), bound_solved.reshape(3, 6),
@@ -243,16 +243,17 @@ def first_damping(hess, metric):
 
 
 @jit_noalloc
-def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out, ws):
+def bounded_step(model, factor, theta, q, t, rot, max_step2, inv_l2, q_out, t_out, ws):
     """
     Write (Q, t) after the step of the quadratic model with the bounds that θ leaves.
 
-    ``theta`` = −(H + μD)⁻¹δ is the unconstrained step and ``low`` the Cholesky factor of
-    H + μD. For each coordinate j it leaves the bounds at, the world-frame translation change
-    Δt_j ≈ 2 R_j·β (first order in θ = α + εβ) is held to s_j = bound_j − t_j: the minimizer
-    of ½θᵀ(H + μD)θ + δᵀθ under Cᵀθ = s is θ − W(CᵀW)⁻¹(Cᵀθ − s), W = (H + μD)⁻¹C.
-    Clipping the unconstrained step instead stalls on the bound while the loss still falls
-    along it. The scratch arrays are the ``bound_*`` ones of the :class:`Workspace` ``ws``.
+    ``theta`` = −(H + μD)⁻¹δ is the unconstrained step and ``factor`` the L D Lᵀ factor of
+    H + μD (:func:`~cdpr_dq.kernel.linalg.ldl`). For each coordinate j it leaves the bounds
+    at, the world-frame translation change Δt_j ≈ 2 R_j·β (first order in θ = α + εβ) is
+    held to s_j = bound_j − t_j: the minimizer of ½θᵀ(H + μD)θ + δᵀθ under Cᵀθ = s is
+    θ − W(CᵀW)⁻¹(Cᵀθ − s), W = (H + μD)⁻¹C. Clipping the unconstrained step instead stalls
+    on the bound while the loss still falls along it. The scratch arrays are the ``bound_*``
+    ones of the :class:`Workspace` ``ws``.
     """
     w = model.header
     held = 0  # bit j set: coordinate j is held
@@ -285,7 +286,7 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out, 
             for r in range(3):
                 c[col, r] = 0.0
                 c[col, 3 + r] = 2.0 * rot[j, r]
-            cholesky_solve(low, c[col], wc[col])
+            ldl_solve(factor, c[col], wc[col])
         system = ws.bound_system[:count, :count]
         for r in range(count):
             v = -aim[r]
@@ -297,9 +298,9 @@ def bounded_step(model, low, theta, q, t, rot, max_step2, inv_l2, q_out, t_out, 
                 for s in range(6):
                     e += c[r, s] * wc[col, s]
                 system[r, col] = e
-        system_low = ws.bound_factor[:count, :count]
-        cholesky(system, ws.bound_zero[:count], system_low)
-        cholesky_solve(system_low, gap[:count], gap[:count])
+        system_factor = ws.bound_factor[:count, :count]
+        ldl(system, ws.bound_zero[:count], system_factor)
+        ldl_solve(system_factor, gap[:count], gap[:count])
         size2 = 0.0
         for s in range(6):
             v = theta[s]
@@ -356,8 +357,8 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
     q_c, t_c, rot_c = ws.q_c, ws.t_c, ws.rot_c
     scaled = ws.scaled
     u_c, lengths_c, residual_c = ws.u_c, ws.lengths_c, ws.residual_c
-    lam, grad, hess, low, step, shift, metric = (ws.lam, ws.grad, ws.hess, ws.low, ws.step,
-                                                 ws.shift, ws.metric)
+    lam, grad, hess, factor = ws.lam, ws.grad, ws.hess, ws.factor
+    step, shift, metric = ws.step, ws.shift, ws.metric
     assign(q, q_start)
     assign(t, t_start)
     clip(model, t, 0.0)
@@ -382,7 +383,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
                 # After an undamped full Newton step the Hessian has moved by O(step): the
                 # step with its factor and the new gradient is the Newton step to relative
                 # O(step). Below the tolerance, that is the last step: take it, done.
-                cholesky_solve(low, grad, step)
+                ldl_solve(factor, grad, step)
                 for j in range(6):
                     step[j] = -step[j]
                 retract(q, t, rot, step, q_c, t_c)
@@ -399,7 +400,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
             fresh = False
         for j in range(6):
             shift[j] = mu * metric[j]
-        while not cholesky(hess, shift, low) and mu < math.inf:
+        while not ldl(hess, shift, factor) and mu < math.inf:
             if mu_start == 0.0:
                 mu_start = first_damping(hess, metric)
             mu = max(mu * MU_UP, mu_start)
@@ -408,7 +409,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
         if not mu < math.inf:
             # H holds NaN or infinities (a start 1e300 m away): no damping makes a step.
             break
-        cholesky_solve(low, grad, step)
+        ldl_solve(factor, grad, step)
         size2 = 0.0
         for j in range(6):
             size2 += step[j] * step[j] * (1.0 if j < 3 else inv_l2)
@@ -426,7 +427,7 @@ def local(model, settings, cables, target, weights, elastic, q_start, t_start, w
         if outside(model, t_c):
             pressed = True
             newton = False
-            bounded_step(model, low, step, q, t, rot, max_step2, inv_l2, q_c, t_c, ws)
+            bounded_step(model, factor, step, q, t, rot, max_step2, inv_l2, q_c, t_c, ws)
         if step_size(q, t, q_c, t_c, inv_l2) < tol:
             # Held on a bound, the loss still falls outward: a minimum outside the
             # workspace (for CoGiRo, toward the mirror image), not a solution.
