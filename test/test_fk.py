@@ -343,6 +343,26 @@ def test_ldl_solve_flags_indefinite_matrices():
     assert flags == [True, True, True, False, True]
 
 
+def test_ldl_of_every_size_up_to_six_inverts_its_matrix():
+    """Sizes 1-6 (the bounded step factors 1-3): L D Lᵀ = a, solve and inverse against numpy."""
+    rng = np.random.default_rng(41)
+    for trial in range(60):
+        k = 1 + trial % 6
+        a = rng.normal(size=(k + 3, k))
+        h = a.T @ a * 10.0 ** rng.uniform(-4, 4)
+        factor, x, inverse = np.full((k, k), np.nan), np.empty(k), np.empty((k, k))
+        assert kernel_linalg.ldl(np.tril(h), np.zeros(k), factor)
+        unit = np.tril(factor, -1) + np.eye(k)
+        np.testing.assert_allclose(unit @ np.diag(1.0 / np.diag(factor)) @ unit.T, h,
+                                   rtol=1e-12, atol=1e-12 * np.abs(h).max())
+        b = rng.normal(size=k)
+        kernel_linalg.ldl_solve(factor, b, x)
+        np.testing.assert_allclose(x, np.linalg.solve(h, b), rtol=1e-8)
+        kernel_linalg.ldl_inverse(factor, inverse)
+        np.testing.assert_allclose(inverse, np.linalg.inv(h), rtol=1e-8,
+                                   atol=1e-10 * np.abs(np.linalg.inv(h)).max())
+
+
 def test_symmetric_eigenvalues_match_lapack_and_their_definition():
     """Householder + QL eigenvalues: LAPACK's to rounding, ascending, det(a − λI) = 0."""
     rng = np.random.default_rng(29)
