@@ -617,6 +617,10 @@ def batch(robot: Any, count: int, loop_subset: int, seed: int,
 def multistart(messages: int, jumps: int, seed: int, progress: Progress) -> Dict[str, Any]:
     """Count the multistart's false triggers and the wrong poses after jumps, per robot."""
     clean, jumped = [], []
+    # Compile or load the stream kernel first: from an empty numba cache the first stream's
+    # us_per_message included the compilation (45 µs a message against 6.6 warm, 12-24).
+    warm_up = _load_robot(MULTISTART_ROBOTS[0])
+    _stream(warm_up, path_poses(warm_up, 3), 0.0, np.random.default_rng(seed))
     for name in MULTISTART_ROBOTS:
         robot = _load_robot(name)
         rng = np.random.default_rng(seed)
