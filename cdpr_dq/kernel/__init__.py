@@ -14,7 +14,7 @@ Modules:
   entry points without numba's reference counting);
 * :mod:`.arena` — scratch memory for the functions compiled without it;
 * :mod:`.dq` — dual-quaternion products, normalization, exp and log, poses (§2-8);
-* :mod:`.linalg` — hand-written small dense linear algebra (Cholesky, solves, eigenvalues),
+* :mod:`.linalg` — hand-written small dense linear algebra (L D Lᵀ, solves, eigenvalues),
   since numba's own needs scipy;
 * :mod:`.cables` — the cable model: inverse kinematics, Λ (eq. 66), the length Hessians
   (eq. 75), the loss, its gradient and Hessian (eq. 77, 80, 81), the wrench (eq. 68-69);

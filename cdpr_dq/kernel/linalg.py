@@ -1,5 +1,5 @@
 """
-Small dense linear algebra for the kernel: Cholesky, triangular solves, eigenvalues.
+Small dense linear algebra for the kernel: L D Lᵀ factors, triangular solves, eigenvalues.
 
 numba implements ``numpy.linalg`` through scipy's LAPACK, which is not a runtime dependency;
 and for the 6×6 systems of the solver, loops over fixed small sizes compile to a few hundred
