@@ -48,9 +48,9 @@ the stack, and the solver's functions take many arrays (the model, the scratch).
 profile of a batch of warm CoGiRo solves (2026-12-24), pushing those arguments was the largest
 part of :func:`~cdpr_dq.kernel.solver.local`, and of the calls into it. With the loss, its
 gradient and Hessian, the cable directions, Λ, the 6×6 factor (then Cholesky's) and its solve
-inlined into ``local``, and :func:`~cdpr_dq.kernel.solver.solve` into the batch's row loop, a solve took
-2.09 → 1.19 µs, with the same poses bit for bit; compiling the estimator's kernels from an
-empty cache took 39 → 48 s (the node's per-message kernel is compiled at the build).
+inlined into ``local``, and :func:`~cdpr_dq.kernel.solver.solve` into the batch's row loop, a
+solve took 2.09 → 1.19 µs, with the same poses bit for bit; compiling the estimator's kernels
+from an empty cache took 39 → 48 s (the node's per-message kernel is compiled at the build).
 Inlining only some of them gained at most 10 %: the calls left passed the same arrays.
 Call these from :data:`jit_noalloc` functions: inlined into a :data:`jit` entry point, which
 counts references, every array view they take is counted too (Λ in ``bench dynamics`` took
