@@ -265,6 +265,10 @@ def test_fk_node_markers_show_the_estimate(ros_context):
                 (lengths, (), LAB.cable_names),
                 (with_nan, (), LAB.cable_names),
                 (lengths[order], tensions[order], [LAB.cable_names[i] for i in order]))):
+            # The markers' rate limit is in wall-clock time (1 ms here): a message handled
+            # sooner after the last markers gets none, by design, and the loopback round
+            # trip of one executor can be shorter than that.
+            time.sleep(0.002)
             harness.publisher.publish(conversions.joint_state(
                 names, values, (), efforts, stamp_ns=STAMP0 + k * 1_000_000))
             harness.spin_until(lambda: len(harness.markers) > k)
