@@ -144,14 +144,15 @@ def length_hessians_rows(packed, poses, out):
 
 @jit_noalloc
 def length_hessians_at(model, cables, pose, rot, t, u, lengths, curvature, out):
-    """Write eq. 75 of every cable at a pose into ``out`` (n, 6, 6); ``curvature`` is scratch."""
+    """Write eq. 75 of ``cables`` at a pose into ``out`` (m, 6, 6); ``curvature`` is scratch."""
     directions(model, cables, pose, rot, t, u, lengths)
-    for i in range(out.shape[0]):
-        out[i] = 0.0
-        cable_model.cable_curvature(model, i, rot, t, u[i], lengths[i], curvature)
-        cable_model.length_hessian(model.cables[i, ATTACH:ATTACH + 3], u[i], curvature, 1.0,
-                                   out[i])
-        mirror_upper(out[i])
+    for k in range(cables.size):
+        i = cables[k]
+        out[k] = 0.0
+        cable_model.cable_curvature(model, i, rot, t, u[k], lengths[k], curvature)
+        cable_model.length_hessian(model.cables[i, ATTACH:ATTACH + 3], u[k], curvature, 1.0,
+                                   out[k])
+        mirror_upper(out[k])
 
 
 @jit
