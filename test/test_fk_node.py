@@ -10,7 +10,7 @@ by central differences along a known constant twist, the wrench by a direct forc
 import signal
 import subprocess
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import numpy as np
 import pytest
@@ -44,6 +44,9 @@ GEOMETRY = yaml.safe_load(LAB.read_text())["/**"]["ros__parameters"]
 STAMP0 = 1_700_000_000_000_000_000
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 W_TRUE, V_TRUE = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.15])
+OUTPUTS = {"pose": (PoseStamped, "pose_publisher"), "twist": (TwistStamped, "twist_publisher"),
+           "odom": (Odometry, "odom_publisher"), "wrench": (WrenchStamped, "wrench_publisher")}
+"""fk_node's outputs: topic → (message type, FkNode attribute of its publisher)."""
 START = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.1, -0.05, 0.2),
                                        np.array([0.2, -0.1, 1.2]))
 
@@ -64,22 +67,25 @@ def _overrides(**changes) -> list:
 class Harness:
     """fk_node plus a tester node that publishes cable_states and records every output."""
 
-    def __init__(self, ros_context, **parameters):
+    def __init__(self, ros_context, read=tuple(OUTPUTS), **parameters):
         self.fk = FkNode(context=ros_context, parameter_overrides=_overrides(**parameters))
         self.tester = Node("fk_node_tester", context=ros_context)
         self.executor = SingleThreadedExecutor(context=ros_context)
         self.executor.add_node(self.fk)
         self.executor.add_node(self.tester)
         self.received = defaultdict(list)
-        for topic, kind in (("pose", PoseStamped), ("twist", TwistStamped), ("odom", Odometry),
-                            ("wrench", WrenchStamped), ("/diagnostics", DiagnosticArray)):
-            self.tester.create_subscription(
-                kind, topic, lambda message, topic=topic: self.received[topic].append(message),
-                RELIABLE)
+        for topic in read + ("/diagnostics",):
+            self.read(topic)
         self.publisher = self.tester.create_publisher(JointState, "cable_states", RELIABLE)
         self.spin_until(lambda: self.publisher.get_subscription_count() > 0
-                        and self.fk.pose_publisher.get_subscription_count() > 0
                         and self.fk.diagnostics_publisher.get_subscription_count() > 0)
+
+    def read(self, topic):
+        """Subscribe the tester to ``topic`` and spin until fk_node's publisher sees it."""
+        kind, publisher = OUTPUTS.get(topic, (DiagnosticArray, "diagnostics_publisher"))
+        self.tester.create_subscription(
+            kind, topic, lambda message: self.received[topic].append(message), RELIABLE)
+        self.spin_until(lambda: getattr(self.fk, publisher).get_subscription_count() > 0)
 
     def spin_until(self, condition, timeout=10.0):
         deadline = time.monotonic() + timeout
@@ -190,6 +196,45 @@ def test_twist_from_poses_without_velocities_and_no_wrench(harness):
     first_odom = harness.received["odom"][0]
     assert first_odom.twist.covariance[0] > 1e3
     assert harness.received["wrench"] == []
+
+
+@pytest.mark.parametrize("harness", [{"read": ("pose",), "markers_rate_hz": 1000.0}],
+                         indirect=True)
+def test_an_output_is_published_only_while_a_subscription_reads_it(harness, monkeypatch):
+    """Volatile outputs nobody reads are skipped (nobody could see them), markers not built."""
+    published = Counter()
+
+    def counted(topic, publish):
+        def publish_counted(message):
+            published[topic] += 1
+            publish(message)
+        return publish_counted
+
+    for topic, (_, name) in OUTPUTS.items():
+        publisher = getattr(harness.fk, name)
+        monkeypatch.setattr(publisher, "publish", counted(topic, publisher.publish))
+    monkeypatch.setattr(harness.fk, "markers", lambda estimate: pytest.fail("markers built"))
+    tensions = np.linspace(30.0, 100.0, 8)
+    reference = CableStateEstimator(ROBOT, EstimatorSettings())
+
+    def send(k):
+        fields = (NAMES, ROBOT.lengths(_truth(0.001 * k)), _rates(0.001 * k), tensions)
+        harness.send(*fields, stamp_ns=STAMP0 + k * 1_000_000)
+        return reference.process(*fields, stamp_ns=STAMP0 + k * 1_000_000)
+
+    for k in range(3):
+        send(k)
+    harness.spin_until(lambda: len(harness.received["pose"]) == 3)
+    assert dict(published) == {"pose": 3}
+    harness.read("odom")
+    harness.read("wrench")
+    expected = send(3)
+    harness.spin_until(lambda: harness.received["odom"] and harness.received["wrench"])
+    assert dict(published) == {"pose": 4, "odom": 1, "wrench": 1}
+    _assert_pose(harness.received["odom"][0].pose.pose, expected.pose)
+    force, torque = _force_balance(expected.pose, tensions)
+    np.testing.assert_allclose(_vector(harness.received["wrench"][0].wrench.force), force,
+                               atol=1e-9)
 
 
 def test_queued_messages_are_all_processed_in_order(harness):
