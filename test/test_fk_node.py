@@ -601,6 +601,9 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     assert results["vs_echo"]["node_cpu"] == \
         phase["node_cpu_us_per_message"] / echo["node_cpu_us_per_message"]
     assert results["vs_echo"]["latency_p99"] == phase["latency_p99_ms"] / echo["latency_p99_ms"]
+    assert results["vs_echo"]["node_cpu_beside_listener"] == \
+        beside["node_cpu_us_per_message"] / \
+        results["echo_baseline"]["with_listener"]["node_cpu_us_per_message"]
     targets = results["targets"]
     assert targets["node_cpu_vs_echo"]["measured"] == results["vs_echo"]["node_cpu"]
     assert targets["node_cpu_vs_echo"]["pass"] == (results["vs_echo"]["node_cpu"] <= 1.3)

@@ -14,12 +14,13 @@ the publisher and of this receiver. Phase 2: the rate stepped up 1, 2, 3, ... kH
 reported. Phase 3 (unless ``--no-listener``): phase 1 again beside a fourth process, a
 Python node subscribed to ``pose``, ``twist`` and ``odom`` as a user's node would be
 (:func:`listen`: an executor, deserialized messages, reliable depth 10), so that the node
-under test shares the cores and its outputs' readers with it. The phases are then run the
-same way against :mod:`cdpr_dq.bench.echo_node` (one PoseStamped per JointState, nothing
-else, taken and published serialized as fk_node does): rclpy's floor on this machine, to
-which fk_node's figures compare. Also, in this
-process, the cost of :meth:`CableStateEstimator.process` per message and the throughput of
-``process_stream`` against the per-message path (the offline replay's bound).
+under test shares the cores and its outputs' readers with it (fk_node publishes only the
+outputs a subscription reads: ``pose`` in phases 1 and 2, the three in phase 3). The phases
+are then run the same way against :mod:`cdpr_dq.bench.echo_node` (one PoseStamped per
+JointState, nothing else, taken and published serialized as fk_node does): rclpy's floor on
+this machine, to which fk_node's figures compare. Also, in this process, the cost of
+:meth:`CableStateEstimator.process` per message and the throughput of ``process_stream``
+against the per-message path (the offline replay's bound).
 """
 
 from __future__ import annotations
@@ -469,9 +470,12 @@ def against_targets(results: dict) -> dict:
     Return fk_node's figures over the echo node's of the same run, and issue 10's targets.
 
     ``vs_echo``: CPU per message, latency p99 and its stamp → publish part of phase 1, each
-    fk_node's over the echo baseline's (absent with ``--no-baseline``). ``targets``: those
-    ratios at most 1.3 and 1.5, nothing lost in phase 1 and beside the listener, and a
-    lossless rate step of at least 5 kHz.
+    fk_node's over the echo baseline's (absent with ``--no-baseline``), and the CPU per
+    message of phase 3. fk_node publishes only the outputs a subscription reads: in phase 1
+    that is ``pose``, as for the echo node; in phase 3 ``pose``, ``twist`` and ``odom``,
+    where the echo node still publishes ``pose`` alone. ``targets``: the phase-1 ratios at
+    most 1.3 and 1.5, nothing lost in phase 1 and beside the listener, and a lossless rate
+    step of at least 5 kHz.
     """
     fk = results["latency"]
     targets = {"lost_at_rate": check_target(fk["lost"], 0, "max"),
@@ -483,13 +487,21 @@ def against_targets(results: dict) -> dict:
     echo = results.get("echo_baseline", {}).get("latency")
     if echo is None:
         return {"targets": targets}
-    ratios = {name: fk[key] / echo[key] if echo[key] > 0 else float("nan")
+    ratios = {name: _ratio(fk, echo, key)
               for name, key in (("node_cpu", "node_cpu_us_per_message"),
                                 ("latency_p99", "latency_p99_ms"),
                                 ("stamp_to_publish_p99", "stamp_to_publish_p99_ms"))}
+    echo_beside = results["echo_baseline"].get("with_listener")
+    if "with_listener" in results and echo_beside is not None:
+        ratios["node_cpu_beside_listener"] = _ratio(results["with_listener"], echo_beside,
+                                                    "node_cpu_us_per_message")
     targets["node_cpu_vs_echo"] = check_target(ratios["node_cpu"], 1.3, "max")
     targets["latency_p99_vs_echo"] = check_target(ratios["latency_p99"], 1.5, "max")
     return {"vs_echo": ratios, "targets": targets}
+
+
+def _ratio(fk: dict, echo: dict, key: str) -> float:
+    return fk[key] / echo[key] if echo[key] > 0 else float("nan")
 
 
 def publish(rate: float, duration: float, params: str, reliable: bool) -> dict:
