@@ -560,7 +560,7 @@ def test_process_with_bad_parameter_exits_non_zero(repo_root, subprocess_env,
     assert "Traceback" not in completed.stderr + completed.stdout
 
 
-def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
+def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env, ros_domain_id):
     """`cdpr-dq bench node` with tiny durations: every figure present and consistent."""
     import argparse
     from cdpr_dq.bench import node as bench_node
@@ -568,7 +568,9 @@ def test_bench_node_runs_end_to_end(monkeypatch, subprocess_env):
     parser = argparse.ArgumentParser()
     bench_node.add_arguments(parser)
     results = bench_node.run(parser.parse_args(
-        ["--duration", "0.5", "--step-duration", "0.3", "--max-rate", "1000"]))
+        ["--duration", "0.5", "--step-duration", "0.3", "--max-rate", "1000",
+         "--domain-id", str(ros_domain_id)]))
+    assert results["domain_id"] == ros_domain_id
     phase = results["latency"]
     assert phase["published"] == 500
     assert phase["received"] + phase["lost"] == phase["published"]
@@ -693,16 +695,48 @@ def test_a_faulty_cable_is_excluded_reported_and_held_as_an_error(harness, capfd
     assert "c3 agrees with the other cables again" in capfd.readouterr().err
 
 
-def test_bench_startup_times_a_warm_start(monkeypatch, subprocess_env):
+def test_bench_startup_times_a_warm_start(monkeypatch, subprocess_env, ros_domain_id):
     """`cdpr-dq bench startup`: a started fk_node is timed to its first pose, in order."""
     import argparse
     from cdpr_dq.bench import startup
     monkeypatch.setenv("PYTHONPATH", subprocess_env["PYTHONPATH"])
     parser = argparse.ArgumentParser()
     startup.add_arguments(parser)
-    results = startup.run(parser.parse_args(["--runs", "1", "--cold-runs", "0"]))
+    results = startup.run(parser.parse_args(["--runs", "1", "--cold-runs", "0",
+                                             "--domain-id", str(ros_domain_id)]))
+    assert results["domain_id"] == ros_domain_id
     assert results["cold_cache"] == {"runs": []}
     (run,) = results["warm_cache"]["runs"]
     # The node logs its kernels' time while it is being built, before it is subscribed.
     assert 0.0 <= run["kernels_s"] < run["subscribed_s"] <= run["first_pose_s"]
     assert results["import_s"] > 0.0
+
+
+def test_benches_run_on_their_own_domain_and_refuse_a_used_one(ros_context, ros_domain_id):
+    """A bench never shares a domain with another user of cable_states or pose."""
+    import os
+    import rclpy
+    from rclpy.context import Context
+    from cdpr_dq.bench.isolation import bench_domain, check_domain_free, child_env
+    from cdpr_dq.cli.errors import CliError
+    assert bench_domain(None) == os.getpid() % 100 + 1 != 0
+    assert bench_domain(0) == 0 and bench_domain(101) == 101
+    for bad in (-1, 102, 233):
+        with pytest.raises(CliError, match="--domain-id: expected 0-101"):
+            bench_domain(bad)
+    assert child_env(7)["ROS_DOMAIN_ID"] == "7"
+    checker = Context()
+    rclpy.init(args=[], context=checker, domain_id=ros_domain_id)
+    try:
+        check_domain_free(checker, ros_domain_id)
+        # A robot's fk_node on the domain, in another participant (found by discovery).
+        robot = Node("robot_fk_node", context=ros_context)
+        robot.create_subscription(JointState, "cable_states", lambda message: None, RELIABLE)
+        robot.create_publisher(PoseStamped, "pose", RELIABLE)
+        with pytest.raises(CliError, match=rf"ROS_DOMAIN_ID {ros_domain_id} is in use: "
+                           r"cable_states \(0 publishers, 1 subscriptions\), "
+                           r"pose \(1 publishers, 0 subscriptions\)"):
+            check_domain_free(checker, ros_domain_id)
+        robot.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=checker)

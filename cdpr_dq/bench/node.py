@@ -39,7 +39,9 @@ import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.bags import cdr
+from cdpr_dq.bench.isolation import bench_domain, check_domain_free, child_env
 from cdpr_dq.bench.report import check_target
+from cdpr_dq.cli.errors import CliError
 from cdpr_dq.resources import config_path
 from cdpr_dq.model.robot import CableRobot
 
@@ -73,6 +75,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-listener", action="store_true",
                         help="skip phase 3 (phase 1 beside a user's Python node subscribed "
                              "to pose, twist and odom)")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS_DOMAIN_ID of the bench's nodes (default: one of its own, "
+                             "1 + pid mod 100); it must have no other user of cable_states "
+                             "or pose")
     parser.add_argument("--pin", action="store_true",
                         help="pin the node under test to the last core, the publisher and "
                              "the receiver to the others")
@@ -194,21 +200,6 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def child_env() -> dict:
-    """
-    Return the environment for a bench's child processes (nodes, publishers, listeners).
-
-    This package first on ``PYTHONPATH``, so that a child imports the code under test, and DDS
-    discovery kept on this host unless the user set its range.
-    """
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent.parent)
-    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(
-        os.pathsep) if p])
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return env
-
-
 class _Receiver:
     """
     Raw subscription to ``pose`` in this process, recording (header stamp, receive time).
@@ -219,7 +210,7 @@ class _Receiver:
     for the node's own message count.
     """
 
-    def __init__(self, context) -> None:
+    def __init__(self, context, domain_id: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -227,6 +218,9 @@ class _Receiver:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         self.node = Node("bench_node_receiver", context=context)
         self._context = context
+        self.domain_id = domain_id
+        self.child_env = child_env(domain_id)
+        """The environment of the bench's child processes: the receiver's domain."""
         self._pose_type, self._diagnostics_type = PoseStamped, DiagnosticArray
         self.stamps: List[int] = []
         self.sent_ns: List[int] = []
@@ -305,7 +299,7 @@ def _publish_phase(receiver: _Receiver, target: subprocess.Popen, params: str, r
     publisher = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.bench.node", "--publish", "--rate", str(rate),
          "--duration", str(duration), "--params", params] + (["--reliable"] if reliable else []),
-        env=child_env(), stdout=subprocess.PIPE, text=True)
+        env=receiver.child_env, stdout=subprocess.PIPE, text=True)
     if cpus is not None:
         os.sched_setaffinity(publisher.pid, cpus)
     receiver.take()
@@ -318,6 +312,10 @@ def _publish_phase(receiver: _Receiver, target: subprocess.Popen, params: str, r
     report = json.loads(publisher.stdout.read().strip().splitlines()[-1])
     stamps, sent_ns, received_ns = receiver.take()
     received = len(set(stamps))
+    if received > report["published"]:
+        raise CliError(f"{received} poses for {report['published']} messages published: "
+                       f"another publisher joined ROS_DOMAIN_ID {receiver.domain_id} during "
+                       "the run; run the bench on a free domain (--domain-id)")
     stamps = np.array(stamps)
     latencies_ms = (np.array(received_ns) - stamps) / 1e6
     in_node_ms = (np.array(sent_ns) - stamps) / 1e6
@@ -350,7 +348,7 @@ def _start(command: list, receiver: _Receiver, cpus: Optional[set]) -> subproces
         if time.monotonic() > deadline:
             raise RuntimeError("the previous node under test did not leave the graph")
         receiver.spin_for(0.1)
-    process = subprocess.Popen(command, env=child_env())
+    process = subprocess.Popen(command, env=receiver.child_env)
     if cpus is not None:
         os.sched_setaffinity(process.pid, cpus)
     deadline = time.monotonic() + 30.0
@@ -375,7 +373,7 @@ def _listener_phase(receiver: _Receiver, target: subprocess.Popen, params: str,
                     args: argparse.Namespace, cpus: Optional[set]) -> dict:
     """Phase 1 again beside a :func:`listen` process; add what that listener received."""
     listener = subprocess.Popen(
-        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"], env=child_env(),
+        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"], env=receiver.child_env,
         stdout=subprocess.PIPE, text=True)
     try:
         if cpus is not None:
@@ -443,11 +441,13 @@ def run(args: argparse.Namespace) -> dict:
     echo_command = [sys.executable, "-m", "cdpr_dq.bench.echo_node"]
     from cdpr_dq.nodes.fk_node import configure_transport
     configure_transport(os.environ)
+    domain_id = bench_domain(args.domain_id)
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=domain_id)
     receiver = None
     try:
-        receiver = _Receiver(context)
+        check_domain_free(context, domain_id)
+        receiver = _Receiver(context, domain_id)
         results.update(_measure(receiver, fk_command, params, args, node_cpus, other_cpus))
         if not args.no_baseline:
             echo = _measure(receiver, echo_command, params, args, node_cpus, other_cpus)
@@ -459,6 +459,7 @@ def run(args: argparse.Namespace) -> dict:
         if receiver is not None:
             receiver.close()
         rclpy.try_shutdown(context=context)
+    results["domain_id"] = domain_id
     results["pinned"] = bool(args.pin)
     results["spin_wait_s"] = float(args.spin_wait)
     results.update(against_targets(results))

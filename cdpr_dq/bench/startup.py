@@ -32,7 +32,7 @@ from typing import List, Optional
 import numpy as np
 
 from cdpr_dq.algebra import dualquat as dq
-from cdpr_dq.bench.node import child_env
+from cdpr_dq.bench.isolation import bench_domain, check_domain_free, child_env
 from cdpr_dq.model.robot import CableRobot
 from cdpr_dq.resources import config_path
 
@@ -50,12 +50,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "everything: about 100 s on a 2-core machine (default 1)")
     parser.add_argument("--params", default=None,
                         help="fk_node parameter file (default: the shipped fk_node.yaml)")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS_DOMAIN_ID of the probe and the started nodes (default: one "
+                             "of its own, 1 + pid mod 100); it must have no other user of "
+                             "cable_states or pose")
 
 
 class _Probe:
     """This process's side: publishes the lengths, notes when ``pose`` is first received."""
 
-    def __init__(self, context, robot: CableRobot) -> None:
+    def __init__(self, context, robot: CableRobot, domain_id: int) -> None:
         from geometry_msgs.msg import PoseStamped
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -64,6 +68,8 @@ class _Probe:
         from cdpr_dq.nodes.conversions import joint_state
         from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS
         self.node = Node("bench_startup_probe", context=context)
+        self.child_env = child_env(domain_id)
+        """The environment of the fk_node processes: the probe's domain."""
         centre = 0.5 * (np.asarray(robot.workspace_min) + np.asarray(robot.workspace_max)) \
             if robot.workspace_min is not None else np.zeros(3)
         lengths = robot.lengths(dq.from_quaternion_translation(np.array([1.0, 0, 0, 0]),
@@ -116,7 +122,7 @@ def _wait_gone(probe: _Probe) -> None:
 def start_once(probe: _Probe, params: str, cache_dir: Optional[str]) -> dict:
     """Start fk_node once (with ``cache_dir`` as its kernel cache if given); return its times."""
     _wait_gone(probe)
-    env = child_env()
+    env = dict(probe.child_env)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     probe.first_pose_ns = None
@@ -150,11 +156,11 @@ def start_once(probe: _Probe, params: str, cache_dir: Optional[str]) -> dict:
             "kernels_s": kernels[0] if kernels else float("nan")}
 
 
-def import_seconds() -> float:
+def import_seconds(domain_id: int) -> float:
     """Return the seconds a fresh interpreter takes to import ``cdpr_dq.nodes.fk_node``."""
     code = ("import time; t = time.perf_counter(); import cdpr_dq.nodes.fk_node; "
             "print(time.perf_counter() - t)")
-    output = subprocess.run([sys.executable, "-c", code], env=child_env(), check=True,
+    output = subprocess.run([sys.executable, "-c", code], env=child_env(domain_id), check=True,
                             capture_output=True, text=True).stdout
     return float(output.strip().splitlines()[-1])
 
@@ -178,14 +184,16 @@ def run(args: argparse.Namespace) -> dict:
     params = args.params or str(config_path("fk_node.yaml"))
     robot = CableRobot.from_yaml(params)
     configure_transport(os.environ)
+    domain_id = bench_domain(args.domain_id)
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=domain_id)
     probe = None
     cold, warm = [], []
     # A cold start compiles for a minute and more: the bar moves once per started node.
     bar = Progress(args.cold_runs + (args.runs + 1 if args.runs else 0), "bench startup")
     try:
-        probe = _Probe(context, robot)
+        check_domain_free(context, domain_id)
+        probe = _Probe(context, robot, domain_id)
         for _ in range(args.cold_runs):
             with tempfile.TemporaryDirectory(prefix="cdpr_dq-cold-cache-") as empty:
                 cold.append(start_once(probe, params, empty))
@@ -201,6 +209,7 @@ def run(args: argparse.Namespace) -> dict:
         if probe is not None:
             probe.close()
         rclpy.try_shutdown(context=context)
-    imports = [import_seconds() for _ in range(max(1, min(args.runs, 5)))]
-    return {"params": params, "cold_cache": _summary(cold), "warm_cache": _summary(warm),
+    imports = [import_seconds(domain_id) for _ in range(max(1, min(args.runs, 5)))]
+    return {"params": params, "domain_id": domain_id, "cold_cache": _summary(cold),
+            "warm_cache": _summary(warm),
             "import_s": float(np.median(imports)), "load_average": os.getloadavg()}
