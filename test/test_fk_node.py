@@ -10,7 +10,7 @@ by central differences along a known constant twist, the wrench by a direct forc
 import signal
 import subprocess
 import time
-from collections import Counter, defaultdict
+from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
 
 from cdpr_dq.algebra import dualquat as dq
 from cdpr_dq.estimation.estimator import (CableStateEstimator, Drop, DropReason, Estimate,
@@ -46,7 +47,9 @@ RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 W_TRUE, V_TRUE = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.15])
 OUTPUTS = {"pose": (PoseStamped, "pose_publisher"), "twist": (TwistStamped, "twist_publisher"),
            "odom": (Odometry, "odom_publisher"), "wrench": (WrenchStamped, "wrench_publisher")}
-"""fk_node's outputs: topic → (message type, FkNode attribute of its publisher)."""
+"""fk_node's outputs the harness reads: topic → (message type, FkNode attribute of its
+publisher); also ``markers`` (:data:`MARKERS`) when a test asks."""
+MARKERS = (MarkerArray, "marker_publisher")
 START = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.1, -0.05, 0.2),
                                        np.array([0.2, -0.1, 1.2]))
 
@@ -82,7 +85,8 @@ class Harness:
 
     def read(self, topic):
         """Subscribe the tester to ``topic`` and spin until fk_node's publisher sees it."""
-        kind, publisher = OUTPUTS.get(topic, (DiagnosticArray, "diagnostics_publisher"))
+        kind, publisher = {**OUTPUTS, "markers": MARKERS}.get(
+            topic, (DiagnosticArray, "diagnostics_publisher"))
         self.tester.create_subscription(
             kind, topic, lambda message: self.received[topic].append(message), RELIABLE)
         self.spin_until(lambda: getattr(self.fk, publisher).get_subscription_count() > 0)
@@ -198,43 +202,25 @@ def test_twist_from_poses_without_velocities_and_no_wrench(harness):
     assert harness.received["wrench"] == []
 
 
-@pytest.mark.parametrize("harness", [{"read": ("pose",), "markers_rate_hz": 1000.0}],
-                         indirect=True)
-def test_an_output_is_published_only_while_a_subscription_reads_it(harness, monkeypatch):
-    """Volatile outputs nobody reads are skipped (nobody could see them), markers not built."""
-    published = Counter()
-
-    def counted(topic, publish):
-        def publish_counted(message):
-            published[topic] += 1
-            publish(message)
-        return publish_counted
-
-    for topic, (_, name) in OUTPUTS.items():
-        publisher = getattr(harness.fk, name)
-        monkeypatch.setattr(publisher, "publish", counted(topic, publisher.publish))
-    monkeypatch.setattr(harness.fk, "markers", lambda estimate: pytest.fail("markers built"))
-    tensions = np.linspace(30.0, 100.0, 8)
-    reference = CableStateEstimator(ROBOT, EstimatorSettings())
-
-    def send(k):
-        fields = (NAMES, ROBOT.lengths(_truth(0.001 * k)), _rates(0.001 * k), tensions)
-        harness.send(*fields, stamp_ns=STAMP0 + k * 1_000_000)
-        return reference.process(*fields, stamp_ns=STAMP0 + k * 1_000_000)
-
+@pytest.mark.parametrize("harness", [{"markers_rate_hz": 1000.0}], indirect=True)
+def test_markers_are_built_only_while_a_subscription_reads_them(harness, monkeypatch):
+    """No reader of markers (RViz closed): none built; a reader gets them from then on."""
+    built = []
+    markers = harness.fk.markers
+    monkeypatch.setattr(harness.fk, "markers",
+                        lambda estimate: built.append(estimate.stamp_ns) or markers(estimate))
     for k in range(3):
-        send(k)
+        harness.send(NAMES, ROBOT.lengths(_truth(0.001 * k)), stamp_ns=STAMP0 + k * 1_000_000)
     harness.spin_until(lambda: len(harness.received["pose"]) == 3)
-    assert dict(published) == {"pose": 3}
-    harness.read("odom")
-    harness.read("wrench")
-    expected = send(3)
-    harness.spin_until(lambda: harness.received["odom"] and harness.received["wrench"])
-    assert dict(published) == {"pose": 4, "odom": 1, "wrench": 1}
-    _assert_pose(harness.received["odom"][0].pose.pose, expected.pose)
-    force, torque = _force_balance(expected.pose, tensions)
-    np.testing.assert_allclose(_vector(harness.received["wrench"][0].wrench.force), force,
-                               atol=1e-9)
+    assert built == []
+    harness.read("markers")
+    time.sleep(0.002)  # the markers' rate limit, 1 ms
+    harness.send(NAMES, ROBOT.lengths(_truth(0.003)), stamp_ns=STAMP0 + 3_000_000)
+    harness.spin_until(lambda: harness.received["markers"])
+    assert built == [STAMP0 + 3_000_000]
+    cables = next(marker for marker in harness.received["markers"][0].markers
+                  if marker.ns == "cables")
+    assert stamp_to_ns(cables.header.stamp) == STAMP0 + 3_000_000
 
 
 def test_queued_messages_are_all_processed_in_order(harness):

@@ -7,7 +7,7 @@ messages) and publishes, for every JointState, one serialized PoseStamped on ``p
 fk_node's output QoS and the input's header stamp. Measured by the same publisher and
 receiver as fk_node, its latency, CPU and highest lossless rate are the floor of any rclpy
 node on this machine: what fk_node adds above them is its own work (decoding the input,
-estimation, diagnostics, and its other outputs where a subscription reads them). Run as
+estimation, three more outputs, diagnostics). Run as
 ``python -m cdpr_dq.bench.echo_node`` (by the benchmark only).
 """
 

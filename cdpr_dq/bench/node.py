@@ -14,11 +14,10 @@ the publisher and of this receiver. Phase 2: the rate stepped up 1, 2, 3, ... kH
 reported. Phase 3 (unless ``--no-listener``): phase 1 again beside a fourth process, a
 Python node subscribed to ``pose``, ``twist`` and ``odom`` as a user's node would be
 (:func:`listen`: an executor, deserialized messages, reliable depth 10), so that the node
-under test shares the cores and its outputs' readers with it (fk_node publishes only the
-outputs a subscription reads: ``pose`` in phases 1 and 2, the three in phase 3). The phases
-are then run the same way against :mod:`cdpr_dq.bench.echo_node` (one PoseStamped per
-JointState, nothing else, taken and published serialized as fk_node does): rclpy's floor on
-this machine, to which fk_node's figures compare. Also, in this process, the cost of
+under test shares the cores and its outputs' readers with it. The phases are then run the
+same way against :mod:`cdpr_dq.bench.echo_node` (one PoseStamped per JointState, nothing
+else, taken and published serialized as fk_node does): rclpy's floor on this machine, to
+which fk_node's figures compare. Also, in this process, the cost of
 :meth:`CableStateEstimator.process` per message and the throughput of ``process_stream``
 against the per-message path (the offline replay's bound).
 """
@@ -472,11 +471,9 @@ def against_targets(results: dict) -> dict:
 
     ``vs_echo``: CPU per message, latency p99 and its stamp → publish part of phase 1, each
     fk_node's over the echo baseline's (absent with ``--no-baseline``), and the CPU per
-    message of phase 3. fk_node publishes only the outputs a subscription reads: in phase 1
-    that is ``pose``, as for the echo node; in phase 3 ``pose``, ``twist`` and ``odom``,
-    where the echo node still publishes ``pose`` alone. ``targets``: the phase-1 ratios at
-    most 1.3 and 1.5, nothing lost in phase 1 and beside the listener, and a lossless rate
-    step of at least 5 kHz.
+    message of phase 3, where the listener reads three of fk_node's outputs and one of the
+    echo node's. ``targets``: the phase-1 ratios at most 1.3 and 1.5, nothing lost in
+    phase 1 and beside the listener, and a lossless rate step of at least 5 kHz.
     """
     fk = results["latency"]
     targets = {"lost_at_rate": check_target(fk["lost"], 0, "max"),

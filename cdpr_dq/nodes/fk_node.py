@@ -24,7 +24,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TransformStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
@@ -232,22 +231,6 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
             return
 
 
-def publish_if_read(publisher: Publisher, message: Any) -> None:
-    """
-    Publish ``message`` on ``publisher`` if a subscription reads its topic.
-
-    Every output of fk_node is volatile, so a message published while no reader is matched
-    reaches nobody, now or later: skipping it changes nothing a subscriber, ``ros2 topic``
-    or ``ros2 bag record`` can see. It saves the node's CPU for the outputs nobody reads
-    (a user who reads only ``odom``, or RViz closed). Measured on the 2-core development
-    machine (2026-12-24, PoseStamped as bytes, reliable, shared memory): a publish paced at
-    1 kHz with one reader in another process costs 25 µs of the publisher's CPU, with no
-    reader 1.1 µs; the reader count itself 0.5 µs.
-    """
-    if publisher.get_subscription_count():
-        publisher.publish(message)
-
-
 def subscription_wait_set(node: Node) -> Any:
     """Return a wait set for one subscription of ``node`` (private rclpy: see take_queued)."""
     from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -367,17 +350,17 @@ class FkNode(Node):
                        f"{left_out}")
         self._window.add(result, left_out)
         pose, twist, odom, wrench = self._outputs.serialized()
-        publish_if_read(self.pose_publisher, pose)
+        self.pose_publisher.publish(pose)
         if twist is not None:
-            publish_if_read(self.twist_publisher, twist)
-        publish_if_read(self.odom_publisher, odom)
+            self.twist_publisher.publish(twist)
+        self.odom_publisher.publish(odom)
         if wrench is not None:
-            publish_if_read(self.wrench_publisher, wrench)
+            self.wrench_publisher.publish(wrench)
         if self.tf_broadcaster is not None:
             self.tf_broadcaster.sendTransform(conversions.fill_transform_stamped(
                 self._transform, result.stamp_ns, result.position, result.orientation))
-        # Markers are built only for a reader (RViz open): building them costs more than a
-        # publish (docs/fk_node.md).
+        # Built only for a reader (RViz open): a build takes 0.15-0.3 ms, and the messages
+        # queued behind it set the latency's p99 (docs/fk_node.md, "Markers").
         if self.marker_publisher is not None and \
                 self.marker_publisher.get_subscription_count() and self._marker_rate.ready():
             self.marker_publisher.publish(self.markers(result))
