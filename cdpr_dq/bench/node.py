@@ -422,6 +422,7 @@ def _measure(receiver: _Receiver, command: list, params: str, args: argparse.Nam
 def run(args: argparse.Namespace) -> dict:
     """Run both phases against fk_node, then against the echo baseline; return the figures."""
     import rclpy
+    domain_id = bench_domain(args.domain_id)
     params = args.params or str(config_path("lab_frame.yaml"))
     robot = CableRobot.from_yaml(params)
     results = {"estimator_in_process": estimator_cost_us(robot),
@@ -440,7 +441,6 @@ def run(args: argparse.Namespace) -> dict:
     echo_command = [sys.executable, "-m", "cdpr_dq.bench.echo_node"]
     from cdpr_dq.nodes.fk_node import configure_transport
     configure_transport(os.environ)
-    domain_id = bench_domain(args.domain_id)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
     receiver = None
