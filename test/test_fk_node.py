@@ -48,7 +48,7 @@ W_TRUE, V_TRUE = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.15])
 OUTPUTS = {"pose": (PoseStamped, "pose_publisher"), "twist": (TwistStamped, "twist_publisher"),
            "odom": (Odometry, "odom_publisher"), "wrench": (WrenchStamped, "wrench_publisher")}
 """fk_node's outputs the harness reads: topic → (message type, FkNode attribute of its
-publisher); also ``markers`` (:data:`MARKERS`) when a test asks."""
+publisher); ``markers`` (:data:`MARKERS`) only when a test asks (:meth:`Harness.read`)."""
 MARKERS = (MarkerArray, "marker_publisher")
 START = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.1, -0.05, 0.2),
                                        np.array([0.2, -0.1, 1.2]))
@@ -70,14 +70,14 @@ def _overrides(**changes) -> list:
 class Harness:
     """fk_node plus a tester node that publishes cable_states and records every output."""
 
-    def __init__(self, ros_context, read=tuple(OUTPUTS), **parameters):
+    def __init__(self, ros_context, **parameters):
         self.fk = FkNode(context=ros_context, parameter_overrides=_overrides(**parameters))
         self.tester = Node("fk_node_tester", context=ros_context)
         self.executor = SingleThreadedExecutor(context=ros_context)
         self.executor.add_node(self.fk)
         self.executor.add_node(self.tester)
         self.received = defaultdict(list)
-        for topic in read + ("/diagnostics",):
+        for topic in (*OUTPUTS, "/diagnostics"):
             self.read(topic)
         self.publisher = self.tester.create_publisher(JointState, "cable_states", RELIABLE)
         self.spin_until(lambda: self.publisher.get_subscription_count() > 0
