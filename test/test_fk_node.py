@@ -48,8 +48,11 @@ W_TRUE, V_TRUE = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.15])
 OUTPUTS = {"pose": (PoseStamped, "pose_publisher"), "twist": (TwistStamped, "twist_publisher"),
            "odom": (Odometry, "odom_publisher"), "wrench": (WrenchStamped, "wrench_publisher")}
 """fk_node's outputs the harness reads: topic → (message type, FkNode attribute of its
-publisher); ``markers`` (:data:`MARKERS`) only when a test asks (:meth:`Harness.read`)."""
-MARKERS = (MarkerArray, "marker_publisher")
+publisher)."""
+READABLE = {**OUTPUTS, "/diagnostics": (DiagnosticArray, "diagnostics_publisher"),
+            "markers": (MarkerArray, "marker_publisher")}
+"""What :meth:`Harness.read` can read: the outputs and diagnostics always, markers when a
+test asks."""
 START = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.1, -0.05, 0.2),
                                        np.array([0.2, -0.1, 1.2]))
 
@@ -85,8 +88,7 @@ class Harness:
 
     def read(self, topic):
         """Subscribe the tester to ``topic`` and spin until fk_node's publisher sees it."""
-        kind, publisher = {**OUTPUTS, "markers": MARKERS}.get(
-            topic, (DiagnosticArray, "diagnostics_publisher"))
+        kind, publisher = READABLE[topic]
         self.tester.create_subscription(
             kind, topic, lambda message: self.received[topic].append(message), RELIABLE)
         self.spin_until(lambda: getattr(self.fk, publisher).get_subscription_count() > 0)

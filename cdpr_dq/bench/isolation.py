@@ -71,23 +71,17 @@ def check_domain_free(context, domain_id: int, wait_s: float = DISCOVERY_WAIT_S)
     """
     Raise CliError if a participant on ``context``'s domain uses :data:`BENCH_TOPICS`.
 
-    Call it before the bench creates anything on those topics: a node of its own listens for
-    ``wait_s`` (discovery on one host takes a fraction of that), then counts their
-    publishers and subscriptions.
+    Call it before the bench creates anything on those topics: a node of its own waits
+    ``wait_s`` (discovery on one host takes a fraction of that; the graph is discovery's,
+    no spinning needed), then counts their publishers and subscriptions.
     """
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     node = Node("bench_domain_check", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
     try:
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
+        time.sleep(wait_s)
         users = {topic: (node.count_publishers(topic), node.count_subscribers(topic))
                  for topic in BENCH_TOPICS}
     finally:
-        executor.shutdown()
         node.destroy_node()
     busy = [f"{topic} ({publishers} publishers, {subscribers} subscriptions)"
             for topic, (publishers, subscribers) in users.items() if publishers or subscribers]

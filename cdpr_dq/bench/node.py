@@ -218,8 +218,7 @@ class _Receiver:
         self.node = Node("bench_node_receiver", context=context)
         self._context = context
         self.domain_id = domain_id
-        self.child_env = child_env(domain_id)
-        """The environment of the bench's child processes: the receiver's domain."""
+        """The bench's domain: its child processes run there too (:func:`child_env`)."""
         self._pose_type, self._diagnostics_type = PoseStamped, DiagnosticArray
         self.stamps: List[int] = []
         self.sent_ns: List[int] = []
@@ -298,7 +297,7 @@ def _publish_phase(receiver: _Receiver, target: subprocess.Popen, params: str, r
     publisher = subprocess.Popen(
         [sys.executable, "-m", "cdpr_dq.bench.node", "--publish", "--rate", str(rate),
          "--duration", str(duration), "--params", params] + (["--reliable"] if reliable else []),
-        env=receiver.child_env, stdout=subprocess.PIPE, text=True)
+        env=child_env(receiver.domain_id), stdout=subprocess.PIPE, text=True)
     if cpus is not None:
         os.sched_setaffinity(publisher.pid, cpus)
     receiver.take()
@@ -347,7 +346,7 @@ def _start(command: list, receiver: _Receiver, cpus: Optional[set]) -> subproces
         if time.monotonic() > deadline:
             raise RuntimeError("the previous node under test did not leave the graph")
         receiver.spin_for(0.1)
-    process = subprocess.Popen(command, env=receiver.child_env)
+    process = subprocess.Popen(command, env=child_env(receiver.domain_id))
     if cpus is not None:
         os.sched_setaffinity(process.pid, cpus)
     deadline = time.monotonic() + 30.0
@@ -372,8 +371,8 @@ def _listener_phase(receiver: _Receiver, target: subprocess.Popen, params: str,
                     args: argparse.Namespace, cpus: Optional[set]) -> dict:
     """Phase 1 again beside a :func:`listen` process; add what that listener received."""
     listener = subprocess.Popen(
-        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"], env=receiver.child_env,
-        stdout=subprocess.PIPE, text=True)
+        [sys.executable, "-m", "cdpr_dq.bench.node", "--listen"],
+        env=child_env(receiver.domain_id), stdout=subprocess.PIPE, text=True)
     try:
         if cpus is not None:
             os.sched_setaffinity(listener.pid, cpus)

@@ -68,8 +68,8 @@ class _Probe:
         from cdpr_dq.nodes.conversions import joint_state
         from cdpr_dq.nodes.fk_node import INPUT_QOS, OUTPUT_QOS
         self.node = Node("bench_startup_probe", context=context)
-        self.child_env = child_env(domain_id)
-        """The environment of the fk_node processes: the probe's domain."""
+        self.domain_id = domain_id
+        """The bench's domain: the fk_node processes run there too (:func:`child_env`)."""
         centre = 0.5 * (np.asarray(robot.workspace_min) + np.asarray(robot.workspace_max)) \
             if robot.workspace_min is not None else np.zeros(3)
         lengths = robot.lengths(dq.from_quaternion_translation(np.array([1.0, 0, 0, 0]),
@@ -122,7 +122,7 @@ def _wait_gone(probe: _Probe) -> None:
 def start_once(probe: _Probe, params: str, cache_dir: Optional[str]) -> dict:
     """Start fk_node once (with ``cache_dir`` as its kernel cache if given); return its times."""
     _wait_gone(probe)
-    env = dict(probe.child_env)
+    env = child_env(probe.domain_id)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     probe.first_pose_ns = None
