@@ -7,6 +7,10 @@ baselines run in the same process on the same bag: reading the raw messages with
 reading plus deserializing every message with rosbags (the per-message cost a replay built on
 ``deserialize_cdr`` would pay before any estimation), so the I/O share of the total shows.
 The stage times (read + decode, estimate, write) come from one extra instrumented replay.
+Then every pose of the last replay's output is checked against fk_node's path on the same
+bag, one :meth:`~cdpr_dq.estimation.estimator.CableStateEstimator.process` call a message:
+the stamps and the poses must be equal bit for bit, or the bench stops (issue 10: the replay
+runs the node's estimator exactly).
 Target (reported, not enforced): at least 100,000 messages/s end to end (issue 10).
 """
 
@@ -103,6 +107,39 @@ def _stages(path: Path, output: Path, robot, settings) -> dict:
             'estimate_s': estimated - decoded, 'write_s': written - estimated}
 
 
+def node_equal_poses(source: Path, output: Path, robot, settings) -> int:
+    """
+    Return how many ``/pose`` messages of ``output`` equal the per-message path on ``source``.
+
+    Each input message goes through its own ``CableStateEstimator.process`` call, as fk_node
+    runs it. Raises RuntimeError naming the first message whose stamp or pose (m, and the
+    unit quaternion) differs in any bit, or when the counts differ.
+    """
+    from cdpr_dq.bags import cdr, reader as bag
+    from cdpr_dq.estimation.estimator import CableStateEstimator, Estimate
+    states = bag.read_joint_states(source)
+    node = CableStateEstimator(robot, settings)
+    expected = [node.process(*states.message(i), int(states.stamps[i]), int(states.log_times[i]))
+                for i in range(len(states))]
+    estimates = [e for e in expected if isinstance(e, Estimate)]
+    raws, _, _ = bag.read_raw(output, '/pose', cdr.POSE_STAMPED)
+    if len(raws) != len(estimates):
+        raise RuntimeError(f'replay wrote {len(raws)} poses, the per-message path '
+                           f'{len(estimates)}')
+    store = cdr.typestore()
+    for k, (raw, estimate) in enumerate(zip(raws, estimates)):
+        message = store.deserialize_cdr(raw, cdr.POSE_STAMPED)
+        stamp = message.header.stamp.sec * 10 ** 9 + message.header.stamp.nanosec
+        point, rotation = message.pose.position, message.pose.orientation
+        if stamp != estimate.stamp_ns or \
+                [point.x, point.y, point.z] != estimate.position.tolist() or \
+                [rotation.w, rotation.x, rotation.y, rotation.z] != \
+                estimate.orientation.tolist():
+            raise RuntimeError(f'replay pose {k} (stamp {stamp} ns) differs from the '
+                               'per-message path')
+    return len(raws)
+
+
 def run(args: argparse.Namespace) -> dict:
     """Generate the bag, time the baselines, the stages and the end-to-end replays."""
     from cdpr_dq.bags.replay import replay
@@ -122,6 +159,7 @@ def run(args: argparse.Namespace) -> dict:
             summary = replay(source, output, robot, settings, overwrite=True)
             runs.append(summary.seconds)
         size = sum(p.stat().st_size for p in output.iterdir())
+        equal = node_equal_poses(source, output, robot, settings)
     median = statistics.median(runs)
     io_s = stages['read_s'] + stages['decode_s'] + stages['write_s']
     total_stages = io_s + stages['estimate_s']
@@ -135,6 +173,7 @@ def run(args: argparse.Namespace) -> dict:
         'meets_target': count / median >= TARGET,
         'stages_s': stages,
         'io_fraction': io_s / total_stages,
+        'poses_equal_to_per_message_path': equal,
         'baselines': {
             'rosbags_read_msgs_per_s': base['count'] / base['read_s'],
             'rosbags_read_deserialize_msgs_per_s':
