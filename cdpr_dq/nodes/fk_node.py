@@ -195,11 +195,11 @@ def take_queued(subscription, message_type, on_message: Callable[[Any], None],
     this uses its private layer: the subscription's C handle (``take_message``), a wait set
     from :func:`subscription_wait_set` and the context's handle. These two functions are
     the only users. Measured worth it (``cdpr-dq bench node --no-baseline --no-listener
-    --duration 20``, lab_frame at 1 kHz, 2026-12-17 23:38-23:40 UTC, 2-core machine at load
-    0.7-1.0, two alternating runs each, serialized input and outputs): node CPU per message
-    288 and 278 µs with this loop, 633 and 618 µs without it (one message per executor
-    wake-up, which rebuilds the executor's wait set each time): 55 % less. Before the node
-    went serialized it was 483 and 549 against 876 and 844 µs, 40 % less.
+    --duration 20 --max-rate 1000``, lab_frame at 1 kHz, 2026-12-24 09:38-09:46 UTC, d89f568,
+    2-core machine, two alternating runs each): node CPU per message 124 and 108 µs with this
+    loop, 300 and 281 µs without it (one message per executor wake-up, which rebuilds the
+    executor's wait set each time): 60 % less. It was 55 % on 2026-12-17 (288 and 278 against
+    633 and 618 µs), 40 % before the node went serialized.
     """
     handle, raw = subscription.handle, subscription.raw
     deadline = time.monotonic() + FAST_WINDOW_S
