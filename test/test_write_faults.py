@@ -36,6 +36,7 @@ WAYPOINTS = {'waypoints': [
 TIMEOUT_S = 120
 
 PAUSED_CLI = '''
+import signal
 import sys
 import time
 from pathlib import Path
@@ -43,6 +44,10 @@ from pathlib import Path
 from cdpr_dq.bags import mcap_writer
 from cdpr_dq.cli import main
 
+# A non-interactive shell starts a command run with "&" with SIGINT ignored, and Python keeps
+# an inherited ignore: Ctrl-C's handler, as in a terminal's foreground, so that the SIGINT
+# case means the same when the suite itself runs in the background (it hung there for 120 s).
+signal.signal(signal.SIGINT, signal.default_int_handler)
 release = Path(sys.argv[1])
 write_blocks = mcap_writer.BagWriter.write_blocks
 
