@@ -9,7 +9,7 @@ problem), Dykstra's alternating projections as a second solver, and physical imp
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from cdpr_dq.algebra import dualquat as dq
@@ -36,18 +36,31 @@ def lab_frame(n=8) -> CableRobot:
                       platform_anchors=platform)
 
 
-def dykstra(jacobian, wrench, low, high, iterations=10000):
-    """Return the projection of 0 onto {t : −Λᵀ t = τ} ∩ [low, high] by Dykstra's algorithm."""
+DYKSTRA_BALANCE = 1e-10
+"""Dykstra stops once its iterate (inside the bounds) balances the wrench this well, N and N·m."""
+
+
+def dykstra(jacobian, wrench, low, high, iterations=200_000):
+    """
+    Return the projection of 0 onto {t : −Λᵀ t = τ} ∩ [low, high] by Dykstra's algorithm.
+
+    Iterated until the iterate balances the wrench within ``DYKSTRA_BALANCE`` or for
+    ``iterations``: it converges only asymptotically (10 000 iterations once left 1.2e-6 N of
+    imbalance, and a norm 1.1e-6 below the true minimum's), so a caller comparing with it checks
+    its balance first.
+    """
     a = -jacobian.T
     pinv = np.linalg.pinv(a)
     t = np.zeros(jacobian.shape[0])
     p = np.zeros_like(t)
     q = np.zeros_like(t)
-    for _ in range(iterations):
+    for k in range(iterations):
         y = t + p - pinv @ (a @ (t + p) - wrench)
         p = t + p - y
         t = np.clip(y + q, low, high)
         q = y + q - t
+        if k % 100 == 99 and np.abs(a @ t - wrench).max() <= DYKSTRA_BALANCE:
+            break
     return t
 
 
@@ -108,6 +121,7 @@ def test_static_tensions_balance_gravity_with_cables_pulling():
 
 @settings(max_examples=25)
 @given(seed=st.integers(0, 2 ** 32 - 1), n=st.sampled_from([6, 7, 8, 9, 10]))
+@example(seed=91320606, n=7)  # Dykstra's reference after 10 000 iterations beat the optimum
 def test_distribution_is_balanced_bounded_and_optimal(seed, n):
     rng = np.random.default_rng(seed)
     robot = lab_frame(n)
@@ -124,6 +138,7 @@ def test_distribution_is_balanced_bounded_and_optimal(seed, n):
     assert np.all(t >= low - 1e-9) and np.all(t <= high + 1e-9)
     assert kkt_residual(jac, wrench, t, low, high, 1e-7) < 1e-6
     reference = dykstra(jac, wrench, low, high)
+    assert np.abs(_wrench(jac, reference) - wrench).max() <= DYKSTRA_BALANCE
     assert np.linalg.norm(t) <= np.linalg.norm(reference) + 1e-6
     np.testing.assert_allclose(t, reference, atol=1e-3)
 
@@ -144,7 +159,7 @@ def test_active_bounds_are_used_when_the_least_norm_solution_is_outside():
     # stay away from the affine set, and the sample is reported infeasible
     low = np.sort(free)[2] + 1.0
     assert not ten.distribute(jac, wrench, low, 1e4).feasible
-    assert np.abs(_wrench(jac, dykstra(jac, wrench, low, 1e4)) - wrench).max() > 1.0
+    assert np.abs(_wrench(jac, dykstra(jac, wrench, low, 1e4, 10_000)) - wrench).max() > 1.0
 
 
 def test_batches_match_single_samples_and_keep_their_shape():
