@@ -104,6 +104,41 @@ def test_a_slack_reading_is_dropped_as_infeasible_tensions():
     assert estimator.counts[DropReason.INFEASIBLE_TENSIONS] == 1
 
 
+# Near the top of CoGiRo's workspace, where `cdpr-dq bench models` (seed 2025) found a second
+# equilibrium of the same readings from a cold start.
+TWO_EQUILIBRIA = np.array([0.9597937474354092, 0.1236629898898068, -0.10817668657383991,
+                           -0.22759883962206984, 0.04442027421354844, 2.783637925642668,
+                           -1.0940788152711989, 2.219787728402998])
+
+
+def test_a_cold_start_keeps_the_equilibrium_whose_tensions_the_robot_allows():
+    tensions, readings = _static(TWO_EQUILIBRIA)
+    # The other equilibrium, reached from a start turned 90° about z at the workspace centre:
+    # it balances the weight too, 0.49 m away, but needs more than max_tension.
+    turned = dq.from_quaternion_translation(dq.quaternion_from_rpy(0.0, 0.0, np.pi / 2),
+                                            np.array([0.0, 0.0, 2.5]))
+    other = CableStateEstimator(COGIRO, EstimatorSettings(initial_pose=turned)).process(
+        COGIRO.cable_names, readings, (), (), 1)
+    assert isinstance(other, Estimate) and not other.cold_start
+    assert np.linalg.norm(other.position - _position(TWO_EQUILIBRIA)) > 0.4
+    assert other.tensions.max() > COGIRO.max_tension
+    estimator = CableStateEstimator(COGIRO, EstimatorSettings())
+    result = estimator.process(COGIRO.cable_names, readings, (), (), 1)
+    assert isinstance(result, Estimate) and result.cold_start
+    np.testing.assert_allclose(result.position, _position(TWO_EQUILIBRIA), atol=1e-9)
+    np.testing.assert_allclose(result.tensions, tensions, rtol=1e-6, atol=1e-4)
+    assert np.all((result.tensions >= 0.0) & (result.tensions <= COGIRO.max_tension))
+
+
+def test_a_cold_start_on_a_slack_reading_is_still_dropped():
+    _, readings = _static(POSES[0])
+    slack = readings.copy()
+    slack[0] += 0.05 / COGIRO.position_scales[0]
+    estimator = CableStateEstimator(COGIRO, EstimatorSettings(residual_threshold=1.0))
+    result = estimator.process(COGIRO.cable_names, slack, (), (), 1)
+    assert isinstance(result, Drop) and result.reason is DropReason.INFEASIBLE_TENSIONS
+
+
 def test_a_negative_measured_tension_leaves_its_cable_out():
     pose = POSES[0]
     tensions, readings = _static(pose)

@@ -21,6 +21,7 @@ Arrays: ``cables`` (m,) indexes the robot cables in use; per-cable work arrays a
 or (m,) in that order.
 """
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -44,7 +45,8 @@ LOWER = 3        # workspace lower bounds (3), m, world frame
 UPPER = 6        # workspace upper bounds (3)
 GRAVITY = 10     # g (3), m/s², world frame
 COM = 13         # centre of mass (3), m, platform frame
-HEADER = 16
+TENSION_LIMIT = 16  # the largest admissible cable tension, N (inf: none given)
+HEADER = 17
 
 
 class CableModel(NamedTuple):
@@ -61,7 +63,7 @@ class CableModel(NamedTuple):
         One row per cable, columns ANCHOR, ATTACH, OFFSET, RADIUS, AXIS, SCALE, STIFFNESS.
     header : ndarray (HEADER,)
         The packed header: the workspace bounds at LOWER and UPPER, g at GRAVITY, the centre
-        of mass at COM.
+        of mass at COM, the largest admissible tension at TENSION_LIMIT.
     bounded : bool
         Whether the workspace bounds apply.
     inv_l2 : float
@@ -84,12 +86,13 @@ class CableModel(NamedTuple):
 def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=None,
                workspace_max=None, characteristic_length=1.0, pulley_radii=None,
                pulley_axes=None, position_scales=None, cable_stiffness=None, mass=None,
-               gravity=None, com=None) -> np.ndarray:
+               gravity=None, com=None, max_tension=None) -> np.ndarray:
     """
     Return the robot as one float array for the kernel's entry points (see :func:`model_from`).
 
     Layout: a header of HEADER (n, bounded, l⁻², the workspace lower and upper bounds (6),
-    the mass, g (3), the centre of mass (3)), then the (n, COLUMNS) cable rows. Absent values
+    the mass, g (3), the centre of mass (3), the largest admissible tension (inf without
+    one)), then the (n, COLUMNS) cable rows. Absent values
     take the defaults of :class:`cdpr_dq.model.robot.CableRobot`. Entry points take flat arrays
     because numba types a NamedTuple argument at every call from Python (1.7 µs for one of 6
     fields, measured) and an array in 0.15 µs.
@@ -104,7 +107,7 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
     header = np.concatenate([
         [n, 1.0 if bounded else 0.0, characteristic_length ** -2.0], workspace,
         [0.0 if mass is None else mass], given(gravity, (0.0, 0.0, -9.81)),
-        given(com, np.zeros(3))])
+        given(com, np.zeros(3)), [math.inf if max_tension is None else max_tension]])
     rows = np.empty((n, COLUMNS))
     rows[:, ANCHOR:ANCHOR + 3] = frame_anchors
     rows[:, ATTACH:ATTACH + 3] = platform_anchors

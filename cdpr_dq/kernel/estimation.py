@@ -37,8 +37,8 @@ from .messages import (J_ARRAYS, M_SENT, M_STAMP, M_VALUES, ODOMETRY_VALUES, POS
                        write_stamp)
 from .linalg import assign, ldl, ldl_inverse, ldl_solve, runtime, symmetric_eigenvalues
 from .cables import OFFSET, STIFFNESS, model_from
-from .solver import (better, carve, local, solve, solve_from, start_pose, targets, workspace,
-                     workspace_size)
+from .solver import (better, box_center, carve, local, solve, solve_from, start_pose, targets,
+                     workspace, workspace_size)
 from .solver import settings_from as solver_settings_from
 
 MIN_CABLES = 6
@@ -899,7 +899,8 @@ def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
     unstretched lengths, which lies 1-10 cm above the stretched pose on CoGiRo, and it keeps
     the solve in the equilibrium it follows); else, or when that fails, from the rigid fit,
     kept even when held on a workspace bound (near the anchors' plane it lies beyond it, the
-    elastic minimum inside).
+    elastic minimum inside). A solve from the rigid fit that fails or ends with a tension
+    outside [0, max_tension] goes on to :func:`elastic_multistart`.
     """
     if state.ints[S_HAS_WARM] == 1:
         m = targets(model, valid, lengths, cables, target)
@@ -911,11 +912,60 @@ def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
     outcome = solve_rigid(model, solver_settings, settings, lengths, valid, state, ws, cables,
                           target)
     converged, _, _, cold, m = outcome
-    if not (converged or (m == valid.size and finite(ws.q, ws.t))):
-        return outcome
-    converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
-                                                target, ws, tensions, arena)
-    return converged, loss, iterations, cold, m
+    if converged or (m == valid.size and finite(ws.q, ws.t)):
+        converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
+                                                    target, ws, tensions, arena)
+        outcome = converged, loss, iterations, cold, m
+        if converged and finite(ws.q, ws.t) and admissible(model, cables[:m], tensions):
+            return outcome
+    return elastic_multistart(model, solver_settings, lengths, ws, cables[:m], target[:m],
+                              tensions, outcome, arena)
+
+
+@jit_noalloc
+def admissible(model, cables, tensions):
+    """Return whether every tension of ``cables`` lies in [0, the robot's max_tension], N."""
+    limit = model.header[cable_model.TENSION_LIMIT]
+    for k in range(cables.size):
+        value = tensions[cables[k]]
+        if not (0.0 <= value <= limit):
+            return False
+    return True
+
+
+@jit_noalloc
+def elastic_multistart(model, solver_settings, lengths, ws, cables, target, tensions, outcome,
+                       arena):
+    """
+    Return the first admissible elastic solve from the cold-start orientations, else ``outcome``.
+
+    For a cold elastic start whose equilibrium needs a negative tension or one above
+    ``max_tension``, or that failed. Its residual is identically zero (the tensions absorb
+    any misfit: see :func:`solve_elastic`), so only the tensions tell a wrong equilibrium:
+    one at the top of CoGiRo's workspace, reached from the rigid fit, hung 0.49 m off with
+    9006 N where the truth needs at most 2866 N. Each start orientation is tried from the box
+    centre (:func:`cdpr_dq.kernel.solver.box_center`), as the rigid cold start does; the first
+    converged, finite and admissible one is kept. Without one, ``outcome``, its pose and its
+    tensions are left as they were.
+    """
+    kept_q, kept_t = take_copy(arena, ws.q), take_copy(arena, ws.t)
+    kept_tensions = take_copy(arena, tensions)
+    centre = take(arena, 3)
+    box_center(model, cables, target, centre)
+    starts = solver_settings.start_quaternions
+    for s in range(starts.shape[0]):
+        at = arena.top[0]
+        assign(ws.q, starts[s])
+        assign(ws.t, centre)
+        converged, loss, iterations = solve_elastic(model, solver_settings, lengths, cables,
+                                                    target, ws, tensions, arena)
+        release(arena, at)
+        if converged and finite(ws.q, ws.t) and admissible(model, cables, tensions):
+            return converged, loss, iterations, True, cables.size
+    assign(ws.q, kept_q)
+    assign(ws.t, kept_t)
+    assign(tensions, kept_tensions)
+    return outcome
 
 
 @jit_noalloc

@@ -545,7 +545,7 @@ class CableRobot:
             self.frame_anchors, self.platform_anchors, self.length_offsets, self.workspace_min,
             self.workspace_max, self.characteristic_length, self.pulley_radii, self.pulley_axes,
             self.position_scales, self.cable_stiffness, self.platform_mass, self.gravity,
-            self.platform_com)
+            self.platform_com, self.max_tension)
         packed.setflags(write=False)
         return packed
 
