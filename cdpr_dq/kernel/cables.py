@@ -45,8 +45,7 @@ LOWER = 3        # workspace lower bounds (3), m, world frame
 UPPER = 6        # workspace upper bounds (3)
 GRAVITY = 10     # g (3), m/s², world frame
 COM = 13         # centre of mass (3), m, platform frame
-TENSION_LIMIT = 16  # the largest admissible cable tension, N (inf: none given)
-HEADER = 17
+HEADER = 16
 
 
 class CableModel(NamedTuple):
@@ -63,7 +62,7 @@ class CableModel(NamedTuple):
         One row per cable, columns ANCHOR, ATTACH, OFFSET, RADIUS, AXIS, SCALE, STIFFNESS.
     header : ndarray (HEADER,)
         The packed header: the workspace bounds at LOWER and UPPER, g at GRAVITY, the centre
-        of mass at COM, the largest admissible tension at TENSION_LIMIT.
+        of mass at COM.
     bounded : bool
         Whether the workspace bounds apply.
     inv_l2 : float
@@ -72,6 +71,8 @@ class CableModel(NamedTuple):
         Platform mass, kg (0: unknown).
     has_pulleys : bool
         Whether some cable runs over a pulley.
+    max_tension : float
+        The largest admissible cable tension, N (inf: none given).
 
     """
 
@@ -81,6 +82,7 @@ class CableModel(NamedTuple):
     inv_l2: float
     mass: float
     has_pulleys: bool
+    max_tension: float
 
 
 def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=None,
@@ -91,8 +93,9 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
     Return the robot as one float array for the kernel's entry points (see :func:`model_from`).
 
     Layout: a header of HEADER (n, bounded, l⁻², the workspace lower and upper bounds (6),
-    the mass, g (3), the centre of mass (3), the largest admissible tension (inf without
-    one)), then the (n, COLUMNS) cable rows. Absent values
+    the mass, g (3), the centre of mass (3)), the (n, COLUMNS) cable rows, then the largest
+    admissible tension (inf without one): last, so that the rows the solver reads keep
+    their place. Absent values
     take the defaults of :class:`cdpr_dq.model.robot.CableRobot`. Entry points take flat arrays
     because numba types a NamedTuple argument at every call from Python (1.7 µs for one of 6
     fields, measured) and an array in 0.15 µs.
@@ -107,7 +110,7 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
     header = np.concatenate([
         [n, 1.0 if bounded else 0.0, characteristic_length ** -2.0], workspace,
         [0.0 if mass is None else mass], given(gravity, (0.0, 0.0, -9.81)),
-        given(com, np.zeros(3)), [math.inf if max_tension is None else max_tension]])
+        given(com, np.zeros(3))])
     rows = np.empty((n, COLUMNS))
     rows[:, ANCHOR:ANCHOR + 3] = frame_anchors
     rows[:, ATTACH:ATTACH + 3] = platform_anchors
@@ -116,7 +119,8 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
     rows[:, AXIS:AXIS + 3] = given(pulley_axes, np.tile((0.0, 0.0, 1.0), (n, 1)))
     rows[:, SCALE] = given(position_scales, np.ones(n))
     rows[:, STIFFNESS] = given(cable_stiffness, np.zeros(n))
-    return np.concatenate([header, rows.ravel()])
+    return np.concatenate([header, rows.ravel(),
+                           [math.inf if max_tension is None else max_tension]])
 
 
 @jit
@@ -128,7 +132,7 @@ def model_from(packed):
     for i in range(n):
         has_pulleys = has_pulleys or cables[i, RADIUS] > 0.0
     return CableModel(cables, packed[:HEADER], packed[1] != 0.0, packed[2], packed[9],
-                      has_pulleys)
+                      has_pulleys, packed[HEADER + COLUMNS * n])
 
 
 @jit

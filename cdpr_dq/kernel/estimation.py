@@ -925,7 +925,7 @@ def elastic_outcome(model, solver_settings, settings, lengths, valid, state, ws,
 @jit_noalloc
 def admissible(model, cables, tensions):
     """Return whether every tension of ``cables`` lies in [0, the robot's max_tension], N."""
-    limit = model.header[cable_model.TENSION_LIMIT]
+    limit = model.max_tension
     for k in range(cables.size):
         value = tensions[cables[k]]
         if not (0.0 <= value <= limit):
