@@ -112,32 +112,29 @@ def node_equal_poses(source: Path, output: Path, robot, settings) -> int:
     Return how many ``/pose`` messages of ``output`` equal the per-message path on ``source``.
 
     Each input message goes through its own ``CableStateEstimator.process`` call, as fk_node
-    runs it. Raises RuntimeError naming the first message whose stamp or pose (m, and the
-    unit quaternion) differs in any bit, or when the counts differ.
+    runs it; the replayed poses are read as :func:`cdpr_dq.cli.report.read_poses` reads
+    them. Raises RuntimeError naming the first message whose stamp or pose (m, and the unit
+    quaternion) is not equal, or when the counts differ.
     """
-    from cdpr_dq.bags import cdr, reader as bag
+    from cdpr_dq.bags import reader as bag
+    from cdpr_dq.cli.report import read_poses
     from cdpr_dq.estimation.estimator import CableStateEstimator, Estimate
     states = bag.read_joint_states(source)
     node = CableStateEstimator(robot, settings)
     expected = [node.process(*states.message(i), int(states.stamps[i]), int(states.log_times[i]))
                 for i in range(len(states))]
     estimates = [e for e in expected if isinstance(e, Estimate)]
-    raws, _, _ = bag.read_raw(output, '/pose', cdr.POSE_STAMPED)
-    if len(raws) != len(estimates):
-        raise RuntimeError(f'replay wrote {len(raws)} poses, the per-message path '
+    poses = read_poses(output, '/pose')
+    if len(poses.stamps) != len(estimates):
+        raise RuntimeError(f'replay wrote {len(poses.stamps)} poses, the per-message path '
                            f'{len(estimates)}')
-    store = cdr.typestore()
-    for k, (raw, estimate) in enumerate(zip(raws, estimates)):
-        message = store.deserialize_cdr(raw, cdr.POSE_STAMPED)
-        stamp = message.header.stamp.sec * 10 ** 9 + message.header.stamp.nanosec
-        point, rotation = message.pose.position, message.pose.orientation
-        if stamp != estimate.stamp_ns or \
-                [point.x, point.y, point.z] != estimate.position.tolist() or \
-                [rotation.w, rotation.x, rotation.y, rotation.z] != \
-                estimate.orientation.tolist():
-            raise RuntimeError(f'replay pose {k} (stamp {stamp} ns) differs from the '
-                               'per-message path')
-    return len(raws)
+    for k, estimate in enumerate(estimates):
+        if poses.stamps[k] != estimate.stamp_ns or \
+                not np.array_equal(poses.positions[k], estimate.position) or \
+                not np.array_equal(poses.quaternions[k], estimate.orientation):
+            raise RuntimeError(f'replay pose {k} (stamp {poses.stamps[k]} ns) differs from '
+                               'the per-message path')
+    return len(estimates)
 
 
 def run(args: argparse.Namespace) -> dict:

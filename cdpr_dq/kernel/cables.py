@@ -95,8 +95,8 @@ def pack_model(frame_anchors, platform_anchors, length_offsets, workspace_min=No
     Layout: a header of HEADER (n, bounded, l⁻², the workspace lower and upper bounds (6),
     the mass, g (3), the centre of mass (3)), the (n, COLUMNS) cable rows, then the largest
     admissible tension (inf without one): last, so that the rows the solver reads keep
-    their place. Absent values
-    take the defaults of :class:`cdpr_dq.model.robot.CableRobot`. Entry points take flat arrays
+    their place. Absent values take the defaults of
+    :class:`cdpr_dq.model.robot.CableRobot`. Entry points take flat arrays
     because numba types a NamedTuple argument at every call from Python (1.7 µs for one of 6
     fields, measured) and an array in 0.15 µs.
     """
